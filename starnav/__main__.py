@@ -1,0 +1,5 @@
+"""`python -m starnav` runs the `starnav` command."""
+
+from starnav.cli import main
+
+main()

@@ -1,0 +1,41 @@
+"""The `starnav` command: a Click group whose subcommands live in their own modules."""
+
+from __future__ import annotations
+
+import sys
+
+import click
+
+from starnav import __version__
+
+_PASS_THROUGH = {"ignore_unknown_options": True, "allow_extra_args": True, "help_option_names": []}
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="starnav")
+def cli() -> None:
+    """Render the star sky seen by a two-camera probe and learn the probe's pose from it."""
+
+
+@cli.command("gen", context_settings=_PASS_THROUGH, add_help_option=False)
+@click.pass_context
+def gen(ctx: click.Context) -> None:
+    """Generate a dataset shard (all options: starnav gen --help)."""
+    from starnav.generate import main as generate_main
+
+    sys.exit(generate_main(ctx.args, prog="starnav gen"))
+
+
+def _attach_trainer_commands() -> None:
+    """Add train/eval/predict; trainer.cli imports torch only when a command runs."""
+    from trainer.cli import register
+
+    register(cli)
+
+
+_attach_trainer_commands()
+
+
+def main() -> None:
+    """Console-script entry point."""
+    cli(prog_name="starnav")

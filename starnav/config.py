@@ -1,0 +1,148 @@
+"""Generation settings: every default, every preset and every validity check, in one place.
+
+Pure python/numpy: imported by Blender's bundled Python too.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+ENGINES = ("reference", "cycles", "eevee")
+PRESETS = ("default", "seed", "physical")
+DISTANCE_MODELS = ("sphere", "catalogue")
+SAMPLERS = ("uniform", "seed")
+DEVICES = ("cpu", "gpu")
+
+DEFAULT_OUT = "data"
+ZERO_POINT_MAG = 3.0
+"""Exposure: a star of this magnitude deposits a total linear signal of 1.0 (summed over its pixels)."""
+
+
+class ConfigError(ValueError):
+    """A user-facing configuration mistake; its message is one line naming the option."""
+
+
+@dataclass(frozen=True)
+class Preset:
+    """Values a preset fixes unless the user overrides them."""
+
+    frame: str
+    distance_model: str
+    sampler: str
+    radius: float = 1000.0
+    fov_deg: float = 60.0
+
+
+PRESET_VALUES: dict[str, Preset] = {
+    # Ecliptic frame, all stars on one sphere of radius 1000 units (1e9 km), x, z uniform.
+    "default": Preset(frame="ecliptic", distance_model="sphere", sampler="uniform"),
+    # The seed code: equatorial frame, sphere shell positions, integer yaw 0..179.
+    "seed": Preset(frame="equatorial", distance_model="sphere", sampler="seed"),
+    # The real sky: each star at its Hipparcos distance.
+    "physical": Preset(frame="ecliptic", distance_model="catalogue", sampler="uniform"),
+}
+
+
+@dataclass(frozen=True)
+class GenConfig:
+    """Everything that decides a dataset's images and labels, plus per-run options.
+
+    ``identity()`` is the part that must agree between shards of one dataset.
+    """
+
+    n: int = 8
+    offset: int = 0
+    out: str = DEFAULT_OUT
+    engine: str = "reference"
+    preset: str = "default"
+    seed: int = 0
+    resolution: int = 512
+    fov_deg: float = 60.0
+    radius: float = 1000.0
+    frame: str = "ecliptic"
+    distance_model: str = "sphere"
+    sampler: str = "uniform"
+    position_range: float = 100.0
+    mag_limit: float = 6.5
+    catalog: str | None = None
+    psf_sigma: float = 0.8
+    zero_point_mag: float = ZERO_POINT_MAG
+    samples: int = 32
+    device: str = "cpu"
+    png16: bool = False
+    exr: bool = False
+    quiet: bool = False
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    # Fields that change only how a run goes, not what it produces.
+    RUN_ONLY = ("n", "offset", "out", "quiet", "device", "extra")
+
+    def identity(self) -> dict[str, Any]:
+        """The configuration that every shard of one dataset must share."""
+        return {k: v for k, v in dataclasses.asdict(self).items() if k not in self.RUN_ONLY}
+
+    def to_dict(self) -> dict[str, Any]:
+        """All fields as a JSON-ready dict."""
+        return dataclasses.asdict(self)
+
+
+def resolve(overrides: dict[str, Any]) -> GenConfig:
+    """Build a validated config: explicit overrides beat the preset, the preset beats the defaults.
+
+    ``overrides`` maps field names to values; ``None`` values are ignored.
+    """
+    given = {k: v for k, v in overrides.items() if v is not None}
+    unknown = set(given) - {f.name for f in dataclasses.fields(GenConfig)}
+    if unknown:
+        raise ConfigError(f"unknown option(s): {', '.join(sorted(unknown))}")
+    preset_name = given.get("preset", "default")
+    if preset_name not in PRESET_VALUES:
+        raise ConfigError(f"--preset: unknown preset {preset_name!r}; choose from {', '.join(PRESETS)}")
+    values = dataclasses.asdict(PRESET_VALUES[preset_name])
+    values.update(given)
+    config = GenConfig(**values)
+    validate(config)
+    return config
+
+
+def validate(c: GenConfig) -> None:
+    """Raise ConfigError naming the first impossible option."""
+    if not isinstance(c.n, int) or c.n <= 0:
+        raise ConfigError(f"--n must be a positive integer, got {c.n}")
+    if not isinstance(c.offset, int) or c.offset < 0:
+        raise ConfigError(f"--offset must be >= 0, got {c.offset}")
+    if c.engine not in ENGINES:
+        raise ConfigError(f"--engine: unknown engine {c.engine!r}; choose from {', '.join(ENGINES)}")
+    if c.frame not in ("ecliptic", "equatorial"):
+        raise ConfigError(f"--frame: unknown frame {c.frame!r}; choose ecliptic or equatorial")
+    if c.distance_model not in DISTANCE_MODELS:
+        raise ConfigError(f"unknown distance model {c.distance_model!r}")
+    if c.sampler not in SAMPLERS:
+        raise ConfigError(f"unknown sampler {c.sampler!r}")
+    if not isinstance(c.resolution, int) or c.resolution < 16:
+        raise ConfigError(f"--resolution must be an integer >= 16 px, got {c.resolution}")
+    if not (math.isfinite(c.fov_deg) and 0.0 < c.fov_deg < 180.0):
+        raise ConfigError(f"--fov must be in (0, 180) degrees, got {c.fov_deg}")
+    if not (math.isfinite(c.radius) and c.radius > 0):
+        raise ConfigError(f"--radius must be a positive number of 1e6 km, got {c.radius}")
+    if not (math.isfinite(c.position_range) and c.position_range > 0):
+        raise ConfigError(f"--position-range must be positive, got {c.position_range}")
+    if c.distance_model == "sphere" and c.radius <= 1.5 * c.position_range:
+        raise ConfigError(
+            f"--radius {c.radius} must exceed the probe's reach ({1.5 * c.position_range:g}): the probe would leave the star sphere"
+        )
+    if not math.isfinite(c.mag_limit):
+        raise ConfigError(f"--mag-limit must be a number, got {c.mag_limit}")
+    if not (math.isfinite(c.psf_sigma) and 0.05 <= c.psf_sigma <= 10.0):
+        raise ConfigError(f"--psf-sigma must be in [0.05, 10] px, got {c.psf_sigma}")
+    if not math.isfinite(c.zero_point_mag):
+        raise ConfigError(f"--zero-point-mag must be a number, got {c.zero_point_mag}")
+    if not isinstance(c.samples, int) or c.samples <= 0:
+        raise ConfigError(f"--samples must be a positive integer, got {c.samples}")
+    if c.device not in DEVICES:
+        raise ConfigError(f"--device: unknown device {c.device!r}; choose cpu or gpu")
+    if not isinstance(c.seed, int) or c.seed < 0:
+        raise ConfigError(f"--seed must be a non-negative integer, got {c.seed}")

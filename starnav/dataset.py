@@ -1,0 +1,233 @@
+"""The dataset contract: folder layout, label CSVs, shard manifests, atomic writes, resume.
+
+Layout of a dataset folder ``DIR``::
+
+    DIR/images/{index:07d}_top.png, {index:07d}_bottom.png   (and .exr with --exr)
+    DIR/labels/{offset:07d}.csv    one per shard, header LABEL_COLUMNS
+    DIR/shards/{offset:07d}.json   configuration, catalogue, renderer, timings
+
+Every file is written to a temporary name in the same folder and renamed into
+place, so a reader never sees half a file.  A shard's CSV is rewritten (atomically)
+at most every CSV_FLUSH_SECONDS and at the end; a sample counts as done only when its row is in the
+CSV and both images exist, so rerunning an interrupted shard redoes only the
+unfinished samples and never duplicates a row.  Pure python: Blender imports it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import io
+import json
+import os
+import time
+from pathlib import Path
+from typing import Any, Iterator
+
+from starnav.config import GenConfig
+from starnav.poses import Pose
+
+LABEL_COLUMNS = ("index", "x", "z", "y", "yaw_deg", "theta", "top", "bottom")
+FORMAT_VERSION = 1
+IMAGES_DIR, LABELS_DIR, SHARDS_DIR = "images", "labels", "shards"
+CSV_FLUSH_SECONDS = 0.5
+"""A shard's CSV is rewritten at most this often (and at the end): a kill loses at most this much work."""
+
+
+class DatasetError(RuntimeError):
+    """A dataset folder that cannot be written or read as asked; one-line message."""
+
+
+def image_relpath(index: int, camera: str, ext: str = "png") -> str:
+    """Path of a sample's image relative to the dataset folder."""
+    return f"{IMAGES_DIR}/{index:07d}_{camera}.{ext}"
+
+
+def labels_path(out: Path, offset: int) -> Path:
+    """The label CSV of the shard starting at ``offset``."""
+    return Path(out) / LABELS_DIR / f"{offset:07d}.csv"
+
+
+def manifest_path(out: Path, offset: int) -> Path:
+    """The JSON manifest of the shard starting at ``offset``."""
+    return Path(out) / SHARDS_DIR / f"{offset:07d}.json"
+
+
+def temp_path(final: Path) -> Path:
+    """A temporary sibling of ``final`` (same folder, so the rename is atomic), keeping its suffix."""
+    final = Path(final)
+    return final.with_name(f".{final.stem}.tmp{os.getpid()}{final.suffix}")
+
+
+@contextlib.contextmanager
+def atomic_file(final: Path) -> Iterator[Path]:
+    """Yield a temporary path to write; on success rename it onto ``final``, on failure remove it."""
+    tmp = temp_path(final)
+    try:
+        yield tmp
+        if not tmp.exists():
+            raise DatasetError(f"{final}: the renderer wrote nothing")
+        os.replace(tmp, final)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def write_text_atomic(final: Path, text: str) -> None:
+    """Write a whole text file atomically."""
+    with atomic_file(final) as tmp:
+        with open(tmp, "w", encoding="utf-8", newline="") as fh:
+            fh.write(text)
+
+
+def label_row(pose: Pose) -> dict[str, Any]:
+    """The CSV row of a pose, paths relative to the dataset folder."""
+    return {
+        "index": pose.index, "x": repr(pose.x), "z": repr(pose.z), "y": repr(pose.y),
+        "yaw_deg": repr(pose.yaw_deg), "theta": repr(pose.theta),
+        "top": image_relpath(pose.index, "top"), "bottom": image_relpath(pose.index, "bottom"),
+    }
+
+
+def read_label_rows(path: Path) -> list[dict[str, str]]:
+    """Rows of one label CSV as dicts of strings; DatasetError on a wrong header."""
+    with open(path, newline="", encoding="utf-8") as fh:
+        reader = csv.DictReader(fh)
+        if tuple(reader.fieldnames or ()) != LABEL_COLUMNS:
+            raise DatasetError(f"{path}: header {reader.fieldnames} is not {','.join(LABEL_COLUMNS)}")
+        return list(reader)
+
+
+def read_manifests(out: Path) -> dict[int, dict[str, Any]]:
+    """All shard manifests of a dataset folder, keyed by offset."""
+    found: dict[int, dict[str, Any]] = {}
+    shard_dir = Path(out) / SHARDS_DIR
+    if not shard_dir.is_dir():
+        return found
+    for p in sorted(shard_dir.glob("[0-9]*.json")):
+        try:
+            found[int(p.stem)] = json.loads(p.read_text(encoding="utf-8"))
+        except (ValueError, OSError) as exc:
+            raise DatasetError(f"{p}: unreadable shard manifest ({exc})") from exc
+    return found
+
+
+def config_differences(a: dict[str, Any], b: dict[str, Any]) -> list[str]:
+    """Human-readable 'key: a != b' items where two identity configs differ."""
+    keys = sorted(set(a) | set(b))
+    return [f"{k}: {a.get(k)!r} != {b.get(k)!r}" for k in keys if a.get(k) != b.get(k)]
+
+
+class ShardWriter:
+    """Writes one shard (indices offset .. offset + n - 1) into a dataset folder, resumably."""
+
+    def __init__(self, config: GenConfig, run_info: dict[str, Any]):
+        self.config = config
+        self.out = Path(config.out)
+        self.run_info = dict(run_info)
+        self.rows: dict[int, dict[str, Any]] = {}
+        self.started = time.time()
+        self.render_seconds = 0.0
+        self.rendered = 0
+        self._last_csv_write = float("-inf")
+
+    @property
+    def indices(self) -> range:
+        """The global indices of this shard."""
+        return range(self.config.offset, self.config.offset + self.config.n)
+
+    def image_path(self, index: int, camera: str, ext: str = "png") -> Path:
+        """Final path of an image of this dataset."""
+        return self.out / image_relpath(index, camera, ext)
+
+    def _exts(self) -> list[str]:
+        return ["png", "exr"] if self.config.exr else ["png"]
+
+    def open(self) -> list[int]:
+        """Create folders, refuse a conflicting dataset, load finished rows; return indices still to render."""
+        try:
+            for sub in (IMAGES_DIR, LABELS_DIR, SHARDS_DIR):
+                (self.out / sub).mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise DatasetError(f"{self.out}: cannot create the dataset folder ({exc.strerror})") from exc
+        if not os.access(self.out / IMAGES_DIR, os.W_OK):
+            raise DatasetError(f"{self.out}: the dataset folder is not writable")
+        self._remove_stale_temporaries()
+        mine = self.config.identity()
+        lo, hi = self.indices.start, self.indices.stop
+        for offset, manifest in read_manifests(self.out).items():
+            diffs = config_differences(manifest.get("config", {}), mine)
+            if diffs:
+                raise DatasetError(
+                    f"{manifest_path(self.out, offset)}: this folder holds a dataset with another configuration ({'; '.join(diffs[:3])})"
+                )
+            if offset != self.config.offset:
+                o_lo, o_hi = offset, offset + int(manifest.get("n", 0))
+                if o_lo < hi and lo < o_hi:
+                    raise DatasetError(
+                        f"{manifest_path(self.out, offset)}: shard {o_lo}..{o_hi - 1} overlaps this shard {lo}..{hi - 1}"
+                    )
+        csv_path = labels_path(self.out, self.config.offset)
+        if csv_path.exists():
+            for row in read_label_rows(csv_path):
+                idx = int(row["index"])
+                if lo <= idx < hi and all(self.image_path(idx, cam, ext).exists() for cam in ("top", "bottom") for ext in self._exts()):
+                    self.rows[idx] = row
+        self._write_manifest(status="running")
+        return [i for i in self.indices if i not in self.rows]
+
+    def _remove_stale_temporaries(self) -> None:
+        """Delete temporary files an interrupted run of this shard left behind."""
+        with os.scandir(self.out / IMAGES_DIR) as entries:
+            for entry in entries:
+                name = entry.name
+                if name.startswith(".") and ".tmp" in name and name[1:8].isdigit() and int(name[1:8]) in self.indices:
+                    Path(entry.path).unlink(missing_ok=True)
+        for sub, name in ((LABELS_DIR, labels_path(self.out, self.config.offset)), (SHARDS_DIR, manifest_path(self.out, self.config.offset))):
+            for stale in (self.out / sub).glob(f".{name.stem}.tmp*"):
+                stale.unlink(missing_ok=True)
+
+    def commit(self, pose: Pose, render_seconds: float = 0.0) -> None:
+        """Record a finished sample (its images already in place) and rewrite the CSV atomically."""
+        for cam in ("top", "bottom"):
+            for ext in self._exts():
+                if not self.image_path(pose.index, cam, ext).exists():
+                    raise DatasetError(f"{self.image_path(pose.index, cam, ext)}: missing after render")
+        self.rows[pose.index] = label_row(pose)
+        self.render_seconds += render_seconds
+        self.rendered += 1
+        if time.monotonic() - self._last_csv_write >= CSV_FLUSH_SECONDS:
+            self._write_csv()
+
+    def _write_csv(self) -> None:
+        self._last_csv_write = time.monotonic()
+        buf = io.StringIO()
+        writer = csv.DictWriter(buf, fieldnames=LABEL_COLUMNS, lineterminator="\n")
+        writer.writeheader()
+        for idx in sorted(self.rows):
+            writer.writerow(self.rows[idx])
+        write_text_atomic(labels_path(self.out, self.config.offset), buf.getvalue())
+
+    def close(self) -> dict[str, Any]:
+        """Mark the shard complete in its manifest and return the manifest."""
+        self._write_csv()
+        return self._write_manifest(status="complete" if len(self.rows) == self.config.n else "partial")
+
+    def _write_manifest(self, status: str) -> dict[str, Any]:
+        manifest = {
+            "format_version": FORMAT_VERSION,
+            "status": status,
+            "offset": self.config.offset,
+            "n": self.config.n,
+            "config": self.config.identity(),
+            "run": {
+                **self.run_info,
+                "device": self.config.device,
+                "rendered_this_run": self.rendered,
+                "render_seconds_this_run": round(self.render_seconds, 4),
+                "seconds_per_pair": round(self.render_seconds / self.rendered, 5) if self.rendered else None,
+                "wall_seconds_this_run": round(time.time() - self.started, 3),
+            },
+        }
+        write_text_atomic(manifest_path(self.out, self.config.offset), json.dumps(manifest, indent=2, sort_keys=True) + "\n")
+        return manifest

@@ -1,0 +1,143 @@
+"""Dataset generation: one command line for every engine and every entry point.
+
+``starnav gen``, ``python blender_gen/make.py`` and ``blender -b -P blender_gen/make.py --``
+all end in :func:`main`.  Pure python + numpy (argparse, not click), so it runs in
+Blender's bundled Python too.  User mistakes end in one line on stderr and exit 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import sys
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+from starnav import __version__
+from starnav.config import DEVICES, ENGINES, PRESETS, ConfigError, GenConfig, resolve
+from starnav.dataset import DatasetError, ShardWriter
+from starnav.poses import Pose, sample_pose
+
+USAGE_ERROR = 2
+
+
+class UsageError(Exception):
+    """An argument the parser rejected; one line."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line instead of usage + message
+        raise UsageError(message)
+
+
+def build_parser(prog: str = "starnav gen", default_engine: str = "reference") -> argparse.ArgumentParser:
+    """The generator's argument parser; defaults of None mean 'the preset decides'."""
+    d = GenConfig()
+    p = _Parser(prog=prog, description="Render image pairs of the star sky seen by a two-camera probe, with labels.")
+    p.add_argument("--engine", choices=ENGINES, default=default_engine, help=f"renderer (default {default_engine})")
+    p.add_argument("--n", type=int, default=d.n, help=f"number of samples in this shard (default {d.n})")
+    p.add_argument("--offset", type=int, default=d.offset, help="global index of the shard's first sample")
+    p.add_argument("--out", default=d.out, help=f"dataset folder (default {d.out}/)")
+    p.add_argument("--seed", type=int, default=d.seed, help="dataset seed: poses depend on (seed, index) only")
+    p.add_argument("--preset", choices=PRESETS, default=d.preset,
+                   help="default: ecliptic, radius-1000 sphere; seed: the paper's code; physical: Hipparcos distances")
+    p.add_argument("--resolution", type=int, default=d.resolution, help=f"image width = height in px (default {d.resolution})")
+    p.add_argument("--fov", dest="fov_deg", type=float, default=None, help="full field of view in degrees (default 60)")
+    p.add_argument("--radius", type=float, default=None, help="star sphere radius in 1e6 km (default 1000; sphere presets)")
+    p.add_argument("--frame", choices=("ecliptic", "equatorial"), default=None, help="world frame (default from preset)")
+    p.add_argument("--position-range", type=float, default=d.position_range, help="x, z drawn within +-R (1e6 km)")
+    p.add_argument("--mag-limit", type=float, default=d.mag_limit, help=f"faintest magnitude rendered (default {d.mag_limit})")
+    p.add_argument("--catalog", default=None, help="star catalogue file (default: bundled Hipparcos 2 table)")
+    p.add_argument("--psf-sigma", type=float, default=d.psf_sigma, help=f"reference PSF sigma in px (default {d.psf_sigma})")
+    p.add_argument("--zero-point-mag", type=float, default=d.zero_point_mag,
+                   help=f"magnitude whose total signal is 1.0 (default {d.zero_point_mag})")
+    p.add_argument("--samples", type=int, default=d.samples, help=f"Blender render samples per pixel (default {d.samples})")
+    p.add_argument("--device", choices=DEVICES, default=d.device, help="Blender Cycles device (default cpu)")
+    p.add_argument("--png16", action="store_true", help="write 16-bit PNGs instead of 8-bit")
+    p.add_argument("--exr", action="store_true", help="also write linear float OpenEXR images")
+    p.add_argument("--quiet", action="store_true", help="print only the summary line")
+    return p
+
+
+def parse_config(argv: Sequence[str], prog: str = "starnav gen", default_engine: str = "reference") -> GenConfig:
+    """Parse and validate a generator command line; raises UsageError or ConfigError."""
+    args = build_parser(prog, default_engine).parse_args(list(argv))
+    return resolve(vars(args))
+
+
+def make_renderer(config: GenConfig, sky: Any) -> Any:
+    """The renderer object for the configured engine (Blender engines import bpy here)."""
+    if config.engine == "reference":
+        from starnav.reference import ReferenceRenderer
+
+        return ReferenceRenderer(config, sky)
+    try:
+        from blender_gen.scene import BlenderRenderer
+    except ImportError as exc:
+        raise ConfigError(
+            f"--engine {config.engine} needs Blender's bpy ({exc}): pip install 'starnav[render]' or run under blender -b -P"
+        ) from exc
+    return BlenderRenderer(config, sky)
+
+
+def output_paths(writer: ShardWriter, index: int) -> dict[tuple[str, str], Path]:
+    """The files one sample must produce, keyed by (camera, extension)."""
+    exts = ["png", "exr"] if writer.config.exr else ["png"]
+    return {(cam, ext): writer.image_path(index, cam, ext) for cam in ("top", "bottom") for ext in exts}
+
+
+def run(config: GenConfig, log=print) -> dict[str, Any]:
+    """Generate one shard; returns its manifest.  Raises ConfigError/DatasetError/CatalogError."""
+    from starnav.sky import load_sky
+
+    t0 = time.perf_counter()
+    sky = load_sky(config)
+    renderer = make_renderer(config, sky)
+    build_s = time.perf_counter() - t0
+    run_info = {
+        "starnav_version": __version__,
+        "renderer": renderer.name,
+        "renderer_version": renderer.version,
+        "catalog": sky.catalog_name,
+        "stars": len(sky),
+        "distance_model": config.distance_model,
+        "scene_build_seconds": round(build_s, 4),
+        "python": platform.python_version(),
+        "machine": platform.platform(),
+    }
+    writer = ShardWriter(config, run_info)
+    todo = writer.open()
+    done_before = config.n - len(todo)
+    if not config.quiet:
+        log(f"{renderer.name}: {len(sky)} stars, shard {config.offset}..{config.offset + config.n - 1}, "
+            f"{done_before} done before, {len(todo)} to render into {config.out}")
+    last_report = time.perf_counter()
+    for k, index in enumerate(todo, 1):
+        pose: Pose = sample_pose(config.seed, index, config.sampler, config.position_range)
+        t = time.perf_counter()
+        renderer.render_pair(pose, output_paths(writer, index))
+        writer.commit(pose, time.perf_counter() - t)
+        if not config.quiet and (time.perf_counter() - last_report > 5.0 or k == len(todo)):
+            log(f"  {k}/{len(todo)} pairs, {writer.render_seconds / k:.3f} s/pair")
+            last_report = time.perf_counter()
+    manifest = writer.close()
+    log(f"wrote {config.n} pairs ({writer.rendered} rendered now) to {config.out} [{manifest['status']}]")
+    return manifest
+
+
+def main(argv: Sequence[str] | None = None, prog: str = "starnav gen", default_engine: str = "reference") -> int:
+    """Command-line entry: parse, generate, and turn user mistakes into one line and exit code 2."""
+    from catalogs import CatalogError
+
+    argv = list(sys.argv[1:] if argv is None else argv)
+    try:
+        config = parse_config(argv, prog, default_engine)
+        run(config)
+    except (UsageError, ConfigError, DatasetError, CatalogError) as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return USAGE_ERROR
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted; rerun the same command to resume", file=sys.stderr)
+        return 130
+    return 0

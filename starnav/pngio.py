@@ -1,0 +1,142 @@
+"""PNG writing and reading with numpy and zlib only (Blender's Python has nothing more).
+
+Writes 8- or 16-bit RGB, non-interlaced, filter 0.  Reads grey, RGB and RGBA PNGs
+of 8 or 16 bits with any of the five filters (Average and Paeth rows are decoded
+pixel by pixel, so files written by other tools read slower than ours).
+"""
+
+from __future__ import annotations
+
+import struct
+import zlib
+from pathlib import Path
+
+import numpy as np
+
+_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+_CHANNELS = {0: 1, 2: 3, 4: 2, 6: 4}
+
+
+class PNGError(ValueError):
+    """A file that is not a PNG this module can decode; the message names the file."""
+
+
+def _chunk(kind: bytes, data: bytes) -> bytes:
+    return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
+
+
+def encode_png(image: np.ndarray, level: int = 1) -> bytes:
+    """PNG bytes of an (H, W, 3) uint8 or uint16 array (or (H, W) grey)."""
+    img = np.asarray(image)
+    if img.dtype not in (np.uint8, np.uint16):
+        raise TypeError(f"PNG needs uint8 or uint16 pixels, got {img.dtype}")
+    if img.ndim == 2:
+        colour_type, channels = 0, 1
+    elif img.ndim == 3 and img.shape[2] == 3:
+        colour_type, channels = 2, 3
+    else:
+        raise ValueError(f"PNG needs (H, W) or (H, W, 3) pixels, got {img.shape}")
+    h, w = img.shape[:2]
+    depth = 8 if img.dtype == np.uint8 else 16
+    raw = img.astype(">u2") if depth == 16 else img
+    rows = raw.reshape(h, w * channels).view(np.uint8).reshape(h, -1)
+    scan = np.zeros((h, rows.shape[1] + 1), dtype=np.uint8)
+    scan[:, 1:] = rows
+    header = struct.pack(">IIBBBBB", w, h, depth, colour_type, 0, 0, 0)
+    return _SIGNATURE + _chunk(b"IHDR", header) + _chunk(b"IDAT", zlib.compress(scan.tobytes(), level)) + _chunk(b"IEND", b"")
+
+
+def write_png(path: str | Path, image: np.ndarray, level: int = 1) -> None:
+    """Write an (H, W, 3) uint8/uint16 array as a PNG file."""
+    Path(path).write_bytes(encode_png(image, level))
+
+
+def _paeth(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    p = a.astype(np.int16) + b - c
+    pa, pb, pc = np.abs(p - a), np.abs(p - b), np.abs(p - c)
+    return np.where((pa <= pb) & (pa <= pc), a, np.where(pb <= pc, b, c)).astype(np.uint8)
+
+
+def _unfilter(data: np.ndarray, h: int, stride: int, bpp: int, name: str) -> np.ndarray:
+    out = np.zeros((h, stride), dtype=np.uint8)
+    prev = np.zeros(stride, dtype=np.uint8)
+    for y in range(h):
+        ftype = int(data[y, 0])
+        line = data[y, 1:].copy()
+        if ftype == 0:
+            pass
+        elif ftype == 1:
+            line = np.cumsum(line.reshape(-1, bpp), axis=0, dtype=np.uint64).astype(np.uint8).reshape(-1) if stride % bpp == 0 else line
+        elif ftype == 2:
+            line = line + prev
+        elif ftype in (3, 4):
+            for x in range(0, stride, bpp):
+                left = line[x - bpp:x] if x >= bpp else np.zeros(bpp, np.uint8)
+                up = prev[x:x + bpp]
+                if ftype == 3:
+                    pred = ((left.astype(np.uint16) + up) // 2).astype(np.uint8)
+                else:
+                    ul = prev[x - bpp:x] if x >= bpp else np.zeros(bpp, np.uint8)
+                    pred = _paeth(left, up, ul)
+                line[x:x + bpp] = line[x:x + bpp] + pred
+        else:
+            raise PNGError(f"{name}: unknown PNG filter type {ftype} in row {y}")
+        out[y] = line
+        prev = line
+    return out
+
+
+def decode_png(blob: bytes, name: str = "<bytes>") -> np.ndarray:
+    """Decode PNG bytes to an (H, W, C) uint8 or uint16 array; PNGError on anything else."""
+    if not blob.startswith(_SIGNATURE):
+        raise PNGError(f"{name}: not a PNG file")
+    pos, header, idat, ended = 8, None, [], False
+    try:
+        while pos < len(blob):
+            (length,) = struct.unpack(">I", blob[pos:pos + 4])
+            kind = blob[pos + 4:pos + 8]
+            data = blob[pos + 8:pos + 8 + length]
+            if len(data) != length:
+                raise PNGError(f"{name}: truncated PNG ({kind.decode('latin1')} chunk cut short)")
+            if kind == b"IHDR":
+                header = struct.unpack(">IIBBBBB", data)
+            elif kind == b"IDAT":
+                idat.append(data)
+            elif kind == b"IEND":
+                ended = True
+                break
+            pos += 12 + length
+    except struct.error as exc:
+        raise PNGError(f"{name}: truncated PNG") from exc
+    if header is None or not ended:
+        raise PNGError(f"{name}: truncated PNG (no {'IHDR' if header is None else 'IEND'} chunk)")
+    w, h, depth, colour_type, _, _, interlace = header
+    if colour_type not in _CHANNELS or depth not in (8, 16) or interlace != 0:
+        raise PNGError(f"{name}: unsupported PNG (colour type {colour_type}, depth {depth}, interlace {interlace})")
+    channels = _CHANNELS[colour_type]
+    bpp = channels * depth // 8
+    stride = w * bpp
+    try:
+        raw = zlib.decompress(b"".join(idat))
+    except zlib.error as exc:
+        raise PNGError(f"{name}: corrupt PNG data ({exc})") from exc
+    if len(raw) != h * (stride + 1):
+        raise PNGError(f"{name}: corrupt PNG data ({len(raw)} bytes, expected {h * (stride + 1)})")
+    data = np.frombuffer(raw, dtype=np.uint8).reshape(h, stride + 1)
+    if np.all(data[:, 0] == 0):
+        pixels = data[:, 1:]
+    else:
+        pixels = _unfilter(data, h, stride, bpp, name)
+    if depth == 16:
+        return pixels.reshape(h, -1).view(">u2").astype(np.uint16).reshape(h, w, channels)
+    return np.ascontiguousarray(pixels).reshape(h, w, channels)
+
+
+def read_png(path: str | Path) -> np.ndarray:
+    """Read a PNG file into an (H, W, C) uint8 or uint16 array; PNGError if missing or corrupt."""
+    p = Path(path)
+    try:
+        blob = p.read_bytes()
+    except OSError as exc:
+        raise PNGError(f"{p}: cannot read ({exc.strerror})") from exc
+    return decode_png(blob, str(p))
