@@ -75,10 +75,11 @@ class GenConfig:
     png16: bool = False
     exr: bool = False
     quiet: bool = False
+    workers: int = 1
     extra: dict[str, Any] = field(default_factory=dict)
 
     # Fields that change only how a run goes, not what it produces.
-    RUN_ONLY = ("n", "offset", "out", "quiet", "device", "extra")
+    RUN_ONLY = ("n", "offset", "out", "quiet", "device", "workers", "extra")
 
     def identity(self) -> dict[str, Any]:
         """The configuration that every shard of one dataset must share."""
@@ -144,5 +145,9 @@ def validate(c: GenConfig) -> None:
         raise ConfigError(f"--samples must be a positive integer, got {c.samples}")
     if c.device not in DEVICES:
         raise ConfigError(f"--device: unknown device {c.device!r}; choose cpu or gpu")
+    if not isinstance(c.workers, int) or c.workers < 1:
+        raise ConfigError(f"--workers must be a positive integer, got {c.workers}")
+    if c.workers > 1 and c.engine != "reference":
+        raise ConfigError(f"--workers {c.workers}: Blender engines render in one process; run several shards instead")
     if not isinstance(c.seed, int) or c.seed < 0:
         raise ConfigError(f"--seed must be a non-negative integer, got {c.seed}")

@@ -12,7 +12,7 @@ import platform
 import sys
 import time
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Iterator, Sequence
 
 from starnav import __version__
 from starnav.config import DEVICES, ENGINES, PRESETS, ConfigError, GenConfig, resolve
@@ -56,6 +56,7 @@ def build_parser(prog: str = "starnav gen", default_engine: str = "reference") -
     p.add_argument("--device", choices=DEVICES, default=d.device, help="Blender Cycles device (default cpu)")
     p.add_argument("--png16", action="store_true", help="write 16-bit PNGs instead of 8-bit")
     p.add_argument("--exr", action="store_true", help="also write linear float OpenEXR images")
+    p.add_argument("--workers", type=int, default=d.workers, help="processes rendering in parallel (reference engine only)")
     p.add_argument("--quiet", action="store_true", help="print only the summary line")
     return p
 
@@ -87,6 +88,30 @@ def output_paths(writer: ShardWriter, index: int) -> dict[tuple[str, str], Path]
     return {(cam, ext): writer.image_path(index, cam, ext) for cam in ("top", "bottom") for ext in exts}
 
 
+_WORKER: dict[str, Any] = {}
+
+
+def _render_one(index: int) -> tuple[Pose, float]:
+    """Render sample ``index`` with the process's renderer; returns its pose and render seconds."""
+    config, renderer, writer = _WORKER["config"], _WORKER["renderer"], _WORKER["writer"]
+    pose = sample_pose(config.seed, index, config.sampler, config.position_range)
+    t = time.perf_counter()
+    renderer.render_pair(pose, output_paths(writer, index))
+    return pose, time.perf_counter() - t
+
+
+def _rendered(config: GenConfig, renderer: Any, writer: ShardWriter, todo: list[int]) -> Iterator[tuple[Pose, float]]:
+    """Render the samples in order, in this process or (reference engine) in forked workers."""
+    _WORKER.update(config=config, renderer=renderer, writer=writer)
+    if config.workers == 1 or len(todo) < 2:
+        yield from map(_render_one, todo)
+        return
+    import multiprocessing
+
+    with multiprocessing.get_context("fork").Pool(config.workers) as pool:
+        yield from pool.imap(_render_one, todo, chunksize=8)
+
+
 def run(config: GenConfig, log=print) -> dict[str, Any]:
     """Generate one shard; returns its manifest.  Raises ConfigError/DatasetError/CatalogError."""
     from starnav.sky import load_sky
@@ -113,13 +138,10 @@ def run(config: GenConfig, log=print) -> dict[str, Any]:
         log(f"{renderer.name}: {len(sky)} stars, shard {config.offset}..{config.offset + config.n - 1}, "
             f"{done_before} done before, {len(todo)} to render into {config.out}")
     last_report = time.perf_counter()
-    for k, index in enumerate(todo, 1):
-        pose: Pose = sample_pose(config.seed, index, config.sampler, config.position_range)
-        t = time.perf_counter()
-        renderer.render_pair(pose, output_paths(writer, index))
-        writer.commit(pose, time.perf_counter() - t)
+    for k, (pose, seconds) in enumerate(_rendered(config, renderer, writer, todo), 1):
+        writer.commit(pose, seconds)
         if not config.quiet and (time.perf_counter() - last_report > 5.0 or k == len(todo)):
-            log(f"  {k}/{len(todo)} pairs, {writer.render_seconds / k:.3f} s/pair")
+            log(f"  {k}/{len(todo)} pairs, {writer.render_seconds / k:.4f} s/pair of render time")
             last_report = time.perf_counter()
     manifest = writer.close()
     log(f"wrote {config.n} pairs ({writer.rendered} rendered now) to {config.out} [{manifest['status']}]")

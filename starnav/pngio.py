@@ -40,10 +40,11 @@ def encode_png(image: np.ndarray, level: int = 1) -> bytes:
     depth = 8 if img.dtype == np.uint8 else 16
     raw = img.astype(">u2") if depth == 16 else img
     rows = raw.reshape(h, w * channels).view(np.uint8).reshape(h, -1)
-    scan = np.zeros((h, rows.shape[1] + 1), dtype=np.uint8)
+    scan = np.empty((h, rows.shape[1] + 1), dtype=np.uint8)
+    scan[:, 0] = 0  # filter type None on every row
     scan[:, 1:] = rows
     header = struct.pack(">IIBBBBB", w, h, depth, colour_type, 0, 0, 0)
-    return _SIGNATURE + _chunk(b"IHDR", header) + _chunk(b"IDAT", zlib.compress(scan.tobytes(), level)) + _chunk(b"IEND", b"")
+    return _SIGNATURE + _chunk(b"IHDR", header) + _chunk(b"IDAT", zlib.compress(memoryview(scan), level)) + _chunk(b"IEND", b"")
 
 
 def write_png(path: str | Path, image: np.ndarray, level: int = 1) -> None:

@@ -45,25 +45,44 @@ def pixel_weights(centre: np.ndarray, sigma: float, radius: int) -> tuple[np.nda
     return first, np.diff(cdf, axis=1)
 
 
+def stamp_radius(sigma: float) -> int:
+    """Half-width in px of the stamp a star is splatted over (>= 3.5 sigma: >99.9% of the flux)."""
+    return int(math.ceil(3.5 * sigma))
+
+
 def splat(
     col: np.ndarray, row: np.ndarray, flux: np.ndarray, rgb: np.ndarray, resolution: int, sigma: float
 ) -> np.ndarray:
-    """Linear (W, W, 3) image of point sources at continuous (col, row) with Gaussian PSFs (unclipped)."""
-    radius = int(math.ceil(4.0 * sigma))
+    """Linear colour planes (3, W * W) of point sources at continuous (col, row) with Gaussian PSFs.
+
+    Unclipped; row-major pixel order.  Stamp pixels outside the image are dropped.
+    """
+    radius = stamp_radius(sigma)
     size = 2 * radius + 1
     c0, wc = pixel_weights(col, sigma, radius)
     r0, wr = pixel_weights(row, sigma, radius)
-    cc = c0[:, None, None] + np.arange(size)[None, None, :]
-    rr = r0[:, None, None] + np.arange(size)[None, :, None]
-    weight = wr[:, :, None] * wc[:, None, :] * flux[:, None, None]
-    ok = (cc >= 0) & (cc < resolution) & (rr >= 0) & (rr < resolution)
-    flat = (rr * resolution + cc)[ok]
-    weight = weight[ok]
-    star = np.broadcast_to(np.arange(col.shape[0])[:, None, None], ok.shape)[ok]
-    image = np.empty((resolution * resolution, 3))
+    cc = c0[:, None] + np.arange(size)[None, :]
+    rr = r0[:, None] + np.arange(size)[None, :]
+    wc = np.where((cc >= 0) & (cc < resolution), wc, 0.0)
+    wr = np.where((rr >= 0) & (rr < resolution), wr, 0.0) * flux[:, None]
+    np.clip(cc, 0, resolution - 1, out=cc)
+    np.clip(rr, 0, resolution - 1, out=rr)
+    flat = (rr[:, :, None] * resolution + cc[:, None, :]).ravel()
+    weight = wr[:, :, None] * wc[:, None, :]
+    planes = np.empty((3, resolution * resolution))
     for ch in range(3):
-        image[:, ch] = np.bincount(flat, weights=weight * rgb[star, ch], minlength=resolution * resolution)
-    return image.reshape(resolution, resolution, 3)
+        planes[ch] = np.bincount(flat, weights=(weight * rgb[:, ch, None, None]).ravel(), minlength=resolution * resolution)
+    return planes
+
+
+def _srgb_lut(bits: int) -> np.ndarray:
+    """Quantised sRGB code for each linear level k / (LUT_LEVELS - 1), sampled at bin centres."""
+    levels = np.arange(LUT_LEVELS, dtype=np.float64)
+    return quantise(srgb_encode(np.minimum((levels + 0.5) / (LUT_LEVELS - 1), 1.0)), bits)
+
+
+LUT_LEVELS = 1 << 20
+"""Linear levels of the encoding table: 1e-6 steps, far below one code step of 8 or 16 bits."""
 
 
 class ReferenceRenderer:
@@ -75,23 +94,27 @@ class ReferenceRenderer:
     def __init__(self, config: GenConfig, sky: Sky):
         self.config = config
         self.sky = sky
-        self.margin = 4.0 * config.psf_sigma + 1.0
+        self.margin = stamp_radius(config.psf_sigma) + 1.0
+        self.lut = _srgb_lut(16 if config.png16 else 8)
 
-    def render_linear(self, pose: Pose, camera: str) -> np.ndarray:
-        """Linear-light (W, W, 3) image of one camera, clipped at saturation 1.0."""
+    def render_planes(self, pose: Pose, camera: str) -> np.ndarray:
+        """Linear-light colour planes (3, W * W) of one camera, clipped at saturation 1.0."""
         c = self.config
         dirs = self.sky.directions_from(pose.position)
         col, row, inside = project(dirs, pose.yaw_deg, camera, c.resolution, c.fov_deg, margin=self.margin)
-        image = splat(col[inside], row[inside], self.sky.flux[inside], self.sky.rgb[inside], c.resolution, c.psf_sigma)
-        return np.minimum(image, 1.0)
+        planes = splat(col[inside], row[inside], self.sky.flux[inside], self.sky.rgb[inside], c.resolution, c.psf_sigma)
+        return np.minimum(planes, 1.0, out=planes)
 
-    def encode(self, linear: np.ndarray) -> np.ndarray:
-        """The PNG pixels (uint8, or uint16 with --png16) of a linear image."""
-        bits = 16 if self.config.png16 else 8
-        out = np.zeros(linear.shape, dtype=np.uint8 if bits == 8 else np.uint16)
-        lit = linear.max(axis=2) > 0
-        out[lit] = quantise(srgb_encode(linear[lit]), bits)
-        return out
+    def render_linear(self, pose: Pose, camera: str) -> np.ndarray:
+        """Linear-light (W, W, 3) float image of one camera, clipped at 1.0."""
+        w = self.config.resolution
+        return self.render_planes(pose, camera).T.reshape(w, w, 3)
+
+    def encode(self, planes: np.ndarray) -> np.ndarray:
+        """The sRGB PNG pixels (W, W, 3), uint8 or uint16 with --png16, of clipped linear planes."""
+        w = self.config.resolution
+        idx = np.multiply(planes, LUT_LEVELS - 1).astype(np.int32)
+        return self.lut[idx].T.reshape(w, w, 3)
 
     def render_pair(self, pose: Pose, paths: dict[tuple[str, str], Path]) -> None:
         """Render both cameras and write every requested file atomically.
@@ -99,9 +122,10 @@ class ReferenceRenderer:
         ``paths`` maps (camera, extension) with extension ``png`` or ``exr`` to final paths.
         """
         for camera in ("top", "bottom"):
-            linear = self.render_linear(pose, camera)
+            planes = self.render_planes(pose, camera)
             with atomic_file(paths[(camera, "png")]) as tmp:
-                write_png(tmp, self.encode(linear))
+                write_png(tmp, self.encode(planes))
             if (camera, "exr") in paths:
+                w = self.config.resolution
                 with atomic_file(paths[(camera, "exr")]) as tmp:
-                    write_exr(tmp, linear)
+                    write_exr(tmp, planes.T.reshape(w, w, 3))
