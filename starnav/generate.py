@@ -8,6 +8,7 @@ Blender's bundled Python too.  User mistakes end in one line on stderr and exit 
 from __future__ import annotations
 
 import argparse
+import os
 import platform
 import sys
 import time
@@ -36,8 +37,13 @@ def build_parser(prog: str = "starnav gen", default_engine: str = "reference") -
     d = GenConfig()
     p = _Parser(prog=prog, description="Render image pairs of the star sky seen by a two-camera probe, with labels.")
     p.add_argument("--engine", choices=ENGINES, default=default_engine, help=f"renderer (default {default_engine})")
-    p.add_argument("--n", type=int, default=d.n, help=f"number of samples in this shard (default {d.n})")
-    p.add_argument("--offset", type=int, default=d.offset, help="global index of the shard's first sample")
+    p.add_argument("--n", type=int, default=None, help=f"number of samples in this shard (default {d.n})")
+    p.add_argument("--offset", type=int, default=None, help="global index of the shard's first sample (default 0)")
+    p.add_argument("--shard-index", type=int, default=None, help="shard number I: offset = I x shard size")
+    p.add_argument("--shard-index-from-env", metavar="VAR", default=None,
+                   help="read I from an environment variable (JOB_COMPLETION_INDEX, SLURM_ARRAY_TASK_ID, AWS_BATCH_JOB_ARRAY_INDEX, ...)")
+    p.add_argument("--shard-size", type=int, default=None, help="samples per shard S (default: --n)")
+    p.add_argument("--total", type=int, default=None, help="dataset size: the last shard stops at this many samples")
     p.add_argument("--out", default=d.out, help=f"dataset folder (default {d.out}/)")
     p.add_argument("--seed", type=int, default=d.seed, help="dataset seed: poses depend on (seed, index) only")
     p.add_argument("--preset", choices=PRESETS, default=d.preset,
@@ -61,10 +67,60 @@ def build_parser(prog: str = "starnav gen", default_engine: str = "reference") -
     return p
 
 
-def parse_config(argv: Sequence[str], prog: str = "starnav gen", default_engine: str = "reference") -> GenConfig:
-    """Parse and validate a generator command line; raises UsageError or ConfigError."""
-    args = build_parser(prog, default_engine).parse_args(list(argv))
-    return resolve(vars(args))
+SHARD_OPTIONS = ("shard_index", "shard_index_from_env", "shard_size", "total")
+
+
+def shard_range(args: dict[str, Any], environ: dict[str, str]) -> tuple[int | None, int | None]:
+    """(n, offset) from --n/--offset or from --shard-index[-from-env]/--shard-size/--total.
+
+    Returns (None, offset) for a shard that lies wholly past --total.  Raises ConfigError.
+    """
+    index, var, size, total = (args.pop(k) for k in SHARD_OPTIONS)
+    if var is not None:
+        if index is not None:
+            raise ConfigError("give --shard-index or --shard-index-from-env, not both")
+        raw = environ.get(var)
+        if raw is None:
+            raise ConfigError(f"--shard-index-from-env: environment variable {var} is not set")
+        try:
+            index = int(raw)
+        except ValueError:
+            raise ConfigError(f"--shard-index-from-env: {var}={raw!r} is not an integer") from None
+    n, offset = args["n"], args["offset"]
+    if index is None:
+        if size is not None or total is not None:
+            raise ConfigError("--shard-size and --total need --shard-index or --shard-index-from-env")
+        return n, offset
+    if offset is not None:
+        raise ConfigError("--offset cannot be combined with --shard-index (offset = index x shard size)")
+    if index < 0:
+        raise ConfigError(f"--shard-index must be >= 0, got {index}")
+    size = size if size is not None else n if n is not None else GenConfig.n
+    if size <= 0:
+        raise ConfigError(f"--shard-size must be positive, got {size}")
+    if n is not None and n != size:
+        raise ConfigError(f"--n {n} disagrees with --shard-size {size}; give one of them")
+    offset = index * size
+    if total is not None:
+        if total <= 0:
+            raise ConfigError(f"--total must be positive, got {total}")
+        if offset >= total:
+            return None, offset
+        size = min(size, total - offset)
+    return size, offset
+
+
+def parse_config(
+    argv: Sequence[str], prog: str = "starnav gen", default_engine: str = "reference", environ: dict[str, str] | None = None
+) -> GenConfig | None:
+    """Parse and validate a generator command line; None for a shard past --total.  Raises UsageError/ConfigError."""
+    args = vars(build_parser(prog, default_engine).parse_args(list(argv)))
+    past_total = any(args.get(k) is not None for k in ("shard_index", "shard_index_from_env")) and args.get("total") is not None
+    n, offset = shard_range(args, dict(os.environ if environ is None else environ))
+    if n is None and past_total:
+        return None
+    args.update(n=n, offset=offset)
+    return resolve(args)
 
 
 def make_renderer(config: GenConfig, sky: Any) -> Any:
@@ -155,6 +211,9 @@ def main(argv: Sequence[str] | None = None, prog: str = "starnav gen", default_e
     argv = list(sys.argv[1:] if argv is None else argv)
     try:
         config = parse_config(argv, prog, default_engine)
+        if config is None:
+            print(f"{prog}: this shard starts past --total; nothing to render")
+            return 0
         run(config)
     except (UsageError, ConfigError, DatasetError, CatalogError) as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)

@@ -164,3 +164,37 @@ def test_png16_and_exr_outputs_agree(tmp_path: Path) -> None:
     exr = read_exr(d / "images" / "0000000_top.exr")
     assert png.dtype == np.uint16 and exr.shape == (64, 64, 3) and exr.max() > 0
     assert np.allclose(linear_from_png_pixels(png), exr, atol=2e-4)
+
+
+def test_four_concurrent_shards_equal_one_process(tmp_path: Path) -> None:
+    """Indexed-Job style: 4 processes write one folder at once; the result equals a single run."""
+    one, many = tmp_path / "one", tmp_path / "many"
+    gen("--n", "14", "--out", str(one), "--resolution", "64", "--quiet")
+    common = ["--shard-index-from-env", "JOB_COMPLETION_INDEX", "--shard-size", "4", "--total", "14", "--out", str(many), "--resolution", "64", "--quiet"]
+    procs = [
+        subprocess.Popen([sys.executable, "-m", "starnav", "gen", *common], cwd=REPO, env={**os.environ, "JOB_COMPLETION_INDEX": str(i)},
+                         stderr=subprocess.PIPE, text=True)
+        for i in range(4)
+    ]
+    for p in procs:
+        assert p.wait() == 0, p.stderr.read()
+    assert sorted(p.name for p in (many / "labels").iterdir()) == ["0000000.csv", "0000004.csv", "0000008.csv", "0000012.csv"]
+    assert rows(many) == rows(one)
+    names = sorted(p.name for p in (one / "images").iterdir())
+    assert names == sorted(p.name for p in (many / "images").iterdir())
+    for name in names:
+        assert (one / "images" / name).read_bytes() == (many / "images" / name).read_bytes(), name
+
+
+def test_shard_past_total_renders_nothing_and_bad_shard_options_fail(tmp_path: Path) -> None:
+    proc = gen("--shard-index", "5", "--shard-size", "4", "--total", "14", "--out", str(tmp_path / "d"))
+    assert "nothing to render" in proc.stdout and not (tmp_path / "d").exists()
+    for bad, needle in [
+        (["--shard-index-from-env", "STARNAV_NO_SUCH_VAR"], "STARNAV_NO_SUCH_VAR"),
+        (["--shard-index", "1", "--offset", "3"], "--offset"),
+        (["--shard-index", "-1"], "--shard-index"),
+        (["--shard-size", "4"], "--shard-size"),
+        (["--shard-index", "0", "--shard-size", "0"], "--shard-size"),
+    ]:
+        proc = gen("--out", str(tmp_path / "d"), *bad, check=False)
+        assert proc.returncode == 2 and needle in proc.stderr and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
