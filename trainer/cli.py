@@ -1,0 +1,197 @@
+"""Click commands `train`, `eval`, `predict` for the `starnav` group, and the `starnav-train` script.
+
+Only click and the standard library are imported here; torch loads when a command runs,
+so `starnav gen` works without it.  Every user mistake ends in one line per problem
+on stderr, `PROG: error: ...`, and exit status 2; no traceback.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+import sys
+from typing import Any, Callable
+
+import click
+from click.core import ParameterSource
+
+USAGE_ERROR = 2
+
+
+class OneLineError(click.ClickException):
+    """Shown as `PROG: error: MESSAGE`, one line per line of the message."""
+
+    exit_code = USAGE_ERROR
+
+    def __init__(self, prog: str, message: str, quiet: bool = False):
+        super().__init__(message)
+        self.prog, self.quiet = prog, quiet
+
+    def show(self, file: Any = None) -> None:
+        if self.quiet:
+            return
+        for line in self.format_message().splitlines() or [""]:
+            click.echo(f"{self.prog}: error: {line}", err=True)
+
+
+class OneLineCommand(click.Command):
+    """A command whose option and argument errors are one line, not usage + message."""
+
+    def parse_args(self, ctx: click.Context, args: list[str]) -> list[str]:
+        try:
+            return super().parse_args(ctx, args)
+        except click.UsageError as exc:
+            raise OneLineError(ctx.command_path, exc.format_message()) from None
+
+
+def _guard(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """Turn TrainerError, OSError and Ctrl-C into one-line errors; non-zero ranks stay quiet."""
+
+    @functools.wraps(fn)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        prog = click.get_current_context().command_path
+        quiet = os.environ.get("RANK", "0") != "0"
+        try:
+            from trainer.errors import TrainerError
+        except ImportError as exc:  # pragma: no cover - torch missing
+            raise OneLineError(prog, f"needs the training extras ({exc}): pip install 'starnav[train]'") from None
+        try:
+            return fn(*args, **kwargs)
+        except TrainerError as exc:
+            raise OneLineError(prog, str(exc), quiet) from None
+        except ImportError as exc:
+            raise OneLineError(prog, f"needs the training extras ({exc}): pip install 'starnav[train]'", quiet) from None
+        except OSError as exc:
+            where = exc.filename or ""
+            raise OneLineError(prog, f"{where}: {exc.strerror or exc}" if where else str(exc), quiet) from None
+        except KeyboardInterrupt:
+            run = getattr(wrapper, "run_hint", None)
+            raise OneLineError(prog, "interrupted" + (f"; continue with --resume {run}" if run else ""), quiet) from None
+
+    return wrapper
+
+
+def _train_options(f: Callable[..., Any]) -> Callable[..., Any]:
+    opts = [
+        click.argument("data_dir", type=click.Path(path_type=str)),
+        click.option("--out", default=None, help="run folder (default runs/<timestamp>)"),
+        click.option("--arch", default="resnet50", show_default=True, help="torchvision classifier: resnet18/34/50/101, efficientnet_b0, convnext_tiny, ..."),
+        click.option("--weights", default="none", show_default=True, help="none | imagenet (local torch hub cache only) | PATH to weights"),
+        click.option("--epochs", type=int, default=50, show_default=True),
+        click.option("--batch-size", type=int, default=12, show_default=True, help="per process; effective batch = this x world size"),
+        click.option("--lr", type=float, default=1e-3, show_default=True, help="Adam learning rate (not scaled with world size)"),
+        click.option("--lr-schedule", type=click.Choice(["none", "cosine", "step"]), default="none", show_default=True,
+                     help="cosine over all epochs; step: x0.1 every epochs//3"),
+        click.option("--patience", type=int, default=None, help="stop after N epochs without a better validation loss"),
+        click.option("--image-size", type=int, default=None, help="px per camera after pooling (must divide the resolution)"),
+        click.option("--downsample", type=click.Choice(["sum", "max"]), default="sum", show_default=True,
+                     help="pooling that keeps point sources: area sum or max"),
+        click.option("--channels", type=click.Choice(["3", "6"]), default="3", show_default=True,
+                     help="3: top above bottom (3 x 2H x W, the seed); 6: stacked channels"),
+        click.option("--target", type=click.Choice(["yaw", "theta"]), default="yaw", show_default=True,
+                     help="yaw: (x, z, cos, sin); theta: the seed's (x, z, sin(yaw/2))"),
+        click.option("--split", default="0.7,0.15,0.15", show_default=True, help="train,val,test fractions (hash of the index)"),
+        click.option("--input", "input_kind", type=click.Choice(["png", "exr"]), default="png", show_default=True),
+        click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto", show_default=True),
+        click.option("--amp/--no-amp", default=True, show_default=True, help="mixed precision on CUDA"),
+        click.option("--workers", type=int, default=2, show_default=True, help="DataLoader worker processes"),
+        click.option("--seed", type=int, default=0, show_default=True),
+        click.option("--resume", default=None, help="continue the run in this folder from its last.pt"),
+        click.option("--skip-bad", is_flag=True, help="drop bad label rows instead of stopping"),
+        click.option("--max-samples", type=int, default=None, help="use only the N lowest-index samples"),
+        click.option("--progress/--no-progress", default=None, help="progress bars (default: when stderr is a terminal)"),
+    ]
+    for o in reversed(opts):
+        f = o(f)
+    return f
+
+
+_PARAM_TO_FIELD = {"input_kind": "input"}
+
+
+@_guard
+def _train(**kw: Any) -> None:
+    from trainer.train import resolve, train
+
+    ctx = click.get_current_context()
+    resume = kw.pop("resume")
+    explicit = {_PARAM_TO_FIELD.get(k, k) for k in kw if ctx.get_parameter_source(k) == ParameterSource.COMMANDLINE}
+    options = {_PARAM_TO_FIELD.get(k, k): v for k, v in kw.items()}
+    options["channels"] = int(options["channels"])
+    cfg = resolve(options, explicit, resume)
+    _guard.run_hint = cfg.out  # type: ignore[attr-defined]
+    run = train(cfg, log=click.echo, resume=resume is not None)
+    if os.environ.get("RANK", "0") == "0":
+        click.echo(f"run folder: {run}")
+
+
+def _train_command(name: str) -> click.Command:
+    @click.command(name, cls=OneLineCommand, context_settings={"help_option_names": ["-h", "--help"]})
+    @_train_options
+    def cmd(**kw: Any) -> None:
+        """Train a network to read the probe pose from the image pairs in DATA_DIR.
+
+        Writes RUN/config.json, metrics.csv, loss.png, last.pt (every epoch) and best.pt.
+        Under torchrun every process trains on its shard of each epoch (DistributedDataParallel).
+        """
+        _train(**kw)
+
+    return cmd
+
+
+@click.command("eval", cls=OneLineCommand)
+@click.argument("run", type=click.Path(path_type=str))
+@click.argument("data_dir", type=click.Path(path_type=str))
+@click.option("--split", type=click.Choice(["test", "val", "train", "all"]), default="test", show_default=True)
+@click.option("--checkpoint", "which", default="best", show_default=True, help="best | last | PATH")
+@click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto", show_default=True)
+@click.option("--batch-size", type=int, default=32, show_default=True)
+@click.option("--workers", type=int, default=0, show_default=True)
+@click.option("--skip-bad", is_flag=True, help="drop bad label rows instead of stopping")
+@_guard
+def eval_cmd(run: str, data_dir: str, split: str, which: str, device: str, batch_size: int, workers: int, skip_bad: bool) -> None:
+    """Evaluate RUN on a split of DATA_DIR: writes RUN/report.json, scatter and predictions; prints a table."""
+    from trainer.errors import TrainerError
+    from trainer.evaluate import evaluate
+
+    if batch_size < 1:
+        raise TrainerError(f"--batch-size must be >= 1, got {batch_size}")
+    if workers < 0:
+        raise TrainerError(f"--workers must be >= 0, got {workers}")
+    evaluate(run, data_dir, split, which, device, batch_size, workers, skip_bad, log=click.echo)
+    click.echo(f"wrote {run}/report.json")
+
+
+@click.command("predict", cls=OneLineCommand)
+@click.argument("run", type=click.Path(path_type=str))
+@click.argument("inputs", nargs=-1, required=True, type=click.Path(path_type=str))
+@click.option("--json", "as_json", is_flag=True, help="machine-readable output")
+@click.option("--out", default=None, type=click.Path(path_type=str), help="write the poses to FILE (.json or .csv)")
+@click.option("--checkpoint", "which", default="best", show_default=True, help="best | last | PATH")
+@click.option("--split", type=click.Choice(["test", "val", "train", "all"]), default="all", show_default=True,
+              help="for a DATA_DIR: which samples")
+@click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto", show_default=True)
+@click.option("--skip-bad", is_flag=True, help="for a DATA_DIR: drop bad rows")
+@_guard
+def predict_cmd(run: str, inputs: tuple[str, ...], as_json: bool, out: str | None, which: str, split: str, device: str,
+                skip_bad: bool) -> None:
+    """Print the pose (x, z in 1e6 km, yaw in degrees) for RUN TOP.png BOTTOM.png, or for every sample of RUN DATA_DIR."""
+    from trainer.predict import run_predict
+
+    run_predict(run, inputs, which, device, split, as_json, out, skip_bad, log=click.echo)
+
+
+def register(group: click.Group) -> None:
+    """Add train, eval and predict to the `starnav` group."""
+    group.add_command(_train_command("train"))
+    group.add_command(eval_cmd)
+    group.add_command(predict_cmd)
+
+
+def train_main(argv: list[str] | None = None) -> None:
+    """The `starnav-train` console script (and `python -m trainer`)."""
+    _train_command("starnav-train").main(args=argv, prog_name="starnav-train")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    train_main(sys.argv[1:])

@@ -1,0 +1,105 @@
+"""Running a trained network: load it from a checkpoint, predict poses for samples."""
+
+from __future__ import annotations
+
+from contextlib import nullcontext
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+import torch
+from torch.utils.data import DataLoader
+
+from trainer import targets
+from trainer.data import InputSpec, PairDataset
+from trainer.model import build_model
+from trainer.validate import Sample
+
+
+def autocast(device: torch.device, amp: bool):
+    """bf16 autocast on CUDA when asked (fp16 where bf16 is unsupported), nothing on CPU."""
+    if amp and device.type == "cuda":
+        dtype = torch.bfloat16 if torch.cuda.is_bf16_supported() else torch.float16
+        return torch.autocast("cuda", dtype=dtype)
+    return nullcontext()
+
+
+@torch.no_grad()
+def outputs_for(model: torch.nn.Module, dataset: PairDataset, device: torch.device, batch_size: int,
+                workers: int = 0, amp: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """(indices, raw network outputs) for every item of the dataset, in dataset order."""
+    was_training = model.training
+    model.eval()
+    loader = DataLoader(dataset, batch_size=batch_size, shuffle=False, num_workers=workers,
+                        pin_memory=device.type == "cuda")
+    idx, outs = [], []
+    for x, _, index in loader:
+        with autocast(device, amp):
+            out = model(x.to(device, non_blocking=True))
+        outs.append(out.float().cpu().numpy())
+        idx.append(np.asarray(index))
+    model.train(was_training)
+    n_out = targets.OUTPUTS[dataset_target(dataset)]
+    if not outs:
+        return np.zeros(0, dtype=np.int64), np.zeros((0, n_out), dtype=np.float32)
+    return np.concatenate(idx), np.concatenate(outs)
+
+
+def dataset_target(dataset: PairDataset) -> str:
+    return "yaw" if dataset.targets.shape[1] == 4 else "theta"
+
+
+def poses_from_outputs(outputs: np.ndarray, target: str, position_range: float) -> dict[str, np.ndarray]:
+    x, z, yaw = targets.decode(outputs, target, position_range)
+    return {"x": x, "z": z, "yaw_deg": yaw}
+
+
+def truth_of(samples: Sequence[Sample]) -> dict[str, np.ndarray]:
+    return {"x": np.array([s.x for s in samples]), "z": np.array([s.z for s in samples]),
+            "yaw_deg": np.array([s.yaw_deg for s in samples])}
+
+
+def model_from_checkpoint(ckpt: dict[str, Any]) -> torch.nn.Module:
+    """The network of a checkpoint, weights loaded, on CPU, in eval mode."""
+    meta = ckpt["meta"]
+    model = build_model(meta["arch"], meta["input"]["channels"], targets.OUTPUTS[meta["target"]], "none")
+    model.load_state_dict(ckpt["model"])
+    return model.eval()
+
+
+def spec_of(ckpt: dict[str, Any]) -> InputSpec:
+    return InputSpec(**ckpt["meta"]["input"])
+
+
+def predict_samples(ckpt: dict[str, Any], samples: Sequence[Sample], device: torch.device,
+                    batch_size: int = 32, workers: int = 0, model: torch.nn.Module | None = None) -> dict[str, np.ndarray]:
+    """Predicted poses (x, z in 1e6 km, yaw deg) and 'index' for samples, in their order."""
+    meta = ckpt["meta"]
+    model = (model or model_from_checkpoint(ckpt)).to(device)
+    ds = PairDataset(samples, spec_of(ckpt), meta["target"], meta["data"]["position_range"])
+    idx, out = outputs_for(model, ds, device, batch_size, workers, amp=False)
+    pred = poses_from_outputs(out, meta["target"], meta["data"]["position_range"])
+    pred["index"] = idx
+    return pred
+
+
+def check_image_files(paths: Sequence[Path], spec: InputSpec) -> None:
+    """TrainerError naming the first image file that cannot be fed to this network."""
+    from trainer.errors import TrainerError
+    from trainer.validate import check_image
+
+    for p in paths:
+        msg = check_image(Path(p), spec.kind, spec.resolution, 16 if _is16(p, spec) else 8)
+        if msg:
+            raise TrainerError(f"{p}: {msg}")
+
+
+def _is16(path: Path, spec: InputSpec) -> bool:
+    if spec.kind != "png":
+        return False
+    from trainer.validate import png_header
+
+    try:
+        return png_header(Path(path).read_bytes()[:40])[2] == 16
+    except (OSError, ValueError):
+        return False

@@ -1,0 +1,77 @@
+"""`starnav predict RUN TOP.png BOTTOM.png` or `starnav predict RUN DATA_DIR`: poses from a trained run."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any, Sequence
+
+import torch
+
+from trainer import checkpoint
+from trainer.distributed import resolve_device
+from trainer.errors import TrainerError
+from trainer.evaluate import compatible, select
+from trainer.images import load_pair
+from trainer.infer import check_image_files, model_from_checkpoint, poses_from_outputs, predict_samples, spec_of
+from trainer.metrics import KM_PER_UNIT
+from trainer.validate import load_checked
+
+
+def predict_pair(ckpt: dict[str, Any], top: Path, bottom: Path, device: torch.device) -> dict[str, float]:
+    """The pose of one image pair."""
+    spec = spec_of(ckpt)
+    check_image_files([top, bottom], spec)
+    x = load_pair(top, bottom, spec.kind, spec.factor, spec.method, spec.channels)[None]
+    model = model_from_checkpoint(ckpt).to(device)
+    with torch.no_grad():
+        out = model(x.to(device)).float().cpu().numpy()
+    meta = ckpt["meta"]
+    p = poses_from_outputs(out, meta["target"], meta["data"]["position_range"])
+    return {"x": float(p["x"][0]), "z": float(p["z"][0]), "yaw_deg": float(p["yaw_deg"][0])}
+
+
+def run_predict(run: Path, inputs: Sequence[str], which: str = "best", device: str = "auto", split: str = "all",
+                as_json: bool = False, out: Path | None = None, skip_bad: bool = False, log=print) -> list[dict[str, Any]]:
+    """Predict and print (or write to ``out``: .json or .csv) the poses; returns them."""
+    ckpt = checkpoint.load(checkpoint.find(Path(run), which))
+    dev = resolve_device(device)
+    paths = [Path(p) for p in inputs]
+    if len(paths) == 2:
+        for p in paths:
+            if not p.is_file():
+                raise TrainerError(f"{p}: no such image file")
+        poses = [{"top": str(paths[0]), "bottom": str(paths[1]), **predict_pair(ckpt, paths[0], paths[1], dev)}]
+    elif len(paths) == 1:
+        data = paths[0]
+        if data.is_file():
+            raise TrainerError(f"{data}: give TOP and BOTTOM images, or a dataset folder")
+        check = load_checked(data, spec_of(ckpt).kind, skip_bad, log=lambda m: log(m, err=True))
+        compatible(ckpt, check.config, data, lambda m: log(m, err=True))
+        samples = select(check.samples, split, ckpt["meta"]["split"])
+        if not samples:
+            raise TrainerError(f"--split {split}: no samples of {data} fall in this split")
+        pred = predict_samples(ckpt, samples, dev)
+        poses = [{"index": int(s.index), "x": float(pred["x"][k]), "z": float(pred["z"][k]),
+                  "yaw_deg": float(pred["yaw_deg"][k])} for k, s in enumerate(samples)]
+    else:
+        raise TrainerError("give TOP.png BOTTOM.png or one DATA_DIR")
+    for p in poses:
+        p["x_km"], p["z_km"] = p["x"] * KM_PER_UNIT, p["z"] * KM_PER_UNIT
+    if out is not None:
+        out = Path(out)
+        from starnav.dataset import write_text_atomic
+
+        if out.suffix == ".json":
+            write_text_atomic(out, json.dumps(poses, indent=2) + "\n")
+        else:
+            keys = list(poses[0])
+            write_text_atomic(out, "\n".join([",".join(keys)] + [",".join(str(p[k]) for k in keys) for p in poses]) + "\n")
+        log(f"wrote {len(poses)} poses to {out}", err=True)
+    elif as_json:
+        log(json.dumps(poses[0] if len(paths) == 2 else poses, indent=None))
+    else:
+        for p in poses:
+            name = f"index {p['index']}" if "index" in p else Path(p["top"]).name
+            log(f"{name}: x {p['x']:.4f}  z {p['z']:.4f} (1e6 km)  yaw {p['yaw_deg']:.2f} deg")
+    return poses

@@ -1,0 +1,381 @@
+"""The training run: config, data, model, the epoch loop, checkpoints, metrics, resume, DDP.
+
+Determinism: every random choice is seeded from --seed: model init, and the sample
+order of epoch e (DistributedSampler(seed, epoch e), so a resumed run sees the same
+order without replaying anything).  On CPU torch's deterministic algorithms are on,
+so resuming after epoch k gives bitwise the same weights as an uninterrupted run.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime as _dt
+import json
+import os
+import platform
+import random
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch.utils.data import DataLoader, DistributedSampler
+
+from starnav.dataset import write_text_atomic
+from trainer import checkpoint, distributed, targets
+from trainer.data import InputSpec, PairDataset
+from trainer.errors import TrainerError
+from trainer.images import DOWNSAMPLE, downsample_factor
+from trainer.infer import autocast, outputs_for, poses_from_outputs, truth_of
+from trainer.metrics import baseline_of, pose_metrics
+from trainer.model import build_model
+from trainer.split import assign, parse_fractions
+from trainer.validate import DatasetCheck, Sample, load_checked
+
+SCHEDULES = ("none", "cosine", "step")
+METRIC_COLUMNS = ("epoch", "train_loss", "val_loss", "val_position_rmse_km", "val_yaw_mae_deg", "val_yaw_median_deg",
+                  "lr", "seconds")
+RESUME_MAY_CHANGE = ("epochs", "patience", "workers", "device", "progress")
+"""Options a --resume may set differently from the original run; any other must match."""
+
+
+@dataclass
+class TrainConfig:
+    """Every training option (the command line's, one to one)."""
+
+    data_dir: str
+    out: str | None = None
+    arch: str = "resnet50"
+    weights: str = "none"
+    epochs: int = 50
+    batch_size: int = 12
+    lr: float = 1e-3
+    lr_schedule: str = "none"
+    patience: int | None = None
+    image_size: int | None = None
+    downsample: str = "sum"
+    channels: int = 3
+    target: str = "yaw"
+    split: tuple[float, float, float] = (0.7, 0.15, 0.15)
+    input: str = "png"
+    device: str = "auto"
+    workers: int = 2
+    seed: int = 0
+    skip_bad: bool = False
+    max_samples: int | None = None
+    amp: bool = True
+    progress: bool | None = None
+
+    def check(self) -> None:
+        """TrainerError naming the first impossible option."""
+        if self.epochs < 1:
+            raise TrainerError(f"--epochs must be >= 1, got {self.epochs}")
+        if self.batch_size < 1:
+            raise TrainerError(f"--batch-size must be >= 1, got {self.batch_size}")
+        if not (self.lr > 0 and np.isfinite(self.lr)):
+            raise TrainerError(f"--lr must be a positive number, got {self.lr}")
+        if self.lr_schedule not in SCHEDULES:
+            raise TrainerError(f"--lr-schedule: unknown schedule {self.lr_schedule!r}; choose none, cosine or step")
+        if self.patience is not None and self.patience < 1:
+            raise TrainerError(f"--patience must be >= 1 epoch, got {self.patience}")
+        if self.channels not in (3, 6):
+            raise TrainerError(f"--channels must be 3 or 6, got {self.channels}")
+        if self.target not in targets.TARGETS:
+            raise TrainerError(f"--target: unknown target {self.target!r}; choose yaw or theta")
+        if self.downsample not in DOWNSAMPLE:
+            raise TrainerError(f"--downsample: unknown method {self.downsample!r}; choose sum or max")
+        if self.workers < 0:
+            raise TrainerError(f"--workers must be >= 0, got {self.workers}")
+        if self.seed < 0:
+            raise TrainerError(f"--seed must be >= 0, got {self.seed}")
+        if self.max_samples is not None and self.max_samples < 2:
+            raise TrainerError(f"--max-samples must be >= 2, got {self.max_samples}")
+        self.split = parse_fractions(self.split)
+
+
+def _jsonable(cfg: TrainConfig) -> dict[str, Any]:
+    d = dataclasses.asdict(cfg)
+    d["split"] = list(d["split"])
+    return d
+
+
+def resolve(options: dict[str, Any], explicit: set[str], resume: str | None) -> TrainConfig:
+    """The run's config: the options, or for --resume the saved config with the allowed changes."""
+    if resume is None:
+        cfg = TrainConfig(**options)
+        cfg.check()
+        return cfg
+    run = Path(resume)
+    path = run / "config.json"
+    if not run.is_dir():
+        raise TrainerError(f"--resume: {run}: no such run folder")
+    if not path.is_file():
+        raise TrainerError(f"--resume: {path}: missing; not a run folder")
+    if not (run / checkpoint.LAST).is_file():
+        raise TrainerError(f"--resume: {run / checkpoint.LAST}: missing; nothing to resume")
+    try:
+        saved = json.loads(path.read_text(encoding="utf-8"))["train"]
+    except (OSError, ValueError, KeyError) as exc:
+        raise TrainerError(f"--resume: {path}: unreadable run config ({exc})") from None
+    if options.get("out") not in (None, str(run)) and Path(options["out"]).resolve() != run.resolve():
+        raise TrainerError(f"--out {options['out']}: a resumed run continues in its own folder {run}")
+    merged = {**saved, "out": str(run), "data_dir": options["data_dir"]}
+    for key in explicit - {"out", "data_dir"}:
+        new, old = options[key], saved.get(key)
+        if key == "split":
+            new, old = list(parse_fractions(new)), list(old)
+        if key in RESUME_MAY_CHANGE:
+            merged[key] = options[key]
+        elif new != old:
+            raise TrainerError(f"--{key.replace('_', '-')} {new}: {path} has {old}; drop the option to resume the run as it was")
+    merged["split"] = tuple(merged["split"])
+    cfg = TrainConfig(**{k: v for k, v in merged.items() if k in {f.name for f in dataclasses.fields(TrainConfig)}})
+    cfg.check()
+    return cfg
+
+
+def new_run_dir(base: Path = Path("runs")) -> Path:
+    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    path, k = base / stamp, 1
+    while path.exists():
+        k += 1
+        path = base / f"{stamp}-{k}"
+    return path
+
+
+def seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed % 2**32)
+    torch.manual_seed(seed)
+
+
+def rng_states() -> dict[str, Any]:
+    s = {"python": random.getstate(), "numpy": np.random.get_state(), "torch": torch.get_rng_state()}
+    if torch.cuda.is_available():
+        s["cuda"] = torch.cuda.get_rng_state_all()
+    return s
+
+
+def set_rng_states(s: dict[str, Any]) -> None:
+    random.setstate(s["python"])
+    np.random.set_state(s["numpy"])
+    torch.set_rng_state(s["torch"])
+    if "cuda" in s and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(s["cuda"])
+
+
+def make_scheduler(opt: torch.optim.Optimizer, cfg: TrainConfig):
+    """cosine: CosineAnnealingLR over all epochs; step: x0.1 every epochs//3 epochs; none: constant."""
+    if cfg.lr_schedule == "cosine":
+        return torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.epochs)
+    if cfg.lr_schedule == "step":
+        return torch.optim.lr_scheduler.StepLR(opt, step_size=max(1, cfg.epochs // 3), gamma=0.1)
+    return torch.optim.lr_scheduler.LambdaLR(opt, lambda _: 1.0)
+
+
+def write_metrics(history: list[dict[str, Any]], run: Path) -> None:
+    lines = [",".join(METRIC_COLUMNS)]
+    for h in history:
+        lines.append(",".join(repr(h[c]) if isinstance(h[c], float) else str(h[c]) for c in METRIC_COLUMNS))
+    write_text_atomic(run / "metrics.csv", "\n".join(lines) + "\n")
+
+
+def _prepare_data(cfg: TrainConfig, dist: distributed.Dist, log: Callable[[str], None]) -> DatasetCheck:
+    """Rank 0 checks the dataset; every rank gets its result (or its error)."""
+    result: Any = None
+    if dist.main:
+        try:
+            result = load_checked(cfg.data_dir, cfg.input, cfg.skip_bad, log=log)
+        except TrainerError as exc:
+            result = exc
+    result = dist.broadcast(result)
+    if isinstance(result, TrainerError):
+        raise result
+    return result
+
+
+def _splits(cfg: TrainConfig, check: DatasetCheck) -> dict[str, list[Sample]]:
+    samples = check.samples[: cfg.max_samples] if cfg.max_samples else check.samples
+    by_index = {s.index: s for s in samples}
+    parts = assign(by_index, cfg.split)
+    out = {k: [by_index[i] for i in v] for k, v in parts.items()}
+    for name in ("train", "val"):
+        if not out[name]:
+            raise TrainerError(f"--split: the {name} split of {cfg.data_dir} is empty ({len(samples)} samples); use more samples")
+    return out
+
+
+def train(cfg: TrainConfig, log: Callable[[str], None] = print, resume: bool = False) -> Path:
+    """Train as configured; returns the run folder.  ``resume``: continue cfg.out from its last.pt."""
+    dist = distributed.setup(cfg.device)
+    try:
+        return _train(cfg, dist, log if dist.main else (lambda _m: None), resume)
+    finally:
+        dist.close()
+
+
+def _train(cfg: TrainConfig, dist: distributed.Dist, log: Callable[[str], None], resume: bool) -> Path:
+    device = dist.device
+    if device.type == "cpu":
+        torch.use_deterministic_algorithms(True, warn_only=True)
+    else:
+        torch.backends.cudnn.benchmark = True
+    check = _prepare_data(cfg, dist, log)
+    config = check.config
+    position_range = float(config["position_range"])
+    resolution = int(config["resolution"])
+    spec = InputSpec(kind=cfg.input, resolution=resolution, factor=downsample_factor(resolution, cfg.image_size),
+                     method=cfg.downsample, channels=cfg.channels)
+    parts = _splits(cfg, check)
+    train_s, val_s = parts["train"], parts["val"]
+
+    if resume:
+        run = Path(cfg.out)
+    elif cfg.out:
+        run = Path(cfg.out)
+        if (run / checkpoint.LAST).exists() or (run / "config.json").exists():
+            raise TrainerError(f"--out {run}: already holds a run; use --resume {run} or another folder")
+    else:
+        run = Path(dist.broadcast(str(new_run_dir()) if dist.main else None))
+    if dist.main:
+        try:
+            run.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise TrainerError(f"--out {run}: cannot create the run folder ({exc.strerror})") from None
+    dist.barrier()
+
+    seed_everything(cfg.seed)
+    outputs = targets.OUTPUTS[cfg.target]
+    net = build_model(cfg.arch, cfg.channels, outputs, cfg.weights).to(device)
+    model: torch.nn.Module = net
+    if dist.active:
+        model = torch.nn.parallel.DistributedDataParallel(net, device_ids=[device.index] if device.type == "cuda" else None)
+    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
+    sched = make_scheduler(opt, cfg)
+    amp = cfg.amp and device.type == "cuda"
+    use_scaler = amp and not torch.cuda.is_bf16_supported()
+    scaler = torch.amp.GradScaler("cuda", enabled=use_scaler)
+
+    tr = truth_of(train_s)
+    baseline = baseline_of(tr["x"], tr["z"], tr["yaw_deg"])
+    meta = {
+        "arch": cfg.arch, "target": cfg.target, "input": dataclasses.asdict(spec), "split": list(cfg.split),
+        "baseline": baseline,
+        "data": {"dir": str(Path(cfg.data_dir).resolve()), "position_range": position_range, "resolution": resolution,
+                 "distance_model": config.get("distance_model"), "radius": config.get("radius"),
+                 "sampler": config.get("sampler"), "config": config},
+    }
+    history: list[dict[str, Any]] = []
+    start_epoch, best_loss, since_best = 0, float("inf"), 0
+    if resume:
+        state = checkpoint.load(run / checkpoint.LAST)
+        if state["meta"]["input"] != meta["input"] or state["meta"]["data"]["config"] != config:
+            raise TrainerError(f"--resume: {run / checkpoint.LAST} was trained on another dataset configuration or input")
+        net.load_state_dict(state["model"])
+        opt.load_state_dict(state["optimizer"])
+        sched.load_state_dict(state["scheduler"])
+        if cfg.lr_schedule == "cosine":
+            sched.T_max = cfg.epochs
+        elif cfg.lr_schedule == "step":
+            sched.step_size = max(1, cfg.epochs // 3)
+        scaler.load_state_dict(state["scaler"])
+        set_rng_states(state["rng"])
+        start_epoch, best_loss, since_best = state["epoch"], state["best_val_loss"], state["epochs_since_best"]
+        history = list(state["history"])
+        baseline = state["meta"]["baseline"]
+        meta["baseline"] = baseline
+        if start_epoch >= cfg.epochs:
+            log(f"{run}: already trained {start_epoch} epochs (--epochs {cfg.epochs}); nothing to do")
+            return run
+
+    if dist.main:
+        info = {
+            "train": _jsonable(cfg), "meta": {k: v for k, v in meta.items() if k != "data"}, "data": meta["data"],
+            "samples": {k: len(v) for k, v in parts.items()}, "skipped_bad_rows": check.bad_rows,
+            "world_size": dist.world, "effective_batch_size": cfg.batch_size * dist.world,
+            "lr_rule": "--lr used as given for the effective batch (no automatic scaling)",
+            "device": str(device), "amp": amp, "torch": torch.__version__, "python": platform.python_version(),
+            "machine": platform.platform(), "command": " ".join(sys.argv), "resumed_at_epoch": start_epoch if resume else None,
+        }
+        write_text_atomic(run / "config.json", json.dumps(info, indent=2, default=str) + "\n")
+        log(f"{run}: {cfg.arch} on {device} x{dist.world}, input {'x'.join(map(str, spec.shape()))}, "
+            f"{len(train_s)} train / {len(val_s)} val / {len(parts['test'])} test samples")
+
+    train_ds = PairDataset(train_s, spec, cfg.target, position_range)
+    val_ds = PairDataset(val_s[dist.rank::dist.world], spec, cfg.target, position_range)
+    sampler = DistributedSampler(train_ds, num_replicas=dist.world, rank=dist.rank, shuffle=True, seed=cfg.seed)
+    per_rank = len(sampler)
+    loader_gen = torch.Generator()
+    loader = DataLoader(train_ds, batch_size=cfg.batch_size, sampler=sampler, num_workers=cfg.workers,
+                        pin_memory=device.type == "cuda", persistent_workers=cfg.workers > 0,
+                        drop_last=per_rank > 1 and per_rank % cfg.batch_size == 1, generator=loader_gen)
+    show = dist.main and (sys.stderr.isatty() if cfg.progress is None else cfg.progress)
+    from tqdm import tqdm
+
+    for epoch in range(start_epoch, cfg.epochs):
+        t0 = time.perf_counter()
+        sampler.set_epoch(epoch)
+        loader_gen.manual_seed(cfg.seed * 100003 + epoch)
+        model.train()
+        total, count = 0.0, 0
+        bar = tqdm(loader, desc=f"epoch {epoch + 1}/{cfg.epochs}", disable=not show, leave=False, dynamic_ncols=True)
+        for x, y, _ in bar:
+            x, y = x.to(device, non_blocking=True), y.to(device, non_blocking=True)
+            opt.zero_grad(set_to_none=True)
+            with autocast(device, amp):
+                out = model(x)
+            loss = F.mse_loss(out.float(), y)
+            scaler.scale(loss).backward()
+            scaler.step(opt)
+            scaler.update()
+            total += float(loss.detach()) * len(x)
+            count += len(x)
+            bar.set_postfix(loss=f"{total / count:.4g}")
+        total, count = dist.sum([total, count])
+        train_loss = total / max(count, 1)
+        lr_now = float(opt.param_groups[0]["lr"])
+        sched.step()
+
+        idx, out = outputs_for(net, val_ds, device, cfg.batch_size, 0, amp)
+        gathered = dist.gather((idx, out))
+        idx = np.concatenate([g[0] for g in gathered])
+        out = np.concatenate([g[1] for g in gathered])
+        order = np.argsort(idx, kind="stable")
+        idx, out = idx[order], out[order]
+        val_sorted = sorted(val_s, key=lambda s: s.index)
+        y_true = targets.encode(*(np.array([getattr(s, k) for s in val_sorted]) for k in ("x", "z", "yaw_deg")),
+                                cfg.target, position_range)
+        val_loss = float(np.mean((out.astype(np.float64) - y_true) ** 2))
+        m = pose_metrics(poses_from_outputs(out, cfg.target, position_range), truth_of(val_sorted))
+        row = {"epoch": epoch + 1, "train_loss": train_loss, "val_loss": val_loss,
+               "val_position_rmse_km": m["position_rmse_km"], "val_yaw_mae_deg": m["yaw_mae_deg"],
+               "val_yaw_median_deg": m["yaw_median_deg"], "lr": lr_now, "seconds": round(time.perf_counter() - t0, 3)}
+        history.append(row)
+        improved = val_loss < best_loss
+        if improved:
+            best_loss, since_best = val_loss, 0
+        else:
+            since_best += 1
+        if dist.main:
+            state = {"model": net.state_dict(), "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
+                     "scaler": scaler.state_dict(), "rng": rng_states(), "epoch": epoch + 1, "best_val_loss": best_loss,
+                     "epochs_since_best": since_best, "history": history, "meta": meta, "train": _jsonable(cfg)}
+            checkpoint.save(state, run / checkpoint.LAST)
+            if improved:
+                checkpoint.save(state, run / checkpoint.BEST)
+            write_metrics(history, run)
+            from trainer.plots import loss_curve
+
+            loss_curve(history, run / "loss.png")
+            log(f"epoch {epoch + 1}/{cfg.epochs}: train {train_loss:.4g}  val {val_loss:.4g}  "
+                f"pos RMSE {m['position_rmse_km']:.4g} km  yaw MAE {m['yaw_mae_deg']:.3g} deg"
+                f"{'  *best' if improved else ''}  ({row['seconds']:.1f} s)")
+        dist.barrier()
+        if cfg.patience and since_best >= cfg.patience:
+            log(f"early stop: validation loss has not improved for {since_best} epochs (--patience {cfg.patience})")
+            break
+    return run
