@@ -43,7 +43,14 @@ def encode_png(image: np.ndarray, level: int = 1) -> bytes:
     scan = np.empty((h, rows.shape[1] + 1), dtype=np.uint8)
     scan[:, 0] = 0  # filter type None on every row
     scan[:, 1:] = rows
-    header = struct.pack(">IIBBBBB", w, h, depth, colour_type, 0, 0, 0)
+    return png_from_scanlines(scan, w, depth, colour_type, level)
+
+
+def png_from_scanlines(scan: np.ndarray, width: int, depth: int = 8, colour_type: int = 2, level: int = 1) -> bytes:
+    """PNG bytes from ready scanlines: a C-contiguous (H, 1 + row bytes) uint8 array, filter byte first."""
+    if scan.dtype != np.uint8 or not scan.flags.c_contiguous:
+        raise ValueError("scanlines must be a C-contiguous uint8 array")
+    header = struct.pack(">IIBBBBB", width, scan.shape[0], depth, colour_type, 0, 0, 0)
     return _SIGNATURE + _chunk(b"IHDR", header) + _chunk(b"IDAT", zlib.compress(memoryview(scan), level)) + _chunk(b"IEND", b"")
 
 

@@ -20,7 +20,7 @@ from starnav.config import GenConfig
 from starnav.dataset import atomic_file
 from starnav.frames import project
 from starnav.imaging import quantise, srgb_encode, write_exr
-from starnav.pngio import write_png
+from starnav.pngio import encode_png, png_from_scanlines
 from starnav.poses import Pose
 from starnav.sky import Sky
 
@@ -98,23 +98,37 @@ class ReferenceRenderer:
         self.lut = _srgb_lut(16 if config.png16 else 8)
 
     def render_planes(self, pose: Pose, camera: str) -> np.ndarray:
-        """Linear-light colour planes (3, W * W) of one camera, clipped at saturation 1.0."""
+        """Linear-light colour planes (3, W * W) of one camera, before clipping at saturation."""
         c = self.config
         dirs = self.sky.directions_from(pose.position)
         col, row, inside = project(dirs, pose.yaw_deg, camera, c.resolution, c.fov_deg, margin=self.margin)
-        planes = splat(col[inside], row[inside], self.sky.flux[inside], self.sky.rgb[inside], c.resolution, c.psf_sigma)
-        return np.minimum(planes, 1.0, out=planes)
+        return splat(col[inside], row[inside], self.sky.flux[inside], self.sky.rgb[inside], c.resolution, c.psf_sigma)
 
     def render_linear(self, pose: Pose, camera: str) -> np.ndarray:
         """Linear-light (W, W, 3) float image of one camera, clipped at 1.0."""
         w = self.config.resolution
-        return self.render_planes(pose, camera).T.reshape(w, w, 3)
+        return np.minimum(self.render_planes(pose, camera), 1.0).T.reshape(w, w, 3)
 
     def encode(self, planes: np.ndarray) -> np.ndarray:
-        """The sRGB PNG pixels (W, W, 3), uint8 or uint16 with --png16, of clipped linear planes."""
+        """The sRGB PNG pixels (W, W, 3), uint8 or uint16 with --png16, of linear planes (clipped here)."""
         w = self.config.resolution
-        idx = np.multiply(planes, LUT_LEVELS - 1).astype(np.int32)
+        idx = (np.minimum(planes, 1.0) * (LUT_LEVELS - 1)).astype(np.int32)
         return self.lut[idx].T.reshape(w, w, 3)
+
+    def png_bytes(self, planes: np.ndarray) -> bytes:
+        """The PNG file of linear planes; the 8-bit path encodes only lit pixels, straight into scanlines."""
+        w = self.config.resolution
+        if self.config.png16:
+            return encode_png(self.encode(planes))
+        lit = np.flatnonzero(planes[0] + planes[1] + planes[2])
+        codes = self.lut[(np.minimum(planes[:, lit], 1.0) * (LUT_LEVELS - 1)).astype(np.int32)]
+        scan = np.zeros((w, 1 + 3 * w), dtype=np.uint8)  # filter byte 0 (None) on every row
+        r, c = np.divmod(lit, w)
+        at = r * (1 + 3 * w) + 1 + 3 * c
+        flat = scan.reshape(-1)
+        for ch in range(3):
+            flat[at + ch] = codes[ch]
+        return png_from_scanlines(scan, w)
 
     def render_pair(self, pose: Pose, paths: dict[tuple[str, str], Path]) -> None:
         """Render both cameras and write every requested file atomically.
@@ -124,8 +138,8 @@ class ReferenceRenderer:
         for camera in ("top", "bottom"):
             planes = self.render_planes(pose, camera)
             with atomic_file(paths[(camera, "png")]) as tmp:
-                write_png(tmp, self.encode(planes))
+                tmp.write_bytes(self.png_bytes(planes))
             if (camera, "exr") in paths:
                 w = self.config.resolution
                 with atomic_file(paths[(camera, "exr")]) as tmp:
-                    write_exr(tmp, planes.T.reshape(w, w, 3))
+                    write_exr(tmp, np.minimum(planes, 1.0).T.reshape(w, w, 3))
