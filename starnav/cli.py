@@ -26,6 +26,24 @@ def gen(ctx: click.Context) -> None:
     sys.exit(generate_main(ctx.args, prog="starnav gen"))
 
 
+@cli.command("observe", context_settings=_PASS_THROUGH, add_help_option=False)
+@click.pass_context
+def observe(ctx: click.Context) -> None:
+    """Pixel motion and Cramer-Rao bounds of the pose for a configuration (starnav observe --help)."""
+    from starnav.observe import main as observe_main
+
+    sys.exit(observe_main(ctx.args, prog="starnav observe"))
+
+
+def _attach_demo_command() -> None:
+    from starnav.demo import demo
+
+    cli.add_command(demo)
+
+
+_attach_demo_command()
+
+
 def _attach_trainer_commands() -> None:
     """Add train/eval/predict; trainer.cli imports torch only when a command runs."""
     from trainer.cli import register
