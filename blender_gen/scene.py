@@ -44,15 +44,26 @@ from starnav.sky import Sky
 RENDER_RADIUS = 100.0
 """Distance (Blender units) at which star emitters are placed around the camera rig."""
 
-STAR_RADIUS_PX = 0.5
-"""Angular radius of each star emitter, in pixels of the configured camera."""
+PROFILE_SIGMAS = 4.0
+"""Each star sphere's angular radius, in units of the PSF sigma (the profile is cut there)."""
 
-CYCLES_FILTER_PER_SIGMA = 4.0
-"""Cycles' Gaussian pixel filter of width ``w`` px has a standard deviation ``w / 4`` px (measured)."""
+PROFILE_K = PROFILE_SIGMAS ** 2 / 2.0
+"""exp(-PROFILE_K sin^2(alpha)) on the sphere is a Gaussian of sigma r / PROFILE_SIGMAS in impact parameter."""
+
+PIXEL_FILTER = ("BOX", 1.0)
+"""Cycles pixel filter: a 1-px box, i.e. each pixel integrates its own square, as the reference does."""
+
+EEVEE_FILTER_SIZE = 1.0
+"""EEVEE's film filter radius in px (EEVEE has no box filter)."""
+
+TRANSPARENT_BOUNCES = 16
+"""Star spheres a camera ray may pass through (two surfaces each): overlapping stars add up."""
 
 GPU_BACKENDS = ("OPTIX", "CUDA", "HIP", "ONEAPI", "METAL")
 ATTRIBUTE = "star_emit"
+RADIUS = "star_radius"
 SHOW = "star_show"
+UV = "star_uv"
 PREFIX = "starnav"
 
 
@@ -72,12 +83,13 @@ def eevee_engine_id(bpy: Any) -> str:
     return "BLENDER_EEVEE_NEXT" if (4, 2, 0) <= tuple(bpy.app.version) < (5, 0, 0) else "BLENDER_EEVEE"
 
 
-def star_radiance_scale(k_px: float = STAR_RADIUS_PX) -> float:
-    """Emission strength per unit of flux for an on-axis emitter whose image has radius ``k_px`` px.
+def star_radiance_scale(sigma_px: float) -> float:
+    """Peak emission per unit of flux of a star whose image is a Gaussian of ``sigma_px`` px.
 
-    The recorded signal is radiance times the emitter's image area, ``pi k^2`` px on axis.
+    The truncated Gaussian ``exp(-b^2 / 2 s^2)``, ``b <= PROFILE_SIGMAS s``, integrates
+    to ``2 pi s^2 (1 - exp(-PROFILE_K))`` px.
     """
-    return 1.0 / (math.pi * k_px * k_px)
+    return 1.0 / (2.0 * math.pi * sigma_px * sigma_px * (1.0 - math.exp(-PROFILE_K)))
 
 
 def sampler_seed(dataset_seed: int, index: int, camera: str) -> int:
@@ -114,7 +126,7 @@ class BlenderRenderer:
         self.name = config.engine
         self.version = blender_version()
         self.gpu_device: str | None = None
-        self._radiance = star_radiance_scale()
+        self._radiance = star_radiance_scale(config.psf_sigma)
         self._position_key: tuple[float, ...] | None = None
         self._build()
 
@@ -170,45 +182,112 @@ class BlenderRenderer:
         scene.world = world
 
     def _material(self) -> Any:
+        """Transparent sphere whose front face emits ``colour * exp(-PROFILE_K (1 - (N.I)^2))``.
+
+        On a sphere of angular radius ``PROFILE_SIGMAS * s`` a ray at impact parameter
+        ``b`` sees ``N.I = sqrt(1 - b^2 / r^2)``, so the emission seen is a Gaussian of
+        sigma ``s`` in ``b``, truncated at ``PROFILE_SIGMAS`` sigmas.  The surface is
+        transparent, so overlapping stars add up instead of hiding each other.
+        """
         bpy = self.bpy
         mat = bpy.data.materials.new(f"{PREFIX}_star")
         if mat.node_tree is None:
             mat.use_nodes = True  # 4.x only: 5.0 materials always have a tree
         tree = mat.node_tree
-        tree.nodes.clear()
-        attr = tree.nodes.new("ShaderNodeAttribute")
+        nodes, links = tree.nodes, tree.links
+        nodes.clear()
+
+        def math_node(op: str, a: Any, b: Any = None) -> Any:
+            n = nodes.new("ShaderNodeMath")
+            n.operation = op
+            for i, v in enumerate((a, b)):
+                if v is None:
+                    continue
+                if isinstance(v, (int, float)):
+                    n.inputs[i].default_value = float(v)
+                else:
+                    links.new(v, n.inputs[i])
+            return n.outputs[0]
+
+        attr = nodes.new("ShaderNodeAttribute")
         attr.attribute_type = "GEOMETRY"
         attr.attribute_name = ATTRIBUTE
-        emit = tree.nodes.new("ShaderNodeEmission")
+        uv = nodes.new("ShaderNodeAttribute")
+        uv.attribute_type = "GEOMETRY"
+        uv.attribute_name = UV
+        centred = nodes.new("ShaderNodeVectorMath")  # (2u - 1, 2v - 1, 0): quad coordinates in units of r
+        centred.operation = "MULTIPLY_ADD"
+        links.new(uv.outputs["Vector"], centred.inputs[0])
+        centred.inputs[1].default_value = (2.0, 2.0, 0.0)
+        centred.inputs[2].default_value = (-1.0, -1.0, 0.0)
+        q = nodes.new("ShaderNodeVectorMath")
+        q.operation = "DOT_PRODUCT"
+        links.new(centred.outputs["Vector"], q.inputs[0])
+        links.new(centred.outputs["Vector"], q.inputs[1])
+        profile = math_node("EXPONENT", math_node("MULTIPLY", q.outputs["Value"], -PROFILE_K))
+        weight = math_node("MULTIPLY", profile, math_node("LESS_THAN", q.outputs["Value"], 1.0))
+        tint = nodes.new("ShaderNodeVectorMath")
+        tint.operation = "SCALE"
+        links.new(attr.outputs["Color"], tint.inputs[0])
+        links.new(weight, tint.inputs["Scale"])
+        emit = nodes.new("ShaderNodeEmission")
         emit.inputs["Strength"].default_value = 1.0
-        out = tree.nodes.new("ShaderNodeOutputMaterial")
-        tree.links.new(attr.outputs["Color"], emit.inputs["Color"])
-        tree.links.new(emit.outputs["Emission"], out.inputs["Surface"])
+        links.new(tint.outputs["Vector"], emit.inputs["Color"])
+        clear = nodes.new("ShaderNodeBsdfTransparent")
+        clear.inputs["Color"].default_value = (1.0, 1.0, 1.0, 1.0)
+        add = nodes.new("ShaderNodeAddShader")
+        links.new(clear.outputs[0], add.inputs[0])
+        links.new(emit.outputs[0], add.inputs[1])
+        out = nodes.new("ShaderNodeOutputMaterial")
+        links.new(add.outputs[0], out.inputs["Surface"])
         if hasattr(mat, "cycles") and hasattr(mat.cycles, "emission_sampling"):
             mat.cycles.emission_sampling = "NONE"  # nothing is lit by stars: no light tree over 8,000 emitters
+        if hasattr(mat, "surface_render_method"):
+            mat.surface_render_method = "BLENDED"  # EEVEE: true transparency, so overlapping stars add
         return mat
 
-    def _points_node_group(self, material: Any, radius: float) -> Any:
+    def _points_node_group(self, material: Any) -> Any:
+        """Geometry nodes: each shown star vertex -> a 2r x 2r quad facing the origin, realised into one mesh."""
         bpy = self.bpy
-        ng = bpy.data.node_groups.new(f"{PREFIX}_points", "GeometryNodeTree")
+        ng = bpy.data.node_groups.new(f"{PREFIX}_stars", "GeometryNodeTree")
         ng.interface.new_socket(name="Geometry", in_out="INPUT", socket_type="NodeSocketGeometry")
         ng.interface.new_socket(name="Geometry", in_out="OUTPUT", socket_type="NodeSocketGeometry")
         if hasattr(ng, "is_modifier"):
             ng.is_modifier = True
-        gin = ng.nodes.new("NodeGroupInput")
-        gout = ng.nodes.new("NodeGroupOutput")
-        to_points = ng.nodes.new("GeometryNodeMeshToPoints")
-        to_points.mode = "VERTICES"
-        to_points.inputs["Radius"].default_value = radius
-        show = ng.nodes.new("GeometryNodeInputNamedAttribute")
-        show.data_type = "BOOLEAN"
-        show.inputs["Name"].default_value = SHOW
-        ng.links.new(show.outputs["Attribute"], to_points.inputs["Selection"])
-        set_mat = ng.nodes.new("GeometryNodeSetMaterial")
+        nodes, links = ng.nodes, ng.links
+
+        def named(name: str, data_type: str) -> Any:
+            n = nodes.new("GeometryNodeInputNamedAttribute")
+            n.data_type = data_type
+            n.inputs["Name"].default_value = name
+            return n.outputs["Attribute"]
+
+        gin = nodes.new("NodeGroupInput")
+        gout = nodes.new("NodeGroupOutput")
+        grid = nodes.new("GeometryNodeMeshGrid")
+        grid.inputs["Size X"].default_value = grid.inputs["Size Y"].default_value = 2.0
+        grid.inputs["Vertices X"].default_value = grid.inputs["Vertices Y"].default_value = 2
+        store_uv = nodes.new("GeometryNodeStoreNamedAttribute")
+        store_uv.data_type = "FLOAT2"
+        store_uv.domain = "CORNER"
+        store_uv.inputs["Name"].default_value = UV
+        links.new(grid.outputs["Mesh"], store_uv.inputs["Geometry"])
+        links.new(grid.outputs["UV Map"], store_uv.inputs["Value"])
+        align = nodes.new("FunctionNodeAlignRotationToVector")
+        align.axis = "Z"
+        links.new(nodes.new("GeometryNodeInputPosition").outputs["Position"], align.inputs["Vector"])
+        inst = nodes.new("GeometryNodeInstanceOnPoints")
+        links.new(gin.outputs["Geometry"], inst.inputs["Points"])
+        links.new(named(SHOW, "BOOLEAN"), inst.inputs["Selection"])
+        links.new(store_uv.outputs["Geometry"], inst.inputs["Instance"])
+        links.new(align.outputs["Rotation"], inst.inputs["Rotation"])
+        links.new(named(RADIUS, "FLOAT"), inst.inputs["Scale"])
+        realize = nodes.new("GeometryNodeRealizeInstances")
+        links.new(inst.outputs["Instances"], realize.inputs["Geometry"])
+        set_mat = nodes.new("GeometryNodeSetMaterial")
         set_mat.inputs["Material"].default_value = material
-        ng.links.new(gin.outputs["Geometry"], to_points.inputs["Mesh"])
-        ng.links.new(to_points.outputs["Points"], set_mat.inputs["Geometry"])
-        ng.links.new(set_mat.outputs["Geometry"], gout.inputs["Geometry"])
+        links.new(realize.outputs["Geometry"], set_mat.inputs["Geometry"])
+        links.new(set_mat.outputs["Geometry"], gout.inputs["Geometry"])
         return ng
 
     def _star_object(self, material: Any) -> Any:
@@ -218,22 +297,21 @@ class BlenderRenderer:
         mesh = bpy.data.meshes.new(f"{PREFIX}_stars")
         mesh.vertices.add(n)
         mesh.attributes.new(ATTRIBUTE, "FLOAT_COLOR", "POINT")
+        mesh.attributes.new(RADIUS, "FLOAT", "POINT")
         mesh.attributes.new(SHOW, "BOOLEAN", "POINT")
+        emit = np.concatenate([self.sky.rgb * (self.sky.flux * self._radiance)[:, None], np.ones((n, 1))], axis=1)
+        mesh.attributes[ATTRIBUTE].data.foreach_set("color", emit.astype(np.float32).ravel())
         self.mesh = mesh
         obj = bpy.data.objects.new(f"{PREFIX}_stars", mesh)
         self.scene.collection.objects.link(obj)
-        rho = math.atan(STAR_RADIUS_PX / focal_length_px(c.resolution, c.fov_deg))
-        self.point_radius = RENDER_RADIUS * math.tan(rho)
         mod = obj.modifiers.new("points", "NODES")
-        mod.node_group = self._points_node_group(material, self.point_radius)
-        # Stars farther off axis than the image corner plus the PSF's reach are left out of the point cloud.
+        mod.node_group = self._points_node_group(material)
         f = focal_length_px(c.resolution, c.fov_deg)
+        # On axis a star sphere spans PROFILE_SIGMAS * psf_sigma px; see set_pose for off axis.
+        self._rho_axis = PROFILE_SIGMAS * c.psf_sigma / f
+        # Stars farther off axis than the image corner plus the PSF's reach are left out of the point cloud.
         corner = math.atan(math.sqrt(2.0) * (c.resolution / 2.0) / f)
-        reach = (6.0 * c.psf_sigma + 2.0 * STAR_RADIUS_PX + 2.0) / f
-        self._cull_cos = math.cos(min(corner + reach, math.pi / 2))
-        self._emit_base = np.concatenate(
-            [self.sky.rgb * (self.sky.flux * self._radiance)[:, None], np.ones((n, 1))], axis=1
-        )
+        self._cull_cos = math.cos(min(corner + self._rho_axis + 2.0 / f, math.pi / 2))
         return obj
 
     def _camera(self, name: str) -> Any:
@@ -263,11 +341,11 @@ class BlenderRenderer:
         cy.sample_clamp_indirect = 0.0
         cy.use_animated_seed = False
         cy.seed = 0
-        cy.pixel_filter_type = "GAUSSIAN"
-        cy.filter_width = self.filter_width
+        cy.pixel_filter_type, cy.filter_width = PIXEL_FILTER
         cy.max_bounces = 0
-        for attr in ("diffuse_bounces", "glossy_bounces", "transmission_bounces", "volume_bounces", "transparent_max_bounces"):
+        for attr in ("diffuse_bounces", "glossy_bounces", "transmission_bounces", "volume_bounces"):
             setattr(cy, attr, 0)
+        cy.transparent_max_bounces = TRANSPARENT_BOUNCES
         cy.caustics_reflective = cy.caustics_refractive = False
         cy.film_exposure = 1.0
         if hasattr(cy, "use_light_tree"):
@@ -304,17 +382,7 @@ class BlenderRenderer:
                             ("use_gtao", False), ("use_bloom", False), ("use_ssr", False)):
             if hasattr(ee, attr):
                 setattr(ee, attr, value)
-        scene.render.filter_size = self.filter_width
-
-    @property
-    def filter_width(self) -> float:
-        """Pixel filter width (px) such that filter plus emitter match the reference PSF's spread.
-
-        The reference PSF is a Gaussian of sigma ``psf_sigma`` integrated over each pixel
-        (variance sigma^2 + 1/12 per axis); a uniform disc of radius k has variance k^2 / 4.
-        """
-        var = self.config.psf_sigma ** 2 + 1.0 / 12.0 - STAR_RADIUS_PX ** 2 / 4.0
-        return float(min(max(CYCLES_FILTER_PER_SIGMA * math.sqrt(max(var, 1e-4)), 0.01), 10.0))
+        scene.render.filter_size = EEVEE_FILTER_SIZE
 
     def _image_settings(self, ext: str) -> None:
         s = self.scene.render.image_settings
@@ -340,10 +408,12 @@ class BlenderRenderer:
             dirs = self.sky.directions_from(pose.position)
             co = (dirs * RENDER_RADIUS).astype(np.float32)
             self.mesh.vertices.foreach_set("co", co.ravel())
-            emit = self._emit_base.copy()
-            emit[:, :3] *= (off_axis_cos(dirs) ** 3)[:, None]
-            self.mesh.attributes[ATTRIBUTE].data.foreach_set("color", emit.astype(np.float32).ravel())
-            show = off_axis_cos(dirs) >= self._cull_cos
+            cos = off_axis_cos(dirs)
+            # A pinhole magnifies a solid angle by 1 / cos^3 off axis: shrinking the sphere by
+            # cos^1.5 keeps every star's image area, hence its total signal and mean sigma.
+            radius = RENDER_RADIUS * np.tan(self._rho_axis * cos ** 1.5)
+            self.mesh.attributes[RADIUS].data.foreach_set("value", radius.astype(np.float32))
+            show = cos >= self._cull_cos
             self.mesh.attributes[SHOW].data.foreach_set("value", show)
             self.mesh.update()
             self._position_key = key
