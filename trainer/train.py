@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import datetime as _dt
 import json
+import math
 import os
 import platform
 import random
@@ -168,13 +169,21 @@ def set_rng_states(s: dict[str, Any]) -> None:
         torch.cuda.set_rng_state_all(s["cuda"])
 
 
-def make_scheduler(opt: torch.optim.Optimizer, cfg: TrainConfig):
-    """cosine: CosineAnnealingLR over all epochs; step: x0.1 every epochs//3 epochs; none: constant."""
-    if cfg.lr_schedule == "cosine":
-        return torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.epochs)
-    if cfg.lr_schedule == "step":
-        return torch.optim.lr_scheduler.StepLR(opt, step_size=max(1, cfg.epochs // 3), gamma=0.1)
-    return torch.optim.lr_scheduler.LambdaLR(opt, lambda _: 1.0)
+def lr_factor(schedule: str, epoch: int, epochs: int) -> float:
+    """Closed-form LR multiplier of an epoch (0-based): a resumed or extended run recomputes it exactly.
+
+    cosine: 0.5 (1 + cos(pi e / epochs)); step: x0.1 every max(1, epochs // 3) epochs; none: 1.
+    """
+    if schedule == "cosine":
+        return 0.5 * (1.0 + math.cos(math.pi * min(epoch, epochs) / epochs))
+    if schedule == "step":
+        return 0.1 ** (epoch // max(1, epochs // 3))
+    return 1.0
+
+
+def make_scheduler(opt: torch.optim.Optimizer, cfg: TrainConfig) -> torch.optim.lr_scheduler.LambdaLR:
+    """A per-epoch LambdaLR over lr_factor; reads cfg.epochs at each step, so --resume --epochs N extends the curve."""
+    return torch.optim.lr_scheduler.LambdaLR(opt, lambda e: lr_factor(cfg.lr_schedule, e, cfg.epochs))
 
 
 def write_metrics(history: list[dict[str, Any]], run: Path) -> None:
@@ -278,10 +287,8 @@ def _train(cfg: TrainConfig, dist: distributed.Dist, log: Callable[[str], None],
         net.load_state_dict(state["model"])
         opt.load_state_dict(state["optimizer"])
         sched.load_state_dict(state["scheduler"])
-        if cfg.lr_schedule == "cosine":
-            sched.T_max = cfg.epochs
-        elif cfg.lr_schedule == "step":
-            sched.step_size = max(1, cfg.epochs // 3)
+        for group, base in zip(opt.param_groups, sched.base_lrs):  # --epochs may have changed the curve
+            group["lr"] = base * lr_factor(cfg.lr_schedule, state["epoch"], cfg.epochs)
         scaler.load_state_dict(state["scaler"])
         set_rng_states(state["rng"])
         start_epoch, best_loss, since_best = state["epoch"], state["best_val_loss"], state["epochs_since_best"]

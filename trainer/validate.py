@@ -3,8 +3,8 @@
 Problems are collected, not raised one by one: every bad file and row is listed with
 the file it is in and the label row (CSV line) that refers to it.  Only a folder that
 cannot be a dataset at all (missing, no labels, no manifests) raises at once.
-Imports numpy and stdlib at module level; images are fully decoded with torchvision
-when available (truncation and corruption show up only then), else with starnav.pngio.
+Needs no torch: PNGs are checked chunk by chunk (CRCs, the zlib stream, row filters),
+which finds truncated and corrupt files; EXRs are read with OpenEXR.
 """
 
 from __future__ import annotations
@@ -26,7 +26,6 @@ from trainer.errors import TrainerError
 INPUT_KINDS = ("png", "exr")
 THETA_TOLERANCE = 1e-6
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
-_IEND = b"\x00\x00\x00\x00IEND\xaeB`\x82"
 MAX_LISTED = 200
 
 
@@ -87,7 +86,7 @@ class DataProblems(TrainerError):
         self.check = check
         lines = check.problem_lines()
         lines.append(
-            f"{check.root}: {len(check.problems)} problem(s) in {check.bad_rows} of {check.total_rows} label rows; "
+            f"{check.root}: {len(check.problems)} problem(s), {check.bad_rows} of {check.total_rows} readable label rows bad; "
             "fix them or pass --skip-bad to drop the bad rows"
         )
         super().__init__("\n".join(lines))
@@ -101,16 +100,59 @@ def png_header(blob: bytes) -> tuple[int, int, int, int]:
     return width, height, depth, colour
 
 
-def _decode_png(blob: bytes, name: str) -> None:
-    try:
-        import torch
-        from torchvision.io import ImageReadMode, decode_png
-    except ImportError:  # no torch: the slow numpy decoder still catches corruption
-        from starnav.pngio import decode_png as np_decode
+_CHANNELS = {0: 1, 2: 3, 3: 1, 4: 2, 6: 4}
 
-        np_decode(blob, name)
-        return
-    decode_png(torch.frombuffer(bytearray(blob), dtype=torch.uint8), mode=ImageReadMode.RGB)
+
+def png_integrity(blob: bytes) -> tuple[int, int, int, int]:
+    """(width, height, bit depth, colour type) of a PNG whose every chunk CRC, zlib stream and row filter is intact.
+
+    Pure stdlib + numpy and cheap (no unfiltering).  Used instead of a full decode
+    because torchvision's decode_png can crash the process on a corrupt file.
+    """
+    import zlib
+
+    import numpy as np
+
+    width, height, depth, colour = png_header(blob)
+    pos, idat, seen_end, interlace = 8, [], False, 0
+    while pos < len(blob):
+        if pos + 8 > len(blob):
+            raise ValueError("truncated PNG (cut inside a chunk header)")
+        (length,) = struct.unpack(">I", blob[pos:pos + 4])
+        kind = blob[pos + 4:pos + 8]
+        end = pos + 12 + length
+        if end > len(blob):
+            raise ValueError(f"truncated PNG (cut inside the {kind.decode('latin-1')!r} chunk)")
+        data = blob[pos + 8:pos + 8 + length]
+        (crc,) = struct.unpack(">I", blob[end - 4:end])
+        if zlib.crc32(kind + data) & 0xFFFFFFFF != crc:
+            raise ValueError(f"corrupt PNG ({kind.decode('latin-1')!r} chunk CRC mismatch)")
+        if kind == b"IHDR":
+            interlace = data[12]
+        elif kind == b"IDAT":
+            idat.append(data)
+        elif kind == b"IEND":
+            seen_end = True
+            break
+        pos = end
+    if not seen_end:
+        raise ValueError("truncated PNG (no IEND chunk)")
+    if colour not in _CHANNELS or depth not in (1, 2, 4, 8, 16):
+        raise ValueError(f"unsupported PNG colour type {colour} / depth {depth}")
+    z = zlib.decompressobj()
+    try:
+        raw = z.decompress(b"".join(idat))
+    except zlib.error as exc:
+        raise ValueError(f"corrupt PNG (image data: {exc})") from None
+    if not z.eof:
+        raise ValueError("truncated PNG (image data stream ends early)")
+    if interlace == 0:
+        stride = -(-width * _CHANNELS[colour] * depth // 8)
+        if len(raw) != height * (stride + 1):
+            raise ValueError(f"corrupt PNG (image data holds {len(raw)} bytes, {height * (stride + 1)} expected)")
+        if height and int(np.frombuffer(raw, dtype=np.uint8)[:: stride + 1].max()) > 4:
+            raise ValueError("corrupt PNG (bad row filter type)")
+    return width, height, depth, colour
 
 
 def check_image(path: Path, kind: str, resolution: int, bits: int) -> str | None:
@@ -146,13 +188,10 @@ def check_image(path: Path, kind: str, resolution: int, bits: int) -> str | None
         return f"{width}x{height} px, the manifest says {resolution}x{resolution}"
     if depth != bits:
         return f"{depth}-bit PNG, the manifest says {bits}-bit"
-    if not blob.endswith(_IEND):
-        return "truncated PNG (no IEND chunk at the end)"
     try:
-        _decode_png(blob, str(path))
-    except Exception as exc:  # libpng/zlib errors come as RuntimeError or ValueError
-        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        return f"corrupt PNG ({msg})"
+        png_integrity(blob)
+    except ValueError as exc:
+        return str(exc)
     return None
 
 
