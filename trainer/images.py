@@ -8,6 +8,7 @@ peak is kept); plain bilinear resampling would drop sub-pixel stars between taps
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import torch
@@ -28,7 +29,9 @@ def read_image(path: Path, kind: str = "png") -> torch.Tensor:
     from torchvision.io import ImageReadMode, decode_png
 
     data = torch.frombuffer(bytearray(Path(path).read_bytes()), dtype=torch.uint8)
-    img = decode_png(data, mode=ImageReadMode.RGB)
+    with warnings.catch_warnings():  # torchvision 0.29 warns on every call that decoders move to torchcodec
+        warnings.simplefilter("ignore", DeprecationWarning)
+        img = decode_png(data, mode=ImageReadMode.RGB)
     top = 65535.0 if img.dtype == torch.uint16 else 255.0
     return img.to(torch.float32) / top
 

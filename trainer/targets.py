@@ -32,7 +32,7 @@ def decode(out: np.ndarray, mode: str, position_range: float) -> tuple[np.ndarra
     if mode == "yaw":
         yaw = np.degrees(np.arctan2(out[:, 3], out[:, 2])) % 360.0
     else:
-        yaw = np.degrees(2.0 * np.arcsin(np.clip(out[:, 2], -1.0, 1.0))) % 360.0
+        yaw = np.degrees(2.0 * np.arcsin(np.clip(out[:, 2], 0.0, 1.0)))  # theta = sin(yaw/2) >= 0 on [0, 360]
     return x, z, yaw
 
 
