@@ -1,35 +1,43 @@
-"""The Blender scene: the probe's two cameras and the whole sky as one point cloud.
+"""The Blender scene: the probe's two cameras and the whole sky as one star mesh.
 
-Geometry (from :mod:`starnav.frames`, nothing re-derived here):
+Geometry (all of it from :mod:`starnav.frames`, nothing re-derived here):
 
 * The camera rig stays at the world origin.  Per sample the star mesh's vertices
   move to ``apparent_direction * RENDER_RADIUS``, the directions coming from
-  ``sky.directions_from(pose.position)``.  So every preset (a 1000-unit sphere or
+  ``sky.directions_from(pose.position)``; so every preset (a 1000-unit sphere or
   Hipparcos distances of 1e12 units) renders from one float32-safe geometry.
 * Each camera's world matrix has columns ``right, up, -forward`` from
   ``frames.camera_axes`` (Blender cameras look down local -Z with +Y up).
 
-Stars: one mesh with a vertex per star and a per-vertex colour attribute
-``star_emit`` (linear RGB times emission strength); a geometry-nodes modifier turns
-it into a point cloud of spheres of angular radius ``STAR_RADIUS_PX`` pixels.  A
-sphere of angular radius ``k / f`` covers ``pi k^2`` px on the optical axis, so an
-emission of ``flux / (pi k^2)`` records a total signal ``flux``.  Off axis a
-pinhole maps a solid angle onto ``1 / cos^3`` more pixels, so the strength of
-each star is scaled by ``cos^3`` of its angle to the probe's camera axis
-(``+-b3 = +-Z``), keeping every star's total signal equal to ``sky.flux``.
+Stars: one mesh, one vertex per star, with per-vertex attributes ``star_emit``
+(linear RGB x peak emission), ``star_radius`` and ``star_show``.  A geometry-nodes
+modifier instances a quad facing the origin on every shown vertex and realises
+them into one mesh.  The quad's shader emits a Gaussian profile
+``exp(-b^2 / 2 s^2)`` cut at ``b = PROFILE_SIGMAS s`` and is otherwise transparent,
+so overlapping stars add up.  With ``s = psf_sigma`` px on axis and a 1-px box
+pixel filter, each pixel integrates the same Gaussian over its square as the
+reference renderer does, and a peak emission ``flux / (2 pi s^2 (1 - e^-K))``
+records a total signal of exactly ``sky.flux``.  Off axis a pinhole magnifies a
+solid angle by ``1 / cos^3``; shrinking each quad by ``cos^1.5`` keeps its image
+area, so total signal and mean PSF width stay put (the PSF gets elongated
+radially by ``1 / cos``: 1.29 at the corner of a 60 degree image).
 
-Cycles: black world, no bounces, denoising / adaptive sampling / clamping off,
-Gaussian pixel filter of a known width, sampler seed fixed from (dataset seed,
-index, camera).  View transform Standard, dither off, so a PNG holds the sRGB
-encoding of the linear image clipped at 1.0, and the EXR the linear values.
+Cycles: black world, no bounces but transparent ones, denoising / adaptive
+sampling / clamping off, box pixel filter 1 px, sampler seed fixed from (dataset
+seed, index, camera).  View transform Standard, dither off: a PNG holds the sRGB
+encoding of the linear image clipped at 1.0, an EXR the linear float values.
 
-Works with Blender 4.2 LTS to 5.0 (engine names, node-tree API, ``use_nodes``).
+Blender 4.2 LTS to 5.0: EEVEE is ``BLENDER_EEVEE_NEXT`` before 5.0; materials and
+worlds get their node tree from ``use_nodes`` in 4.x (a no-op in 5.0); the
+compositor (whose API moved in 5.0) is not used at all.
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -112,6 +120,25 @@ def camera_matrix(yaw_deg: float, camera: str) -> np.ndarray:
 def off_axis_cos(directions: np.ndarray) -> np.ndarray:
     """Cosine of each direction's angle to the nearer camera axis (the cameras look along +-Z)."""
     return np.abs(np.asarray(directions)[:, 2])
+
+
+@contextlib.contextmanager
+def _quiet_stdout():
+    """Send Blender's per-render progress lines (C-level stdout) to /dev/null; stderr is kept."""
+    try:
+        fd = sys.stdout.fileno()
+    except (AttributeError, OSError, ValueError):
+        yield
+        return
+    sys.stdout.flush()
+    saved = os.dup(fd)
+    try:
+        with open(os.devnull, "wb") as null:
+            os.dup2(null.fileno(), fd)
+        yield
+    finally:
+        os.dup2(saved, fd)
+        os.close(saved)
 
 
 class BlenderRenderer:
@@ -427,7 +454,8 @@ class BlenderRenderer:
         scene.camera = self.cameras[camera]
         if self.config.engine == "cycles":
             scene.cycles.seed = sampler_seed(self.config.seed, pose.index, camera)
-        self.bpy.ops.render.render(write_still=False)
+        with _quiet_stdout():
+            self.bpy.ops.render.render(write_still=False)
 
     def _save(self, ext: str, final: Path) -> None:
         if self._format != ext:

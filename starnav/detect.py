@@ -148,6 +148,33 @@ def grow_labels(labels: np.ndarray, steps: int = 1) -> np.ndarray:
     return lab
 
 
+def deblend(labels: np.ndarray, lum: np.ndarray, threshold: float) -> tuple[np.ndarray, int]:
+    """Split components holding several local maxima: each pixel goes to its component's nearest peak.
+
+    A peak is a pixel above ``threshold`` that is the strict maximum of its 3x3
+    neighbourhood (ties broken by position).  Crowded fields, where faint wings join
+    neighbouring stars into one component, come apart into one region per star.
+    """
+    key = lum + np.arange(lum.size).reshape(lum.shape) * 1e-12 * max(float(lum.max()), 1e-30)
+    is_peak = (labels > 0) & (lum > threshold)
+    for dr, dc in _NEIGHBOURS_8:
+        is_peak &= key > _shift(key, dr, dc, -np.inf)
+    pr, pc = np.nonzero(is_peak)
+    owner = labels[pr, pc]
+    per_label = np.bincount(owner, minlength=int(labels.max()) + 1)
+    out = labels.copy()
+    next_label = int(labels.max()) + 1
+    for lab in np.flatnonzero(per_label > 1):
+        seeds = np.flatnonzero(owner == lab)
+        rr, cc = np.nonzero(labels == lab)
+        d = (rr[:, None] - pr[seeds][None, :]) ** 2 + (cc[:, None] - pc[seeds][None, :]) ** 2
+        nearest = np.argmin(d, axis=1)
+        new_ids = np.concatenate([[lab], next_label + np.arange(len(seeds) - 1)])
+        out[rr, cc] = new_ids[nearest]
+        next_label += len(seeds) - 1
+    return out, next_label - 1
+
+
 def background_level(lum: np.ndarray) -> tuple[float, float]:
     """Median and robust sigma (1.4826 MAD) of an image's luminance."""
     med = float(np.median(lum))
@@ -161,6 +188,7 @@ def detect_stars(
     min_pixels: int = 1,
     grow: int = 1,
     connectivity: int = 8,
+    split: bool = True,
 ) -> Detections:
     """Find stars in a linear-light image.
 
@@ -168,13 +196,16 @@ def detect_stars(
     ``DEFAULT_THRESHOLD`` and ``nsigma`` robust sigmas of the background.  Components
     with fewer than ``min_pixels`` pixels above threshold are dropped.  Centroids and
     fluxes use each component grown by ``grow`` px (to keep the PSF wings that the
-    threshold cut), weighted by luminance minus the background median.
+    threshold cut), weighted by luminance minus the background median.  With ``split``
+    a component holding several local maxima is divided between them (:func:`deblend`).
     """
     img = np.asarray(image, dtype=np.float64)
     lum = luminance(img)
     bg, sigma = background_level(lum)
     thr = max(DEFAULT_THRESHOLD, nsigma * sigma) if threshold is None else float(threshold)
     labels, count = label_components(lum - bg > thr, connectivity)
+    if split and count:
+        labels, count = deblend(labels, lum - bg, thr)
     empty = np.zeros(0)
     if count == 0:
         return Detections(empty, empty, empty, empty, np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool))
