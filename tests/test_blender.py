@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import itertools
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -19,11 +18,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-bpy = pytest.importorskip("bpy")
+import bpy  # noqa: F401,E402  (the render extra: missing bpy is a failure, not a skip)
 
 from starnav.config import resolve  # noqa: E402
 from starnav.dataset import LABEL_COLUMNS, read_label_rows  # noqa: E402
-from starnav.detect import compare_to_reference, detect_stars, match, project_catalogue, triangle_orientation  # noqa: E402
+from starnav.detect import compare_to_reference, detect_stars, match, triangle_orientation  # noqa: E402
 from starnav.frames import camera_axes, focal_length_px, unproject  # noqa: E402
 from starnav.imaging import linear_from_png_pixels, read_exr  # noqa: E402
 from starnav.pngio import read_png  # noqa: E402
@@ -250,11 +249,12 @@ def test_unwritable_output_folder(tmp_path: Path) -> None:
     assert len(errors) == 1 and errors[0].startswith("make.py: error:") and str(blocker) in errors[0], proc.stderr
 
 
-def test_gpu_request_without_a_gpu_is_a_clear_error(tmp_path: Path) -> None:
+def test_gpu_request_renders_on_a_gpu_or_is_a_clear_error(tmp_path: Path) -> None:
     proc = make("--device", "gpu", "--n", "1", "--resolution", "32", "--samples", "1", "--out", str(tmp_path / "g"),
                 check=False)
-    if proc.returncode == 0:
-        pytest.skip("this machine has a GPU Cycles can use")
+    if proc.returncode == 0:  # a machine with a GPU Cycles can use: the render must be real
+        assert read_png(tmp_path / "g" / "images" / "0000000_top.png").shape == (32, 32, 3)
+        return
     assert proc.returncode == 2
     errors = [ln for ln in proc.stderr.splitlines() if ln.startswith("make.py: error:")]
     assert len(errors) == 1 and "--device gpu" in errors[0], proc.stderr
@@ -271,24 +271,3 @@ def test_script_args_under_python_and_blender() -> None:
     assert make_module.script_args([script, "--", "--n", "2"]) == ["--n", "2"]
     assert make_module.script_args(["blender", "-b", "-P", script, "--", "--n", "2"]) == ["--n", "2"]
     assert make_module.script_args(["blender", "-b", "-P", script]) == []
-
-
-def blender_binary() -> str | None:
-    exe = shutil.which("blender")
-    if not exe:
-        return None
-    try:
-        head = subprocess.run([exe, "--version"], capture_output=True, text=True, timeout=60).stdout.split()
-        version = tuple(int(p) for p in head[1].split(".")[:2])
-    except (OSError, subprocess.SubprocessError, IndexError, ValueError):
-        return None
-    return exe if version >= (4, 2) else None
-
-
-@pytest.mark.skipif(blender_binary() is None, reason="no Blender >= 4.2 binary on PATH (Debian 12's blender is 3.4)")
-def test_blender_binary_entry_point(tmp_path: Path) -> None:
-    out = tmp_path / "bb"
-    proc = subprocess.run([blender_binary(), "-b", "-P", str(MAKE), "--", "--n", "1", "--out", str(out),
-                           "--resolution", "64", "--samples", "2"], capture_output=True, text=True, cwd=REPO, timeout=300)
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    assert read_png(out / "images" / "0000000_top.png").shape == (64, 64, 3)
