@@ -70,7 +70,7 @@ class GenConfig:
     catalog: str | None = None
     psf_sigma: float = 0.8
     zero_point_mag: float = ZERO_POINT_MAG
-    samples: int = 32
+    samples: int = 16
     device: str = "cpu"
     png16: bool = False
     exr: bool = False
