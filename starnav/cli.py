@@ -36,9 +36,11 @@ def observe(ctx: click.Context) -> None:
 
 
 def _attach_demo_command() -> None:
+    from starnav.datacheck import data
     from starnav.demo import demo
 
     cli.add_command(demo)
+    cli.add_command(data)
 
 
 _attach_demo_command()
