@@ -162,3 +162,33 @@ def test_two_process_gloo_run_writes_one_run_folder(data40, tmp_path):
     assert len((run / "metrics.csv").read_text().splitlines()) == 3
     assert _state(run)["epoch"] == 2 and (run / "best.pt").is_file()
     assert not [f for f in run.iterdir() if ".tmp" in f.name]
+
+
+def test_patience_stops_when_validation_stops_improving(data40, tmp_path, monkeypatch):
+    import numpy as np
+
+    import trainer.train as tt
+
+    def constant_outputs(model, dataset, device, batch_size, workers=0, amp=False):  # a model that never improves
+        idx = np.array([s.index for s in dataset.samples], dtype=np.int64)
+        return idx, np.zeros((len(idx), 4), dtype=np.float32)
+
+    monkeypatch.setattr(tt, "outputs_for", constant_outputs)
+    run = tmp_path / "pat"
+    res = starnav("train", data40, "--out", run, "--arch", "resnet18", "--epochs", "6", "--patience", "2",
+                  "--batch-size", "8", "--workers", "0", "--device", "cpu", "--max-samples", "30")
+    assert "early stop" in res.output
+    assert len((run / "metrics.csv").read_text().splitlines()) == 1 + 3  # epoch 1 best, 2 and 3 not: stop
+    assert torch.load(run / "best.pt", weights_only=False)["epoch"] == 1
+    assert sum(json.loads((run / "config.json").read_text())["samples"].values()) == 30
+
+
+def test_exr_input_trains_and_predicts(tmp_path):
+    d = make_dataset(tmp_path / "exr", 40, 32, 0, "--exr")
+    run = tmp_path / "rexr"
+    starnav("train", d, "--out", run, "--input", "exr", "--arch", "resnet18", "--epochs", "1", "--batch-size", "8",
+            "--workers", "0", "--device", "cpu")
+    assert json.loads((run / "config.json").read_text())["meta"]["input"]["kind"] == "exr"
+    pose = json.loads(starnav("predict", run, d / "images/0000001_top.exr", d / "images/0000001_bottom.exr",
+                              "--json", "--device", "cpu").stdout)
+    assert set(pose) >= {"x", "z", "yaw_deg"} and 0 <= pose["yaw_deg"] < 360

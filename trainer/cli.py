@@ -16,6 +16,8 @@ import click
 from click.core import ParameterSource
 
 USAGE_ERROR = 2
+_RUN_HINT: dict[str, str] = {}
+"""The run folder of the training in progress, for the Ctrl-C message."""
 
 
 class OneLineError(click.ClickException):
@@ -65,7 +67,7 @@ def _guard(fn: Callable[..., Any]) -> Callable[..., Any]:
             where = exc.filename or ""
             raise OneLineError(prog, f"{where}: {exc.strerror or exc}" if where else str(exc), quiet) from None
         except KeyboardInterrupt:
-            run = getattr(wrapper, "run_hint", None)
+            run = _RUN_HINT.get("run")
             raise OneLineError(prog, "interrupted" + (f"; continue with --resume {run}" if run else ""), quiet) from None
 
     return wrapper
@@ -119,7 +121,8 @@ def _train(**kw: Any) -> None:
     options = {_PARAM_TO_FIELD.get(k, k): v for k, v in kw.items()}
     options["channels"] = int(options["channels"])
     cfg = resolve(options, explicit, resume)
-    _guard.run_hint = cfg.out  # type: ignore[attr-defined]
+    if cfg.out:
+        _RUN_HINT["run"] = cfg.out
     run = train(cfg, log=click.echo, resume=resume is not None)
     if os.environ.get("RANK", "0") == "0":
         click.echo(f"run folder: {run}")
