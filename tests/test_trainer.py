@@ -305,3 +305,13 @@ def test_starnav_cli_imports_no_torch():
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO,
                        env={**os.environ, "PYTHONPATH": str(REPO)}, timeout=60)
     assert p.returncode == 0 and p.stdout.strip() == "ok", p.stderr
+
+
+def test_weights_from_a_file(tmp_path):
+    torch.manual_seed(1)
+    a = build_model("resnet18", 3, 4)
+    torch.save(a.state_dict(), tmp_path / "w.pt")
+    b = build_model("resnet18", 3, 4, str(tmp_path / "w.pt"))
+    assert all(torch.equal(a.state_dict()[k], b.state_dict()[k]) for k in a.state_dict())
+    with pytest.raises(TrainerError, match="6 channels"):
+        build_model("resnet18", 6, 4, str(tmp_path / "w.pt"))

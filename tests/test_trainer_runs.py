@@ -78,7 +78,7 @@ def test_resnet18_beats_the_mean_baseline_on_yaw(learned, data200):
           f"position RMSE {report['position_rmse_km']:.3g} km vs {report['baseline_position_rmse_km']:.3g}")
 
 
-def test_eval_and_predict_agree(learned, data200):
+def test_eval_and_predict_agree(learned, data200, data40):
     starnav("eval", learned, data200, "--split", "test", "--device", "cpu")
     with open(learned / "predictions_test.csv", newline="") as fh:
         rows = {int(r["index"]): r for r in csv.DictReader(fh)}
@@ -93,6 +93,11 @@ def test_eval_and_predict_agree(learned, data200):
         assert got["z"] == pytest.approx(float(rows[index]["z_pred"]), abs=1e-3)
         assert got["yaw_deg"] == pytest.approx(float(rows[index]["yaw_pred_deg"]), abs=1e-3)
     assert one["x_km"] == pytest.approx(one["x"] * 1e6)
+    # an image of another size is refused, naming the file
+    small_top = data40 / "images/0000001_top.png"
+    res = CliRunner().invoke(cli, ["predict", str(learned), str(small_top), str(bottom)], prog_name="starnav")
+    assert res.exit_code == 2 and str(small_top) in res.stderr and "32x32" in res.stderr
+    assert len(res.stderr.strip().splitlines()) == 1
 
 
 def _state(run: Path) -> dict:
@@ -143,6 +148,10 @@ def test_six_channels_theta_target_max_pool_and_skip_bad(data40, tmp_path):
     starnav("eval", run, d, "--split", "all", "--skip-bad", "--device", "cpu")
     report = json.loads((run / "report.json").read_text())
     assert report["n"] == 39 and report["target"] == "theta"
+    # a run's checkpoint (loaded with weights_only=True) starts another run
+    res = starnav("train", d, "--out", tmp_path / "again", "--weights", run / "best.pt", "--arch", "resnet18", "--epochs", "1",
+                  "--channels", "6", "--target", "theta", "--batch-size", "8", "--workers", "0", "--device", "cpu", "--skip-bad")
+    assert (tmp_path / "again" / "best.pt").is_file()
     assert all(0 <= p["yaw_deg"] <= 180 for p in json.loads(
         starnav("predict", run, d, "--skip-bad", "--json", "--device", "cpu").stdout))
 

@@ -1,4 +1,8 @@
-"""Checkpoints: written atomically (temporary file + rename), read with one-line errors."""
+"""Checkpoints: written atomically (temporary file + rename), read with one-line errors.
+
+They hold only tensors and plain Python values, so they load with
+torch.load(weights_only=True): opening a checkpoint never runs pickled code.
+"""
 
 from __future__ import annotations
 
@@ -26,7 +30,7 @@ def load(path: Path) -> dict[str, Any]:
     if not path.is_file():
         raise TrainerError(f"{path}: no such checkpoint")
     try:
-        obj = torch.load(path, map_location="cpu", weights_only=False)
+        obj = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:
         raise TrainerError(f"{path}: unreadable checkpoint ({type(exc).__name__})") from None
     if not isinstance(obj, dict) or obj.get("format") != FORMAT:
