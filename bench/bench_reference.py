@@ -10,8 +10,6 @@ writes are included.
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import shutil
 import sys
 import tempfile
@@ -24,11 +22,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from catalogs import load_catalog  # noqa: E402
 from starnav.config import resolve  # noqa: E402
 from starnav.generate import run  # noqa: E402
-
-
-def machine() -> str:
-    """One line describing this machine."""
-    return f"{platform.processor() or platform.machine()}, {os.cpu_count()} logical CPUs, {platform.platform()}, Python {platform.python_version()}"
+from starnav.machine import describe_machine  # noqa: E402
 
 
 def main() -> None:
@@ -38,7 +32,7 @@ def main() -> None:
     ap.add_argument("--resolution", type=int, default=512)
     args = ap.parse_args()
     print(f"command: python bench/bench_reference.py --n {args.n} --resolution {args.resolution}")
-    print(f"machine: {machine()}")
+    print(f"machine: {describe_machine()}")
     loads = timeit.repeat(load_catalog, number=1, repeat=10)
     print(f"catalogue load (default Hipparcos table, {len(load_catalog())} stars): best {min(loads) * 1e3:.1f} ms, first {loads[0] * 1e3:.1f} ms")
     print(f"{'engine':<10} {'workers':>7} {'px':>5} {'pairs':>6} {'wall s':>8} {'pairs/s':>8} {'s/pair':>8}")

@@ -17,8 +17,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import resource
 import subprocess
 import sys
@@ -29,23 +27,12 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from starnav.machine import describe_machine  # noqa: E402
+
 
 def cpu_seconds() -> float:
     r = resource.getrusage(resource.RUSAGE_SELF)
     return r.ru_utime + r.ru_stime
-
-
-def machine() -> str:
-    """One line describing this machine."""
-    model = ""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{platform.platform()}, {os.cpu_count()} CPUs ({model or platform.processor()}), Python {platform.python_version()}"
 
 
 def worker(engine: str, n: int, resolution: int, samples: int, image: str | None) -> dict:
@@ -109,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
         print("RESULT " + json.dumps(worker(args.worker, args.n, args.resolution, args.samples, args.image)))
         return 0
     print("command: " + " ".join([Path(sys.executable).name, *sys.argv]))
-    print("machine: " + machine())
+    print("machine: " + describe_machine())
     print(f"sky: default preset, {args.resolution}x{args.resolution} px, {args.samples} samples (Blender), {args.n} timed pairs")
     rows = []
     for engine in args.engines.split(","):

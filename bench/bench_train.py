@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import sys
 import tempfile
 import time
@@ -28,6 +27,7 @@ import torch.nn.functional as F  # noqa: E402
 from torch.utils.data import DataLoader  # noqa: E402
 
 from starnav.generate import main as generate  # noqa: E402
+from starnav.machine import describe_machine  # noqa: E402
 from trainer.data import InputSpec, PairDataset  # noqa: E402
 from trainer.infer import autocast  # noqa: E402
 from trainer.model import build_model  # noqa: E402
@@ -35,17 +35,9 @@ from trainer.validate import check_dataset  # noqa: E402
 
 
 def machine() -> str:
-    cpu = platform.processor() or "?"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    """The machine line plus torch's build, threads and GPU."""
     gpu = f", GPU {torch.cuda.get_device_name(0)}" if torch.cuda.is_available() else ""
-    return (f"{cpu}, {os.cpu_count()} CPUs, torch {torch.__version__} ({torch.get_num_threads()} threads){gpu}, "
-            f"python {platform.python_version()}, {platform.platform()}")
+    return f"{describe_machine()}, torch {torch.__version__} ({torch.get_num_threads()} threads){gpu}"
 
 
 def timed(step, min_seconds: float, min_steps: int, device: torch.device, warmup: int = 2) -> tuple[float, int]:

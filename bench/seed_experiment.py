@@ -22,8 +22,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import shlex
 import subprocess
 import sys
@@ -33,6 +31,9 @@ from typing import Any
 
 REPO = Path(__file__).resolve().parents[1]
 PY = sys.executable
+sys.path.insert(0, str(REPO))
+
+from starnav.machine import describe_machine  # noqa: E402
 
 
 def sh(argv: list[str], log: list[str]) -> float:
@@ -45,12 +46,6 @@ def sh(argv: list[str], log: list[str]) -> float:
     if code:
         raise SystemExit(f"seed_experiment: command failed with exit code {code}: {shown}")
     return time.perf_counter() - t
-
-
-def machine() -> str:
-    """One line naming this machine."""
-    cpu = platform.processor() or platform.machine()
-    return f"{cpu}, {os.cpu_count()} logical CPUs, {platform.system()} {platform.release()}, Python {platform.python_version()}"
 
 
 def main() -> None:
@@ -154,9 +149,9 @@ def main() -> None:
     invocation = "python bench/seed_experiment.py" + (" --quick" if args.quick else "") + "".join(
         f" --{k.replace('_', '-')} {v}" for k, v in (("pairs", args.pairs), ("epochs", args.epochs),
                                                     ("image_size", args.image_size), ("blender_pairs", args.blender_pairs)) if v)
-    result = {"invocation": invocation, "machine": machine(), "wall_seconds": round(wall, 1), "rows": rows, "commands": log}
+    result = {"invocation": invocation, "machine": describe_machine(), "wall_seconds": round(wall, 1), "rows": rows, "commands": log}
     (out / "results.json").write_text(json.dumps(result, indent=2) + "\n")
-    md = [f"Command: `{invocation}`; machine: {machine()}; total wall time {wall / 60:.1f} min.", "",
+    md = [f"Command: `{invocation}`; machine: {describe_machine()}; total wall time {wall / 60:.1f} min.", "",
           "| experiment | star distance model | position RMSE km | yaw MAE deg | seed MSE | baseline pos. km | baseline yaw deg "
           "| CRB pos. km | CRB yaw deg | test n | pairs | px (render/input) | arch, epochs | train s |",
           "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]

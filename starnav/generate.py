@@ -18,6 +18,7 @@ from typing import Any, Iterator, Sequence
 from starnav import __version__
 from starnav.config import DEVICES, ENGINES, PRESETS, ConfigError, GenConfig, resolve
 from starnav.dataset import DatasetError, ShardWriter
+from starnav.machine import describe_machine
 from starnav.poses import Pose, sample_pose
 
 USAGE_ERROR = 2
@@ -185,7 +186,7 @@ def run(config: GenConfig, log=print) -> dict[str, Any]:
         "distance_model": config.distance_model,
         "scene_build_seconds": round(build_s, 4),
         "python": platform.python_version(),
-        "machine": platform.platform(),
+        "machine": describe_machine(),
     }
     writer = ShardWriter(config, run_info)
     todo = writer.open()

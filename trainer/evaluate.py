@@ -6,7 +6,6 @@ import json
 from pathlib import Path
 from typing import Any, Callable
 
-import numpy as np
 
 from starnav.dataset import config_differences, write_text_atomic
 from trainer import checkpoint

@@ -12,12 +12,11 @@ import dataclasses
 import datetime as _dt
 import json
 import math
-import os
 import platform
 import random
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
