@@ -25,7 +25,7 @@ def _run(argv: list[str]) -> None:
     """Print and run one command; stop the demo with its exit code if it fails."""
     shown = " ".join(shlex.quote(a) for a in argv).replace(shlex.quote(sys.executable), "python")
     click.echo(f"\n$ {shown}", err=False)
-    code = subprocess.call(argv, cwd=REPO)
+    code = subprocess.call(argv)
     if code != 0:
         raise SystemExit(code)
 
@@ -59,6 +59,7 @@ def demo(out: Path, n: int, engine: str, resolution: int, samples: int, epochs: 
     """Generate a small Blender dataset, train briefly, evaluate, and print the report."""
     if resolution % image_size:
         raise click.BadParameter(f"{image_size} must divide --resolution {resolution}", param_hint="--image-size")
+    out = out.resolve()
     for argv in demo_commands(out, n, engine, resolution, samples, epochs, arch, image_size):
         _run(argv)
     report = json.loads((out / "run" / "report.json").read_text())
