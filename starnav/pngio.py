@@ -51,7 +51,10 @@ def png_from_scanlines(scan: np.ndarray, width: int, depth: int = 8, colour_type
     if scan.dtype != np.uint8 or not scan.flags.c_contiguous:
         raise ValueError("scanlines must be a C-contiguous uint8 array")
     header = struct.pack(">IIBBBBB", width, scan.shape[0], depth, colour_type, 0, 0, 0)
-    return _SIGNATURE + _chunk(b"IHDR", header) + _chunk(b"IDAT", zlib.compress(memoryview(scan), level)) + _chunk(b"IEND", b"")
+    # Run-length deflate: star fields are mostly black, and RLE packs them smaller than the default at level 1.
+    packer = zlib.compressobj(level, zlib.DEFLATED, 15, 9, zlib.Z_RLE)
+    data = packer.compress(memoryview(scan)) + packer.flush()
+    return _SIGNATURE + _chunk(b"IHDR", header) + _chunk(b"IDAT", data) + _chunk(b"IEND", b"")
 
 
 def write_png(path: str | Path, image: np.ndarray, level: int = 1) -> None:

@@ -18,10 +18,10 @@ import numpy as np
 from starnav import __version__
 from starnav.config import GenConfig
 from starnav.dataset import atomic_file
-from starnav.frames import project
+from starnav.frames import apparent_directions, camera_axes, focal_length_px, project
 from starnav.imaging import quantise, srgb_encode, write_exr
 from starnav.pngio import encode_png, png_from_scanlines
-from starnav.poses import Pose
+from starnav.poses import Pose, position_bounds
 from starnav.sky import Sky
 
 _ERF_P = 0.3275911
@@ -96,13 +96,32 @@ class ReferenceRenderer:
         self.sky = sky
         self.margin = stamp_radius(config.psf_sigma) + 1.0
         self.lut = _srgb_lut(16 if config.png16 else 8)
+        self.candidates = {camera: self._cone(camera) for camera in ("top", "bottom")}
+
+    def _cone(self, camera: str) -> np.ndarray:
+        """Indices of the stars that can reach this camera's image from any pose the sampler draws.
+
+        A camera's boresight is +-Z whatever the yaw, so a star is a candidate when its
+        angle to the boresight seen from the Sun is within the image's half-diagonal
+        (plus the PSF margin) plus the largest parallactic shift the probe's reach allows.
+        """
+        c = self.config
+        bounds = position_bounds(c.sampler, c.position_range)
+        reach = math.sqrt(sum(max(abs(lo), abs(hi)) ** 2 for key, (lo, hi) in bounds.items() if key != "yaw_deg"))
+        half_diagonal = math.atan(math.sqrt(2.0) * (c.resolution / 2.0 + self.margin) / focal_length_px(c.resolution, c.fov_deg))
+        shift = np.arcsin(np.minimum(1.0, reach / self.sky.distance))
+        _, _, forward = camera_axes(0.0, camera)
+        angle = np.arccos(np.clip(self.sky.unit @ forward, -1.0, 1.0))
+        return np.flatnonzero(angle <= half_diagonal + shift + 1e-6)
 
     def render_planes(self, pose: Pose, camera: str) -> np.ndarray:
         """Linear-light colour planes (3, W * W) of one camera, before clipping at saturation."""
         c = self.config
-        dirs = self.sky.directions_from(pose.position)
+        near = self.candidates[camera]
+        dirs = apparent_directions(self.sky.unit[near], self.sky.distance[near], pose.position)
         col, row, inside = project(dirs, pose.yaw_deg, camera, c.resolution, c.fov_deg, margin=self.margin)
-        return splat(col[inside], row[inside], self.sky.flux[inside], self.sky.rgb[inside], c.resolution, c.psf_sigma)
+        lit = near[inside]
+        return splat(col[inside], row[inside], self.sky.flux[lit], self.sky.rgb[lit], c.resolution, c.psf_sigma)
 
     def render_linear(self, pose: Pose, camera: str) -> np.ndarray:
         """Linear-light (W, W, 3) float image of one camera, clipped at 1.0."""
