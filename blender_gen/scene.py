@@ -53,10 +53,10 @@ RENDER_RADIUS = 100.0
 """Distance (Blender units) at which star emitters are placed around the camera rig."""
 
 PROFILE_SIGMAS = 4.0
-"""Each star sphere's angular radius, in units of the PSF sigma (the profile is cut there)."""
+"""Each star quad's half-width, in units of the PSF sigma (the profile is cut there)."""
 
 PROFILE_K = PROFILE_SIGMAS ** 2 / 2.0
-"""exp(-PROFILE_K sin^2(alpha)) on the sphere is a Gaussian of sigma r / PROFILE_SIGMAS in impact parameter."""
+"""exp(-PROFILE_K |q|^2), q the quad coordinate in units of its half-width r, is a Gaussian of sigma r / PROFILE_SIGMAS."""
 
 PIXEL_FILTER = ("BOX", 1.0)
 """Cycles pixel filter: a 1-px box, i.e. each pixel integrates its own square, as the reference does."""
@@ -65,7 +65,7 @@ EEVEE_FILTER_SIZE = 1.0
 """EEVEE's film filter radius in px (EEVEE has no box filter)."""
 
 TRANSPARENT_BOUNCES = 16
-"""Star spheres a camera ray may pass through (two surfaces each): overlapping stars add up."""
+"""Star quads a camera ray may pass through: overlapping stars add up."""
 
 GPU_BACKENDS = ("OPTIX", "CUDA", "HIP", "ONEAPI", "METAL")
 ATTRIBUTE = "star_emit"
@@ -209,12 +209,11 @@ class BlenderRenderer:
         scene.world = world
 
     def _material(self) -> Any:
-        """Transparent sphere whose front face emits ``colour * exp(-PROFILE_K (1 - (N.I)^2))``.
+        """Transparent quad emitting ``colour * exp(-PROFILE_K |q|^2)`` inside the unit disc of its coordinates q.
 
-        On a sphere of angular radius ``PROFILE_SIGMAS * s`` a ray at impact parameter
-        ``b`` sees ``N.I = sqrt(1 - b^2 / r^2)``, so the emission seen is a Gaussian of
-        sigma ``s`` in ``b``, truncated at ``PROFILE_SIGMAS`` sigmas.  The surface is
-        transparent, so overlapping stars add up instead of hiding each other.
+        On a quad of half-width ``r = PROFILE_SIGMAS * s`` that is a Gaussian of sigma
+        ``s``, truncated at ``PROFILE_SIGMAS`` sigmas.  The surface is transparent, so
+        overlapping stars add up instead of hiding each other.
         """
         bpy = self.bpy
         mat = bpy.data.materials.new(f"{PREFIX}_star")
@@ -334,7 +333,7 @@ class BlenderRenderer:
         mod = obj.modifiers.new("points", "NODES")
         mod.node_group = self._points_node_group(material)
         f = focal_length_px(c.resolution, c.fov_deg)
-        # On axis a star sphere spans PROFILE_SIGMAS * psf_sigma px; see set_pose for off axis.
+        # On axis a star quad's half-width is PROFILE_SIGMAS * psf_sigma px; see set_pose for off axis.
         self._rho_axis = PROFILE_SIGMAS * c.psf_sigma / f
         # Stars farther off axis than the image corner plus the PSF's reach are left out of the point cloud.
         corner = math.atan(math.sqrt(2.0) * (c.resolution / 2.0) / f)
@@ -436,7 +435,7 @@ class BlenderRenderer:
             co = (dirs * RENDER_RADIUS).astype(np.float32)
             self.mesh.vertices.foreach_set("co", co.ravel())
             cos = off_axis_cos(dirs)
-            # A pinhole magnifies a solid angle by 1 / cos^3 off axis: shrinking the sphere by
+            # A pinhole magnifies a solid angle by 1 / cos^3 off axis: shrinking the quad by
             # cos^1.5 keeps every star's image area, hence its total signal and mean sigma.
             radius = RENDER_RADIUS * np.tan(self._rho_axis * cos ** 1.5)
             self.mesh.attributes[RADIUS].data.foreach_set("value", radius.astype(np.float32))
