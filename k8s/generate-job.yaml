@@ -6,8 +6,8 @@
 # is killed and retried resumes its shard.  After the job: starnav data check /data --expect 10000
 #
 # Sizing (bench/bench_render.py, README "Benchmarks"): Cycles CPU at 512 px, 16 samples, on
-# 2 cores takes about 1 s per image and peaks near 0.3 GiB, so a 500-pair shard needs about
-# 2 CPU x 17 min; the requests below leave headroom.
+# 2 cores takes about 0.5 s per image and peaks near 0.3 GiB, so a 500-pair shard needs about
+# 2 CPU x 9 min; the requests below leave headroom.
 apiVersion: batch/v1
 kind: Job
 metadata:
