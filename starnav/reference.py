@@ -57,6 +57,13 @@ def splat(
 
     Unclipped; row-major pixel order.  Stamp pixels outside the image are dropped.
     """
+    return splat_with_support(col, row, flux, rgb, resolution, sigma)[0]
+
+
+def splat_with_support(
+    col: np.ndarray, row: np.ndarray, flux: np.ndarray, rgb: np.ndarray, resolution: int, sigma: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`splat`, plus the sorted flat indices of every pixel a stamp covers (all others are 0)."""
     radius = stamp_radius(sigma)
     size = 2 * radius + 1
     c0, wc = pixel_weights(col, sigma, radius)
@@ -72,7 +79,9 @@ def splat(
     planes = np.empty((3, resolution * resolution))
     for ch in range(3):
         planes[ch] = np.bincount(flat, weights=(weight * rgb[:, ch, None, None]).ravel(), minlength=resolution * resolution)
-    return planes
+    covered = np.zeros(resolution * resolution, dtype=bool)
+    covered[flat] = True
+    return planes, np.flatnonzero(covered)
 
 
 def _srgb_lut(bits: int) -> np.ndarray:
@@ -116,12 +125,16 @@ class ReferenceRenderer:
 
     def render_planes(self, pose: Pose, camera: str) -> np.ndarray:
         """Linear-light colour planes (3, W * W) of one camera, before clipping at saturation."""
+        return self.render_sparse(pose, camera)[0]
+
+    def render_sparse(self, pose: Pose, camera: str) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`render_planes` and the flat indices of the pixels any star reaches."""
         c = self.config
         near = self.candidates[camera]
         dirs = apparent_directions(self.sky.unit[near], self.sky.distance[near], pose.position)
         col, row, inside = project(dirs, pose.yaw_deg, camera, c.resolution, c.fov_deg, margin=self.margin)
         lit = near[inside]
-        return splat(col[inside], row[inside], self.sky.flux[lit], self.sky.rgb[lit], c.resolution, c.psf_sigma)
+        return splat_with_support(col[inside], row[inside], self.sky.flux[lit], self.sky.rgb[lit], c.resolution, c.psf_sigma)
 
     def render_linear(self, pose: Pose, camera: str) -> np.ndarray:
         """Linear-light (W, W, 3) float image of one camera, clipped at 1.0."""
@@ -134,12 +147,16 @@ class ReferenceRenderer:
         idx = (np.minimum(planes, 1.0) * (LUT_LEVELS - 1)).astype(np.int32)
         return self.lut[idx].T.reshape(w, w, 3)
 
-    def png_bytes(self, planes: np.ndarray) -> bytes:
-        """The PNG file of linear planes; the 8-bit path encodes only lit pixels, straight into scanlines."""
+    def png_bytes(self, planes: np.ndarray, lit: np.ndarray | None = None) -> bytes:
+        """The PNG file of linear planes; the 8-bit path encodes only ``lit`` pixels, straight into scanlines.
+
+        ``lit``: flat indices of all pixels that may be non-zero (default: found from the planes).
+        """
         w = self.config.resolution
         if self.config.png16:
             return encode_png(self.encode(planes))
-        lit = np.flatnonzero(planes[0] + planes[1] + planes[2])
+        if lit is None:
+            lit = np.flatnonzero(planes[0] + planes[1] + planes[2])
         codes = self.lut[(np.minimum(planes[:, lit], 1.0) * (LUT_LEVELS - 1)).astype(np.int32)]
         scan = np.zeros((w, 1 + 3 * w), dtype=np.uint8)  # filter byte 0 (None) on every row
         r, c = np.divmod(lit, w)
@@ -155,9 +172,9 @@ class ReferenceRenderer:
         ``paths`` maps (camera, extension) with extension ``png`` or ``exr`` to final paths.
         """
         for camera in ("top", "bottom"):
-            planes = self.render_planes(pose, camera)
+            planes, lit = self.render_sparse(pose, camera)
             with atomic_file(paths[(camera, "png")]) as tmp:
-                tmp.write_bytes(self.png_bytes(planes))
+                tmp.write_bytes(self.png_bytes(planes, lit))
             if (camera, "exr") in paths:
                 w = self.config.resolution
                 with atomic_file(paths[(camera, "exr")]) as tmp:
