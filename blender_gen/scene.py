@@ -118,8 +118,9 @@ def camera_matrix(yaw_deg: float, camera: str) -> np.ndarray:
 
 
 def off_axis_cos(directions: np.ndarray) -> np.ndarray:
-    """Cosine of each direction's angle to the nearer camera axis (the cameras look along +-Z)."""
-    return np.abs(np.asarray(directions)[:, 2])
+    """Cosine of each direction's angle to the nearer camera axis (top and bottom look along opposite axes)."""
+    _, _, forward = camera_axes(0.0, "top")  # the boresight does not depend on yaw
+    return np.abs(np.asarray(directions) @ forward)
 
 
 @contextlib.contextmanager

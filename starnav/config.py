@@ -17,6 +17,10 @@ SAMPLERS = ("uniform", "seed")
 DEVICES = ("cpu", "gpu")
 
 DEFAULT_OUT = "data"
+SEED_RADIUS = 1000.0
+"""The seed code's star sphere radius in 1e6 km (1e9 km)."""
+SEED_FOV_DEG = 60.0
+"""The seed code's camera field of view in degrees."""
 ZERO_POINT_MAG = 3.0
 """Exposure: a star of this magnitude deposits a total linear signal of 1.0 (summed over its pixels)."""
 
@@ -32,8 +36,8 @@ class Preset:
     frame: str
     distance_model: str
     sampler: str
-    radius: float = 1000.0
-    fov_deg: float = 60.0
+    radius: float = SEED_RADIUS
+    fov_deg: float = SEED_FOV_DEG
 
 
 PRESET_VALUES: dict[str, Preset] = {
@@ -60,8 +64,8 @@ class GenConfig:
     preset: str = "default"
     seed: int = 0
     resolution: int = 512
-    fov_deg: float = 60.0
-    radius: float = 1000.0
+    fov_deg: float = SEED_FOV_DEG
+    radius: float = SEED_RADIUS
     frame: str = "ecliptic"
     distance_model: str = "sphere"
     sampler: str = "uniform"

@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any, Iterator, Sequence
 
 from starnav import __version__
-from starnav.config import DEVICES, ENGINES, PRESETS, ConfigError, GenConfig, resolve
+from starnav.config import DEVICES, ENGINES, PRESETS, SEED_FOV_DEG, SEED_RADIUS, ConfigError, GenConfig, resolve
 from starnav.dataset import DatasetError, ShardWriter
 from starnav.machine import describe_machine
 from starnav.poses import Pose, sample_pose
@@ -50,8 +50,8 @@ def build_parser(prog: str = "starnav gen", default_engine: str = "reference") -
     p.add_argument("--preset", choices=PRESETS, default=d.preset,
                    help="default: ecliptic, radius-1000 sphere; seed: the paper's code; physical: Hipparcos distances")
     p.add_argument("--resolution", type=int, default=d.resolution, help=f"image width = height in px (default {d.resolution})")
-    p.add_argument("--fov", dest="fov_deg", type=float, default=None, help="full field of view in degrees (default 60)")
-    p.add_argument("--radius", type=float, default=None, help="star sphere radius in 1e6 km (default 1000; sphere presets)")
+    p.add_argument("--fov", dest="fov_deg", type=float, default=None, help=f"full field of view in degrees (default {SEED_FOV_DEG:g})")
+    p.add_argument("--radius", type=float, default=None, help=f"star sphere radius in 1e6 km (default {SEED_RADIUS:g}; sphere presets)")
     p.add_argument("--frame", choices=("ecliptic", "equatorial"), default=None, help="world frame (default from preset)")
     p.add_argument("--position-range", type=float, default=d.position_range, help="x, z drawn within +-R (1e6 km)")
     p.add_argument("--mag-limit", type=float, default=d.mag_limit, help=f"faintest magnitude rendered (default {d.mag_limit})")

@@ -1,6 +1,7 @@
 """Click commands `train`, `eval`, `predict` for the `starnav` group, and the `starnav-train` script.
 
-Only click and the standard library are imported here; torch loads when a command runs,
+Only click, the standard library and the torch-free trainer.options (defaults) are imported
+here; torch loads when a command runs,
 so `starnav gen` works without it.  Every user mistake ends in one line per problem
 on stderr, `PROG: error: ...`, and exit status 2; no traceback.
 """
@@ -14,6 +15,11 @@ from typing import Any, Callable
 
 import click
 from click.core import ParameterSource
+
+from trainer.options import DOWNSAMPLE, SCHEDULES, TrainConfig
+
+D = TrainConfig(data_dir="")
+"""The training defaults (trainer.options is their one source)."""
 
 USAGE_ERROR = 2
 _RUN_HINT: dict[str, str] = {}
@@ -77,27 +83,27 @@ def _train_options(f: Callable[..., Any]) -> Callable[..., Any]:
     opts = [
         click.argument("data_dir", type=click.Path(path_type=str)),
         click.option("--out", default=None, help="run folder (default runs/<timestamp>)"),
-        click.option("--arch", default="resnet50", show_default=True, help="torchvision classifier: resnet18/34/50/101, efficientnet_b0, convnext_tiny, ..."),
-        click.option("--weights", default="none", show_default=True, help="none | imagenet (local torch hub cache only) | PATH to weights"),
-        click.option("--epochs", type=int, default=50, show_default=True),
-        click.option("--batch-size", type=int, default=12, show_default=True, help="per process; effective batch = this x world size"),
-        click.option("--lr", type=float, default=1e-3, show_default=True, help="Adam learning rate (not scaled with world size)"),
-        click.option("--lr-schedule", type=click.Choice(["none", "cosine", "step"]), default="none", show_default=True,
+        click.option("--arch", default=D.arch, show_default=True, help="torchvision classifier: resnet18/34/50/101, efficientnet_b0, convnext_tiny, ..."),
+        click.option("--weights", default=D.weights, show_default=True, help="none | imagenet (local torch hub cache only) | PATH to weights"),
+        click.option("--epochs", type=int, default=D.epochs, show_default=True),
+        click.option("--batch-size", type=int, default=D.batch_size, show_default=True, help="per process; effective batch = this x world size"),
+        click.option("--lr", type=float, default=D.lr, show_default=True, help="Adam learning rate (not scaled with world size)"),
+        click.option("--lr-schedule", type=click.Choice(list(SCHEDULES)), default=D.lr_schedule, show_default=True,
                      help="cosine over all epochs; step: x0.1 every epochs//3"),
         click.option("--patience", type=int, default=None, help="stop after N epochs without a better validation loss"),
         click.option("--image-size", type=int, default=None, help="px per camera after pooling (must divide the resolution)"),
-        click.option("--downsample", type=click.Choice(["sum", "max"]), default="sum", show_default=True,
+        click.option("--downsample", type=click.Choice(list(DOWNSAMPLE)), default=D.downsample, show_default=True,
                      help="pooling that keeps point sources: area sum or max"),
-        click.option("--channels", type=click.Choice(["3", "6"]), default="3", show_default=True,
+        click.option("--channels", type=click.Choice(["3", "6"]), default=str(D.channels), show_default=True,
                      help="3: top above bottom (3 x 2H x W, the seed); 6: stacked channels"),
-        click.option("--target", type=click.Choice(["yaw", "theta"]), default="yaw", show_default=True,
+        click.option("--target", type=click.Choice(["yaw", "theta"]), default=D.target, show_default=True,
                      help="yaw: (x, z, cos, sin); theta: the seed's (x, z, sin(yaw/2))"),
-        click.option("--split", default="0.7,0.15,0.15", show_default=True, help="train,val,test fractions (hash of the index)"),
-        click.option("--input", "input_kind", type=click.Choice(["png", "exr"]), default="png", show_default=True),
-        click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto", show_default=True),
-        click.option("--amp/--no-amp", default=True, show_default=True, help="mixed precision on CUDA"),
-        click.option("--workers", type=int, default=2, show_default=True, help="DataLoader worker processes"),
-        click.option("--seed", type=int, default=0, show_default=True),
+        click.option("--split", default=",".join(f"{f:g}" for f in D.split), show_default=True, help="train,val,test fractions (hash of the index)"),
+        click.option("--input", "input_kind", type=click.Choice(["png", "exr"]), default=D.input, show_default=True),
+        click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default=D.device, show_default=True),
+        click.option("--amp/--no-amp", default=D.amp, show_default=True, help="mixed precision on CUDA"),
+        click.option("--workers", type=int, default=D.workers, show_default=True, help="DataLoader worker processes"),
+        click.option("--seed", type=int, default=D.seed, show_default=True),
         click.option("--resume", default=None, help="continue the run in this folder from its last.pt"),
         click.option("--skip-bad", is_flag=True, help="drop bad label rows instead of stopping"),
         click.option("--max-samples", type=int, default=None, help="use only the N lowest-index samples"),

@@ -16,7 +16,6 @@ import torch.nn.functional as F
 
 from trainer.errors import TrainerError
 
-DOWNSAMPLE = ("sum", "max")
 MIN_IMAGE_SIZE = 32
 
 
