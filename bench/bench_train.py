@@ -31,7 +31,7 @@ from starnav.machine import describe_machine  # noqa: E402
 from trainer.data import InputSpec, PairDataset  # noqa: E402
 from trainer.infer import autocast  # noqa: E402
 from trainer.model import build_model  # noqa: E402
-from trainer.validate import check_dataset  # noqa: E402
+from starnav.validate import check_dataset  # noqa: E402
 
 
 def machine() -> str:

@@ -1,0 +1,15 @@
+"""Blender engines for starnav: the bpy scene (``scene``) and the ``make.py`` entry point.
+
+Importing this package registers the ``cycles`` and ``eevee`` engines with
+:mod:`starnav.engines`; it does not import bpy (``blender_gen.scene`` does, when
+an engine is first used).
+"""
+
+from __future__ import annotations
+
+from starnav.engines import register_engine
+
+BLENDER_ENGINES = ("cycles", "eevee")
+
+for _name in BLENDER_ENGINES:
+    register_engine(_name, "blender_gen.scene:BlenderRenderer")

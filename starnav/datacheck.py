@@ -1,6 +1,6 @@
 """`starnav data check DIR [--expect N]`: is this dataset folder complete and sound?
 
-Built on :func:`trainer.validate.check_dataset` (the check the trainer runs before
+Built on :func:`starnav.validate.check_dataset` (the check the trainer runs before
 training), plus what only a whole-dataset view shows: gaps in the index range
 covered by the shard manifests (or in 0..N-1 with --expect) and incomplete shards.
 Exit 0 when nothing is wrong, 1 when something is, 2 for a folder that is no dataset.
@@ -64,8 +64,8 @@ def _labelled_indices(root: Path) -> set[int]:
 
 
 def summarise(root: Path, expect: int | None = None, input_kind: str = "png") -> Summary:
-    """Run every check on a dataset folder (raises trainer.errors.TrainerError if it is no dataset)."""
-    from trainer.validate import check_dataset
+    """Run every check on a dataset folder (raises starnav.dataset.DatasetError if it is no dataset)."""
+    from starnav.validate import check_dataset
 
     check = check_dataset(root, input_kind)
     present = _labelled_indices(root)
@@ -101,11 +101,11 @@ def data() -> None:
 @click.option("--json", "json_path", type=click.Path(path_type=Path), default=None, help="also write the summary as JSON")
 def check(root: Path, expect: int | None, input_kind: str, json_path: Path | None) -> None:
     """Verify a dataset: every index once, images complete and decodable, sizes and labels valid, one configuration."""
-    from trainer.errors import TrainerError
+    from starnav.dataset import DatasetError
 
     try:
         s = summarise(root, expect, input_kind)
-    except TrainerError as exc:
+    except DatasetError as exc:
         click.echo(f"starnav data check: error: {exc}", err=True)
         raise SystemExit(2) from None
     for line in s.problems[:200]:

@@ -125,18 +125,14 @@ def parse_config(
 
 
 def make_renderer(config: GenConfig, sky: Any) -> Any:
-    """The renderer object for the configured engine (Blender engines import bpy here)."""
-    if config.engine == "reference":
-        from starnav.reference import ReferenceRenderer
+    """The renderer object for the configured engine, looked up in :mod:`starnav.engines` (Blender engines import bpy here)."""
+    from starnav.engines import EngineUnavailable, renderer_class
 
-        return ReferenceRenderer(config, sky)
     try:
-        from blender_gen.scene import BlenderRenderer
-    except ImportError as exc:
-        raise ConfigError(
-            f"--engine {config.engine} needs Blender's bpy ({exc}): pip install 'starnav[render]' or run under blender -b -P"
-        ) from exc
-    return BlenderRenderer(config, sky)
+        cls = renderer_class(config.engine)
+    except EngineUnavailable as exc:
+        raise ConfigError(str(exc)) from exc
+    return cls(config, sky)
 
 
 def output_paths(writer: ShardWriter, index: int) -> dict[tuple[str, str], Path]:

@@ -18,6 +18,7 @@ import torch.nn.functional as F
 from click.testing import CliRunner
 
 from starnav.cli import cli
+from starnav.dataset import DatasetError
 from starnav.generate import main as generate
 from starnav.pngio import write_png
 from trainer import targets
@@ -25,7 +26,7 @@ from trainer.errors import TrainerError
 from trainer.images import downsample, read_image
 from trainer.model import build_model, imagenet_file
 from trainer.split import assign, parse_fractions, split_of
-from trainer.validate import check_dataset, png_integrity
+from starnav.validate import check_dataset, png_integrity
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -240,7 +241,7 @@ def test_png16_and_exr_datasets_read(tmp_path):
     assert exr.ok and exr.samples[0].top.suffix == ".exr"
     lin = read_image(exr.samples[0].top, "exr")
     assert lin.shape == (3, 32, 32) and float(lin.max()) > 0
-    with pytest.raises(TrainerError, match="--exr"):
+    with pytest.raises(DatasetError, match="--exr"):
         check_dataset(make_dataset(tmp_path / "d8", 4, 32), "exr")
 
 

@@ -11,7 +11,7 @@ from torch.utils.data import Dataset
 
 from trainer import targets
 from trainer.images import load_pair
-from trainer.validate import Sample
+from starnav.validate import Sample
 
 
 @dataclass(frozen=True)

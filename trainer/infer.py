@@ -13,7 +13,7 @@ from torch.utils.data import DataLoader
 from trainer import targets
 from trainer.data import InputSpec, PairDataset
 from trainer.model import build_model
-from trainer.validate import Sample
+from starnav.validate import Sample
 
 
 def autocast(device: torch.device, amp: bool):
@@ -86,7 +86,7 @@ def predict_samples(ckpt: dict[str, Any], samples: Sequence[Sample], device: tor
 def check_image_files(paths: Sequence[Path], spec: InputSpec) -> None:
     """TrainerError naming the first image file that cannot be fed to this network."""
     from trainer.errors import TrainerError
-    from trainer.validate import check_image
+    from starnav.validate import check_image
 
     for p in paths:
         msg = check_image(Path(p), spec.kind, spec.resolution, 16 if _is16(p, spec) else 8)
@@ -97,7 +97,7 @@ def check_image_files(paths: Sequence[Path], spec: InputSpec) -> None:
 def _is16(path: Path, spec: InputSpec) -> bool:
     if spec.kind != "png":
         return False
-    from trainer.validate import png_header
+    from starnav.validate import png_header
 
     try:
         return png_header(Path(path).read_bytes()[:40])[2] == 16

@@ -34,7 +34,8 @@ from trainer.metrics import baseline_of, pose_metrics
 from trainer.model import build_model
 from trainer.options import TrainConfig
 from trainer.split import assign, parse_fractions
-from trainer.validate import DatasetCheck, Sample, load_checked
+from starnav.dataset import DatasetError
+from starnav.validate import DatasetCheck, Sample, load_checked
 
 METRIC_COLUMNS = ("epoch", "train_loss", "val_loss", "val_position_rmse_km", "val_yaw_mae_deg", "val_yaw_median_deg",
                   "lr", "seconds")
@@ -147,10 +148,10 @@ def _prepare_data(cfg: TrainConfig, dist: distributed.Dist, log: Callable[[str],
     if dist.main:
         try:
             result = load_checked(cfg.data_dir, cfg.input, cfg.skip_bad, log=log)
-        except TrainerError as exc:
+        except (TrainerError, DatasetError) as exc:
             result = exc
     result = dist.broadcast(result)
-    if isinstance(result, TrainerError):
+    if isinstance(result, (TrainerError, DatasetError)):
         raise result
     return result
 

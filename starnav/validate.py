@@ -1,4 +1,6 @@
-"""Check a dataset folder before anything trains on it; reusable (a `starnav data check` can call check_dataset).
+"""The dataset contract's validation: is a folder a sound starnav dataset?  Core, no torch, no Blender.
+
+`starnav data check` and the trainer both call :func:`check_dataset` / :func:`load_checked`.
 
 Problems are collected, not raised one by one: every bad file and row is listed with
 the file it is in and the label row (CSV line) that refers to it.  Only a folder that
@@ -21,7 +23,6 @@ from typing import Any
 
 from starnav.dataset import LABELS_DIR, SHARDS_DIR, DatasetError, config_differences, read_label_rows
 from starnav.poses import position_bounds
-from trainer.errors import TrainerError
 
 INPUT_KINDS = ("png", "exr")
 THETA_TOLERANCE = 1e-6
@@ -79,7 +80,7 @@ class DatasetCheck:
         return lines
 
 
-class DataProblems(TrainerError):
+class DataProblems(DatasetError):
     """The dataset has problems; str() is one line per problem plus a summary line."""
 
     def __init__(self, check: DatasetCheck):
@@ -231,7 +232,7 @@ def reference_config(manifests: dict[int, dict[str, Any]]) -> tuple[int, dict[st
 
 
 def check_dataset(root: Path | str, input_kind: str = "png", decode: bool = True, workers: int | None = None) -> DatasetCheck:
-    """Validate a dataset folder; TrainerError only if it cannot be a dataset at all.
+    """Validate a dataset folder; DatasetError only if it cannot be a dataset at all.
 
     Checks: label CSV headers and values (NaN, out of the sampler's range, theta
     inconsistent with yaw, index outside its shard), duplicate indices, shard
@@ -240,21 +241,21 @@ def check_dataset(root: Path | str, input_kind: str = "png", decode: bool = True
     """
     root = Path(root)
     if input_kind not in INPUT_KINDS:
-        raise TrainerError(f"--input: unknown input kind {input_kind!r}; choose png or exr")
+        raise DatasetError(f"--input: unknown input kind {input_kind!r}; choose png or exr")
     if not root.exists():
-        raise TrainerError(f"{root}: no such dataset folder")
+        raise DatasetError(f"{root}: no such dataset folder")
     if not root.is_dir():
-        raise TrainerError(f"{root}: not a folder (expected a dataset folder with labels/, images/, shards/)")
+        raise DatasetError(f"{root}: not a folder (expected a dataset folder with labels/, images/, shards/)")
     labels_dir = root / LABELS_DIR
     if not labels_dir.is_dir():
-        raise TrainerError(f"{labels_dir}: no labels folder; is {root} a starnav dataset?")
+        raise DatasetError(f"{labels_dir}: no labels folder; is {root} a starnav dataset?")
     csvs = sorted(labels_dir.glob("[0-9]*.csv"))
     if not csvs:
-        raise TrainerError(f"{labels_dir}: no label CSV files")
+        raise DatasetError(f"{labels_dir}: no label CSV files")
     problems: list[Problem] = []
     manifests = _read_manifests(root, problems)
     if not manifests:
-        raise TrainerError(f"{root / SHARDS_DIR}: no readable shard manifest; the image size and label ranges are unknown")
+        raise DatasetError(f"{root / SHARDS_DIR}: no readable shard manifest; the image size and label ranges are unknown")
     ref_offset, config = reference_config(manifests)
     ref_name = f"{SHARDS_DIR}/{ref_offset:07d}.json"
     bad_offsets: set[int] = set()
@@ -265,12 +266,12 @@ def check_dataset(root: Path | str, input_kind: str = "png", decode: bool = True
             problems.append(Problem(str(root / SHARDS_DIR / f"{offset:07d}.json"),
                                     f"config differs from {ref_name} ({'; '.join(diffs[:4])})"))
     if input_kind == "exr" and not config.get("exr"):
-        raise TrainerError(f"--input exr: {root / ref_name} says the dataset was generated without --exr")
+        raise DatasetError(f"--input exr: {root / ref_name} says the dataset was generated without --exr")
     try:
         resolution = int(config["resolution"])
         bounds = position_bounds(config["sampler"], float(config["position_range"]))
     except (KeyError, ValueError, TypeError) as exc:
-        raise TrainerError(f"{root / ref_name}: manifest config lacks a usable resolution/sampler/position_range ({exc})") from None
+        raise DatasetError(f"{root / ref_name}: manifest config lacks a usable resolution/sampler/position_range ({exc})") from None
     bits = 16 if config.get("png16") else 8
 
     rows: list[tuple[dict[str, Any], str, int]] = []  # (parsed row, where, offset)
@@ -370,5 +371,5 @@ def load_checked(root: Path | str, input_kind: str = "png", skip_bad: bool = Fal
     if check.problems:
         log(f"--skip-bad: dropped {check.bad_rows} of {check.total_rows} label rows ({len(check.problems)} problems)")
     if not check.samples:
-        raise TrainerError(f"{check.root}: no usable samples")
+        raise DatasetError(f"{check.root}: no usable samples")
     return check
