@@ -13,6 +13,7 @@ every star colour has unit luminance.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -107,12 +108,25 @@ def _shift(a: np.ndarray, dr: int, dc: int, fill) -> np.ndarray:
 def label_components(mask: np.ndarray, connectivity: int = 8) -> tuple[np.ndarray, int]:
     """Connected components of a boolean image: labels 1..K (0 = background) and K.
 
-    Label propagation: every foreground pixel takes the smallest label among its
-    neighbours until nothing changes (iterations ~ the largest component's diameter).
+    Labels are numbered in raster order of each component's first pixel.  Uses
+    ``scipy.ndimage.label`` when scipy is installed; otherwise label propagation
+    (every foreground pixel takes the smallest label among its neighbours until
+    nothing changes), which gives the same labels, slower.
     """
     m = np.asarray(mask, dtype=bool)
     if connectivity not in (4, 8):
         raise ValueError(f"connectivity must be 4 or 8, got {connectivity}")
+    try:
+        from scipy import ndimage
+    except ImportError:
+        return _label_components_numpy(m, connectivity)
+    structure = np.ones((3, 3), dtype=bool) if connectivity == 8 else None
+    labels, count = ndimage.label(m, structure=structure)
+    return labels.astype(np.int64, copy=False), int(count)
+
+
+def _label_components_numpy(m: np.ndarray, connectivity: int) -> tuple[np.ndarray, int]:
+    """:func:`label_components` by label propagation in pure numpy."""
     neighbours = _NEIGHBOURS_8 if connectivity == 8 else _NEIGHBOURS_4
     big = np.iinfo(np.int64).max
     lab = np.where(m, np.arange(m.size, dtype=np.int64).reshape(m.shape), big)
@@ -313,3 +327,249 @@ def compare_to_reference(image: np.ndarray, sky, pose, camera: str, resolution: 
         "flux_ratio": float(np.median(det.flux[m.det][good] / ref.flux[m.ref][good])) if dist.size else float("nan"),
         "detections": det, "projection": ref, "matches": m, "good": good,
     }
+
+
+# --------------------------------------------------------------------------------------------
+# Robust detection for real photographs (star trackers, cheap cameras): additive to the above.
+# --------------------------------------------------------------------------------------------
+
+HOT_PIXEL_SHARPNESS = 0.6
+"""A peak holding more than this fraction of its 3x3 sum is a hot pixel or a cosmic ray, not a star."""
+
+MIN_MINOR_VARIANCE = 0.12
+"""Smallest second moment (px^2) of a star's minor axis; a one-pixel-wide streak has ~0."""
+
+
+def _as_luminance(image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """float32 (H, W) luminance of grey or RGB(A) data of any numeric type, and the (H, W) channel maximum."""
+    img = np.asarray(image)
+    if img.ndim == 3 and img.shape[2] == 1:
+        img = img[..., 0]
+    if img.ndim == 2:
+        lum = img.astype(np.float32)
+        return lum, lum
+    if img.ndim != 3:
+        raise ValueError(f"expected an (H, W) or (H, W, C) image, got shape {img.shape}")
+    rgb = img[..., :3].astype(np.float32)
+    if rgb.shape[2] < 3:
+        lum = rgb[..., 0]
+        return lum, lum
+    return rgb @ LUMA.astype(np.float32), rgb.max(axis=2)
+
+
+def _interp_matrix(n: int, cells: int, mesh: int) -> np.ndarray:
+    """(n, cells) linear-interpolation weights from cell centres (at (i + 0.5) * mesh) to pixel centres."""
+    x = (np.arange(n) + 0.5) / mesh - 0.5
+    x = np.clip(x, 0.0, cells - 1.0)
+    i0 = np.minimum(np.floor(x).astype(np.int64), max(cells - 2, 0))
+    t = x - i0
+    m = np.zeros((n, cells), dtype=np.float32)
+    m[np.arange(n), i0] += 1.0 - t
+    if cells > 1:
+        m[np.arange(n), i0 + 1] += t
+    return m
+
+
+def _median3(grid: np.ndarray) -> np.ndarray:
+    """3x3 median filter of a small 2-D grid (edges replicated)."""
+    p = np.pad(grid, 1, mode="edge")
+    h, w = grid.shape
+    stack = np.stack([p[dr:dr + h, dc:dc + w] for dr in range(3) for dc in range(3)])
+    return np.median(stack, axis=0)
+
+
+def background_map(lum: np.ndarray, mesh: int = 32, quantum: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Smooth background and noise maps (H, W) of a luminance image.
+
+    The image is cut into ``mesh``-px cells; each cell gives its median and a
+    one-sided robust sigma (median minus 15.9th percentile: stars only add light,
+    so the lower half of a cell is sky).  The cell grids are 3x3-median filtered
+    (a bright star or a hot cluster cannot pull one cell) and interpolated
+    bilinearly to every pixel.  The noise never drops below ``quantum / sqrt(12)``
+    (the rounding noise of an integer image whose code step is ``quantum``).
+    """
+    h, w = lum.shape
+    mesh = int(max(4, min(mesh, h, w)))
+    ny, nx = -(-h // mesh), -(-w // mesh)
+    pad = ((0, ny * mesh - h), (0, nx * mesh - w))
+    a = np.pad(lum, pad, mode="reflect") if any(p[1] for p in pad) else lum
+    step = 2 if mesh >= 16 else 1
+    cells = a.reshape(ny, mesh, nx, mesh)[:, ::step, :, ::step].transpose(0, 2, 1, 3).reshape(ny, nx, -1)
+    n = cells.shape[-1]
+    k16, k50 = int(0.1587 * (n - 1)), (n - 1) // 2
+    part = np.partition(cells, [k16, k50], axis=-1)
+    med = _median3(part[..., k50].astype(np.float64))
+    sig = _median3((part[..., k50] - part[..., k16]).astype(np.float64))
+    sig = np.maximum(sig, quantum / math.sqrt(12.0), dtype=np.float64) if quantum > 0 else sig
+    my, mx = _interp_matrix(h, ny, mesh), _interp_matrix(w, nx, mesh)
+    bg = my @ med.astype(np.float32) @ mx.T
+    noise = my @ sig.astype(np.float32) @ mx.T
+    return bg, np.maximum(noise, np.float32(1e-12))
+
+
+def gaussian_filter(img: np.ndarray, sigma: float) -> np.ndarray:
+    """Separable Gaussian smoothing (kernel sum 1, radius ceil(3 sigma), edges replicated)."""
+    radius = max(1, int(math.ceil(3.0 * sigma)))
+    x = np.arange(-radius, radius + 1, dtype=np.float64)
+    k = np.exp(-0.5 * (x / sigma) ** 2)
+    k = (k / k.sum()).astype(np.float32)
+    out = img
+    for axis in (0, 1):
+        p = np.pad(out, [(radius, radius) if a == axis else (0, 0) for a in (0, 1)], mode="edge")
+        n = out.shape[axis]
+        acc = np.zeros_like(out, dtype=np.float32)
+        for i, ki in enumerate(k):
+            sl = p[i:i + n] if axis == 0 else p[:, i:i + n]
+            acc += ki * sl
+        out = acc
+    return out
+
+
+def kernel_noise_gain(sigma: float) -> float:
+    """Standard deviation of white unit-variance noise after :func:`gaussian_filter` (sqrt of sum k^2)."""
+    radius = max(1, int(math.ceil(3.0 * sigma)))
+    x = np.arange(-radius, radius + 1, dtype=np.float64)
+    k = np.exp(-0.5 * (x / sigma) ** 2)
+    k /= k.sum()
+    return float((k * k).sum())  # 2-D: (sum k^2)^2 variance -> sqrt gives sum k^2
+
+
+def detect_stars_robust(
+    image: np.ndarray,
+    nsigma: float = 5.0,
+    psf_sigma: float = 1.2,
+    mesh: int = 32,
+    max_code: float | None = None,
+    saturation: float | None = None,
+    max_stars: int = 400,
+    min_separation: float = 2.5,
+) -> Detections:
+    """Stars in a real photograph: grey or RGB, any integer depth or float, any size.
+
+    Steps: luminance; background and noise maps (:func:`background_map`);
+    a matched Gaussian filter of ``psf_sigma`` px; peaks of the filtered image
+    above ``nsigma`` times its local noise; the brightest peak wins within
+    ``min_separation`` px (or within a saturated blob).  A peak is dropped as a
+    hot pixel or cosmic ray when its brightest pixel holds more than
+    ``HOT_PIXEL_SHARPNESS`` of its 3x3 sum or its minor-axis second moment is below
+    ``MIN_MINOR_VARIANCE``.  Centroids are Gaussian-windowed (iterated), in the
+    frames pixel convention (centre of the top-left pixel at (0.5, 0.5)); a
+    saturated star takes the plain centroid of a window covering its plateau.
+    ``flux`` is the background-subtracted window sum in units of ``max_code``
+    (the file's largest code: 255 for 8-bit, 65535 for 16-bit, 4095 for 12-bit
+    data, default from the dtype), ``peak`` the matched-filter SNR.  ``saturation``
+    is the level (same units as the data) at or above which a pixel is clipped;
+    default: the image maximum when at least 3 pixels reach it.  At most
+    ``max_stars`` detections, brightest first.
+    """
+    raw = np.asarray(image)
+    lum, chan_max = _as_luminance(raw)
+    h, w = lum.shape
+    if max_code is None:
+        max_code = float(np.iinfo(raw.dtype).max) if np.issubdtype(raw.dtype, np.integer) else 1.0
+    quantum = 1.0 if np.issubdtype(raw.dtype, np.integer) else 0.0
+    if saturation is None:
+        top = float(chan_max.max()) if chan_max.size else 0.0
+        saturation = top if np.count_nonzero(chan_max >= top) >= 3 else math.inf
+    empty = np.zeros(0)
+    none = Detections(empty, empty, empty, empty, np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool))
+    if h < 8 or w < 8:
+        return none
+    bg, noise = background_map(lum, mesh, quantum)
+    resid = lum - bg
+    filt = gaussian_filter(resid, psf_sigma)
+    snr = filt / (noise * np.float32(kernel_noise_gain(psf_sigma)))
+    cand = np.flatnonzero(snr.ravel() > nsigma)
+    if cand.size == 0:
+        return none
+    r0, c0 = np.divmod(cand, w)
+    fv = filt.ravel()
+    is_max = np.ones(cand.size, dtype=bool)
+    for dr, dc in _NEIGHBOURS_8:
+        rr, cc = np.clip(r0 + dr, 0, h - 1), np.clip(c0 + dc, 0, w - 1)
+        is_max &= fv[cand] >= fv[rr * w + cc]
+    r0, c0 = r0[is_max], c0[is_max]
+    strength = fv[r0 * w + c0]
+    order = np.argsort(-strength, kind="stable")[: 4 * max_stars]
+    r0, c0, strength = r0[order], c0[order], strength[order]
+    sat_pix = chan_max >= saturation
+    # per peak: saturated blob size in a 21x21 box (few pixels in general)
+    sat_r = np.zeros(r0.size)
+    if sat_pix.any():
+        for i in range(r0.size):
+            box = sat_pix[max(0, r0[i] - 10):r0[i] + 11, max(0, c0[i] - 10):c0[i] + 11]
+            count = int(box.sum())
+            if count:
+                sat_r[i] = math.sqrt(count / math.pi)
+    # non-maximum suppression, brightest first
+    keep = np.ones(r0.size, dtype=bool)
+    radius = np.maximum(min_separation, sat_r * 1.5 + 1.0)
+    for i in range(r0.size):
+        if not keep[i]:
+            continue
+        d2 = (r0[i + 1:] - r0[i]) ** 2 + (c0[i + 1:] - c0[i]) ** 2
+        keep[i + 1:] &= d2 > radius[i] ** 2
+    r0, c0, sat_r, strength = r0[keep], c0[keep], sat_r[keep], strength[keep]
+    # hot pixels and cosmic rays: shape tests on the raw residual around the brightest pixel
+    hw = 2
+    offs = np.arange(-hw, hw + 1)
+    rr = np.clip(r0[:, None, None] + offs[None, :, None], 0, h - 1)
+    cc = np.clip(c0[:, None, None] + offs[None, None, :], 0, w - 1)
+    win = resid[rr, cc].astype(np.float64)
+    inner = win[:, 1:4, 1:4]
+    top = inner.reshape(len(r0), -1).max(axis=1)
+    s3 = np.clip(inner, 0, None).reshape(len(r0), -1).sum(axis=1)
+    sharp = np.where(s3 > 0, top / np.maximum(s3, 1e-30), 1.0)
+    wpos = np.clip(win, 0, None)
+    tot = np.maximum(wpos.sum(axis=(1, 2)), 1e-30)
+    yy, xx = offs[None, :, None].astype(np.float64), offs[None, None, :].astype(np.float64)
+    my = (wpos * yy).sum(axis=(1, 2)) / tot
+    mx = (wpos * xx).sum(axis=(1, 2)) / tot
+    vyy = (wpos * (yy - my[:, None, None]) ** 2).sum(axis=(1, 2)) / tot
+    vxx = (wpos * (xx - mx[:, None, None]) ** 2).sum(axis=(1, 2)) / tot
+    vxy = (wpos * (yy - my[:, None, None]) * (xx - mx[:, None, None])).sum(axis=(1, 2)) / tot
+    minor = 0.5 * (vxx + vyy) - np.sqrt(0.25 * (vxx - vyy) ** 2 + vxy ** 2)
+    saturated = sat_r > 0
+    star = (sharp <= HOT_PIXEL_SHARPNESS) & (minor >= MIN_MINOR_VARIANCE)
+    r0, c0, sat_r, strength, saturated = r0[star], c0[star], sat_r[star], strength[star], saturated[star]
+    r0, c0, sat_r, strength, saturated = (a[:max_stars] for a in (r0, c0, sat_r, strength, saturated))
+    n = r0.size
+    if n == 0:
+        return none
+    # Gaussian-windowed centroids (XWIN-style, converges in a few steps for a Gaussian PSF)
+    hw = max(2, int(math.ceil(2.5 * psf_sigma)))
+    offs = np.arange(-hw, hw + 1)
+    rr = np.clip(r0[:, None, None] + offs[None, :, None], 0, h - 1)
+    cc = np.clip(c0[:, None, None] + offs[None, None, :], 0, w - 1)
+    inside = ((r0[:, None, None] + offs[None, :, None]) == rr) & ((c0[:, None, None] + offs[None, None, :]) == cc)
+    win = np.where(inside, resid[rr, cc], 0.0).astype(np.float64)
+    py, px = rr + 0.5, cc + 0.5
+    yc, xc = r0 + 0.5, c0 + 0.5
+    s2 = 2.0 * psf_sigma ** 2
+    for _ in range(4):
+        wgt = np.exp(-((py - yc[:, None, None]) ** 2 + (px - xc[:, None, None]) ** 2) / s2) * win
+        sw = wgt.sum(axis=(1, 2))
+        ok = sw > 0
+        dy = np.where(ok, (wgt * (py - yc[:, None, None])).sum(axis=(1, 2)) / np.where(ok, sw, 1.0), 0.0)
+        dx = np.where(ok, (wgt * (px - xc[:, None, None])).sum(axis=(1, 2)) / np.where(ok, sw, 1.0), 0.0)
+        yc = yc + np.clip(2.0 * dy, -1.0, 1.0)
+        xc = xc + np.clip(2.0 * dx, -1.0, 1.0)
+    flux = win.sum(axis=(1, 2))
+    npix = (win > nsigma * noise[np.clip(r0, 0, h - 1), np.clip(c0, 0, w - 1)][:, None, None]).sum(axis=(1, 2))
+    for i in np.flatnonzero(saturated):
+        rad = int(min(15, math.ceil(sat_r[i] * 1.5) + hw))
+        ra, rb = max(0, r0[i] - rad), min(h, r0[i] + rad + 1)
+        ca, cb = max(0, c0[i] - rad), min(w, c0[i] + rad + 1)
+        box = np.clip(resid[ra:rb, ca:cb].astype(np.float64), 0, None)
+        s = box.sum()
+        if s > 0:
+            gy, gx = np.mgrid[ra:rb, ca:cb]
+            yc[i] = float((box * (gy + 0.5)).sum() / s)
+            xc[i] = float((box * (gx + 0.5)).sum() / s)
+            flux[i] = s
+            npix[i] = int((box > 0).sum())
+    snr_peak = strength / (noise[r0, c0] * kernel_noise_gain(psf_sigma))
+    rank = np.argsort(-np.where(saturated, np.inf, 0.0) - flux, kind="stable")
+    # brightest first: saturated stars, then by flux
+    return Detections(col=xc[rank], row=yc[rank], flux=flux[rank] / max_code, peak=snr_peak[rank],
+                      npix=npix[rank].astype(np.int64), saturated=saturated[rank])
