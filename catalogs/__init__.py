@@ -10,13 +10,18 @@ Public API::
     DEFAULT_TABLE                       # Path of catalogs/data/hip2_hp6.5.csv
     class CatalogError(Exception)
     load_catalog(path=None, mag_limit=DEFAULT_MAG_LIMIT) -> StarTable
+    detect_format(path) -> str
+    expected_star_count(mag_limit) -> float   # whole-sky count, for the "too few stars" warning
+
+Every reader takes units and columns from its format's specification and checks
+every record; a bad record raises ``CatalogError("<file>: line N: field <name>: ...")``.
 """
 
 from __future__ import annotations
 
 from .errors import CatalogError
-from .loader import DEFAULT_MAG_LIMIT, DEFAULT_TABLE, detect_format, load_catalog
+from .loader import DEFAULT_MAG_LIMIT, DEFAULT_TABLE, detect_format, expected_star_count, load_catalog
 from .table import DEFAULT_BV, FAR_DISTANCE_PC, StarTable
 
 __all__ = ["CatalogError", "DEFAULT_BV", "DEFAULT_MAG_LIMIT", "DEFAULT_TABLE", "FAR_DISTANCE_PC",
-           "StarTable", "detect_format", "load_catalog"]
+           "StarTable", "detect_format", "expected_star_count", "load_catalog"]

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import CatalogError
+from .errors import CatalogError, parse_number, record_error
 
 HIP2_EPOCH_JYEAR = 1991.25
 """Catalogue epoch of Hipparcos 2 positions (Julian year, TT)."""
@@ -33,13 +33,20 @@ _COLUMNS = {  # name: (first byte, last byte), 1-based inclusive
 }
 
 
-def _field(lines: list[str], first: int, last: int, missing: float) -> np.ndarray:
-    """One fixed-width column as float64, blanks replaced by ``missing``."""
+def _field(p: Path, lines: list[tuple[int, str]], name: str, missing: float) -> np.ndarray:
+    """One fixed-width column as float64, blanks replaced by ``missing``; CatalogError names line and field."""
+    first, last = _COLUMNS[name]
     out = np.empty(len(lines), dtype=np.float64)
     a, b = first - 1, last
-    for i, line in enumerate(lines):
+    for i, (lineno, line) in enumerate(lines):
         s = line[a:b].strip()
-        out[i] = float(s) if s else missing
+        if not s:
+            out[i] = missing
+            continue
+        value = parse_number(s)
+        if value is None:
+            raise record_error(p, f"line {lineno}", name, f"not a number: {s!r} (bytes {first}-{last})")
+        out[i] = value
     return out
 
 
@@ -47,23 +54,29 @@ def read_hip2(path: str | Path) -> dict[str, np.ndarray]:
     """Raw columns of ``hip2.dat`` at epoch 1991.25 (no propagation, no magnitude cut).
 
     Returns a dict of float64 arrays keyed like ``_COLUMNS`` (``hip`` as int64);
-    blank B-V is NaN.  Raises ``CatalogError`` for a missing or malformed file.
+    blank B-V is NaN.  Raises ``CatalogError`` for a missing or malformed file,
+    naming the line and field of a short, non-numeric or blank required field,
+    or of a last line with no newline (a cut file).
     """
     p = Path(path)
     try:
         text = p.read_text(encoding="ascii")
     except (OSError, UnicodeDecodeError) as exc:
         raise CatalogError(f"{p}: cannot read Hipparcos 2 file ({exc.__class__.__name__}: {exc})") from None
-    lines = [ln for ln in text.splitlines() if ln.strip()]
-    if not lines or any(len(ln) < 158 for ln in lines):
-        raise CatalogError(f"{p}: not a Hipparcos 2 hip2.dat file (lines shorter than 158 characters)")
-    try:
-        cols = {name: _field(lines, a, b, np.nan) for name, (a, b) in _COLUMNS.items()}
-    except ValueError as exc:
-        raise CatalogError(f"{p}: not a Hipparcos 2 hip2.dat file ({exc})") from None
+    lines = [(k, ln) for k, ln in enumerate(text.splitlines(), 1) if ln.strip()]
+    if not lines:
+        raise CatalogError(f"{p}: not a Hipparcos 2 hip2.dat file (no data lines)")
+    if not text.endswith("\n"):
+        raise record_error(p, f"line {lines[-1][0]}", "record", "the last line has no newline: the file is cut short")
+    short = next(((k, ln) for k, ln in lines if len(ln) < 158), None)
+    if short is not None:
+        raise record_error(p, f"line {short[0]}", "B-V", f"line is {len(short[1])} characters, shorter than "
+                                                         "the 158 needed (bytes 153-158): cut short or not hip2.dat")
+    cols = {name: _field(p, lines, name, np.nan) for name in _COLUMNS}
     for name in ("hip", "ra_rad", "dec_rad", "hp_mag"):
-        if not np.all(np.isfinite(cols[name])):
-            raise CatalogError(f"{p}: Hipparcos 2 column {name} has blank entries")
+        blank = np.flatnonzero(~np.isfinite(cols[name]))
+        if blank.size:
+            raise record_error(p, f"line {lines[int(blank[0])][0]}", name, "blank")
     cols["hip"] = cols["hip"].astype(np.int64)
     for name in ("parallax_mas", "pmra_masyr", "pmdec_masyr"):
         cols[name] = np.nan_to_num(cols[name], nan=0.0)

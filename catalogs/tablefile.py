@@ -12,11 +12,12 @@ Every value has a fixed number of decimals, so writing is deterministic.
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
 
-from .errors import CatalogError
+from .errors import BV_RANGE, MAG_RANGE, CatalogError, fmt_range, record_error
 from .table import StarTable
 
 MAGIC = "# starnav star table v1"
@@ -51,8 +52,40 @@ def is_table_text(head: bytes) -> bool:
     return head.startswith(MAGIC.encode("ascii"))
 
 
+_NOT_TABLE_CHARS = re.compile(r"[^0-9.,\-\n]")
+"""Anything but digits, '.', ',', '-' and newlines in the data rows: the writer never emits it."""
+
+_RANGES: dict[str, tuple[float, float, bool]] = {  # column: (lo, hi, hi exclusive)
+    "hip": (1, 10_000_000, False), "ra_deg": (0, 360, True), "dec_deg": (-90, 90, False),
+    "parallax_mas": (-1.0e4, 1.0e4, False), "distance_pc": (1.0e-6, 1.0e9, False),
+    "distance_flagged": (0, 1, False), "hp_mag": (*MAG_RANGE, False), "bv": (*BV_RANGE, False),
+    "r": (0, 1.0e3, False), "g": (0, 1.0e3, False), "b": (0, 1.0e3, False),
+}
+"""Accepted value range of every column (``hip`` and ``distance_flagged`` must also be integers)."""
+
+
+_PLAIN_NUMBER = re.compile(r"-?(?:\d+\.?\d*|\.\d+)\Z")
+"""One table field as the writer writes it: optional minus, digits, optional decimals."""
+
+
+def _bad_row(p: Path, first_line: int, rows: list[str]) -> CatalogError:
+    """The CatalogError for the first row with a field that is not a plain number."""
+    for i, row in enumerate(rows):
+        for name, value in zip(COLUMNS, row.split(",")):
+            if not _PLAIN_NUMBER.match(value):
+                what = "empty" if not value else f"not a number: {value!r}"
+                return record_error(p, f"line {first_line + i}", name, what)
+    return CatalogError(f"{p}: star table data do not parse as numbers")  # not reached
+
+
 def read_table(path: str | Path) -> StarTable:
-    """Read a starnav star table; ``meta`` holds its ``# key: value`` lines (plus ``path``)."""
+    """Read a starnav star table; ``meta`` holds its ``# key: value`` lines (plus ``path``).
+
+    Every data row is checked: a row without exactly 11 fields, a field that is
+    empty or not a plain number, a value out of its column's range (RA 0..<360,
+    Dec -90..90, magnitude -2..16, ...), or a last row with no newline (a cut
+    file) raises ``CatalogError`` ``"<file>: line N: field <column>: <problem>"``.
+    """
     p = Path(path)
     try:
         text = p.read_text(encoding="ascii")
@@ -60,31 +93,54 @@ def read_table(path: str | Path) -> StarTable:
         raise CatalogError(f"{p}: cannot read star table ({exc.__class__.__name__})") from None
     if not text.startswith(MAGIC):
         raise CatalogError(f"{p}: not a starnav star table (first line is not {MAGIC!r})")
+    if "\r" in text:
+        text = text.replace("\r\n", "\n")
+    lines = text.split("\n")
+    unterminated = lines[-1] != ""
+    if not unterminated:
+        lines.pop()
     meta: dict[str, str] = {}
-    pos = 0
-    while text.startswith("#", pos):
-        end = text.index("\n", pos) if "\n" in text[pos:] else len(text)
-        line = text[pos + 1:end].strip()
+    k = 0
+    while k < len(lines) and lines[k].startswith("#"):
+        line = lines[k][1:].strip()
         if ":" in line:
             key, value = line.split(":", 1)
             meta[key.strip()] = value.strip()
-        pos = end + 1
-    end = text.find("\n", pos)
-    header = text[pos:end if end >= 0 else len(text)].strip()
+        k += 1
+    header = lines[k].strip() if k < len(lines) else ""
     if header != HEADER:
-        raise CatalogError(f"{p}: star table header is {header!r}, expected {HEADER!r}")
-    rows = text[end + 1:].split() if end >= 0 else []
+        raise CatalogError(f"{p}: line {k + 1}: star table header is {header!r}, expected {HEADER!r}")
+    first = k + 2  # 1-based line number of the first data row
+    rows = lines[k + 1:]
     ncol = len(COLUMNS)
+    if unterminated and rows:
+        cut = rows[-1]
+        raise record_error(p, f"line {first + len(rows) - 1}", COLUMNS[min(cut.count(","), ncol - 1)],
+                           "the last row has no newline: the file is cut short")
     bad = next((i for i, row in enumerate(rows) if row.count(",") != ncol - 1), None)
     if bad is not None:
-        raise CatalogError(f"{p}: star table data row {bad + 1} does not have {ncol} columns")
+        n = rows[bad].count(",") + 1 if rows[bad] else 0
+        field = COLUMNS[min(n, ncol - 1)] if n < ncol else COLUMNS[-1]
+        raise record_error(p, f"line {first + bad}", field, f"row has {n} fields, expected {ncol}")
+    body = "\n".join(rows)
+    if _NOT_TABLE_CHARS.search(body):
+        raise _bad_row(p, first, rows)
     try:
-        flat = np.array(",".join(rows).split(",") if rows else [], dtype=np.float64)
-    except ValueError as exc:
-        raise CatalogError(f"{p}: star table has a non-numeric value ({exc})") from None
+        flat = np.array(body.replace("\n", ",").split(",") if rows else [], dtype=np.float64)
+    except ValueError:
+        raise _bad_row(p, first, rows) from None
     data = flat.reshape(-1, ncol)
-    if not np.all(np.isfinite(data)):
-        raise CatalogError(f"{p}: star table has non-finite values")
+    for j, name in enumerate(COLUMNS):
+        col = data[:, j]
+        lo, hi, open_hi = _RANGES[name]
+        ok = np.isfinite(col) & (col >= lo) & ((col < hi) if open_hi else (col <= hi))
+        if name in ("hip", "distance_flagged"):
+            ok &= col == np.rint(col)
+        if not ok.all():
+            i = int(np.flatnonzero(~ok)[0])
+            raise record_error(p, f"line {first + i}", name,
+                               f"{rows[i].split(',')[j]} outside {fmt_range(lo, hi, open_hi)}"
+                               + (" or not an integer" if name in ("hip", "distance_flagged") else ""))
     meta["path"] = str(p)
     return StarTable(
         ident=data[:, 0].astype(np.int64),

@@ -76,7 +76,7 @@ def _write_bsc5_binary(path: Path, starn_sign: int = -1) -> Path:
     return path
 
 
-def _write_xplanet(path: Path, hours: bool = False) -> Path:
+def _write_xplanet(path: Path, hours: bool = True) -> Path:
     lines = ["# Dec RA Mag Name BSN HD SAO (test fixture)"]
     for hr, ra, dec, v, bv, sp, pmra, pmde, plx, hd, sao, name, _ in STARS:
         ra_val = np.degrees(_ra_rad(ra)) / (15.0 if hours else 1.0)
@@ -172,25 +172,39 @@ def test_xplanet(tmp_path: Path) -> None:
     assert len(table) == len(STARS)
     _check_positions(table, 0.4)  # Dec has 4 decimals of a degree
     assert np.all(table.bv == DEFAULT_BV)
+    assert table.meta["ra_unit"] == "h"
 
 
-def test_xplanet_hours(tmp_path: Path) -> None:
-    table = read_xplanet_bsc(_write_xplanet(tmp_path / "BSC_h", hours=True), ra_unit="h")
+def test_xplanet_degrees_override(tmp_path: Path) -> None:
+    path = _write_xplanet(tmp_path / "BSC_deg", hours=False)
+    table = read_xplanet_bsc(path, ra_unit="deg")
     _check_positions(table, 0.4)
-    assert table.meta["ra_unit"] == "h"
+    assert table.meta["ra_unit"] == "deg"
+    # Read with xplanet's documented unit (hours), the degree values are out of range: an error, not a guess.
+    with pytest.raises(CatalogError, match=r"BSC_deg: line 2: field RA: 101\.287 h outside 0\.\.<24"):
+        load_catalog(path)
+    with pytest.raises(ValueError, match="ra_unit"):
+        read_xplanet_bsc(path, ra_unit="rad")
 
 
-def test_xplanet_unit_guess(tmp_path: Path) -> None:
-    """A full-sky file whose RAs never exceed 24 is in hours; a short one is taken in degrees."""
-    ra_h = np.linspace(0.0, 23.9, 120)
-    lines = [f'{10.0:9.4f} {r:11.6f}  5.00 "s{i}" {i + 1} 0 0' for i, r in enumerate(ra_h)]
-    path = tmp_path / "BSC_full"
-    path.write_text("\n".join(lines) + "\n")
+def test_xplanet_short_extract_is_hours(tmp_path: Path) -> None:
+    """The issue's case: a few lines of xplanet's BSC (RA in hours) put Sirius at RA 101.29 deg, not 6.75."""
+    path = tmp_path / "BSC_extract"
+    path.write_text('-16.7161  6.7525 -1.46 "Sirius" 2491 48915 151881\n'
+                    ' 38.7836 18.6156  0.03 "Vega" 7001 172167 67174\n')
     table = load_catalog(path)
-    assert table.meta["ra_unit"] == "h"
-    np.testing.assert_allclose(np.degrees(table.ra_rad), ra_h * 15.0, atol=1e-5)
-    short = load_catalog(_write_xplanet(tmp_path / "BSC_short"))
-    assert short.meta["ra_unit"] == "deg"
+    assert table.meta["ra_unit"] == "h" and list(table.ident) == [2491, 7001]
+    np.testing.assert_allclose(np.degrees(table.ra_rad), [6.7525 * 15, 18.6156 * 15], atol=1e-9)
+    np.testing.assert_allclose(np.degrees(table.dec_rad), [-16.7161, 38.7836], atol=1e-9)
+    np.testing.assert_allclose(table.mag, [-1.46, 0.03])
+
+
+def test_xplanet_old_column_order_is_refused(tmp_path: Path) -> None:
+    """xplanet 1.0.0/1.0.1 star maps were 'Mag RA Dec'; read as 'Dec RA Mag' the magnitude is out of range."""
+    path = tmp_path / "BSC_100"
+    path.write_text("-1.46       6.75247222     -16.71611111\n-0.72       6.39919444     -52.69583333\n")
+    with pytest.raises(CatalogError, match=r"BSC_100: line 1: field Mag: -16\.7161 outside -2\.\.16"):
+        load_catalog(path)
 
 
 @pytest.mark.parametrize("content", [
@@ -210,7 +224,8 @@ def test_garbage_file(tmp_path: Path, content: bytes) -> None:
 def test_truncated_binary(tmp_path: Path) -> None:
     path = tmp_path / "BSC5_cut"
     path.write_bytes(_write_bsc5_binary(tmp_path / "full").read_bytes()[:-5])
-    with pytest.raises(CatalogError, match="BSC5_cut"):
+    assert detect_format(path) == "bsc5-binary"  # recognised by its header, so the error can say what is missing
+    with pytest.raises(CatalogError, match=r"BSC5_cut: record 6 of 6: cut short: header STARN says 6 records"):
         load_catalog(path)
 
 
