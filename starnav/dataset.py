@@ -126,6 +126,11 @@ class ShardWriter:
         self.out = Path(config.out)
         self.run_info = dict(run_info)
         self.rows: dict[int, dict[str, Any]] = {}
+        self._lines: dict[int, str] = {}  # each row's CSV line, formatted once (a rewrite then only joins them)
+        self._line_buf = io.StringIO()
+        self._line_writer = csv.DictWriter(self._line_buf, fieldnames=LABEL_COLUMNS, lineterminator="\n")
+        self._line_writer.writeheader()
+        self._header = self._line_buf.getvalue()
         self.started = time.time()
         self.render_seconds = 0.0
         self.rendered = 0
@@ -172,7 +177,7 @@ class ShardWriter:
             for row in read_label_rows(csv_path):
                 idx = int(row["index"])
                 if lo <= idx < hi and all(self.image_path(idx, cam, ext).exists() for cam in ("top", "bottom") for ext in self._exts()):
-                    self.rows[idx] = row
+                    self._add_row(idx, row)
         self._write_manifest(status="running")
         return [i for i in self.indices if i not in self.rows]
 
@@ -193,20 +198,25 @@ class ShardWriter:
             for ext in self._exts():
                 if not self.image_path(pose.index, cam, ext).exists():
                     raise DatasetError(f"{self.image_path(pose.index, cam, ext)}: missing after render")
-        self.rows[pose.index] = label_row(pose)
+        self._add_row(pose.index, label_row(pose))
         self.render_seconds += render_seconds
         self.rendered += 1
         if time.monotonic() - self._last_csv_write >= CSV_FLUSH_SECONDS:
             self._write_csv()
 
+    def _add_row(self, index: int, row: dict[str, Any]) -> None:
+        """Keep a row and its CSV line, formatted by the same DictWriter settings as the file."""
+        self.rows[index] = row
+        self._line_buf.seek(0)
+        self._line_buf.truncate()
+        self._line_writer.writerow(row)
+        self._lines[index] = self._line_buf.getvalue()
+
     def _write_csv(self) -> None:
+        """Rewrite the shard's CSV atomically from the cached lines (O(rows) joins, no re-formatting)."""
         self._last_csv_write = time.monotonic()
-        buf = io.StringIO()
-        writer = csv.DictWriter(buf, fieldnames=LABEL_COLUMNS, lineterminator="\n")
-        writer.writeheader()
-        for idx in sorted(self.rows):
-            writer.writerow(self.rows[idx])
-        write_text_atomic(labels_path(self.out, self.config.offset), buf.getvalue())
+        text = self._header + "".join([self._lines[idx] for idx in sorted(self._lines)])
+        write_text_atomic(labels_path(self.out, self.config.offset), text)
 
     def close(self) -> dict[str, Any]:
         """Mark the shard complete in its manifest and return the manifest."""

@@ -20,7 +20,7 @@ from starnav.config import GenConfig
 from starnav.dataset import atomic_file
 from starnav.frames import apparent_directions, camera_axes, focal_length_px, project
 from starnav.imaging import quantise, srgb_encode, write_exr
-from starnav.pngio import encode_png, png_from_scanlines
+from starnav.pngio import png_from_scanlines
 from starnav.poses import Pose, position_bounds
 from starnav.sky import Sky
 
@@ -29,12 +29,28 @@ _ERF_A = (0.254829592, -0.284496736, 1.421413741, -1.453152027, 1.061405429)
 
 
 def erf(x: np.ndarray) -> np.ndarray:
-    """Error function, vectorised (Abramowitz & Stegun 7.1.26, |error| < 1.5e-7)."""
-    s = np.sign(x)
+    """Error function, vectorised (Abramowitz & Stegun 7.1.26, |error| < 1.5e-7), in float64.
+
+    Evaluated in place, with the same operations in the same order as the textbook
+    ``s * (1 - t (a0 + t (a1 + ...)) exp(-a * a))``, so the values are bit-identical to it.
+    """
+    x = np.asarray(x, dtype=np.float64)
+    shape, x = x.shape, x.reshape(-1)
     a = np.abs(x)
-    t = 1.0 / (1.0 + _ERF_P * a)
-    poly = t * (_ERF_A[0] + t * (_ERF_A[1] + t * (_ERF_A[2] + t * (_ERF_A[3] + t * _ERF_A[4]))))
-    return s * (1.0 - poly * np.exp(-a * a))
+    t = _ERF_P * a
+    t += 1.0
+    np.divide(1.0, t, out=t)
+    poly = t * _ERF_A[4]
+    for coeff in _ERF_A[3::-1]:  # Horner: t * (a0 + t * (a1 + ... + t * a4)), innermost first
+        poly += coeff
+        poly *= t
+    g = np.negative(a)
+    g *= a
+    np.exp(g, out=g)
+    poly *= g
+    np.subtract(1.0, poly, out=poly)
+    poly *= np.sign(x)
+    return poly.reshape(shape)
 
 
 def pixel_weights(centre: np.ndarray, sigma: float, radius: int) -> tuple[np.ndarray, np.ndarray]:
@@ -64,24 +80,53 @@ def splat_with_support(
     col: np.ndarray, row: np.ndarray, flux: np.ndarray, rgb: np.ndarray, resolution: int, sigma: float
 ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`splat`, plus the sorted flat indices of every pixel a stamp covers (all others are 0)."""
+    lit, values = splat_sparse(col, row, flux, rgb, resolution, sigma)
+    planes = np.zeros((3, resolution * resolution))
+    planes[:, lit] = values
+    return planes, np.sort(lit)
+
+
+def splat_sparse(
+    col: np.ndarray, row: np.ndarray, flux: np.ndarray, rgb: np.ndarray, resolution: int, sigma: float,
+    slot: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`splat` on the covered pixels only: their distinct flat indices ``lit`` (unsorted) and values (3, len(lit)).
+
+    Every pixel not in ``lit`` is 0.  The sums are accumulated in the same order as a
+    dense ``bincount`` over W * W bins, so the values are bit-identical to :func:`splat`'s.
+    ``slot``: optional scratch int array of W * W entries (contents ignored), reused between calls.
+    """
     radius = stamp_radius(sigma)
     size = 2 * radius + 1
-    c0, wc = pixel_weights(col, sigma, radius)
-    r0, wr = pixel_weights(row, sigma, radius)
-    cc = c0[:, None] + np.arange(size)[None, :]
-    rr = r0[:, None] + np.arange(size)[None, :]
-    wc = np.where((cc >= 0) & (cc < resolution), wc, 0.0)
-    wr = np.where((rr >= 0) & (rr < resolution), wr, 0.0) * flux[:, None]
+    npix = resolution * resolution
+    n = len(col)
+    first, w = pixel_weights(np.concatenate([col, row]), sigma, radius)  # one pass over both axes
+    c0, r0, wc, wr = first[:n], first[n:], w[:n], w[n:]
+    steps = np.arange(size)
+    cc = c0[:, None] + steps[None, :]
+    rr = r0[:, None] + steps[None, :]
+    wc[(cc < 0) | (cc >= resolution)] = 0.0
+    wr[(rr < 0) | (rr >= resolution)] = 0.0
+    wr *= flux[:, None]
     np.clip(cc, 0, resolution - 1, out=cc)
     np.clip(rr, 0, resolution - 1, out=rr)
-    flat = (rr[:, :, None] * resolution + cc[:, None, :]).ravel()
+    rr *= resolution
+    flat = (rr[:, :, None] + cc[:, None, :]).ravel()
     weight = wr[:, :, None] * wc[:, None, :]
-    planes = np.empty((3, resolution * resolution))
+    if slot is None or slot.shape[0] < npix:
+        slot = np.empty(npix, dtype=np.int32)
+    # The distinct covered pixels without a W * W scan: each pixel's slot keeps the last stamp entry that wrote it.
+    entry = np.arange(flat.size, dtype=np.int32)
+    slot[flat] = entry
+    lit = flat[slot[flat] == entry]  # one entry per covered pixel (unsorted)
+    slot[lit] = np.arange(lit.size, dtype=np.int32)
+    where = slot[flat]
+    values = np.empty((3, lit.size))
+    scaled = np.empty_like(weight)
     for ch in range(3):
-        planes[ch] = np.bincount(flat, weights=(weight * rgb[:, ch, None, None]).ravel(), minlength=resolution * resolution)
-    covered = np.zeros(resolution * resolution, dtype=bool)
-    covered[flat] = True
-    return planes, np.flatnonzero(covered)
+        np.multiply(weight, rgb[:, ch, None, None], out=scaled)
+        values[ch] = np.bincount(where, weights=scaled.reshape(-1), minlength=lit.size)
+    return lit, values
 
 
 def _srgb_lut(bits: int) -> np.ndarray:
@@ -106,6 +151,8 @@ class ReferenceRenderer:
         self.margin = stamp_radius(config.psf_sigma) + 1.0
         self.lut = _srgb_lut(16 if config.png16 else 8)
         self.candidates = {camera: self._cone(camera) for camera in ("top", "bottom")}
+        self._slot: np.ndarray | None = None  # scratch pixel -> lit-slot map for splat_sparse
+        self._scanlines: dict[int, np.ndarray] = {}  # all-zero scanline buffers by bit depth, reused
 
     def _cone(self, camera: str) -> np.ndarray:
         """Indices of the stars that can reach this camera's image from any pose the sampler draws.
@@ -125,16 +172,24 @@ class ReferenceRenderer:
 
     def render_planes(self, pose: Pose, camera: str) -> np.ndarray:
         """Linear-light colour planes (3, W * W) of one camera, before clipping at saturation."""
-        return self.render_sparse(pose, camera)[0]
+        lit, values = self.render_lit(pose, camera)
+        planes = np.zeros((3, self.config.resolution ** 2))
+        planes[:, lit] = values
+        return planes
 
-    def render_sparse(self, pose: Pose, camera: str) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`render_planes` and the flat indices of the pixels any star reaches."""
+    def render_lit(self, pose: Pose, camera: str) -> tuple[np.ndarray, np.ndarray]:
+        """The distinct flat indices (unsorted) of the pixels any star reaches, and their unclipped linear values (3, n).
+
+        The same numbers as :meth:`render_planes` at those pixels; every other pixel is 0.
+        """
         c = self.config
         near = self.candidates[camera]
         dirs = apparent_directions(self.sky.unit[near], self.sky.distance[near], pose.position)
         col, row, inside = project(dirs, pose.yaw_deg, camera, c.resolution, c.fov_deg, margin=self.margin)
         lit = near[inside]
-        return splat_with_support(col[inside], row[inside], self.sky.flux[lit], self.sky.rgb[lit], c.resolution, c.psf_sigma)
+        if self._slot is None:
+            self._slot = np.empty(c.resolution * c.resolution, dtype=np.int32)
+        return splat_sparse(col[inside], row[inside], self.sky.flux[lit], self.sky.rgb[lit], c.resolution, c.psf_sigma, self._slot)
 
     def render_linear(self, pose: Pose, camera: str) -> np.ndarray:
         """Linear-light (W, W, 3) float image of one camera, clipped at 1.0."""
@@ -148,34 +203,56 @@ class ReferenceRenderer:
         return self.lut[idx].T.reshape(w, w, 3)
 
     def png_bytes(self, planes: np.ndarray, lit: np.ndarray | None = None) -> bytes:
-        """The PNG file of linear planes; the 8-bit path encodes only ``lit`` pixels, straight into scanlines.
+        """The PNG file of linear planes (3, W * W): :meth:`png_from_lit` of their non-zero pixels.
 
         ``lit``: flat indices of all pixels that may be non-zero (default: found from the planes).
         """
-        w = self.config.resolution
-        if self.config.png16:
-            return encode_png(self.encode(planes))
         if lit is None:
             lit = np.flatnonzero(planes[0] + planes[1] + planes[2])
-        codes = self.lut[(np.minimum(planes[:, lit], 1.0) * (LUT_LEVELS - 1)).astype(np.int32)]
-        scan = np.zeros((w, 1 + 3 * w), dtype=np.uint8)  # filter byte 0 (None) on every row
-        r, c = np.divmod(lit, w)
-        at = r * (1 + 3 * w) + 1 + 3 * c
+        return self.png_from_lit(lit, planes[:, lit])
+
+    def png_from_lit(self, lit: np.ndarray, values: np.ndarray) -> bytes:
+        """The PNG file of an image that is 0 except at flat pixel indices ``lit`` with linear ``values`` (3, n).
+
+        Only those pixels are encoded, straight into a reused all-zero scanline buffer
+        (filter None, 8 or 16 bits), which is zeroed again after compression; the file
+        decodes to exactly :meth:`encode` of the dense planes.
+        """
+        w = self.config.resolution
+        depth = 16 if self.config.png16 else 8
+        nbytes = depth // 8
+        stride = 1 + 3 * nbytes * w
+        scan = self._scanlines.get(depth)
+        if scan is None:
+            scan = self._scanlines[depth] = np.zeros((w, stride), dtype=np.uint8)
+        level = np.minimum(values, 1.0)
+        level *= LUT_LEVELS - 1
+        codes = self.lut.take(level.astype(np.int32))
+        at = (3 * nbytes) * lit + lit // w + 1  # byte of the pixel's first sample: row r starts at r * stride + 1
         flat = scan.reshape(-1)
-        for ch in range(3):
-            flat[at + ch] = codes[ch]
-        return png_from_scanlines(scan, w)
+        try:
+            for ch in range(3):
+                if depth == 8:
+                    flat[at + ch] = codes[ch]
+                else:  # big-endian 16-bit samples
+                    flat[at + 2 * ch] = codes[ch] >> 8
+                    flat[at + 2 * ch + 1] = codes[ch] & 0xFF
+            return png_from_scanlines(scan, w, depth)
+        finally:
+            scan.fill(0)  # a memset of the buffer is cheaper than scattering zeros back
 
     def render_pair(self, pose: Pose, paths: dict[tuple[str, str], Path]) -> None:
         """Render both cameras and write every requested file atomically.
 
         ``paths`` maps (camera, extension) with extension ``png`` or ``exr`` to final paths.
         """
+        w = self.config.resolution
         for camera in ("top", "bottom"):
-            planes, lit = self.render_sparse(pose, camera)
+            lit, values = self.render_lit(pose, camera)
             with atomic_file(paths[(camera, "png")]) as tmp:
-                tmp.write_bytes(self.png_bytes(planes, lit))
+                tmp.write_bytes(self.png_from_lit(lit, values))
             if (camera, "exr") in paths:
-                w = self.config.resolution
+                planes = np.zeros((3, w * w))
+                planes[:, lit] = np.minimum(values, 1.0)
                 with atomic_file(paths[(camera, "exr")]) as tmp:
-                    write_exr(tmp, np.minimum(planes, 1.0).T.reshape(w, w, 3))
+                    write_exr(tmp, planes.T.reshape(w, w, 3))
