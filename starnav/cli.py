@@ -35,6 +35,54 @@ def observe(ctx: click.Context) -> None:
     sys.exit(observe_main(ctx.args, prog="starnav observe"))
 
 
+@cli.command("solve", context_settings=_PASS_THROUGH, add_help_option=False)
+@click.pass_context
+def solve(ctx: click.Context) -> None:
+    """Solve every sample's pose from its star images, against labels and the bound (starnav solve --help)."""
+    from starnav.solve_dataset import main as solve_main
+
+    sys.exit(solve_main(_prior_from_run(list(ctx.args), "starnav solve"), prog="starnav solve"))
+
+
+def _prior_from_run(argv: list[str], prog: str) -> list[str]:
+    """Replace ``--prior RUN`` (a trained run folder) by a CSV of the run's predictions (the trainer predicts)."""
+    import tempfile
+    from pathlib import Path
+
+    from starnav.config import ConfigError
+    from starnav.solve_dataset import build_parser
+
+    try:
+        args = build_parser(prog).parse_args(argv)
+    except ConfigError:
+        return argv  # the solver reports the usage error itself
+    run = Path(args.prior)
+    if not run.is_dir():
+        return argv
+    try:
+        from trainer.cli import predictions_csv
+
+        csv_path = Path(tempfile.mkdtemp(prefix="starnav-prior-")) / "prior.csv"
+        predictions_csv(run, args.data_dir, args.split, csv_path)
+    except Exception as exc:  # TrainerError, DatasetError, missing torch: one line
+        click.echo(f"{prog}: error: --prior {run}: {' '.join(str(exc).split())}", err=True)
+        sys.exit(2)
+    out = []
+    skip = False
+    for k, a in enumerate(argv):
+        if skip:
+            skip = False
+            continue
+        if a == "--prior":
+            out += ["--prior", str(csv_path)]
+            skip = True
+        elif a.startswith("--prior="):
+            out.append(f"--prior={csv_path}")
+        else:
+            out.append(a)
+    return out
+
+
 def _attach_demo_command() -> None:
     from starnav.datacheck import data
     from starnav.demo import demo

@@ -178,9 +178,19 @@ def deblend(labels: np.ndarray, lum: np.ndarray, threshold: float) -> tuple[np.n
     per_label = np.bincount(owner, minlength=int(labels.max()) + 1)
     out = labels.copy()
     next_label = int(labels.max()) + 1
-    for lab in np.flatnonzero(per_label > 1):
+    split = np.flatnonzero(per_label > 1)
+    if split.size == 0:
+        return out, next_label - 1
+    # the pixels of every component to split, grouped by label (raster order within each)
+    flat = labels.ravel()
+    pix = np.flatnonzero(np.isin(flat, split))
+    pix = pix[np.argsort(flat[pix], kind="stable")]
+    starts = np.searchsorted(flat[pix], split)
+    ends = np.searchsorted(flat[pix], split, side="right")
+    width = labels.shape[1]
+    for lab, a, b in zip(split, starts, ends):
         seeds = np.flatnonzero(owner == lab)
-        rr, cc = np.nonzero(labels == lab)
+        rr, cc = np.divmod(pix[a:b], width)
         d = (rr[:, None] - pr[seeds][None, :]) ** 2 + (cc[:, None] - pc[seeds][None, :]) ** 2
         nearest = np.argmin(d, axis=1)
         new_ids = np.concatenate([[lab], next_label + np.arange(len(seeds) - 1)])

@@ -18,6 +18,7 @@ import torch.nn.functional as F
 from click.testing import CliRunner
 
 from starnav.cli import cli
+from starnav.config import ConfigError
 from starnav.dataset import DatasetError
 from starnav.generate import main as generate
 from starnav.pngio import write_png
@@ -25,7 +26,7 @@ from trainer import targets
 from trainer.errors import TrainerError
 from trainer.images import downsample, read_image
 from trainer.model import build_model, imagenet_file
-from trainer.split import assign, parse_fractions, split_of
+from starnav.split import assign, parse_fractions, split_of
 from starnav.validate import check_dataset, png_integrity
 
 REPO = Path(__file__).resolve().parents[1]
@@ -76,7 +77,7 @@ def test_split_is_a_fixed_function_of_the_index():
 
 @pytest.mark.parametrize("text", ["0.7,0.3", "0.5,0.5,0.5", "a,b,c", "0.9,0,0.1", "-0.1,0.6,0.5"])
 def test_bad_split_fractions(text):
-    with pytest.raises(TrainerError, match="--split"):
+    with pytest.raises(ConfigError, match="--split"):
         parse_fractions(text)
 
 

@@ -1,9 +1,10 @@
 """The starnav trainer: learn the probe pose (x, z, yaw) from the two camera images of a starnav dataset.
 
-Modules, one job each: cli (Click commands, one-line errors), split (hash split),
+Modules, one job each: cli (Click commands, one-line errors),
 images (decode, point-source-keeping pooling, stacking), data (torch Dataset), targets (pose <-> network outputs), model (torchvision
 adaptation), distributed (torchrun/DDP), checkpoint (atomic save/load), train (the
 run), infer (running a checkpoint), metrics (physical errors), evaluate, predict, plots.
-The dataset checks are the core's (:mod:`starnav.validate`).  Importing this package
+The dataset checks and the hash split are the core's (:mod:`starnav.validate`,
+:mod:`starnav.split`).  Importing this package
 or trainer.cli does not import torch.
 """

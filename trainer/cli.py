@@ -60,13 +60,14 @@ def _guard(fn: Callable[..., Any]) -> Callable[..., Any]:
         prog = click.get_current_context().command_path
         quiet = os.environ.get("RANK", "0") != "0"
         try:
+            from starnav.config import ConfigError
             from starnav.dataset import DatasetError
             from trainer.errors import TrainerError
         except ImportError as exc:  # pragma: no cover - torch missing
             raise OneLineError(prog, f"needs the training extras ({exc}): pip install 'starnav[train]'") from None
         try:
             return fn(*args, **kwargs)
-        except (TrainerError, DatasetError) as exc:
+        except (TrainerError, DatasetError, ConfigError) as exc:
             raise OneLineError(prog, str(exc), quiet) from None
         except ImportError as exc:
             raise OneLineError(prog, f"needs the training extras ({exc}): pip install 'starnav[train]'", quiet) from None

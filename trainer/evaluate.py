@@ -13,7 +13,7 @@ from trainer.distributed import resolve_device
 from trainer.errors import TrainerError
 from trainer.infer import predict_samples, spec_of, truth_of
 from trainer.metrics import baseline_metrics, finite_or_none, pose_metrics
-from trainer.split import assign
+from starnav.split import assign
 from starnav.validate import Sample, load_checked
 
 EVAL_SPLITS = ("test", "val", "train", "all")

@@ -33,7 +33,8 @@ from trainer.infer import autocast, outputs_for, poses_from_outputs, truth_of
 from trainer.metrics import baseline_of, pose_metrics
 from trainer.model import build_model
 from trainer.options import TrainConfig
-from trainer.split import assign, parse_fractions
+from starnav.split import assign, parse_fractions
+from starnav.config import ConfigError
 from starnav.dataset import DatasetError
 from starnav.validate import DatasetCheck, Sample, load_checked
 
@@ -148,10 +149,10 @@ def _prepare_data(cfg: TrainConfig, dist: distributed.Dist, log: Callable[[str],
     if dist.main:
         try:
             result = load_checked(cfg.data_dir, cfg.input, cfg.skip_bad, log=log)
-        except (TrainerError, DatasetError) as exc:
+        except (TrainerError, DatasetError, ConfigError) as exc:
             result = exc
     result = dist.broadcast(result)
-    if isinstance(result, (TrainerError, DatasetError)):
+    if isinstance(result, (TrainerError, DatasetError, ConfigError)):
         raise result
     return result
 

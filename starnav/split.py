@@ -6,30 +6,30 @@ import hashlib
 import math
 from typing import Iterable, Sequence
 
-from trainer.errors import TrainerError
+from starnav.config import ConfigError
 
 SPLITS = ("train", "val", "test")
 DEFAULT_SPLIT = (0.7, 0.15, 0.15)
 
 
 def parse_fractions(text: str | Sequence[float]) -> tuple[float, float, float]:
-    """'0.7,0.15,0.15' -> (0.7, 0.15, 0.15); TrainerError naming --split when impossible."""
+    """'0.7,0.15,0.15' -> (0.7, 0.15, 0.15); ConfigError naming --split when impossible."""
     if isinstance(text, str):
         parts = [p.strip() for p in text.split(",")]
         try:
             values = [float(p) for p in parts]
         except ValueError:
-            raise TrainerError(f"--split: {text!r} is not three comma-separated numbers like 0.7,0.15,0.15") from None
+            raise ConfigError(f"--split: {text!r} is not three comma-separated numbers like 0.7,0.15,0.15") from None
     else:
         values = [float(v) for v in text]
     if len(values) != 3:
-        raise TrainerError(f"--split: need three fractions train,val,test; got {len(values)}")
+        raise ConfigError(f"--split: need three fractions train,val,test; got {len(values)}")
     if not all(math.isfinite(v) and v >= 0 for v in values):
-        raise TrainerError(f"--split: fractions must be non-negative numbers, got {values}")
+        raise ConfigError(f"--split: fractions must be non-negative numbers, got {values}")
     if abs(sum(values) - 1.0) > 1e-6:
-        raise TrainerError(f"--split: fractions must sum to 1, got {sum(values):g}")
+        raise ConfigError(f"--split: fractions must sum to 1, got {sum(values):g}")
     if values[0] <= 0 or values[1] <= 0:
-        raise TrainerError("--split: the train and val fractions must be positive (val picks best.pt)")
+        raise ConfigError("--split: the train and val fractions must be positive (val picks best.pt)")
     return values[0], values[1], values[2]
 
 

@@ -1,0 +1,201 @@
+"""Star identification: which detected star is which catalogue star, with a prior pose or from scratch.
+
+*With a prior pose*: project the catalogue (:class:`starnav.posefit.PoseModel`),
+pair detections and projected stars by mutual nearest neighbour inside a gate;
+the caller shrinks the gate as the fit converges.
+
+*Lost in space* (no prior): the probe's attitude is a yaw about the world Z axis
+(frames: camera axes at yaw psi are Rz(psi) times those at yaw 0), so a detected
+star's polar angle from Z does not depend on yaw, and its azimuth is the catalogue
+star's minus psi.  On a star sphere the probe's position shifts every apparent
+direction by up to reach/radius (degrees for the sphere presets), so the search
+runs over a grid of positions: at each, catalogue stars' apparent polar angles are
+compared with the detections' (and fluxes within a factor), and every compatible
+pair votes for a yaw.  The grid point and yaw with the most consistent votes seed
+the fit.  For the real sky (Hipparcos distances) the shift is below a microradian
+and the grid is one point.  Pure numpy (+ scipy's KD-tree for neighbour queries).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Mapping
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from starnav.detect import Detections
+from starnav.frames import CAMERAS, apparent_directions, camera_axes, focal_length_px, unproject
+from starnav.posefit import CameraMatches, PoseModel
+
+GRID_STEP_RAD = 0.012
+"""Position-grid spacing of the lost-in-space search, as an apparent sky shift (0.69 deg)."""
+POLAR_TOL_RAD = 0.0095
+"""Largest polar-angle difference of a voting pair: the grid's half-diagonal plus centroid slack."""
+YAW_BIN_DEG = 2.0
+"""Yaw histogram bin (two histograms offset by half a bin catch peaks on bin edges)."""
+MIN_POLAR_RAD = math.radians(6.0)
+"""Detections closer than this to the yaw axis vote for no yaw (their azimuth is too sensitive)."""
+FLUX_FACTOR = 3.0
+"""A voting pair's detected flux must lie within this factor of the catalogue flux (saturated: at most 1/factor of it)."""
+VOTERS = 25
+"""Brightest detections per camera that vote."""
+SHIFT_NONE_RAD = 1e-6
+"""Below this largest apparent shift the position grid is a single point (position unobservable)."""
+
+
+@dataclass(frozen=True)
+class Hypothesis:
+    """A candidate pose from the lost-in-space search and its vote count."""
+
+    theta: np.ndarray
+    votes: float
+
+
+def mutual_matches(det_col: np.ndarray, det_row: np.ndarray, ref_col: np.ndarray, ref_row: np.ndarray,
+                   gate: float) -> tuple[np.ndarray, np.ndarray]:
+    """Indices (det, ref) of mutual nearest neighbours closer than ``gate`` px."""
+    if len(det_col) == 0 or len(ref_col) == 0:
+        z = np.zeros(0, dtype=np.int64)
+        return z, z
+    det_xy = np.stack([det_col, det_row], axis=1)
+    ref_xy = np.stack([ref_col, ref_row], axis=1)
+    d1, ref_of_det = cKDTree(ref_xy).query(det_xy, distance_upper_bound=gate)
+    _, det_of_ref = cKDTree(det_xy).query(ref_xy, distance_upper_bound=gate)
+    ok = np.isfinite(d1)
+    det = np.flatnonzero(ok)
+    ref = ref_of_det[ok]
+    mutual = det_of_ref[ref] == det
+    return det[mutual], ref[mutual]
+
+
+def crowded(col: np.ndarray, row: np.ndarray, flux: np.ndarray, min_sep: float, contrast: float = 0.02) -> np.ndarray:
+    """Mask of stars with a neighbour within ``min_sep`` px brighter than ``contrast`` times their flux."""
+    out = np.zeros(len(col), dtype=bool)
+    if len(col) < 2:
+        return out
+    pairs = cKDTree(np.stack([col, row], axis=1)).query_pairs(min_sep, output_type="ndarray")
+    if len(pairs):
+        i, j = pairs[:, 0], pairs[:, 1]
+        out[i[flux[j] > contrast * flux[i]]] = True
+        out[j[flux[i] > contrast * flux[j]]] = True
+    return out
+
+
+def associate(model: PoseModel, theta: np.ndarray, detections: Mapping[str, Detections], candidates: Mapping[str, np.ndarray],
+              gate: float, limit: int | None = None, edge: float = 3.0, min_sep: float = 5.0) -> dict[str, CameraMatches]:
+    """Pair each camera's detections with the catalogue projected at ``theta`` (mutual nearest neighbours in ``gate`` px).
+
+    Catalogue stars crowded by a neighbour (``min_sep`` px) or within ``edge`` px of
+    the border are left out: their centroids are biased.  With ``limit``, only the
+    ``limit`` brightest detections and the ``2 limit`` brightest projected stars take
+    part (large gates need sparse fields to stay unambiguous).
+    """
+    out: dict[str, CameraMatches] = {}
+    res = model.resolution
+    for camera, det in detections.items():
+        cand = candidates[camera]
+        col, row, inside = model.pixels(theta, camera, cand)
+        idx = cand[inside]
+        col, row = col[inside], row[inside]
+        flux = model.sky.flux[idx]
+        good = ~crowded(col, row, flux, min_sep)
+        good &= (col > edge) & (col < res - edge) & (row > edge) & (row < res - edge)
+        idx, col, row, flux = idx[good], col[good], row[good], flux[good]
+        dsel = np.arange(len(det))
+        if limit is not None:
+            dsel = det.order()[:limit]
+            keep = np.argsort(-flux, kind="stable")[: 2 * limit]
+            idx, col, row = idx[keep], col[keep], row[keep]
+        d, r = mutual_matches(det.col[dsel], det.row[dsel], col, row, gate)
+        d = dsel[d]
+        out[camera] = CameraMatches(col=det.col[d], row=det.row[d], star=idx[r])
+    return out
+
+
+def reachable_stars(model: PoseModel, reach: float, cameras: tuple[str, ...] = CAMERAS) -> dict[str, np.ndarray]:
+    """Sky indices of the stars that can appear in each camera from any position within ``reach`` (1e6 km), any yaw."""
+    sky = model.sky
+    f = focal_length_px(model.resolution, model.fov_deg)
+    half_diag = math.atan(math.sqrt(2.0) * (model.resolution / 2.0 + 8.0) / f)
+    shift = np.arcsin(np.minimum(1.0, reach / sky.distance))
+    out = {}
+    for camera in cameras:
+        _, _, fwd = camera_axes(0.0, camera)
+        angle = np.arccos(np.clip(sky.unit @ fwd, -1.0, 1.0))
+        out[camera] = np.flatnonzero(angle <= half_diag + shift + 1e-6)
+    return out
+
+
+def _position_grid(bounds: Mapping[str, tuple[float, float]], max_shift_rad: float, reach: float) -> np.ndarray:
+    """(G, 2) grid of (x, z) positions whose apparent-sky shifts are GRID_STEP_RAD apart."""
+    (x0, x1), (z0, z1) = bounds["x"], bounds["z"]
+    if max_shift_rad < SHIFT_NONE_RAD:
+        return np.array([[0.5 * (x0 + x1), 0.5 * (z0 + z1)]])
+    step = GRID_STEP_RAD * reach / max_shift_rad
+    xs = np.arange(x0 + step / 2, x1, step) if x1 - x0 > step else np.array([0.5 * (x0 + x1)])
+    zs = np.arange(z0 + step / 2, z1, step) if z1 - z0 > step else np.array([0.5 * (z0 + z1)])
+    gx, gz = np.meshgrid(xs, zs, indexing="ij")
+    return np.stack([gx.ravel(), gz.ravel()], axis=1)
+
+
+def lost_in_space(model: PoseModel, detections: Mapping[str, Detections], bounds: Mapping[str, tuple[float, float]],
+                  candidates: Mapping[str, np.ndarray], hypotheses: int = 4) -> list[Hypothesis]:
+    """Candidate poses, best first, from polar-angle matching over a position grid and yaw voting."""
+    sky = model.sky
+    reach = math.sqrt(max(abs(bounds["x"][0]), abs(bounds["x"][1])) ** 2 + max(abs(bounds["z"][0]), abs(bounds["z"][1])) ** 2)
+    reach = max(reach, 1e-9)
+    max_shift = float(np.max(np.arcsin(np.minimum(1.0, reach / sky.distance))))
+    grid = _position_grid(bounds, max_shift, reach)
+    nbins = int(round(360.0 / YAW_BIN_DEG))
+    votes = np.zeros((2, len(grid), nbins))
+    for camera, det in detections.items():
+        order = det.order()
+        order = order[:VOTERS]
+        if len(order) < 3:
+            continue
+        d0 = unproject(det.col[order], det.row[order], 0.0, camera, model.resolution, model.fov_deg)
+        polar_d = np.arccos(np.clip(d0[:, 2], -1.0, 1.0))
+        az_d = np.degrees(np.arctan2(d0[:, 1], d0[:, 0]))
+        near_axis = (polar_d < MIN_POLAR_RAD) | (polar_d > math.pi - MIN_POLAR_RAD)
+        fdet, sat = det.flux[order], det.saturated[order]
+        cand = candidates[camera]
+        faint = np.min(fdet) / FLUX_FACTOR
+        stars = cand[sky.flux[cand] >= faint]
+        stars = stars[np.argsort(-sky.flux[stars], kind="stable")[:400]]
+        fcat = sky.flux[stars]
+        ok_flux = np.where(sat[:, None], fdet[:, None] <= fcat[None, :] * FLUX_FACTOR,
+                           (fdet[:, None] <= fcat[None, :] * FLUX_FACTOR) & (fdet[:, None] * FLUX_FACTOR >= fcat[None, :]))
+        ok_flux &= ~near_axis[:, None]
+        for g, (x, z) in enumerate(grid):
+            dirs = apparent_directions(sky.unit[stars], sky.distance[stars], model.position(np.array([x, z, 0.0, 0.0])))
+            polar_c = np.arccos(np.clip(dirs[:, 2], -1.0, 1.0))
+            az_c = np.degrees(np.arctan2(dirs[:, 1], dirs[:, 0]))
+            a, i = np.nonzero(ok_flux & (np.abs(polar_d[:, None] - polar_c[None, :]) < POLAR_TOL_RAD))
+            if a.size == 0:
+                continue
+            yaw = (az_c[i] - az_d[a]) % 360.0
+            for h, offset in enumerate((0.0, 0.5 * YAW_BIN_DEG)):
+                b = (((yaw + offset) % 360.0) / YAW_BIN_DEG).astype(np.int64) % nbins
+                # one vote per detection and bin: a detection cannot support a yaw twice
+                key = np.unique(a * nbins + b)
+                votes[h, g] += np.bincount(key % nbins, minlength=nbins)
+    # best (grid, yaw-bin) cells, one per grid point
+    best = []
+    for h, offset in enumerate((0.0, 0.5 * YAW_BIN_DEG)):
+        for g in range(len(grid)):
+            b = int(np.argmax(votes[h, g]))
+            best.append((votes[h, g, b], g, (b + 0.5) * YAW_BIN_DEG - offset))
+    best.sort(key=lambda t: -t[0])
+    out: list[Hypothesis] = []
+    for v, g, yaw in best:
+        if v <= 0:
+            break
+        theta = np.array([grid[g, 0], grid[g, 1], 0.5 * sum(bounds["y"]), yaw % 360.0])
+        if any(np.allclose(theta[:2], o.theta[:2]) and abs(((theta[3] - o.theta[3]) + 180) % 360 - 180) < 2 * YAW_BIN_DEG for o in out):
+            continue
+        out.append(Hypothesis(theta=theta, votes=float(v)))
+        if len(out) >= hypotheses:
+            break
+    return out

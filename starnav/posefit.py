@@ -1,0 +1,206 @@
+"""The probe pose fitted to matched star centroids: robust Levenberg-Marquardt on pixel residuals.
+
+The pose is a parameter vector ``(x, z, y, yaw_deg)`` (label units: 1e6 km and
+degrees); any of them can be held fixed.  Predicted pixels come from
+:mod:`starnav.frames` alone (:func:`starnav.frames.apparent_directions` and
+:func:`starnav.frames.project`), so the fit uses the renderers' own geometry for
+every camera the frames module knows.  Jacobians are central differences.
+Outliers are down-weighted by Huber's loss (iteratively reweighted least
+squares, scale from the median absolute residual).  The covariance is
+the sandwich ``A^-1 B A^-1`` of the weighted normal matrix and the residuals: the
+fit's own 1-sigma, which for white Gaussian centroid noise equals the Cramer-Rao
+bound of :mod:`starnav.observe`.  Pure numpy.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Mapping
+
+import numpy as np
+
+from starnav.frames import apparent_directions, label_to_world, project
+
+PARAMS = ("x", "z", "y", "yaw_deg")
+STEPS = np.array([0.5, 0.5, 0.5, 0.01])
+"""Central-difference half-steps per parameter (1e6 km, 1e6 km, degrees): pixel motion is linear far beyond them."""
+HUBER_K = 2.0
+"""Huber threshold in robust sigmas: residuals beyond it get weight k/|r|."""
+
+
+@dataclass(frozen=True)
+class CameraMatches:
+    """Detections of one camera paired with catalogue stars: detected pixel (col, row) and the Sky index."""
+
+    col: np.ndarray
+    row: np.ndarray
+    star: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.star.shape[0])
+
+
+@dataclass(frozen=True)
+class PoseFit:
+    """A fitted pose: parameters, their covariance, residual statistics and per-star weights."""
+
+    theta: np.ndarray
+    cov: np.ndarray
+    rms_px: float
+    sigma_px: float
+    matched: dict[str, int]
+    residuals: dict[str, np.ndarray]
+    free: tuple[bool, ...]
+    iterations: int
+
+    @property
+    def std(self) -> np.ndarray:
+        """1-sigma of each parameter (inf where the data do not constrain it)."""
+        return np.sqrt(np.clip(np.diag(self.cov), 0.0, None))
+
+
+class PoseModel:
+    """Pixel positions of catalogue stars in each camera as a function of the pose parameters."""
+
+    def __init__(self, sky, resolution: int, fov_deg: float):
+        self.sky = sky
+        self.resolution = int(resolution)
+        self.fov_deg = float(fov_deg)
+
+    @staticmethod
+    def position(theta: np.ndarray) -> np.ndarray:
+        """World position of the probe for parameters ``theta``."""
+        return label_to_world(float(theta[0]), float(theta[1]), float(theta[2]))
+
+    def pixels(self, theta: np.ndarray, camera: str, star: np.ndarray, margin: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(col, row, inside) of the Sky stars ``star`` in ``camera`` for parameters ``theta``."""
+        star = np.asarray(star, dtype=np.int64)
+        dirs = apparent_directions(self.sky.unit[star], self.sky.distance[star], self.position(theta))
+        return project(dirs, float(theta[3]), camera, self.resolution, self.fov_deg, margin)
+
+    def predict(self, theta: np.ndarray, matches: Mapping[str, CameraMatches]) -> np.ndarray:
+        """Stacked (col, row) predictions, camera after camera, of all matched stars: shape (2 n,)."""
+        parts = []
+        for camera, m in matches.items():
+            col, row, _ = self.pixels(theta, camera, m.star)
+            parts.append(np.stack([col, row], axis=1).ravel())
+        return np.concatenate(parts) if parts else np.zeros(0)
+
+    def jacobian(self, theta: np.ndarray, matches: Mapping[str, CameraMatches]) -> np.ndarray:
+        """d predictions / d theta by central differences: shape (2 n, 4)."""
+        cols = []
+        for k, h in enumerate(STEPS):
+            plus, minus = theta.copy(), theta.copy()
+            plus[k] += h
+            minus[k] -= h
+            cols.append((self.predict(plus, matches) - self.predict(minus, matches)) / (2 * h))
+        return np.stack(cols, axis=1)
+
+
+def observed(matches: Mapping[str, CameraMatches]) -> np.ndarray:
+    """Stacked detected (col, row) of all matches, in the order of :meth:`PoseModel.predict`."""
+    parts = [np.stack([m.col, m.row], axis=1).ravel() for m in matches.values()]
+    return np.concatenate(parts) if parts else np.zeros(0)
+
+
+def huber_weights(residual_norm: np.ndarray, scale: float, k: float = HUBER_K) -> np.ndarray:
+    """Huber IRLS weights of per-star residual lengths for a robust scale."""
+    t = residual_norm / max(scale, 1e-12)
+    return np.where(t <= k, 1.0, k / np.maximum(t, 1e-12))
+
+
+def robust_scale(residual_norm: np.ndarray) -> float:
+    """Per-coordinate robust sigma from per-star residual lengths (Rayleigh median: 1.1774 sigma)."""
+    if residual_norm.size == 0:
+        return math.inf
+    return float(np.median(residual_norm) / 1.1774)
+
+
+def _covariance(jac: np.ndarray, w2: np.ndarray, resid: np.ndarray) -> np.ndarray:
+    """Sandwich covariance ``A^-1 B A^-1``, ``A = J^T W J``, ``B = J^T W^2 diag(r^2) J``, with Jacobi scaling.
+
+    For unit weights and white noise this is ``s^2 (J^T J)^-1`` (the Cramer-Rao bound);
+    for down-weighted outliers and star-to-star differences in centroid noise it stays
+    honest where ``s^2 (J^T W J)^-1`` would not.  Parameters the data cannot fix come
+    back with huge variances, never NaN.
+    """
+    a = jac.T @ (jac * w2[:, None])
+    b = jac.T @ (jac * ((w2 * resid) ** 2)[:, None])
+    d = np.sqrt(np.clip(np.diag(a), 1e-300, None))
+    scaled = a / np.outer(d, d)
+    try:
+        inv = np.linalg.inv(scaled + 1e-15 * np.eye(len(d)))
+    except np.linalg.LinAlgError:
+        inv = np.linalg.pinv(scaled)
+    a_inv = inv / np.outer(d, d)
+    dof_scale = len(resid) / max(len(resid) - jac.shape[1], 1)
+    return a_inv @ b @ a_inv * dof_scale
+
+
+def fit_pose(
+    model: PoseModel,
+    matches: Mapping[str, CameraMatches],
+    theta0: np.ndarray,
+    free: tuple[bool, ...] = (True, True, True, True),
+    iterations: int = 12,
+    tol: float = 1e-7,
+) -> PoseFit:
+    """Robust weighted Levenberg-Marquardt fit of the free parameters to matched centroids.
+
+    Parameters not ``free`` stay at ``theta0``; their covariance is still reported
+    (from the information the matches hold about them), so an unobservable
+    position comes back with a huge 1-sigma, never a confident number.
+    """
+    theta = np.asarray(theta0, dtype=np.float64).copy()
+    freemask = np.asarray(free, dtype=bool)
+    obs = observed(matches)
+    n = obs.size // 2
+    if n < 2:
+        raise ValueError("at least two matched stars are needed")
+    lam = 1e-3
+    w2 = np.ones(2 * n)
+    it = 0
+    full_jac = model.jacobian(theta, matches)
+    jac_at = theta.copy()
+    for it in range(1, iterations + 1):
+        resid = model.predict(theta, matches) - obs
+        norm = np.hypot(resid[0::2], resid[1::2])
+        w = huber_weights(norm, robust_scale(norm))
+        w2 = np.repeat(w, 2)
+        if it > 1 and np.any(np.abs(theta - jac_at) > 10 * STEPS):
+            full_jac, jac_at = model.jacobian(theta, matches), theta.copy()  # pixel motion is nearly linear: refresh rarely
+        jac = full_jac[:, freemask]
+        cost = float(np.sum(w2 * resid**2))
+        a = jac.T @ (jac * w2[:, None])
+        g = jac.T @ (w2 * resid)
+        step = None
+        for _ in range(8):
+            try:
+                delta = -np.linalg.solve(a + lam * np.diag(np.diag(a) + 1e-12), g)
+            except np.linalg.LinAlgError:
+                lam *= 10
+                continue
+            trial = theta.copy()
+            trial[freemask] += delta
+            new = model.predict(trial, matches) - obs
+            if float(np.sum(w2 * new**2)) <= cost:
+                step, theta, lam = delta, trial, max(lam / 10, 1e-9)
+                break
+            lam *= 10
+        if step is None or np.all(np.abs(step) <= tol * (1.0 + np.abs(theta[freemask]))):
+            break
+    resid = model.predict(theta, matches) - obs
+    norm = np.hypot(resid[0::2], resid[1::2])
+    w = huber_weights(norm, robust_scale(norm))
+    w2 = np.repeat(w, 2)
+    dof = max(2 * n - int(freemask.sum()), 1)
+    s2 = float(np.sum(w2 * resid**2) / dof)
+    cov = _covariance(model.jacobian(theta, matches) if np.any(np.abs(theta - jac_at) > STEPS) else full_jac, w2, resid)
+    per_camera, at = {}, 0
+    for camera, m in matches.items():
+        per_camera[camera] = resid[at:at + 2 * len(m)].reshape(-1, 2)
+        at += 2 * len(m)
+    return PoseFit(theta=theta, cov=cov, rms_px=float(np.sqrt(np.mean(norm**2))), sigma_px=math.sqrt(s2),
+                   matched={c: len(m) for c, m in matches.items()}, residuals=per_camera,
+                   free=tuple(bool(f) for f in freemask), iterations=it)

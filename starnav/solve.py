@@ -1,0 +1,227 @@
+"""The pose solver: detect stars in every camera, identify them, fit the probe's pose.
+
+:class:`PoseSolver` takes one sample's linear images (one per camera of
+:mod:`starnav.frames`) and returns a :class:`SolveResult`: ``(x, z, yaw)``, their
+1-sigma from the fit, matched stars per camera, the RMS residual and a status,
+``solved`` or ``failed: <reason>``.  Bad input (blank, saturated or mirrored frames,
+too few stars, a frame of another size or field of view) ends in a failed status,
+never an exception and never a confident wrong pose: a solution must match a
+large share of the detected stars with sub-pixel residuals through a proper
+(unmirrored) camera model.
+
+Position is fitted only where the star distance model makes it observable: when
+the whole position range moves stars by less than ``UNOBSERVABLE_PX`` (the real
+sky), x and z stay at the prior (or the range's centre) and their reported
+1-sigma is the fit's information about them (about 1e9 km or more).  ``y`` is
+fitted where the sampler draws it (the seed preset's |y| <= 0.1) and held at 0
+elsewhere.  Pure numpy (+ scipy's KD-tree).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Mapping
+
+import numpy as np
+
+from starnav.config import GenConfig
+from starnav.detect import Detections, detect_stars
+from starnav.frames import CAMERAS, UNITS_KM, focal_length_px
+from starnav.identify import associate, lost_in_space, reachable_stars
+from starnav.posefit import PoseFit, PoseModel, fit_pose
+from starnav.poses import position_bounds
+from starnav.sky import Sky
+
+MIN_STARS = 6
+"""Fewest detected stars (all cameras together) worth a solve."""
+MIN_MATCHED_FRACTION = 0.3
+"""A solution must match at least this share of the detected stars..."""
+MAX_RMS_PX = 1.0
+"""...with an RMS residual below this (wrong identifications leave residuals of many px)."""
+UNOBSERVABLE_PX = 0.01
+"""Position is held fixed when the whole position range moves the median star by less than this."""
+SATURATED_FRACTION = 0.5
+"""A frame with more than this share of pixels at full scale is saturated."""
+GATES = ((16.0, 40), (6.0, 150), (2.5, None), (1.2, None))
+"""(gate px, brightest-star limit) of the successive association passes; large gates use sparse fields."""
+
+
+@dataclass
+class SolveResult:
+    """One sample's solution (NaN pose when failed)."""
+
+    status: str
+    x: float = math.nan
+    z: float = math.nan
+    y: float = math.nan
+    yaw_deg: float = math.nan
+    sigma_x: float = math.nan
+    sigma_z: float = math.nan
+    sigma_y: float = math.nan
+    sigma_yaw_deg: float = math.nan
+    matched: dict[str, int] = field(default_factory=dict)
+    detected: dict[str, int] = field(default_factory=dict)
+    rms_px: float = math.nan
+    sigma_px: float = math.nan
+    seconds: float = 0.0
+    mode: str = "lost-in-space"
+    position_observable: bool = True
+    note: str = ""
+
+    @property
+    def solved(self) -> bool:
+        """True for status 'solved'."""
+        return self.status == "solved"
+
+    def row(self, cameras: tuple[str, ...] = CAMERAS) -> dict[str, object]:
+        """A flat dict for a CSV row (positions in 1e6 km, sigmas in km and arcsec as well)."""
+        out: dict[str, object] = {
+            "x": self.x, "z": self.z, "y": self.y, "yaw_deg": self.yaw_deg,
+            "sigma_x_km": self.sigma_x * UNITS_KM, "sigma_z_km": self.sigma_z * UNITS_KM,
+            "sigma_y_km": self.sigma_y * UNITS_KM, "sigma_yaw_arcsec": self.sigma_yaw_deg * 3600.0,
+        }
+        for c in cameras:
+            out[f"matched_{c}"] = self.matched.get(c, 0)
+        for c in cameras:
+            out[f"detected_{c}"] = self.detected.get(c, 0)
+        out.update(rms_px=self.rms_px, status=self.status, mode=self.mode,
+                   position_observable=int(self.position_observable), seconds=round(self.seconds, 5), note=self.note)
+        return out
+
+
+def _failed(reason: str, **kw) -> SolveResult:
+    return SolveResult(status=f"failed: {reason}", **kw)
+
+
+class PoseSolver:
+    """Solver for the samples of one dataset configuration (its sky, cameras and pose range)."""
+
+    def __init__(self, config: GenConfig, sky: Sky, cameras: tuple[str, ...] = CAMERAS):
+        self.config = config
+        self.sky = sky
+        self.cameras = tuple(cameras)
+        self.model = PoseModel(sky, config.resolution, config.fov_deg)
+        self.bounds = position_bounds(config.sampler, config.position_range)
+        reach = math.hypot(max(map(abs, self.bounds["x"])), max(map(abs, self.bounds["z"])))
+        self.candidates = reachable_stars(self.model, reach, self.cameras)
+        f = focal_length_px(config.resolution, config.fov_deg)
+        self.position_free = bool(f * config.position_range / float(np.median(sky.distance)) >= UNOBSERVABLE_PX)
+        self.centre = np.array([0.5 * sum(self.bounds[k]) for k in ("x", "z", "y")])
+        y_free = self.bounds["y"][1] > self.bounds["y"][0]
+        self.free = (self.position_free, self.position_free, self.position_free and y_free, True)
+
+    # ------------------------------------------------------------------ detection
+
+    def detect(self, image: np.ndarray) -> Detections:
+        """Stars in one camera's linear image."""
+        return detect_stars(image)
+
+    def _frame_problem(self, camera: str, image: np.ndarray) -> str | None:
+        """Why a frame cannot be used at all (wrong size, saturated), or None."""
+        res = self.config.resolution
+        h, w = image.shape[:2]
+        if (h, w) != (res, res):
+            return f"camera {camera}: image is {w}x{h} px, the configuration's cameras are {res}x{res}"
+        if not np.all(np.isfinite(image)):
+            return f"camera {camera}: image has NaN or infinite pixels"
+        top = image.max(axis=2) if image.ndim == 3 else image
+        frac = float(np.mean(top >= 0.999))
+        if frac > SATURATED_FRACTION:
+            return f"camera {camera}: saturated frame ({100 * frac:.0f}% of pixels at full scale)"
+        return None
+
+    # ------------------------------------------------------------------ solving
+
+    def solve(self, images: Mapping[str, np.ndarray], prior: np.ndarray | None = None) -> SolveResult:
+        """Solve one sample from linear images keyed by camera; ``prior`` is (x, z, y, yaw_deg) or None."""
+        t0 = time.perf_counter()
+        result = self._solve(images, None if prior is None else np.asarray(prior, dtype=np.float64))
+        result.seconds = time.perf_counter() - t0
+        return result
+
+    def _solve(self, images: Mapping[str, np.ndarray], prior: np.ndarray | None) -> SolveResult:
+        detections: dict[str, Detections] = {}
+        notes: list[str] = []
+        for camera in self.cameras:
+            if camera not in images:
+                return _failed(f"no image for camera {camera}")
+            image = np.asarray(images[camera], dtype=np.float64)
+            problem = self._frame_problem(camera, image)
+            if problem:
+                return _failed(problem)
+            detections[camera] = self.detect(image)
+        detected = {c: len(d) for c, d in detections.items()}
+        total = sum(detected.values())
+        usable = {c: d for c, d in detections.items() if len(d) >= MIN_STARS}
+        for c in self.cameras:
+            if c not in usable:
+                notes.append(f"camera {c}: {detected[c]} stars detected, not used")
+        if sum(len(d) for d in usable.values()) < MIN_STARS or not usable:
+            return _failed(f"{total} stars detected, {MIN_STARS} needed", detected=detected)
+        mode = "prior" if prior is not None else "lost-in-space"
+        starts = [prior] if prior is not None else []
+        tried_lis = prior is None
+        if prior is None:
+            starts = [h.theta for h in lost_in_space(self.model, usable, self.bounds, self.candidates)]
+        best: tuple[int, PoseFit | None, str] = (-1, None, "no pose hypothesis (no consistent star pattern)")
+        while True:
+            for theta0 in starts:
+                fit, why = self._refine(theta0, usable)
+                n = sum(fit.matched.values()) if fit is not None else 0
+                if why is None:
+                    return self._result(fit, detected, usable, mode, notes)
+                if n > best[0]:
+                    best = (n, fit, why)
+            if tried_lis:
+                break
+            notes.append(f"prior rejected ({best[2]}); solved lost in space")
+            mode, tried_lis = "lost-in-space after prior", True
+            starts = [h.theta for h in lost_in_space(self.model, usable, self.bounds, self.candidates)]
+        return _failed(f"no consistent pose: {best[2]}", detected=detected, mode=mode, note="; ".join(notes))
+
+    def _refine(self, theta0: np.ndarray, detections: Mapping[str, Detections]) -> tuple[PoseFit | None, str | None]:
+        """Associate and fit with shrinking gates from ``theta0``; (fit, None) when it is accepted, else (fit, why)."""
+        theta = np.asarray(theta0, dtype=np.float64).copy()
+        free = self.free
+        fit: PoseFit | None = None
+        for k, (gate, limit) in enumerate(GATES):
+            matches = associate(self.model, theta, detections, self.candidates, gate, limit)
+            n = sum(len(m) for m in matches.values())
+            if n < MIN_STARS:
+                return fit, f"{n} stars matched within {gate:g} px, {MIN_STARS} needed"
+            matches = {c: m for c, m in matches.items() if len(m)}
+            fit = fit_pose(self.model, matches, theta, free, iterations=10 if k == len(GATES) - 1 else 4)
+            theta = fit.theta
+        total = sum(len(d) for d in detections.values())
+        n = sum(fit.matched.values())
+        if n < MIN_MATCHED_FRACTION * total:
+            return fit, f"{n} of {total} detected stars matched ({100 * MIN_MATCHED_FRACTION:.0f}% needed)"
+        if not fit.rms_px < MAX_RMS_PX:
+            return fit, f"residual {fit.rms_px:.2f} px RMS (at most {MAX_RMS_PX:g})"
+        return fit, None
+
+    def _result(self, fit: PoseFit, detected: dict[str, int], usable, mode: str, notes: list[str]) -> SolveResult:
+        std = fit.std
+        return SolveResult(
+            status="solved", x=float(fit.theta[0]), z=float(fit.theta[1]), y=float(fit.theta[2]),
+            yaw_deg=float(fit.theta[3] % 360.0), sigma_x=float(std[0]), sigma_z=float(std[1]),
+            sigma_y=float(std[2]), sigma_yaw_deg=float(std[3]),
+            matched={c: fit.matched.get(c, 0) for c in self.cameras}, detected=detected, rms_px=fit.rms_px, sigma_px=fit.sigma_px,
+            mode=mode, position_observable=self.position_free, note="; ".join(notes),
+        )
+
+
+def load_linear(path: Path) -> np.ndarray:
+    """A dataset image as linear light: sRGB PNG (8/16 bit) decoded, or an EXR read as is.  Raises ValueError/OSError."""
+    path = Path(path)
+    if path.suffix.lower() == ".exr":
+        from starnav.imaging import read_exr
+
+        return np.asarray(read_exr(path), dtype=np.float64)
+    from starnav.imaging import linear_from_png_pixels
+    from starnav.pngio import read_png
+
+    return linear_from_png_pixels(read_png(path))

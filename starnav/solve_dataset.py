@@ -1,0 +1,277 @@
+"""`starnav solve DATA_DIR`: the pose solver over a dataset, scored against its labels and the bound.
+
+Writes one CSV row per sample (``--out``) and a summary JSON (``--json``) with the
+success rate, position and yaw errors against the labels, seconds per pair and
+the Cramer-Rao bound of :mod:`starnav.observe` for the dataset's own poses at the
+centroid noise the solver measured, with the star distance model.  Priors:
+``none`` (lost in space), ``labels`` (the labels themselves, a test of the fit), or
+a CSV with ``index,x,z,yaw_deg`` columns (``starnav predict RUN DATA --out``; the
+``starnav`` CLI also takes a run folder and predicts first).  Pure numpy; one line
+and exit 2 for a usage mistake; a bad image is a failed status of its sample.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from starnav.config import ConfigError, GenConfig
+from starnav.dataset import DatasetError, write_text_atomic
+from starnav.frames import CAMERAS, UNITS_KM
+from starnav.solve import PoseSolver, SolveResult, load_linear
+from starnav.split import SPLITS, assign, parse_fractions
+from starnav.validate import Sample, check_dataset
+
+SOLVE_SPLITS = ("all",) + SPLITS
+CONFIDENT_SIGMAS = 5.0
+"""A solved pose whose yaw is off by more than this many of its own sigmas (and 1 arcsec) is counted as confidently wrong."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:
+        raise ConfigError(message)
+
+
+def build_parser(prog: str) -> argparse.ArgumentParser:
+    """The command line of `starnav solve`."""
+    p = _Parser(prog=prog, description="Solve every sample's pose from its star images (detect, identify, fit).")
+    p.add_argument("data_dir", type=Path, help="dataset folder")
+    p.add_argument("--split", choices=SOLVE_SPLITS, default="all", help="which samples (hash split, default all)")
+    p.add_argument("--fractions", default="0.7,0.15,0.15", help="train,val,test fractions of the hash split")
+    p.add_argument("--prior", default="none", help="none (lost in space), labels, or a CSV of index,x,z,yaw_deg")
+    p.add_argument("--out", type=Path, default=None, help="poses CSV (default DATA_DIR/solve_<split>.csv)")
+    p.add_argument("--json", dest="json_path", type=Path, default=None, help="summary JSON (default DATA_DIR/solve_<split>.json)")
+    p.add_argument("--workers", type=int, default=1, help="processes (default 1)")
+    p.add_argument("--limit", type=int, default=None, help="solve only the first N samples of the split")
+    p.add_argument("--bound-poses", type=int, default=100, help="samples the bound is averaged over (default 100)")
+    p.add_argument("--quiet", action="store_true")
+    return p
+
+
+def read_prior_csv(path: Path) -> dict[int, np.ndarray]:
+    """Index -> (x, z, y, yaw_deg) from a CSV with index,x,z,yaw_deg (y optional); DatasetError naming the file and line."""
+    try:
+        with open(path, newline="", encoding="utf-8") as fh:
+            rows = list(csv.DictReader(fh))
+    except OSError as exc:
+        raise DatasetError(f"--prior {path}: cannot read ({exc.strerror})") from None
+    if not rows or not {"index", "x", "z", "yaw_deg"} <= set(rows[0]):
+        raise DatasetError(f"--prior {path}: needs a header with index,x,z,yaw_deg")
+    out: dict[int, np.ndarray] = {}
+    for k, row in enumerate(rows, start=2):
+        try:
+            values = [float(row[c]) for c in ("x", "z")] + [float(row.get("y") or 0.0), float(row["yaw_deg"])]
+            if not all(math.isfinite(v) for v in values):
+                raise ValueError("not finite")
+            out[int(row["index"])] = np.array(values)
+        except (TypeError, ValueError) as exc:
+            raise DatasetError(f"--prior {path}: line {k}: bad value ({exc})") from None
+    return out
+
+
+_WORKER: dict[str, Any] = {}
+
+
+def _solve_one(job: tuple[Sample, np.ndarray | None]) -> tuple[int, SolveResult]:
+    sample, prior = job
+    solver: PoseSolver = _WORKER["solver"]
+    t0 = time.perf_counter()
+    try:
+        images = {"top": load_linear(sample.top), "bottom": load_linear(sample.bottom)}
+    except (OSError, ValueError) as exc:
+        result = SolveResult(status=f"failed: cannot read image ({' '.join(str(exc).split())})")
+        result.seconds = time.perf_counter() - t0
+        return sample.index, result
+    result = solver.solve(images, prior)
+    result.seconds = time.perf_counter() - t0
+    return sample.index, result
+
+
+def solve_samples(solver: PoseSolver, samples: Sequence[Sample], priors: dict[int, np.ndarray | None] | None = None,
+                  workers: int = 1, log=None) -> dict[int, SolveResult]:
+    """Solve every sample (its images read from disk) with an optional prior each; index -> result."""
+    _WORKER["solver"] = solver
+    jobs = [(s, None if priors is None else priors.get(s.index)) for s in samples]
+    results: dict[int, SolveResult] = {}
+    pool = None
+    if workers == 1 or len(jobs) < 2:
+        it = map(_solve_one, jobs)
+    else:
+        import multiprocessing
+
+        pool = multiprocessing.get_context("fork").Pool(workers)
+        it = pool.imap(_solve_one, jobs, chunksize=4)
+    try:
+        last = time.perf_counter()
+        for k, (index, result) in enumerate(it, 1):
+            results[index] = result
+            if log is not None and time.perf_counter() - last > 10:
+                log(f"  {k}/{len(jobs)} solved")
+                last = time.perf_counter()
+    finally:
+        if pool is not None:
+            pool.terminate()
+    return results
+
+
+def _errors(samples: list[Sample], results: dict[int, SolveResult]) -> dict[str, np.ndarray]:
+    ok = [s for s in samples if results[s.index].solved]
+    dpos = np.array([math.hypot(results[s.index].x - s.x, results[s.index].z - s.z) * UNITS_KM for s in ok])
+    dyaw = np.array([((results[s.index].yaw_deg - s.yaw_deg + 180.0) % 360.0 - 180.0) * 3600.0 for s in ok])
+    syaw = np.array([results[s.index].sigma_yaw_deg * 3600.0 for s in ok])
+    spos = np.array([math.hypot(results[s.index].sigma_x, results[s.index].sigma_z) * UNITS_KM for s in ok])
+    return {"pos": dpos, "yaw": dyaw, "sigma_yaw": syaw, "sigma_pos": spos}
+
+
+def bound_for(config: GenConfig, solver: PoseSolver, samples: list[Sample], sigma_px: float, poses: int) -> dict[str, float]:
+    """RMS over the samples' own poses of the `starnav observe` Cramer-Rao bound at ``sigma_px``."""
+    from starnav.observe import pose_observability
+    from starnav.poses import Pose
+
+    rows = [pose_observability(solver.sky, Pose(s.index, s.x, s.z, s.y, s.yaw_deg), config, sigma_px) for s in samples[:poses]]
+    rms = lambda k: float(np.sqrt(np.mean([getattr(r, k) ** 2 for r in rows]))) if rows else math.nan  # noqa: E731
+    return {"crb_x_km": rms("crb_x_km"), "crb_z_km": rms("crb_z_km"), "crb_yaw_arcsec": rms("crb_yaw_arcsec"),
+            "crb_position_km": float(math.hypot(rms("crb_x_km"), rms("crb_z_km")))}
+
+
+def summarise(config: GenConfig, solver: PoseSolver, samples: list[Sample], results: dict[int, SolveResult],
+              prior: str, bound_poses: int, wall: float) -> dict[str, Any]:
+    """The summary JSON's content."""
+    e = _errors(samples, results)
+    solved = [results[s.index] for s in samples if results[s.index].solved]
+    sigma_px = float(np.median([r.sigma_px for r in solved])) if solved else math.nan
+    q = lambda a, f: float(f(a)) if a.size else math.nan  # noqa: E731
+    summary: dict[str, Any] = {
+        "n": len(samples), "solved": len(solved), "success_rate": len(solved) / len(samples) if samples else math.nan,
+        "position_rmse_km": q(e["pos"], lambda a: np.sqrt(np.mean(a**2))), "position_median_km": q(e["pos"], np.median),
+        "yaw_rmse_arcsec": q(e["yaw"], lambda a: np.sqrt(np.mean(a**2))), "yaw_median_arcsec": q(np.abs(e["yaw"]), np.median),
+        "position_sigma_median_km": q(e["sigma_pos"], np.median), "yaw_sigma_median_arcsec": q(e["sigma_yaw"], np.median),
+        "confident_wrong": int(np.sum((np.abs(e["yaw"]) > CONFIDENT_SIGMAS * e["sigma_yaw"]) & (np.abs(e["yaw"]) > 1.0))),
+        "seconds_per_pair": float(np.mean([results[s.index].seconds for s in samples])) if samples else math.nan,
+        "wall_seconds": wall, "centroid_sigma_px": sigma_px, "prior": prior,
+        "position_observable": bool(solver.position_free),
+        "distance_model": config.distance_model, "radius": config.radius if config.distance_model == "sphere" else None,
+        "statuses": _status_counts(results.values()),
+    }
+    if solved and math.isfinite(sigma_px):
+        summary.update(bound_for(config, solver, samples, sigma_px, bound_poses))
+    return summary
+
+
+def _status_counts(results) -> dict[str, int]:
+    counts: dict[str, int] = {}
+    for r in results:
+        key = r.status if r.solved else r.status.split(":")[0] + ": " + r.status.split(": ", 1)[1].split(" (")[0][:60]
+        counts[key] = counts.get(key, 0) + 1
+    return counts
+
+
+def format_summary(s: dict[str, Any]) -> str:
+    """Human-readable lines of a summary."""
+    model = f"sphere of radius {s['radius']:g} x 1e6 km" if s["distance_model"] == "sphere" else "Hipparcos distances"
+    lines = [f"solved {s['solved']}/{s['n']} ({100 * s['success_rate']:.1f}%), prior {s['prior']}, star distance model: {model}"]
+    if s["solved"]:
+        pos = "unobservable (held at the range centre)" if not s["position_observable"] else \
+            f"RMSE {s['position_rmse_km']:,.0f} km, median {s['position_median_km']:,.0f} km"
+        lines.append(f"  position {pos}; fit 1-sigma median {s['position_sigma_median_km']:.4g} km")
+        lines.append(f"  yaw RMSE {s['yaw_rmse_arcsec']:.3f} arcsec, median {s['yaw_median_arcsec']:.3f} arcsec; "
+                     f"confidently wrong: {s['confident_wrong']}")
+        if "crb_x_km" in s:
+            lines.append(f"  bound at the measured centroid noise {s['centroid_sigma_px']:.4f} px: x {s['crb_x_km']:.4g} km, "
+                         f"z {s['crb_z_km']:.4g} km, yaw {s['crb_yaw_arcsec']:.4g} arcsec")
+    lines.append(f"  {s['seconds_per_pair'] * 1e3:.1f} ms per pair (one process)")
+    return "\n".join(lines)
+
+
+def run(args: dict[str, Any], log=print) -> dict[str, Any]:
+    """Solve the chosen samples and write the CSV and JSON; returns the summary.  Raises ConfigError/DatasetError."""
+    from starnav.config import resolve
+    from starnav.sky import load_sky
+
+    root: Path = args["data_dir"]
+    if args["workers"] < 1:
+        raise ConfigError(f"--workers must be >= 1, got {args['workers']}")
+    if args["limit"] is not None and args["limit"] < 1:
+        raise ConfigError(f"--limit must be >= 1, got {args['limit']}")
+    if args["bound_poses"] < 1:
+        raise ConfigError(f"--bound-poses must be >= 1, got {args['bound_poses']}")
+    fractions = parse_fractions(args["fractions"])
+    check = check_dataset(root, decode=False)
+    if check.problems:
+        log(f"note: {check.bad_rows} of {check.total_rows} label rows skipped (missing files or bad labels; see starnav data check)")
+    fields = {k: v for k, v in check.config.items() if k in GenConfig.__dataclass_fields__}
+    config = resolve({**fields, "n": 1, "out": str(root)})
+    samples = check.samples
+    if args["split"] != "all":
+        keep = set(assign([s.index for s in samples], fractions)[args["split"]])
+        samples = [s for s in samples if s.index in keep]
+    if args["limit"]:
+        samples = samples[: args["limit"]]
+    if not samples:
+        raise DatasetError(f"{root}: no samples in split {args['split']}")
+    prior_name = str(args["prior"])
+    priors: dict[int, np.ndarray | None]
+    if prior_name == "none":
+        priors = {s.index: None for s in samples}
+    elif prior_name == "labels":
+        priors = {s.index: np.array([s.x, s.z, s.y, s.yaw_deg]) for s in samples}
+    else:
+        table = read_prior_csv(Path(prior_name))
+        missing = [s.index for s in samples if s.index not in table]
+        if missing:
+            raise DatasetError(f"--prior {prior_name}: no prior for {len(missing)} sample(s), e.g. index {missing[0]}")
+        priors = {s.index: table[s.index] for s in samples}
+    solver = PoseSolver(config, load_sky(config))
+    t0 = time.perf_counter()
+    results = solve_samples(solver, samples, priors, args["workers"], None if args["quiet"] else log)
+    wall = time.perf_counter() - t0
+    out = args["out"] or root / f"solve_{args['split']}.csv"
+    json_path = args["json_path"] or root / f"solve_{args['split']}.json"
+    header = ["index", *results[samples[0].index].row(CAMERAS).keys()]
+    lines = [",".join(header)]
+    for s in samples:
+        row = results[s.index].row(CAMERAS)
+        lines.append(",".join([str(s.index)] + [_csv(row[k]) for k in header[1:]]))
+    summary = summarise(config, solver, samples, results, prior_name, args["bound_poses"], wall)
+    try:
+        write_text_atomic(Path(out), "\n".join(lines) + "\n")
+        write_text_atomic(Path(json_path), json.dumps(_finite(summary), indent=2) + "\n")
+    except OSError as exc:
+        raise DatasetError(f"{exc.filename}: cannot write ({exc.strerror})") from None
+    log(format_summary(summary))
+    log(f"wrote {out} and {json_path}")
+    return summary
+
+
+def _csv(v: Any) -> str:
+    text = repr(v) if isinstance(v, float) else str(v)
+    return '"' + text.replace('"', "'") + '"' if ("," in text or '"' in text) else text
+
+
+def _finite(d: dict[str, Any]) -> dict[str, Any]:
+    """NaN and inf as null, for strict JSON readers."""
+    return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in d.items()}
+
+
+def main(argv: Sequence[str] | None = None, prog: str = "starnav solve") -> int:
+    """Command-line entry: one line and exit 2 for usage mistakes and unusable datasets."""
+    from catalogs import CatalogError
+
+    try:
+        args = vars(build_parser(prog).parse_args(list(sys.argv[1:] if argv is None else argv)))
+        run(args)
+    except (ConfigError, DatasetError, CatalogError) as exc:
+        print(f"{prog}: error: {' '.join(str(exc).split())}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted; nothing was written", file=sys.stderr)
+        return 130
+    return 0
