@@ -32,10 +32,13 @@ from starnav.reference import pixel_weights, stamp_radius
 
 
 def camera_matrix(ra_deg: float, dec_deg: float, roll_deg: float) -> np.ndarray:
-    """Camera-to-ICRS rotation: columns are the camera's right, up and forward axes in ICRS.
+    """Camera-to-ICRS rotation (det +1): columns are the camera's x, y, z axes in ICRS.
 
-    ``forward`` points at (RA, Dec); celestial north lies ``roll`` degrees
-    counter-clockwise from image up; ``right x up = -forward`` (a proper camera).
+    The camera frame is right-handed (OpenCV's): x = image right (+column),
+    y = image down (+row), z = forward (the boresight, at (RA, Dec)).  In the
+    :mod:`starnav.frames` words, right = x, up = -y, and ``right x up = -forward``
+    (a proper, unmirrored camera).  Celestial north lies ``roll`` degrees
+    counter-clockwise from image up.
     """
     a, d, t = (math.radians(v) for v in (ra_deg, dec_deg, roll_deg))
     fwd = np.array([math.cos(d) * math.cos(a), math.cos(d) * math.sin(a), math.sin(d)])
@@ -43,23 +46,26 @@ def camera_matrix(ra_deg: float, dec_deg: float, roll_deg: float) -> np.ndarray:
     north = np.array([-math.sin(d) * math.cos(a), -math.sin(d) * math.sin(a), math.cos(d)])
     up = math.cos(t) * north - math.sin(t) * east
     right = -math.cos(t) * east - math.sin(t) * north
-    return np.stack([right, up, fwd], axis=1)
+    return np.stack([right, -up, fwd], axis=1)
 
 
 def project_pixels(unit: np.ndarray, rotation: np.ndarray, width: int, height: int, fov_deg: float,
                    k1: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(col, row, in_front) of ICRS unit vectors in a camera with ``rotation`` (camera to ICRS).
+    """(col, row, in_front) of ICRS unit vectors in a camera with ``rotation`` (camera to ICRS, x right, y down).
 
     Pinhole with focal length ``(W/2)/tan(F/2)``, principal point at the image
     centre, radial distortion ``k1`` on normalised coordinates.
     """
     cam = np.asarray(unit, dtype=np.float64) @ np.asarray(rotation)
     f = (width / 2.0) / math.tan(math.radians(fov_deg) / 2.0)
-    front = cam[:, 2] > 1e-9
-    z = np.where(front, cam[:, 2], 1.0)
+    z = np.where(cam[:, 2] > 1e-9, cam[:, 2], 1.0)
     x, y = cam[:, 0] / z, cam[:, 1] / z
+    # in front, and within 1.5x the undistorted half-diagonal: the distortion polynomial is only a model
+    # of the lens inside its field (beyond it, a negative k1 would fold far-off stars back in)
+    reach = 1.5 * math.hypot(width, height) / 2.0 / f
+    front = (cam[:, 2] > 1e-9) & (x * x + y * y < reach * reach)
     scale = 1.0 + k1 * (x * x + y * y)
-    return width / 2.0 + f * x * scale, height / 2.0 - f * y * scale, front
+    return width / 2.0 + f * x * scale, height / 2.0 + f * y * scale, front
 
 
 @dataclass
