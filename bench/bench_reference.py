@@ -6,18 +6,21 @@ Prints the command and the machine with the figures.  Each measurement runs the
 real generator (`starnav.generate.run`) in a fresh subprocess into a temporary
 folder, so PNG encoding, the atomic writes, the label CSV and the worker pool are
 included.  Variants, measured in interleaved rounds so that a busy machine slows
-them alike (the table gives the median and best of the rounds):
+them alike (the table gives the median and best of the rounds, and the median's
+ratio to the first row of the same worker count, ``before`` when measured):
 
 * ``before``: the source tree of git revision ``--baseline`` (default f57442e, the
   renderer before the sparse splat and the fast deflate; stdlib zlib), exported
   with ``git archive``; skipped with ``--baseline none`` or outside a git checkout;
 * ``zlib``: this tree with the stdlib deflate (``STARNAV_DEFLATE=zlib``);
+* ``zlib-ng``: this tree with zlib-ng's deflate, when ``zlib_ng`` is installed;
 * ``auto``: this tree as installed (isal, else zlib-ng, else zlib; the name used is shown).
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import os
 import shutil
@@ -107,6 +110,8 @@ def main() -> None:
         if args.baseline.lower() != "none" and export_tree(args.baseline, scratch):
             variants.append((f"before ({args.baseline})", scratch, {"STARNAV_DEFLATE": "zlib"}))
         variants.append(("zlib", REPO, {"STARNAV_DEFLATE": "zlib"}))
+        if importlib.util.find_spec("zlib_ng") is not None:
+            variants.append(("zlib-ng", REPO, {"STARNAV_DEFLATE": "zlib-ng"}))
         variants.append(("auto", REPO, {"STARNAV_DEFLATE": "auto"}))
         walls: dict[tuple[str, int], list[float]] = {}
         deflate: dict[str, str] = {}
@@ -120,7 +125,7 @@ def main() -> None:
         shutil.rmtree(scratch, ignore_errors=True)
 
     print(f"{'variant':<18} {'deflate':>8} {'workers':>7} {'px':>5} {'pairs':>6} {'median s':>9} "
-          f"{'pairs/s':>8} {'best p/s':>9} {'x before':>9}")
+          f"{'pairs/s':>8} {'best p/s':>9} {'x row 1':>9}")
     for workers in workers_list:
         base = None
         for name, _, _ in variants:
