@@ -83,6 +83,15 @@ def _prior_from_run(argv: list[str], prog: str) -> list[str]:
     return out
 
 
+@cli.command("solve-image", context_settings=_PASS_THROUGH, add_help_option=False)
+@click.pass_context
+def solve_image(ctx: click.Context) -> None:
+    """Lost-in-space attitude of one photograph of the sky (starnav solve-image --help)."""
+    from starnav.solve_image import main as solve_image_main
+
+    sys.exit(solve_image_main(ctx.args, prog="starnav solve-image"))
+
+
 def _attach_demo_command() -> None:
     from starnav.datacheck import data
     from starnav.demo import demo
