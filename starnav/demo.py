@@ -31,7 +31,7 @@ def _run(argv: list[str]) -> None:
 
 
 def demo_commands(out: Path, n: int, engine: str, resolution: int, samples: int, epochs: int, arch: str, image_size: int) -> list[list[str]]:
-    """The three commands of the demo (generate, train, evaluate)."""
+    """The four commands of the demo (generate, train, solve lost in space, evaluate with the hybrid)."""
     data, run = out / "data", out / "run"
     if engine == "reference":
         gen = [sys.executable, "-m", "starnav", "gen", "--engine", "reference"]
@@ -42,8 +42,34 @@ def demo_commands(out: Path, n: int, engine: str, resolution: int, samples: int,
              "--image-size", str(image_size), "--workers", "0"]
     if (run / "last.pt").exists():
         train = [sys.executable, "-m", "trainer", str(data), "--resume", str(run), "--epochs", str(epochs)]
-    evaluate = [sys.executable, "-m", "starnav", "eval", str(run), str(data), "--split", "test"]
-    return [gen, train, evaluate]
+    solve = [sys.executable, "-m", "starnav", "solve", str(data), "--split", "test", "--quiet",
+             "--out", str(run / "solve_test.csv"), "--json", str(run / "solve_test.json")]
+    evaluate = [sys.executable, "-m", "starnav", "eval", str(run), str(data), "--split", "test", "--refine"]
+    return [gen, train, solve, evaluate]
+
+
+def side_by_side(report: dict, solve: dict) -> str:
+    """The network, the solver (lost in space), the hybrid and the Cramer-Rao bound on one test split."""
+    def km(v) -> str:
+        return "-" if v is None else f"{v:,.0f}"
+
+    def deg(v) -> str:
+        return "-" if v is None else f"{v:.4g}"
+
+    yaw_solver = None if solve.get("yaw_rmse_arcsec") is None else solve["yaw_rmse_arcsec"] / 3600.0
+    bound_pos = None if report.get("crb_position_km") is None else report["crb_position_km"]
+    bound_yaw = None if report.get("crb_yaw_arcsec") is None else report["crb_yaw_arcsec"] / 3600.0
+    rows = [
+        ("", "position RMSE km", "yaw deg", "solved"),
+        ("network", km(report["position_rmse_km"]), deg(report["yaw_mae_deg"]) + " (MAE)", "-"),
+        ("solver, lost in space", km(solve.get("position_rmse_km")), deg(yaw_solver) + " (RMSE)", f"{solve['solved']}/{solve['n']}"),
+        ("hybrid (network + solver)", km(report.get("hybrid_position_rmse_km")), deg(report.get("hybrid_yaw_mae_deg")) + " (MAE)",
+         deg(report.get("hybrid_success_rate"))),
+        ("Cramer-Rao bound", km(bound_pos), deg(bound_yaw), "-"),
+    ]
+    w = [max(len(r[k]) for r in rows) for k in range(4)]
+    head = f"test split, star distance model: {report['distance_model']}" + (f", radius {report['radius']:g}e6 km" if report.get("radius") else "")
+    return "\n".join([head] + ["  " + "  ".join(c.ljust(w[k]) if k == 0 else c.rjust(w[k]) for k, c in enumerate(r)) for r in rows])
 
 
 @click.command("demo", context_settings={"help_option_names": ["-h", "--help"]})
@@ -63,5 +89,7 @@ def demo(out: Path, n: int, engine: str, resolution: int, samples: int, epochs: 
     for argv in demo_commands(out, n, engine, resolution, samples, epochs, arch, image_size):
         _run(argv)
     report = json.loads((out / "run" / "report.json").read_text())
+    solve = json.loads((out / "run" / "solve_test.json").read_text())
     click.echo(f"\nreport ({out / 'run' / 'report.json'}):")
     click.echo(json.dumps(report, indent=2))
+    click.echo("\n" + side_by_side(report, solve))

@@ -103,6 +103,7 @@ def associate(model: PoseModel, theta: np.ndarray, detections: Mapping[str, Dete
         good = ~crowded(col, row, flux, min_sep)
         good &= (col > edge) & (col < res - edge) & (row > edge) & (row < res - edge)
         idx, col, row, flux = idx[good], col[good], row[good], flux[good]
+        eligible = len(idx)
         dsel = np.arange(len(det))
         if limit is not None:
             dsel = det.order()[:limit]
@@ -110,7 +111,7 @@ def associate(model: PoseModel, theta: np.ndarray, detections: Mapping[str, Dete
             idx, col, row = idx[keep], col[keep], row[keep]
         d, r = mutual_matches(det.col[dsel], det.row[dsel], col, row, gate)
         d = dsel[d]
-        out[camera] = CameraMatches(col=det.col[d], row=det.row[d], star=idx[r])
+        out[camera] = CameraMatches(col=det.col[d], row=det.row[d], star=idx[r], eligible=eligible)
     return out
 
 

@@ -36,6 +36,8 @@ class CameraMatches:
     col: np.ndarray
     row: np.ndarray
     star: np.ndarray
+    eligible: int = 0
+    """How many catalogue stars could have been matched (projected inside, uncrowded)."""
 
     def __len__(self) -> int:
         return int(self.star.shape[0])

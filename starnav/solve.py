@@ -38,7 +38,7 @@ from starnav.sky import Sky
 MIN_STARS = 6
 """Fewest detected stars (all cameras together) worth a solve."""
 MIN_MATCHED_FRACTION = 0.3
-"""A solution must match at least this share of the detected stars..."""
+"""A solution must match at least this share of the catalogue stars it could match (inside, uncrowded)..."""
 MAX_RMS_PX = 1.0
 """...with an RMS residual below this (wrong identifications leave residuals of many px)."""
 UNOBSERVABLE_PX = 0.01
@@ -187,18 +187,19 @@ class PoseSolver:
         theta = np.asarray(theta0, dtype=np.float64).copy()
         free = self.free
         fit: PoseFit | None = None
+        eligible = 0
         for k, (gate, limit) in enumerate(GATES):
             matches = associate(self.model, theta, detections, self.candidates, gate, limit)
             n = sum(len(m) for m in matches.values())
             if n < MIN_STARS:
                 return fit, f"{n} stars matched within {gate:g} px, {MIN_STARS} needed"
+            eligible = sum(m.eligible for m in matches.values())
             matches = {c: m for c, m in matches.items() if len(m)}
             fit = fit_pose(self.model, matches, theta, free, iterations=10 if k == len(GATES) - 1 else 4)
             theta = fit.theta
-        total = sum(len(d) for d in detections.values())
         n = sum(fit.matched.values())
-        if n < MIN_MATCHED_FRACTION * total:
-            return fit, f"{n} of {total} detected stars matched ({100 * MIN_MATCHED_FRACTION:.0f}% needed)"
+        if n < MIN_MATCHED_FRACTION * eligible:
+            return fit, f"{n} of {eligible} matchable catalogue stars matched ({100 * MIN_MATCHED_FRACTION:.0f}% needed)"
         if not fit.rms_px < MAX_RMS_PX:
             return fit, f"residual {fit.rms_px:.2f} px RMS (at most {MAX_RMS_PX:g})"
         return fit, None

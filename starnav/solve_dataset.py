@@ -95,6 +95,22 @@ def _solve_one(job: tuple[Sample, np.ndarray | None]) -> tuple[int, SolveResult]
     return sample.index, result
 
 
+def config_of(manifest_config: dict[str, Any], root: Path) -> GenConfig:
+    """The generator configuration a dataset's shard manifest records."""
+    from starnav.config import resolve
+
+    fields = {k: v for k, v in manifest_config.items() if k in GenConfig.__dataclass_fields__ and k not in GenConfig.RUN_ONLY}
+    return resolve({**fields, "n": 1, "out": str(root)})
+
+
+def solver_for(manifest_config: dict[str, Any], root: Path) -> tuple[GenConfig, PoseSolver]:
+    """The configuration and a solver for the dataset whose manifest config is given."""
+    from starnav.sky import load_sky
+
+    config = config_of(manifest_config, root)
+    return config, PoseSolver(config, load_sky(config))
+
+
 def solve_samples(solver: PoseSolver, samples: Sequence[Sample], priors: dict[int, np.ndarray | None] | None = None,
                   workers: int = 1, log=None) -> dict[int, SolveResult]:
     """Solve every sample (its images read from disk) with an optional prior each; index -> result."""
@@ -193,9 +209,6 @@ def format_summary(s: dict[str, Any]) -> str:
 
 def run(args: dict[str, Any], log=print) -> dict[str, Any]:
     """Solve the chosen samples and write the CSV and JSON; returns the summary.  Raises ConfigError/DatasetError."""
-    from starnav.config import resolve
-    from starnav.sky import load_sky
-
     root: Path = args["data_dir"]
     if args["workers"] < 1:
         raise ConfigError(f"--workers must be >= 1, got {args['workers']}")
@@ -207,8 +220,7 @@ def run(args: dict[str, Any], log=print) -> dict[str, Any]:
     check = check_dataset(root, decode=False)
     if check.problems:
         log(f"note: {check.bad_rows} of {check.total_rows} label rows skipped (missing files or bad labels; see starnav data check)")
-    fields = {k: v for k, v in check.config.items() if k in GenConfig.__dataclass_fields__}
-    config = resolve({**fields, "n": 1, "out": str(root)})
+    config, solver = solver_for(check.config, root)
     samples = check.samples
     if args["split"] != "all":
         keep = set(assign([s.index for s in samples], fractions)[args["split"]])
@@ -229,7 +241,6 @@ def run(args: dict[str, Any], log=print) -> dict[str, Any]:
         if missing:
             raise DatasetError(f"--prior {prior_name}: no prior for {len(missing)} sample(s), e.g. index {missing[0]}")
         priors = {s.index: table[s.index] for s in samples}
-    solver = PoseSolver(config, load_sky(config))
     t0 = time.perf_counter()
     results = solve_samples(solver, samples, priors, args["workers"], None if args["quiet"] else log)
     wall = time.perf_counter() - t0

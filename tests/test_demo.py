@@ -17,6 +17,11 @@ def test_demo_generates_trains_evaluates_and_reports(tmp_path: Path) -> None:
     report = json.loads((tmp_path / "demo" / "run" / "report.json").read_text())
     assert report["split"] == "test" and report["n"] > 0 and report["distance_model"] == "sphere"
     assert "blender_gen/make.py" in proc.stdout and "-m trainer" in proc.stdout and "starnav eval" in proc.stdout
+    assert "hybrid_success_rate" in report and "starnav solve" in proc.stdout
+    solve = json.loads((tmp_path / "demo" / "run" / "solve_test.json").read_text())
+    assert solve["n"] == report["n"] and 0 <= solve["solved"] <= solve["n"]
+    for row in ("network", "solver, lost in space", "hybrid (network + solver)", "Cramer-Rao bound"):
+        assert row in proc.stdout
     # Rerunning resumes: nothing is rendered again and training continues from the run folder.
     again = subprocess.run([sys.executable, "-m", "starnav", "demo", *args], capture_output=True, text=True, cwd=tmp_path, timeout=600)
     assert again.returncode == 0, again.stderr[-3000:]

@@ -11,6 +11,7 @@ from __future__ import annotations
 import functools
 import os
 import sys
+from pathlib import Path
 from typing import Any, Callable
 
 import click
@@ -159,8 +160,10 @@ def _train_command(name: str) -> click.Command:
 @click.option("--batch-size", type=int, default=32, show_default=True)
 @click.option("--workers", type=int, default=0, show_default=True)
 @click.option("--skip-bad", is_flag=True, help="drop bad label rows instead of stopping")
+@click.option("--refine", is_flag=True, help="seed the pose solver with the network's poses (the hybrid) and report it")
 @_guard
-def eval_cmd(run: str, data_dir: str, split: str, which: str, device: str, batch_size: int, workers: int, skip_bad: bool) -> None:
+def eval_cmd(run: str, data_dir: str, split: str, which: str, device: str, batch_size: int, workers: int, skip_bad: bool,
+             refine: bool) -> None:
     """Evaluate RUN on a split of DATA_DIR: writes RUN/report.json, scatter and predictions; prints a table."""
     from trainer.errors import TrainerError
     from trainer.evaluate import evaluate
@@ -169,7 +172,7 @@ def eval_cmd(run: str, data_dir: str, split: str, which: str, device: str, batch
         raise TrainerError(f"--batch-size must be >= 1, got {batch_size}")
     if workers < 0:
         raise TrainerError(f"--workers must be >= 0, got {workers}")
-    evaluate(run, data_dir, split, which, device, batch_size, workers, skip_bad, log=click.echo)
+    evaluate(run, data_dir, split, which, device, batch_size, workers, skip_bad, log=click.echo, refine=refine)
     click.echo(f"wrote {run}/report.json")
 
 
@@ -183,13 +186,21 @@ def eval_cmd(run: str, data_dir: str, split: str, which: str, device: str, batch
               help="for a DATA_DIR: which samples")
 @click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto", show_default=True)
 @click.option("--skip-bad", is_flag=True, help="for a DATA_DIR: drop bad rows")
+@click.option("--refine", is_flag=True, help="for a DATA_DIR: refine each pose with the pose solver (adds status, sigma columns)")
 @_guard
 def predict_cmd(run: str, inputs: tuple[str, ...], as_json: bool, out: str | None, which: str, split: str, device: str,
-                skip_bad: bool) -> None:
+                skip_bad: bool, refine: bool) -> None:
     """Print the pose (x, z in 1e6 km, yaw in degrees) for RUN TOP.png BOTTOM.png, or for every sample of RUN DATA_DIR."""
     from trainer.predict import run_predict
 
-    run_predict(run, inputs, which, device, split, as_json, out, skip_bad, log=click.echo)
+    run_predict(run, inputs, which, device, split, as_json, out, skip_bad, log=click.echo, refine=refine)
+
+
+def predictions_csv(run: Path | str, data_dir: Path | str, split: str, out: Path) -> None:
+    """Write RUN's predicted poses for a dataset split to a CSV (index,x,z,yaw_deg,...): the solver's prior."""
+    from trainer.predict import run_predict
+
+    run_predict(Path(run), [str(data_dir)], split=split, out=Path(out), log=lambda *a, **k: None)
 
 
 def register(group: click.Group) -> None:

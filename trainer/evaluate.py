@@ -41,8 +41,13 @@ def compatible(ckpt: dict[str, Any], check_config: dict[str, Any], data_dir: Pat
 
 
 def evaluate(run: Path, data_dir: Path, split: str = "test", which: str = "best", device: str = "auto",
-             batch_size: int = 32, workers: int = 0, skip_bad: bool = False, log: Callable[[str], None] = print) -> dict[str, Any]:
-    """Write RUN/report.json, RUN/scatter_<split>.png and RUN/predictions_<split>.csv; return the report."""
+             batch_size: int = 32, workers: int = 0, skip_bad: bool = False, log: Callable[[str], None] = print,
+             refine: bool = False) -> dict[str, Any]:
+    """Write RUN/report.json, RUN/scatter_<split>.png and RUN/predictions_<split>.csv; return the report.
+
+    With ``refine`` the network's poses seed the pose solver (:mod:`trainer.refine`) and the
+    report gains the hybrid's errors and the Cramer-Rao bound.
+    """
     run, data_dir = Path(run), Path(data_dir)
     path = checkpoint.find(run, which)
     ckpt = checkpoint.load(path)
@@ -64,6 +69,11 @@ def evaluate(run: Path, data_dir: Path, split: str = "test", which: str = "best"
         "data_dir": str(data_dir.resolve()), "checkpoint": str(path), "epoch": ckpt["epoch"], "arch": meta["arch"],
         "target": meta["target"], "skipped_bad_rows": check.bad_rows,
     })
+    if refine:
+        from trainer.refine import refine as refine_poses
+
+        _, hybrid = refine_poses(check.config, data_dir, samples, pred, true, max(1, workers))
+        report.update(hybrid)
     report = finite_or_none(report)
     write_text_atomic(run / "report.json", json.dumps(report, indent=2) + "\n")
     lines = ["index,x_true,z_true,yaw_true_deg,x_pred,z_pred,yaw_pred_deg"]
@@ -91,6 +101,13 @@ def format_table(r: dict[str, Any]) -> str:
         ("yaw median / p95 (deg)", f"{f(r['yaw_median_deg'])} / {f(r['yaw_p95_deg'])}", ""),
         ("seed MSE (1e6 km, theta)", f(r["seed_mse"]), f(r.get("baseline_seed_mse"))),
     ]
+    if "hybrid_success_rate" in r:
+        rows += [
+            ("hybrid (network + solver) position RMSE (km)", f(r["hybrid_position_rmse_km"]), ""),
+            ("hybrid yaw MAE (deg)", f(r["hybrid_yaw_mae_deg"]), ""),
+            ("hybrid success rate", f(r["hybrid_success_rate"]), ""),
+            ("bound x / z (km), yaw (arcsec)", f"{f(r.get('crb_x_km'))} / {f(r.get('crb_z_km'))}, {f(r.get('crb_yaw_arcsec'))}", ""),
+        ]
     w0 = max(len(a) for a, _, _ in rows)
     w1 = max(len(b) for _, b, _ in rows)
     head = f"{r['split']} split: n={r['n']}, stars: {r['distance_model']}" + (f" radius {r['radius']:g}e6 km" if r.get("radius") else "")

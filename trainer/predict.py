@@ -32,8 +32,13 @@ def predict_pair(ckpt: dict[str, Any], top: Path, bottom: Path, device: torch.de
 
 
 def run_predict(run: Path, inputs: Sequence[str], which: str = "best", device: str = "auto", split: str = "all",
-                as_json: bool = False, out: Path | None = None, skip_bad: bool = False, log=print) -> list[dict[str, Any]]:
-    """Predict and print (or write to ``out``: .json or .csv) the poses; returns them."""
+                as_json: bool = False, out: Path | None = None, skip_bad: bool = False, log=print,
+                refine: bool = False) -> list[dict[str, Any]]:
+    """Predict and print (or write to ``out``: .json or .csv) the poses; returns them.
+
+    With ``refine`` (a DATA_DIR only) each pose seeds the pose solver; solved samples take the
+    solver's pose and every row gains ``status``, ``sigma_x_km``, ``sigma_z_km`` and ``sigma_yaw_arcsec``.
+    """
     ckpt = checkpoint.load(checkpoint.find(Path(run), which))
     dev = resolve_device(device)
     paths = [Path(p) for p in inputs]
@@ -54,8 +59,12 @@ def run_predict(run: Path, inputs: Sequence[str], which: str = "best", device: s
         pred = predict_samples(ckpt, samples, dev)
         poses = [{"index": int(s.index), "x": float(pred["x"][k]), "z": float(pred["z"][k]),
                   "yaw_deg": float(pred["yaw_deg"][k])} for k, s in enumerate(samples)]
+        if refine:
+            _refine_rows(poses, check.config, data, samples, pred)
     else:
         raise TrainerError("give TOP.png BOTTOM.png or one DATA_DIR")
+    if refine and len(paths) != 1:
+        raise TrainerError("--refine needs a DATA_DIR (the solver reads the dataset's configuration)")
     for p in poses:
         p["x_km"], p["z_km"] = p["x"] * KM_PER_UNIT, p["z"] * KM_PER_UNIT
     if out is not None:
@@ -75,3 +84,25 @@ def run_predict(run: Path, inputs: Sequence[str], which: str = "best", device: s
             name = f"index {p['index']}" if "index" in p else Path(p["top"]).name
             log(f"{name}: x {p['x']:.4f}  z {p['z']:.4f} (1e6 km)  yaw {p['yaw_deg']:.2f} deg")
     return poses
+
+
+def _refine_rows(poses: list[dict[str, Any]], config: dict[str, Any], data: Path, samples, pred) -> None:
+    """Replace solved rows' poses by the solver's and add its status and 1-sigma columns."""
+    import math
+
+    import numpy as np
+
+    from starnav.solve_dataset import solve_samples, solver_for
+
+    _, solver = solver_for(config, data)
+    y0 = 0.5 * sum(solver.bounds["y"])
+    priors = {s.index: np.array([pred["x"][k], pred["z"][k], y0, pred["yaw_deg"][k]]) for k, s in enumerate(samples)}
+    results = solve_samples(solver, samples, priors)
+    for p in poses:
+        r = results[p["index"]]
+        if r.solved:
+            p["yaw_deg"] = r.yaw_deg
+            if r.position_observable:
+                p["x"], p["z"] = r.x, r.z
+        p.update(status=r.status.replace(",", ";"), sigma_x_km=r.sigma_x * KM_PER_UNIT, sigma_z_km=r.sigma_z * KM_PER_UNIT,
+                 sigma_yaw_arcsec=r.sigma_yaw_deg * 3600.0 if math.isfinite(r.sigma_yaw_deg) else float("nan"))
