@@ -408,8 +408,16 @@ def background_map(lum: np.ndarray, mesh: int = 32, quantum: float = 0.0) -> tup
     n = cells.shape[-1]
     k16, k50 = int(0.1587 * (n - 1)), (n - 1) // 2
     part = np.partition(cells, [k16, k50], axis=-1)
-    med = _median3(part[..., k50].astype(np.float64))
-    sig = _median3((part[..., k50] - part[..., k16]).astype(np.float64))
+    p16, p50 = part[..., k16:k16 + 1], part[..., k50:k50 + 1]
+    # continuous estimates (integer data quantise percentiles): the mean inside the symmetric window
+    # [p16, 2 p50 - p16] for the level, the lower half's second moment about it for the noise
+    win = (cells >= p16) & (cells <= 2 * p50 - p16)
+    level = (cells * win).sum(axis=-1, dtype=np.float64) / np.maximum(win.sum(axis=-1), 1)
+    dev = cells - level[..., None].astype(np.float32)
+    low = dev <= 0
+    var = (dev * dev * low).sum(axis=-1, dtype=np.float64) / np.maximum(low.sum(axis=-1), 1)
+    med = _median3(level)
+    sig = _median3(np.sqrt(var))
     sig = np.maximum(sig, quantum / math.sqrt(12.0), dtype=np.float64) if quantum > 0 else sig
     my, mx = _interp_matrix(h, ny, mesh), _interp_matrix(w, nx, mesh)
     bg = my @ med.astype(np.float32) @ mx.T
@@ -446,7 +454,7 @@ def kernel_noise_gain(sigma: float) -> float:
 
 def detect_stars_robust(
     image: np.ndarray,
-    nsigma: float = 5.0,
+    nsigma: float = 6.0,
     psf_sigma: float = 1.2,
     mesh: int = 32,
     max_code: float | None = None,
@@ -498,6 +506,7 @@ def detect_stars_robust(
     for dr, dc in _NEIGHBOURS_8:
         rr, cc = np.clip(r0 + dr, 0, h - 1), np.clip(c0 + dc, 0, w - 1)
         is_max &= fv[cand] >= fv[rr * w + cc]
+    is_max &= (r0 >= 2) & (r0 < h - 2) & (c0 >= 2) & (c0 < w - 2)  # the filter's edge padding is correlated noise
     r0, c0 = r0[is_max], c0[is_max]
     strength = fv[r0 * w + c0]
     order = np.argsort(-strength, kind="stable")[: 4 * max_stars]
@@ -507,10 +516,10 @@ def detect_stars_robust(
     sat_r = np.zeros(r0.size)
     if sat_pix.any():
         for i in range(r0.size):
+            if not sat_pix[max(0, r0[i] - 1):r0[i] + 2, max(0, c0[i] - 1):c0[i] + 2].any():
+                continue  # only a plateau under the peak itself counts (not a clipped hot pixel nearby)
             box = sat_pix[max(0, r0[i] - 10):r0[i] + 11, max(0, c0[i] - 10):c0[i] + 11]
-            count = int(box.sum())
-            if count:
-                sat_r[i] = math.sqrt(count / math.pi)
+            sat_r[i] = math.sqrt(int(box.sum()) / math.pi)
     # non-maximum suppression, brightest first
     keep = np.ones(r0.size, dtype=bool)
     radius = np.maximum(min_separation, sat_r * 1.5 + 1.0)

@@ -21,6 +21,7 @@ import json
 import math
 import sys
 import time
+import warnings
 from pathlib import Path
 from typing import Sequence
 
@@ -56,7 +57,8 @@ def _read_pillow(path: Path, kind: str) -> np.ndarray:
     except ImportError:
         raise ImageError(f"{path}: reading {kind} needs Pillow (pip install Pillow)") from None
     try:
-        with Image.open(path) as im:
+        with warnings.catch_warnings(), Image.open(path) as im:
+            warnings.simplefilter("ignore")
             if im.mode in ("P", "PA", "CMYK", "YCbCr", "LAB", "HSV"):
                 im = im.convert("RGB")
             arr = np.array(im)
