@@ -57,11 +57,11 @@ def _read_pillow(path: Path, kind: str) -> np.ndarray:
     except ImportError:
         raise ImageError(f"{path}: reading {kind} needs Pillow (pip install Pillow)") from None
     try:
-        with warnings.catch_warnings(), Image.open(path) as im:
-            warnings.simplefilter("ignore")
-            if im.mode in ("P", "PA", "CMYK", "YCbCr", "LAB", "HSV"):
-                im = im.convert("RGB")
-            arr = np.array(im)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # Pillow warns about odd EXIF; the image is what counts
+            im = Image.open(path)
+            with im:
+                arr = np.array(im.convert("RGB") if im.mode in ("P", "PA", "CMYK", "YCbCr", "LAB", "HSV") else im)
     except Exception as exc:  # Pillow raises many types for corrupt files
         raise ImageError(f"{path}: cannot read {kind} ({exc.__class__.__name__}: {exc})") from None
     if arr.dtype == bool:
