@@ -398,28 +398,30 @@ class _Problem:
         wt = np.sqrt(self.weight[det])
         npar = 5 if fit_k1 else 4
 
-        def residual(p):
-            rr = rot @ _small_rotation(p[:3])
-            ff = f * math.exp(p[3])
-            kk = k1 + (p[4] if fit_k1 else 0.0)
-            c, r, _ = _project(u, rr, self.w, self.h, ff, kk)
-            res = np.concatenate([(c - mc) * wt, (r - mr) * wt])
+        def residuals(ps: np.ndarray) -> np.ndarray:
+            """Weighted residual vectors (P, 2N [+1]) for P parameter vectors at once."""
+            rots = np.einsum("ij,pjk->pik", rot, _small_rotations(ps[:, :3]))
+            cam = np.einsum("nj,pjk->pnk", u, rots)
+            ff = f * np.exp(ps[:, 3])[:, None]
+            kk = (k1 + (ps[:, 4] if fit_k1 else 0.0)) * np.ones(ps.shape[0])
+            x, y = cam[..., 0] / cam[..., 2], cam[..., 1] / cam[..., 2]
+            sc = 1.0 + kk[:, None] * (x * x + y * y)
+            res = np.concatenate([(self.w / 2.0 + ff * x * sc - mc) * wt, (self.h / 2.0 + ff * y * sc - mr) * wt], axis=1)
             if fit_k1:
-                res = np.append(res, kk / 0.1)
+                res = np.concatenate([res, (kk / 0.1)[:, None]], axis=1)
             return res
 
         p = np.zeros(npar)
         steps = np.array([1e-6, 1e-6, 1e-6, 1e-6, 1e-5])[:npar]
-        for _ in range(8):
-            r0 = residual(p)
-            jac = np.empty((r0.size, npar))
-            for i in range(npar):
-                q = p.copy()
-                q[i] += steps[i]
-                jac[:, i] = (residual(q) - r0) / steps[i]
-            dp, *_ = np.linalg.lstsq(jac, -r0, rcond=None)
+        for _ in range(5):
+            ps = np.vstack([p, p + np.diag(steps)])
+            if not fit_k1:
+                ps = np.hstack([ps, np.zeros((ps.shape[0], 1))])
+            res = residuals(ps)
+            jac = ((res[1:] - res[0]) / steps[:, None]).T
+            dp, *_ = np.linalg.lstsq(jac, -res[0], rcond=None)
             p = p + dp
-            if np.max(np.abs(dp[:3])) < 1e-10 and abs(dp[3]) < 1e-10:
+            if np.max(np.abs(dp[:4])) < 1e-8 and (not fit_k1 or abs(dp[4]) < 1e-6):
                 break
         rot = rot @ _small_rotation(p[:3])
         u_, _, vt = np.linalg.svd(rot)
@@ -428,6 +430,18 @@ class _Problem:
         k1 = k1 + (p[4] if fit_k1 else 0.0)
         c, r, _ = _project(u, rot, self.w, self.h, f, k1)
         return rot, f, k1, np.hypot(c - mc, r - mr)
+
+
+def _small_rotations(w: np.ndarray) -> np.ndarray:
+    """Rodrigues rotation matrices (P, 3, 3) of rotation vectors (P, 3)."""
+    th = np.linalg.norm(w, axis=1)
+    k = np.zeros((w.shape[0], 3, 3))
+    k[:, 0, 1], k[:, 0, 2], k[:, 1, 2] = -w[:, 2], w[:, 1], -w[:, 0]
+    k[:, 1, 0], k[:, 2, 0], k[:, 2, 1] = w[:, 2], -w[:, 1], w[:, 0]
+    safe = np.where(th > 1e-12, th, 1.0)
+    a = np.where(th > 1e-12, np.sin(safe) / safe, 1.0)
+    b = np.where(th > 1e-12, (1.0 - np.cos(safe)) / safe ** 2, 0.5)
+    return np.eye(3)[None] + a[:, None, None] * k + b[:, None, None] * (k @ k)
 
 
 def _small_rotation(w: np.ndarray) -> np.ndarray:
@@ -451,6 +465,36 @@ def attitude_angles(rot: np.ndarray) -> tuple[float, float, float]:
     n_cam = rot.T @ north
     roll = math.degrees(math.atan2(-n_cam[0], -n_cam[1])) % 360.0  # north = (-sin, -cos) in (x, y)
     return ra, dec, roll
+
+
+def _lookup(db: PatternDatabase, qratio: np.ndarray, qlarge: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(image quad, database pattern) pairs agreeing in every ratio and in scale, by quad then by ratio error."""
+    if qratio.shape[0] == 0:
+        z = np.zeros(0, dtype=np.int64)
+        return z, z
+    width_bin = 2 * RATIO_TOL
+    lo = np.floor((qratio - RATIO_TOL) / width_bin).astype(np.int64)
+    hi = np.floor((qratio + RATIO_TOL) / width_bin).astype(np.int64)
+    bins = np.where(_CORNERS[None, :, :], hi[:, None, :], lo[:, None, :])
+    keys = _bin_keys(np.clip(bins, 0, db.nbins - 1), db.nbins)  # (Q, 32): every neighbouring bin
+    keys = np.where(np.all(_CORNERS[None] <= (hi > lo)[:, None, :], axis=2), keys, -1)  # drop duplicate corners
+    qi, ci = np.nonzero(keys >= 0)
+    kk = keys[qi, ci]
+    start = np.searchsorted(db.keys, kk, side="left")
+    stop = np.searchsorted(db.keys, kk, side="right")
+    cnt = stop - start
+    total = int(cnt.sum())
+    qi = np.repeat(qi, cnt)
+    pi = np.repeat(start, cnt) + (np.arange(total) - np.repeat(np.cumsum(cnt) - cnt, cnt))
+    err = np.max(np.abs(db.ratios[pi] - qratio[qi]), axis=1)
+    scale = db.largest[pi] / qlarge[qi]
+    good = (err < RATIO_TOL) & (np.abs(np.log(scale)) < math.log(1.0 + FOV_ERROR + SCALE_TOL))
+    qi, pi, err = qi[good], pi[good], err[good]
+    order = np.lexsort((err, qi))
+    return qi[order], pi[order]
+
+
+_CORNERS = np.array(list(itertools.product((0, 1), repeat=5)), dtype=bool)
 
 
 def solve(col: np.ndarray, row: np.ndarray, width: int, height: int, fov_deg: float, stars=None,
@@ -497,33 +541,19 @@ def solve(col: np.ndarray, row: np.ndarray, width: int, height: int, fov_deg: fl
     if quads.shape[0] == 0:
         return Solution(status="failed: the stars are too spread out for any catalogue pattern", detected=n,
                         seconds=time.perf_counter() - t0)
-    # all neighbouring bins of every quad
-    width_bin = 2 * RATIO_TOL
-    lo = np.floor((qratio - RATIO_TOL) / width_bin).astype(np.int64)
-    hi = np.floor((qratio + RATIO_TOL) / width_bin).astype(np.int64)
-    corners = np.array(list(itertools.product((0, 1), repeat=5)), dtype=bool)
-    bins = np.where(corners[None, :, :], hi[:, None, :], lo[:, None, :])
-    keys = _bin_keys(np.clip(bins, 0, db.nbins - 1), db.nbins)  # (Q, 32)
-    keys = np.where(np.all(corners[None] <= (hi > lo)[:, None, :], axis=2), keys, -1)  # drop duplicate corners
-    qi, ci = np.nonzero(keys >= 0)
-    kk = keys[qi, ci]
-    start = np.searchsorted(db.keys, kk, side="left")
-    stop = np.searchsorted(db.keys, kk, side="right")
-    cnt = stop - start
-    total = int(cnt.sum())
-    qi = np.repeat(qi, cnt)
-    pi = np.repeat(start, cnt) + (np.arange(total) - np.repeat(np.cumsum(cnt) - cnt, cnt))
-    err = np.max(np.abs(db.ratios[pi] - qratio[qi]), axis=1) if pi.size else np.zeros(0)
-    scale = db.largest[pi] / qlarge[qi] if pi.size else np.zeros(0)
-    good = (err < RATIO_TOL) & (np.abs(np.log(scale)) < math.log(1.0 + FOV_ERROR + SCALE_TOL))
-    qi, pi, err = qi[good], pi[good], err[good]
-    order = np.lexsort((err, qi))
-    qi, pi = qi[order], pi[order]
-
     tested = 0
     mirrored = 0
     n_det = n
-    for q, p in zip(qi, pi):
+    batches = [0, 15, 70, 210, 495, quads.shape[0]]  # breadth-first: C(6..12, 4) quads of the brightest stars
+
+    def pairs():  # looked up lazily, batch by batch: most frames solve in the first
+        for lo_q, hi_q in zip(batches[:-1], batches[1:]):
+            if lo_q >= quads.shape[0]:
+                return
+            qi, pi = _lookup(db, qratio[lo_q:hi_q], qlarge[lo_q:hi_q])
+            yield from zip(qi + lo_q, pi)
+
+    for q, p in pairs():
         if tested >= MAX_HYPOTHESES or time.perf_counter() - t0 > timeout_s:
             break
         tested += 1
@@ -557,7 +587,7 @@ def solve(col: np.ndarray, row: np.ndarray, width: int, height: int, fov_deg: fl
         k1 = 0.0
         base, slope, dist = 2.5, 0.006, 0.12
         fit_k1 = False
-        for it in range(5):
+        for it in range(3):
             fit_k1 = distortion and det.size >= 12 and it >= 1
             rot, f, k1, res = prob.refine(rot, f, k1, det, ref, fit_k1)
             rms = float(np.sqrt(np.mean(res ** 2)))
