@@ -368,11 +368,14 @@ def _as_luminance(image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _interp_matrix(n: int, cells: int, mesh: int) -> np.ndarray:
-    """(n, cells) linear-interpolation weights from cell centres (at (i + 0.5) * mesh) to pixel centres."""
+    """(n, cells) linear-interpolation weights from cell centres (at (i + 0.5) * mesh) to pixel centres.
+
+    Linear extrapolation beyond the outer cell centres (a gradient or vignetting continues to the edge).
+    """
     x = (np.arange(n) + 0.5) / mesh - 0.5
-    x = np.clip(x, 0.0, cells - 1.0)
-    i0 = np.minimum(np.floor(x).astype(np.int64), max(cells - 2, 0))
-    t = x - i0
+    x = np.clip(x, -0.5, cells - 0.5)
+    i0 = np.clip(np.floor(x).astype(np.int64), 0, max(cells - 2, 0))
+    t = x - i0 if cells > 1 else np.zeros(n)
     m = np.zeros((n, cells), dtype=np.float32)
     m[np.arange(n), i0] += 1.0 - t
     if cells > 1:
@@ -381,8 +384,10 @@ def _interp_matrix(n: int, cells: int, mesh: int) -> np.ndarray:
 
 
 def _median3(grid: np.ndarray) -> np.ndarray:
-    """3x3 median filter of a small 2-D grid (edges replicated)."""
-    p = np.pad(grid, 1, mode="edge")
+    """3x3 median filter of a small 2-D grid (edges extended linearly, so a gradient passes unbiased)."""
+    if min(grid.shape) < 2:
+        return grid
+    p = np.pad(grid, 1, mode="reflect", reflect_type="odd")
     h, w = grid.shape
     stack = np.stack([p[dr:dr + h, dc:dc + w] for dr in range(3) for dc in range(3)])
     return np.median(stack, axis=0)

@@ -117,3 +117,37 @@ def test_triangle_orientation_sign() -> None:
     # In (col, row) with row pointing down, going right then down is positive.
     assert triangle_orientation([0.0, 1.0, 0.0], [0.0, 0.0, 1.0]) == pytest.approx(0.5)
     assert triangle_orientation([0.0, 0.0, 1.0], [0.0, 1.0, 0.0]) == pytest.approx(-0.5)
+
+
+def test_detect_stars_robust_rejects_hot_pixels_and_follows_the_background() -> None:
+    """12-bit data on a steep gradient: Gaussian stars are found to 0.15 px, single hot pixels are not stars.
+
+    The faintest star has a matched-filter SNR of ~45, so its centroid scatter is ~0.04 px per axis."""
+    from starnav.detect import detect_stars_robust
+
+    rng = np.random.default_rng(3)
+    w = 256
+    cols = np.array([40.3, 120.7, 200.2, 77.9, 180.5])
+    rows = np.array([50.6, 140.1, 60.8, 210.4, 190.0])
+    flux = np.array([3000.0, 1500.0, 800.0, 2000.0, 600.0])
+    stars = image_of(cols, rows, flux, w=w, sigma=1.2)[..., 0]
+    yy, xx = np.mgrid[0:w, 0:w]
+    level = 100.0 + 0.4 * xx + 0.2 * yy + stars  # a sky gradient of 150 codes across the frame
+    img = rng.normal(level, 3.0)
+    hot = [(10, 200), (100, 30), (230, 230), (128, 64)]
+    for r, c in hot:
+        img[r, c] = 4095.0  # clipped hot pixels
+    pixels = np.clip(np.rint(img), 0, 4095).astype(np.uint16)
+    det = detect_stars_robust(pixels, max_code=4095)
+    assert len(det) == 5
+    d = np.hypot(det.col[:, None] - cols[None, :], det.row[:, None] - rows[None, :]).min(axis=1)
+    assert d.max() < 0.15
+    assert not det.saturated.any()
+
+
+def test_detect_stars_robust_blank_and_tiny_frames() -> None:
+    from starnav.detect import detect_stars_robust
+
+    assert len(detect_stars_robust(np.zeros((100, 120), dtype=np.uint8))) == 0
+    assert len(detect_stars_robust(np.full((64, 64, 3), 200, dtype=np.uint16))) == 0
+    assert len(detect_stars_robust(np.zeros((4, 4)))) == 0
