@@ -149,16 +149,24 @@ def _label_components_numpy(m: np.ndarray, connectivity: int) -> tuple[np.ndarra
 def grow_labels(labels: np.ndarray, steps: int = 1) -> np.ndarray:
     """Dilate labelled components by ``steps`` px (8-neighbourhood) into unlabelled pixels only."""
     lab = labels.copy()
+    h, w = lab.shape
     for _ in range(int(steps)):
-        free = lab == 0
-        if not free.any():
-            break
-        grown = lab.copy()
+        # only free pixels next to a label can change: visit them, neighbours in _NEIGHBOURS_8 order
+        near = np.zeros((h + 2, w + 2), dtype=bool)
+        occupied = lab > 0
         for dr, dc in _NEIGHBOURS_8:
-            nb = _shift(lab, dr, dc, 0)
-            take = free & (grown == 0) & (nb > 0)
-            grown[take] = nb[take]
-        lab = grown
+            near[1 + dr:1 + dr + h, 1 + dc:1 + dc + w] |= occupied
+        rr, cc = np.nonzero(near[1:-1, 1:-1] & ~occupied)
+        if rr.size == 0:
+            break
+        padded = np.zeros((h + 2, w + 2), dtype=lab.dtype)
+        padded[1:-1, 1:-1] = lab
+        new = np.zeros(rr.size, dtype=lab.dtype)
+        for dr, dc in _NEIGHBOURS_8:
+            nb = padded[rr + 1 + dr, cc + 1 + dc]
+            take = (new == 0) & (nb > 0)
+            new[take] = nb[take]
+        lab[rr, cc] = new
     return lab
 
 
@@ -169,11 +177,17 @@ def deblend(labels: np.ndarray, lum: np.ndarray, threshold: float) -> tuple[np.n
     neighbourhood (ties broken by position).  Crowded fields, where faint wings join
     neighbouring stars into one component, come apart into one region per star.
     """
-    key = lum + np.arange(lum.size).reshape(lum.shape) * 1e-12 * max(float(lum.max()), 1e-30)
-    is_peak = (labels > 0) & (lum > threshold)
+    h, w = lum.shape
+    pr, pc = np.nonzero((labels > 0) & (lum > threshold))
+    # a candidate is a peak when its key beats all 8 neighbours (outside the image: -inf)
+    scale = 1e-12 * max(float(lum.max()), 1e-30)
+    padded = np.full((h + 2, w + 2), -np.inf)
+    padded[1:-1, 1:-1] = lum + np.arange(lum.size).reshape(lum.shape) * scale
+    key = padded[pr + 1, pc + 1]
+    peak = np.ones(pr.size, dtype=bool)
     for dr, dc in _NEIGHBOURS_8:
-        is_peak &= key > _shift(key, dr, dc, -np.inf)
-    pr, pc = np.nonzero(is_peak)
+        peak &= key > padded[pr + 1 + dr, pc + 1 + dc]
+    pr, pc = pr[peak], pc[peak]
     owner = labels[pr, pc]
     per_label = np.bincount(owner, minlength=int(labels.max()) + 1)
     out = labels.copy()

@@ -31,11 +31,22 @@ def quantise(encoded: np.ndarray, bits: int) -> np.ndarray:
     return np.clip(np.rint(np.asarray(encoded) * top), 0, top).astype(dtype)
 
 
+_DECODE_TABLES: dict[int, np.ndarray] = {}
+
+
+def _decode_table(bits: int) -> np.ndarray:
+    """Linear value of every sRGB code of ``bits`` bits (computed once, by :func:`srgb_decode` itself)."""
+    if bits not in _DECODE_TABLES:
+        top = (1 << bits) - 1
+        _DECODE_TABLES[bits] = srgb_decode(np.arange(top + 1, dtype=np.float64) / float(top))
+    return _DECODE_TABLES[bits]
+
+
 def linear_from_png_pixels(pixels: np.ndarray) -> np.ndarray:
-    """Linear float64 RGB from sRGB-encoded uint8/uint16 PNG pixels (alpha dropped)."""
-    top = 255.0 if pixels.dtype == np.uint8 else 65535.0
+    """Linear float64 RGB from sRGB-encoded uint8/uint16 PNG pixels (alpha dropped), by table lookup."""
+    table = _decode_table(8 if pixels.dtype == np.uint8 else 16)
     rgb = pixels[..., :3] if pixels.ndim == 3 else pixels[..., None].repeat(3, axis=-1)
-    return srgb_decode(rgb.astype(np.float64) / top)
+    return table[rgb]
 
 
 def write_exr(path: str | Path, linear_rgb: np.ndarray) -> None:
