@@ -248,9 +248,8 @@ def detect_stars(
     if count == 0:
         return Detections(empty, empty, empty, empty, np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool))
     npix = np.bincount(labels.ravel(), minlength=count + 1)[1:]
-    chan_max = img.max(axis=2) if img.ndim == 3 else img
-    sat = np.zeros(count + 1, dtype=bool)
-    np.logical_or.at(sat, labels.ravel(), chan_max.ravel() >= SATURATION)
+    chan_max = np.maximum(np.maximum(img[..., 0], img[..., 1]), img[..., 2]) if img.ndim == 3 else img  # fast max over channels
+    sat = np.bincount(labels.ravel(), weights=(chan_max >= SATURATION).ravel(), minlength=count + 1) > 0
     grown = grow_labels(labels, grow) if grow > 0 else labels
     flat = grown.ravel()
     sel = flat > 0
@@ -262,7 +261,10 @@ def detect_stars(
         col = np.bincount(lab, weights=w * (cc + 0.5), minlength=count + 1)[1:] / flux
         row = np.bincount(lab, weights=w * (rr + 0.5), minlength=count + 1)[1:] / flux
     peak = np.zeros(count + 1)
-    np.maximum.at(peak, lab, lum.ravel()[sel] - bg)
+    value = lum.ravel()[sel] - bg
+    order = np.lexsort((value, lab))  # by label, then value: the last of each label is its peak
+    last = np.r_[lab[order][1:] != lab[order][:-1], True]
+    peak[lab[order][last]] = np.maximum(value[order][last], 0.0)
     keep = (npix >= min_pixels) & (flux > 0)
     return Detections(col=col[keep], row=row[keep], flux=flux[keep], peak=peak[1:][keep],
                       npix=npix[keep].astype(np.int64), saturated=sat[1:][keep])

@@ -127,7 +127,7 @@ class PoseSolver:
             return f"camera {camera}: image is {w}x{h} px, the configuration's cameras are {res}x{res}"
         if not np.all(np.isfinite(image)):
             return f"camera {camera}: image has NaN or infinite pixels"
-        top = image.max(axis=2) if image.ndim == 3 else image
+        top = np.maximum(np.maximum(image[..., 0], image[..., 1]), image[..., 2]) if image.ndim == 3 else image
         frac = float(np.mean(top >= 0.999))
         if frac > SATURATED_FRACTION:
             return f"camera {camera}: saturated frame ({100 * frac:.0f}% of pixels at full scale)"
