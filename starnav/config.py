@@ -38,6 +38,7 @@ class Preset:
     sampler: str
     radius: float = SEED_RADIUS
     fov_deg: float = SEED_FOV_DEG
+    aberration: bool = False
 
 
 PRESET_VALUES: dict[str, Preset] = {
@@ -45,8 +46,8 @@ PRESET_VALUES: dict[str, Preset] = {
     "default": Preset(frame="ecliptic", distance_model="sphere", sampler="uniform"),
     # The seed code: equatorial frame, sphere shell positions, integer yaw 0..179.
     "seed": Preset(frame="equatorial", distance_model="sphere", sampler="seed"),
-    # The real sky: each star at its Hipparcos distance.
-    "physical": Preset(frame="ecliptic", distance_model="catalogue", sampler="uniform"),
+    # The real sky: each star at its Hipparcos distance; stellar aberration on (with --velocity).
+    "physical": Preset(frame="ecliptic", distance_model="catalogue", sampler="uniform", aberration=True),
 }
 
 
@@ -78,16 +79,36 @@ class GenConfig:
     device: str = "cpu"
     png16: bool = False
     exr: bool = False
+    sensor: str = "ideal"
+    randomize: str | None = None
+    raw: bool = False
     quiet: bool = False
     workers: int = 1
+    rig: str = "seed"
+    attitude: str = "yaw"
+    velocity: str = "none"
+    y_range: float = 0.0
+    aberration: bool = False
     extra: dict[str, Any] = field(default_factory=dict)
 
     # Fields that change only how a run goes, not what it produces.
     RUN_ONLY = ("n", "offset", "out", "quiet", "device", "workers", "extra")
+    # The sensor model (starnav/sensor.py): left out of identity() at these defaults, so ideal datasets keep theirs.
+    SENSOR_DEFAULTS = {"sensor": "ideal", "randomize": None, "raw": False}
+    # Fields added with the general probe: left out of identity() at their defaults, so the
+    # seed's and the default preset's manifests (and older datasets) keep their identity.
+    PROBE_DEFAULTS = {"rig": "seed", "attitude": "yaw", "velocity": "none", "y_range": 0.0, "aberration": False}
 
     def identity(self) -> dict[str, Any]:
         """The configuration that every shard of one dataset must share."""
-        return {k: v for k, v in dataclasses.asdict(self).items() if k not in self.RUN_ONLY}
+        return {k: v for k, v in dataclasses.asdict(self).items()
+                if k not in self.RUN_ONLY and not (k in self.PROBE_DEFAULTS and v == self.PROBE_DEFAULTS[k])
+                and not (k in self.SENSOR_DEFAULTS and v == self.SENSOR_DEFAULTS[k])}
+
+    @property
+    def general_labels(self) -> bool:
+        """Whether the labels take the general form (quaternion, velocity, a column per camera) instead of the seed's."""
+        return self.rig != "seed" or self.attitude != "yaw" or self.velocity != "none"
 
     def to_dict(self) -> dict[str, Any]:
         """All fields as a JSON-ready dict."""
@@ -153,5 +174,36 @@ def validate(c: GenConfig) -> None:
         raise ConfigError(f"--workers must be a positive integer, got {c.workers}")
     if c.workers > 1 and c.engine != "reference":
         raise ConfigError(f"--workers {c.workers}: Blender engines render in one process; run several shards instead")
+    if c.sensor != "ideal" or c.randomize is not None or c.raw:
+        from starnav.sensor_render import check_config  # --sensor, --randomize, --raw
+
+        check_config(c)
     if not isinstance(c.seed, int) or c.seed < 0:
         raise ConfigError(f"--seed must be a non-negative integer, got {c.seed}")
+    _validate_probe(c)
+
+
+def _validate_probe(c: GenConfig) -> None:
+    """The general probe's options: rig, attitude, velocity, y range."""
+    from starnav.poses import parse_cone, parse_speed
+    from starnav.rigs import load_rig
+
+    if c.attitude not in ("yaw", "uniform"):
+        try:
+            parse_cone(c.attitude)
+        except ValueError as exc:
+            raise ConfigError(f"--attitude: {exc} (choose yaw, uniform or cone:RA,DEC,DEG)") from None
+    if c.velocity not in ("none", "orbital"):
+        try:
+            parse_speed(c.velocity)
+        except ValueError as exc:
+            raise ConfigError(f"--velocity: {exc} (choose none, orbital or uniform:KMS)") from None
+    if not (math.isfinite(c.y_range) and c.y_range >= 0):
+        raise ConfigError(f"--y-range must be a non-negative number of 1e6 km, got {c.y_range}")
+    if c.y_range and c.sampler != "uniform":
+        raise ConfigError("--y-range applies to the uniform sampler (the seed preset draws its own thin slab)")
+    if c.distance_model == "sphere" and c.radius <= 1.5 * max(c.position_range, c.y_range):
+        raise ConfigError(f"--radius {c.radius} must exceed the probe's reach: the probe would leave the star sphere")
+    if c.aberration and c.velocity == "none" and c.preset != "physical":
+        raise ConfigError("--aberration needs a velocity (--velocity orbital or uniform:KMS)")
+    load_rig(c.rig, c.resolution, c.fov_deg)  # raises ConfigError naming the rig file and field

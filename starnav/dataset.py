@@ -80,22 +80,61 @@ def write_text_atomic(final: Path, text: str) -> None:
             fh.write(text)
 
 
-def label_row(pose: Pose) -> dict[str, Any]:
-    """The CSV row of a pose, paths relative to the dataset folder."""
-    return {
-        "index": pose.index, "x": repr(pose.x), "z": repr(pose.z), "y": repr(pose.y),
-        "yaw_deg": repr(pose.yaw_deg), "theta": repr(pose.theta),
-        "top": image_relpath(pose.index, "top"), "bottom": image_relpath(pose.index, "bottom"),
-    }
+GENERAL_POSE_COLUMNS = ("index", "x", "z", "y", "qw", "qx", "qy", "qz")
+YAW_COLUMNS = ("yaw_deg", "theta")
+VELOCITY_COLUMNS = ("vx", "vy", "vz")
+
+
+def label_columns(config: GenConfig, cameras: tuple[str, ...] = ("top", "bottom")) -> tuple[str, ...]:
+    """The label header of a configuration: the seed's, or the general form with a column per camera."""
+    if not config.general_labels:
+        return LABEL_COLUMNS
+    cols = GENERAL_POSE_COLUMNS
+    if config.attitude == "yaw":
+        cols += YAW_COLUMNS
+    if config.velocity != "none":
+        cols += VELOCITY_COLUMNS
+    return cols + tuple(cameras)
+
+
+def label_row(pose: Pose, columns: tuple[str, ...] = LABEL_COLUMNS) -> dict[str, Any]:
+    """The CSV row of a pose for a header, image paths relative to the dataset folder."""
+    if columns == LABEL_COLUMNS:
+        return {
+            "index": pose.index, "x": repr(pose.x), "z": repr(pose.z), "y": repr(pose.y),
+            "yaw_deg": repr(pose.yaw_deg), "theta": repr(pose.theta),
+            "top": image_relpath(pose.index, "top"), "bottom": image_relpath(pose.index, "bottom"),
+        }
+    q = pose.quaternion
+    row: dict[str, Any] = {"index": pose.index, "x": repr(pose.x), "z": repr(pose.z), "y": repr(pose.y),
+                           "qw": repr(float(q[0])), "qx": repr(float(q[1])), "qy": repr(float(q[2])), "qz": repr(float(q[3]))}
+    if "yaw_deg" in columns:
+        row.update(yaw_deg=repr(pose.yaw_deg), theta=repr(pose.theta))
+    if "vx" in columns:
+        v = pose.velocity or (0.0, 0.0, 0.0)
+        row.update(vx=repr(float(v[0])), vy=repr(float(v[1])), vz=repr(float(v[2])))
+    for cam in columns[columns.index("qz") + 1:]:
+        if cam not in YAW_COLUMNS + VELOCITY_COLUMNS:
+            row[cam] = image_relpath(pose.index, cam)
+    return row
 
 
 def read_label_rows(path: Path) -> list[dict[str, str]]:
-    """Rows of one label CSV as dicts of strings; DatasetError on a wrong header."""
+    """Rows of one label CSV as dicts of strings; DatasetError on a header of neither form."""
     with open(path, newline="", encoding="utf-8") as fh:
         reader = csv.DictReader(fh)
-        if tuple(reader.fieldnames or ()) != LABEL_COLUMNS:
-            raise DatasetError(f"{path}: header {reader.fieldnames} is not {','.join(LABEL_COLUMNS)}")
+        header = tuple(reader.fieldnames or ())
+        if header != LABEL_COLUMNS and header[:len(GENERAL_POSE_COLUMNS)] != GENERAL_POSE_COLUMNS:
+            raise DatasetError(f"{path}: header {reader.fieldnames} is not {','.join(LABEL_COLUMNS)} "
+                               f"nor {','.join(GENERAL_POSE_COLUMNS)},... (the general form)")
         return list(reader)
+
+
+def label_cameras(header: tuple[str, ...]) -> tuple[str, ...]:
+    """The camera (image) columns of a label header of either form."""
+    if header == LABEL_COLUMNS:
+        return ("top", "bottom")
+    return tuple(c for c in header[len(GENERAL_POSE_COLUMNS):] if c not in YAW_COLUMNS + VELOCITY_COLUMNS)
 
 
 def read_manifests(out: Path) -> dict[int, dict[str, Any]]:
@@ -125,10 +164,14 @@ class ShardWriter:
         self.config = config
         self.out = Path(config.out)
         self.run_info = dict(run_info)
+        from starnav.rigs import load_rig
+
+        self.cameras = load_rig(config.rig, config.resolution, config.fov_deg).names
+        self.columns = label_columns(config, self.cameras)
         self.rows: dict[int, dict[str, Any]] = {}
         self._lines: dict[int, str] = {}  # each row's CSV line, formatted once (a rewrite then only joins them)
         self._line_buf = io.StringIO()
-        self._line_writer = csv.DictWriter(self._line_buf, fieldnames=LABEL_COLUMNS, lineterminator="\n")
+        self._line_writer = csv.DictWriter(self._line_buf, fieldnames=self.columns, lineterminator="\n")
         self._line_writer.writeheader()
         self._header = self._line_buf.getvalue()
         self.started = time.time()
@@ -176,7 +219,7 @@ class ShardWriter:
         if csv_path.exists():
             for row in read_label_rows(csv_path):
                 idx = int(row["index"])
-                if lo <= idx < hi and all(self.image_path(idx, cam, ext).exists() for cam in ("top", "bottom") for ext in self._exts()):
+                if lo <= idx < hi and all(self.image_path(idx, cam, ext).exists() for cam in self.cameras for ext in self._exts()):
                     self._add_row(idx, row)
         self._write_manifest(status="running")
         return [i for i in self.indices if i not in self.rows]
@@ -194,11 +237,11 @@ class ShardWriter:
 
     def commit(self, pose: Pose, render_seconds: float = 0.0) -> None:
         """Record a finished sample (its images already in place) and rewrite the CSV atomically."""
-        for cam in ("top", "bottom"):
+        for cam in self.cameras:
             for ext in self._exts():
                 if not self.image_path(pose.index, cam, ext).exists():
                     raise DatasetError(f"{self.image_path(pose.index, cam, ext)}: missing after render")
-        self._add_row(pose.index, label_row(pose))
+        self._add_row(pose.index, label_row(pose, self.columns))
         self.render_seconds += render_seconds
         self.rendered += 1
         if time.monotonic() - self._last_csv_write >= CSV_FLUSH_SECONDS:

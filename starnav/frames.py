@@ -26,6 +26,7 @@ covers ``[c, c+1) x [r, r+1)``, so the centre of the top-left pixel is (0.5, 0.5
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
@@ -157,3 +158,197 @@ def unproject(col: np.ndarray, row: np.ndarray, yaw_deg: float, camera: Camera, 
     b = (half - np.asarray(row, dtype=np.float64)) / f
     v = a[..., None] * right + b[..., None] * up + fwd
     return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+# ---------------------------------------------------------------------------------------------
+# General probes: attitude as a rotation, camera rigs with any mount, size and lens, aberration.
+# The functions above are the seed rig's special case (yaw-only attitude, cameras top/bottom).
+
+SPEED_OF_LIGHT_KMS = 299792.458
+"""Speed of light in km/s (velocities are in km/s, world frame)."""
+
+
+def yaw_rotation(yaw_deg: float) -> np.ndarray:
+    """Body-to-world rotation of a yaw-only attitude: columns b1, b2, b3 of :func:`body_axes`."""
+    return np.stack(body_axes(yaw_deg), axis=1)
+
+
+def quaternion_to_matrix(q: np.ndarray) -> np.ndarray:
+    """3x3 rotation of a unit quaternion (w, x, y, z), scalar first, rotating body vectors into the world."""
+    w, x, y, z = (float(v) for v in q)
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def matrix_to_quaternion(m: np.ndarray) -> np.ndarray:
+    """Unit quaternion (w, x, y, z) with w >= 0 of a rotation matrix (Shepperd's method)."""
+    m = np.asarray(m, dtype=np.float64)
+    tr = np.trace(m)
+    if tr > 0:
+        s = 2.0 * np.sqrt(1.0 + tr)
+        q = np.array([0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s])
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
+        q = np.array([(m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s])
+    elif m[1, 1] > m[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
+        q = np.array([(m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s])
+    else:
+        s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
+        q = np.array([(m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s])
+    q /= np.linalg.norm(q)
+    return q if q[0] >= 0 else -q
+
+
+def rotation_vector_matrix(r: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a rotation vector (axis times angle in radians; Rodrigues)."""
+    r = np.asarray(r, dtype=np.float64)
+    angle = float(np.linalg.norm(r))
+    if angle < 1e-12:
+        k = np.array([[0, -r[2], r[1]], [r[2], 0, -r[0]], [-r[1], r[0], 0]])
+        return np.eye(3) + k
+    k = r / angle
+    kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + np.sin(angle) * kx + (1 - np.cos(angle)) * (kx @ kx)
+
+
+def aberrate(directions: np.ndarray, velocity_kms: np.ndarray | None) -> np.ndarray:
+    """Directions seen by an observer moving at ``velocity_kms`` (world frame): relativistic stellar aberration.
+
+    ``u' = (u / gamma + beta + (u . beta) beta / (1 + 1/gamma)) / (1 + u . beta)`` (SOFA's
+    iauAb without light deflection), beta = v / c.  ``None`` or a zero velocity returns
+    the directions unchanged (the same array).
+    """
+    if velocity_kms is None:
+        return directions
+    beta = np.asarray(velocity_kms, dtype=np.float64) / SPEED_OF_LIGHT_KMS
+    b2 = float(beta @ beta)
+    if b2 == 0.0:
+        return directions
+    inv_gamma = np.sqrt(1.0 - b2)
+    u = np.asarray(directions, dtype=np.float64)
+    ub = u @ beta
+    out = (u * inv_gamma + beta[None, :] + (ub / (1.0 + inv_gamma))[:, None] * beta[None, :]) / (1.0 + ub)[:, None]
+    return out / np.linalg.norm(out, axis=1, keepdims=True)
+
+
+@dataclass(frozen=True)
+class CameraModel:
+    """One camera of a probe rig: its mount on the body, its image size, field of view, PSF and lens.
+
+    ``mount`` rows are the camera's right, up and forward axes in body coordinates
+    (a proper camera: right x up = -forward, so det(mount) = -1).  Pinhole focal
+    lengths ``fx = (W/2)/tan(hfov/2)``, ``fy = (H/2)/tan(vfov/2)``; normalised image
+    coordinates ``x = (d.right)/(d.fwd)``, ``y = -(d.up)/(d.fwd)`` (y down) pass
+    through Brown-Conrady distortion ``(k1, k2, p1, p2)`` (OpenCV's convention), then
+    ``col = W/2 + fx x_d``, ``row = H/2 + fy y_d``.
+    """
+
+    name: str
+    mount: np.ndarray
+    width: int
+    height: int
+    hfov_deg: float
+    vfov_deg: float
+    psf_sigma: float | None = None
+    k1: float = 0.0
+    k2: float = 0.0
+    p1: float = 0.0
+    p2: float = 0.0
+
+    @property
+    def fx(self) -> float:
+        """Horizontal focal length in px."""
+        return focal_length_px(self.width, self.hfov_deg)
+
+    @property
+    def fy(self) -> float:
+        """Vertical focal length in px."""
+        return focal_length_px(self.height, self.vfov_deg)
+
+    @property
+    def distorted(self) -> bool:
+        """Whether the lens has any distortion term."""
+        return any((self.k1, self.k2, self.p1, self.p2))
+
+    def axes(self, attitude: np.ndarray) -> np.ndarray:
+        """Rows right, up, forward in world coordinates for a body-to-world ``attitude``."""
+        return self.mount @ np.asarray(attitude, dtype=np.float64).T
+
+    def distort(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Brown-Conrady distorted normalised coordinates of undistorted (x, y)."""
+        if not self.distorted:
+            return x, y
+        r2 = x * x + y * y
+        radial = 1.0 + self.k1 * r2 + self.k2 * r2 * r2
+        xd = x * radial + 2 * self.p1 * x * y + self.p2 * (r2 + 2 * x * x)
+        yd = y * radial + self.p1 * (r2 + 2 * y * y) + 2 * self.p2 * x * y
+        return xd, yd
+
+    def undistort(self, xd: np.ndarray, yd: np.ndarray, iterations: int = 30) -> tuple[np.ndarray, np.ndarray]:
+        """Undistorted normalised coordinates of distorted (xd, yd), by fixed-point iteration."""
+        if not self.distorted:
+            return xd, yd
+        x, y = np.array(xd, dtype=np.float64), np.array(yd, dtype=np.float64)
+        for _ in range(iterations):
+            r2 = x * x + y * y
+            radial = 1.0 + self.k1 * r2 + self.k2 * r2 * r2
+            dx = 2 * self.p1 * x * y + self.p2 * (r2 + 2 * x * x)
+            dy = self.p1 * (r2 + 2 * y * y) + 2 * self.p2 * x * y
+            x, y = (xd - dx) / radial, (yd - dy) / radial
+        return x, y
+
+    def project(self, directions: np.ndarray, attitude: np.ndarray, margin: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(col, row, inside) of world directions; ``inside`` keeps those in front within ``margin`` px of the image."""
+        right, up, fwd = self.axes(attitude)
+        d = np.asarray(directions, dtype=np.float64)
+        dr, du, df = d @ right, d @ up, d @ fwd
+        with np.errstate(divide="ignore", invalid="ignore"):
+            if self.distorted:
+                xd, yd = self.distort(dr / df, -du / df)
+                col = self.width / 2.0 + self.fx * xd
+                row = self.height / 2.0 + self.fy * yd
+            else:  # the seed's expression, operation for operation (pixel-identical renders)
+                col = self.width / 2.0 + self.fx * dr / df
+                row = self.height / 2.0 - self.fy * du / df
+        inside = (df > 0) & (col >= -margin) & (col < self.width + margin) & (row >= -margin) & (row < self.height + margin)
+        if self.distorted:  # the distortion polynomial folds back far outside the field: keep its valid part
+            inside &= np.hypot(dr / np.where(df > 0, df, 1.0), du / np.where(df > 0, df, 1.0)) < 1.5 * self.half_diagonal_tan
+        return col, row, inside
+
+    @property
+    def half_diagonal_tan(self) -> float:
+        """tan of the half-diagonal field of view (undistorted)."""
+        return float(np.hypot(self.width / 2.0 / self.fx, self.height / 2.0 / self.fy))
+
+    def unproject(self, col: np.ndarray, row: np.ndarray, attitude: np.ndarray) -> np.ndarray:
+        """World unit directions seen at pixel coordinates (col, row)."""
+        right, up, fwd = self.axes(attitude)
+        xd = (np.asarray(col, dtype=np.float64) - self.width / 2.0) / self.fx
+        yd = (np.asarray(row, dtype=np.float64) - self.height / 2.0) / self.fy
+        x, y = self.undistort(xd, yd)
+        v = x[..., None] * right - y[..., None] * up + fwd
+        return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+def mount_from(forward: np.ndarray, up: np.ndarray) -> np.ndarray:
+    """Mount rows (right, up, forward) in body coordinates from a forward axis and an approximate up axis."""
+    f = np.asarray(forward, dtype=np.float64)
+    f = f / np.linalg.norm(f)
+    u = np.asarray(up, dtype=np.float64)
+    u = u - (u @ f) * f
+    norm = np.linalg.norm(u)
+    if norm < 1e-9:
+        raise ValueError("up must not be parallel to forward")
+    u = u / norm
+    return np.stack([np.cross(f, u), u, f])
+
+
+SEED_MOUNTS = {
+    "top": np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]),
+    "bottom": np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]]),
+}
+"""The seed rig's mounts, matching :func:`camera_axes` exactly (rows right, up, forward in body axes)."""

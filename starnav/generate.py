@@ -19,7 +19,7 @@ from starnav import __version__
 from starnav.config import DEVICES, ENGINES, PRESETS, SEED_FOV_DEG, SEED_RADIUS, ConfigError, GenConfig, resolve
 from starnav.dataset import DatasetError, ShardWriter
 from starnav.machine import describe_machine
-from starnav.poses import Pose, sample_pose
+from starnav.poses import Pose, pose_of
 
 USAGE_ERROR = 2
 
@@ -63,7 +63,16 @@ def build_parser(prog: str = "starnav gen", default_engine: str = "reference") -
     p.add_argument("--device", choices=DEVICES, default=d.device, help="Blender Cycles device (default cpu)")
     p.add_argument("--png16", action="store_true", help="write 16-bit PNGs instead of 8-bit")
     p.add_argument("--exr", action="store_true", help="also write linear float OpenEXR images")
+    p.add_argument("--sensor", default="ideal", help="ideal (default: today's images), a built-in sensor (--sensor list) or a sensor .toml file")
+    p.add_argument("--randomize", default=None, help="TOML file of per-parameter sensor distributions, drawn per sample")
+    p.add_argument("--raw", action="store_true", help="write the sensor's ADU as uint16 grey PNGs (and EXRs) instead of developed images")
     p.add_argument("--workers", type=int, default=d.workers, help="processes rendering in parallel (reference engine only)")
+    p.add_argument("--rig", default=d.rig, help="camera rig: seed (default), tracker3, ecliptic4 or a rig .toml file")
+    p.add_argument("--attitude", default=d.attitude, help="yaw (default), uniform (on SO(3)) or cone:RA,DEC,DEG")
+    p.add_argument("--velocity", default=d.velocity, help="none (default), orbital or uniform:KMS (km/s)")
+    p.add_argument("--y-range", type=float, default=d.y_range, help="y drawn within +-Y (1e6 km; uniform sampler)")
+    p.add_argument("--aberration", action=argparse.BooleanOptionalAction, default=None,
+                   help="stellar aberration from the probe's velocity (default: on for the physical preset)")
     p.add_argument("--quiet", action="store_true", help="print only the summary line")
     return p
 
@@ -138,7 +147,7 @@ def make_renderer(config: GenConfig, sky: Any) -> Any:
 def output_paths(writer: ShardWriter, index: int) -> dict[tuple[str, str], Path]:
     """The files one sample must produce, keyed by (camera, extension)."""
     exts = ["png", "exr"] if writer.config.exr else ["png"]
-    return {(cam, ext): writer.image_path(index, cam, ext) for cam in ("top", "bottom") for ext in exts}
+    return {(cam, ext): writer.image_path(index, cam, ext) for cam in writer.cameras for ext in exts}
 
 
 _WORKER: dict[str, Any] = {}
@@ -147,9 +156,14 @@ _WORKER: dict[str, Any] = {}
 def _render_one(index: int) -> tuple[Pose, float]:
     """Render sample ``index`` with the process's renderer; returns its pose and render seconds."""
     config, renderer, writer = _WORKER["config"], _WORKER["renderer"], _WORKER["writer"]
-    pose = sample_pose(config.seed, index, config.sampler, config.position_range)
+    pose = pose_of(config, index)
     t = time.perf_counter()
-    renderer.render_pair(pose, output_paths(writer, index))
+    if config.sensor != "ideal" or config.randomize is not None:  # the sensor model's dense branch
+        from starnav.sensor_render import render_pair_with_sensor
+
+        render_pair_with_sensor(renderer, config, pose, output_paths(writer, index))
+    else:
+        renderer.render_pair(pose, output_paths(writer, index))
     return pose, time.perf_counter() - t
 
 
@@ -163,6 +177,13 @@ def _rendered(config: GenConfig, renderer: Any, writer: ShardWriter, todo: list[
 
     with multiprocessing.get_context("fork").Pool(config.workers) as pool:
         yield from pool.imap(_render_one, todo, chunksize=8)
+
+
+def _rig_description(config: GenConfig) -> list[dict[str, Any]]:
+    """The rig's cameras as the shard manifest records them."""
+    from starnav.rigs import load_rig
+
+    return load_rig(config.rig, config.resolution, config.fov_deg).describe()
 
 
 def run(config: GenConfig, log=print) -> dict[str, Any]:
@@ -179,10 +200,12 @@ def run(config: GenConfig, log=print) -> dict[str, Any]:
         "renderer_version": renderer.version,
         "catalog": sky.catalog_name,
         "stars": len(sky),
+        "rig": _rig_description(config),
         "distance_model": config.distance_model,
         "scene_build_seconds": round(build_s, 4),
         "python": platform.python_version(),
         "machine": describe_machine(),
+        "sensor": __import__("starnav.sensor_render", fromlist=["sensor_manifest"]).sensor_manifest(config),
     }
     writer = ShardWriter(config, run_info)
     todo = writer.open()
@@ -196,6 +219,10 @@ def run(config: GenConfig, log=print) -> dict[str, Any]:
         if not config.quiet and (time.perf_counter() - last_report > 5.0 or k == len(todo)):
             log(f"  {k}/{len(todo)} pairs, {writer.render_seconds / k:.4f} s/pair of render time")
             last_report = time.perf_counter()
+    if config.randomize is not None:
+        from starnav.sensor_render import write_sidecar
+
+        write_sidecar(config)  # labels/sensor_{offset:07d}.csv: the drawn sensor parameters
     manifest = writer.close()
     log(f"wrote {config.n} pairs ({writer.rendered} rendered now) to {config.out} [{manifest['status']}]")
     return manifest
@@ -206,6 +233,10 @@ def main(argv: Sequence[str] | None = None, prog: str = "starnav gen", default_e
     from catalogs import CatalogError
 
     argv = list(sys.argv[1:] if argv is None else argv)
+    from starnav.sensor_render import maybe_list_sensors
+
+    if maybe_list_sensors(argv):  # --sensor list
+        return 0
     try:
         config = parse_config(argv, prog, default_engine)
         if config is None:

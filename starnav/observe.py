@@ -21,7 +21,7 @@ import numpy as np
 
 from starnav.config import ConfigError, GenConfig
 from starnav.frames import CAMERAS, UNITS_KM, project
-from starnav.poses import Pose, sample_pose
+from starnav.poses import Pose, pose_of
 from starnav.sky import Sky
 
 POSITION_STEP = 0.5
@@ -52,8 +52,13 @@ def _pixels(sky: Sky, pose: Pose, config: GenConfig, dx: float = 0.0, dz: float 
     return out
 
 
-def pose_observability(sky: Sky, pose: Pose, config: GenConfig, sigma_px: float) -> PoseObservability:
-    """Visible stars, mean pixel motion and the Cramer-Rao bound for one pose."""
+def pose_observability(sky: Sky, pose: Pose, config: GenConfig, sigma_px: float,
+                       star_sigma: np.ndarray | None = None) -> PoseObservability:
+    """Visible stars, mean pixel motion and the Cramer-Rao bound for one pose.
+
+    ``star_sigma``: optional per-catalogue-star centroid sigma in px (inf: not detected), e.g.
+    from a sensor's SNR (:func:`starnav.sensor_render.star_sigma_for`); it replaces ``sigma_px``.
+    """
     base = _pixels(sky, pose, config)
     masks = [inside for _, inside in base]
     steps = {"x": (POSITION_STEP, 0.0, 0.0), "z": (0.0, POSITION_STEP, 0.0), "yaw": (0.0, 0.0, YAW_STEP_DEG)}
@@ -67,6 +72,8 @@ def pose_observability(sky: Sky, pose: Pose, config: GenConfig, sigma_px: float)
         motion[name] = float(np.mean(np.linalg.norm(d, axis=1))) if len(d) else 0.0
         columns.append(d.reshape(-1))
     jac = np.stack(columns, axis=1)  # rows: (col, row) of each visible star; columns: x [px/1e6 km], z, yaw [px/deg]
+    if star_sigma is not None:  # per-star sigma: rows weighted sigma_px / sigma_i, so cov = inv(sum J^T J / sigma_i^2)
+        jac = jac * (sigma_px / np.repeat(np.concatenate([star_sigma[m] for m in masks]), 2))[:, None]
     fisher = jac.T @ jac
     try:
         cov = np.linalg.inv(fisher) * sigma_px**2 if len(jac) >= 3 else None
@@ -80,14 +87,95 @@ def pose_observability(sky: Sky, pose: Pose, config: GenConfig, sigma_px: float)
     )
 
 
+ANGLE_STEP_RAD = 1e-5
+"""Finite-difference half-step of the attitude angles (small rotations about the body axes)."""
+VELOCITY_STEP_KMS = 0.5
+
+
+def general_observability(sky: Sky, pose: Pose, config: GenConfig, sigma_px: float) -> dict[str, Any]:
+    """The bound for the full pose of any rig: position (x, z, y), attitude (rotations about b1, b2, b3) and velocity.
+
+    Velocity enters through stellar aberration, so it is part of the model only when the
+    configuration has aberration on and the pose a velocity.  Attitude perturbations are
+    ``R = R0 exp([d]x)`` with ``d`` in the body frame; the bounds come back in km, arcsec
+    and km/s.
+    """
+    from starnav.frames import aberrate, apparent_directions, rotation_vector_matrix
+    from starnav.rigs import load_rig
+
+    rig = load_rig(config.rig, config.resolution, config.fov_deg)
+    with_velocity = bool(config.aberration and pose.velocity is not None)
+    v0 = pose.velocity_kms if with_velocity else None
+    r0, p0 = pose.attitude, pose.position
+
+    def pixels(dp=np.zeros(3), dang=np.zeros(3), dv=np.zeros(3)) -> list[np.ndarray]:
+        dirs = apparent_directions(sky.unit, sky.distance, p0 + dp)
+        if v0 is not None:
+            dirs = aberrate(dirs, v0 + dv)
+        att = r0 @ rotation_vector_matrix(dang)
+        return [np.stack(cam.project(dirs, att)[:2], axis=1) for cam in rig.cameras]
+
+    masks = [cam.project(sky.directions_from(p0, v0), r0)[2] for cam in rig.cameras]
+    steps: list[tuple[str, dict[str, np.ndarray], float]] = []
+    for k, name in enumerate(("x", "z", "y")):  # label (x, z, y) = world (X, Y, Z)
+        e = np.zeros(3)
+        e[k] = POSITION_STEP
+        steps.append((name, {"dp": e}, POSITION_STEP))
+    for k in range(3):
+        e = np.zeros(3)
+        e[k] = ANGLE_STEP_RAD
+        steps.append((f"att{k + 1}", {"dang": e}, ANGLE_STEP_RAD))
+    if with_velocity:
+        for k in range(3):
+            e = np.zeros(3)
+            e[k] = VELOCITY_STEP_KMS
+            steps.append((f"v{k + 1}", {"dv": e}, VELOCITY_STEP_KMS))
+    cols = []
+    for _, kw, h in steps:
+        plus = pixels(**kw)
+        minus = pixels(**{k: -v for k, v in kw.items()})
+        cols.append(np.concatenate([((pl - mi) / (2 * h))[m].reshape(-1) for pl, mi, m in zip(plus, minus, masks)]))
+    jac = np.stack(cols, axis=1)
+    n = int(sum(m.sum() for m in masks))
+    std = np.full(len(steps), math.inf)
+    if n >= len(steps):
+        fisher = jac.T @ jac
+        d = np.sqrt(np.clip(np.diag(fisher), 1e-300, None))
+        try:
+            cov = np.linalg.inv(fisher / np.outer(d, d)) / np.outer(d, d) * sigma_px**2
+            std = np.sqrt(np.clip(np.diag(cov), 0, None))
+        except np.linalg.LinAlgError:
+            pass
+    out: dict[str, Any] = {
+        "crb_x_km": float(std[0] * UNITS_KM), "crb_z_km": float(std[1] * UNITS_KM), "crb_y_km": float(std[2] * UNITS_KM),
+        "crb_attitude_arcsec": [float(a * 206264.80624709636) for a in std[3:6]],
+        "visible_stars": [int(m.sum()) for m in masks],
+    }
+    out["crb_velocity_kms"] = [float(v) for v in std[6:9]] if with_velocity else None
+    return out
+
+
 FIGURES = ("stars_per_camera", "px_per_mkm_x", "px_per_mkm_z", "px_per_deg_yaw", "crb_x_km", "crb_z_km", "crb_yaw_arcsec")
 
 
-def observability(sky: Sky, config: GenConfig, sigma_px: float = 0.05, poses: int = 200) -> dict[str, Any]:
+def observability(sky: Sky, config: GenConfig, sigma_px: float = 0.05, poses: int = 200,
+                  star_sigma: np.ndarray | None = None) -> dict[str, Any]:
     """Means over ``poses`` sampled poses of every figure in FIGURES, with the configuration."""
-    rows = [pose_observability(sky, sample_pose(config.seed, i, config.sampler, config.position_range), config, sigma_px)
-            for i in range(poses)]
-    result: dict[str, Any] = {k: float(np.mean([getattr(r, k) for r in rows])) for k in FIGURES}
+    drawn = [pose_of(config, i) for i in range(poses)]
+    general = [general_observability(sky, pose, config, sigma_px) for pose in drawn]
+    seed_like = config.rig == "seed" and config.attitude == "yaw"
+    result: dict[str, Any] = {}
+    if seed_like:  # the seed's (x, z, yaw) figures, as before
+        rows = [pose_observability(sky, pose, config, sigma_px, star_sigma) for pose in drawn]
+        result = {k: float(np.mean([getattr(r, k) for r in rows])) for k in FIGURES}
+    result["crb_y_km"] = float(np.mean([g["crb_y_km"] for g in general]))
+    result["crb_attitude_arcsec"] = [float(np.mean([g["crb_attitude_arcsec"][k] for g in general])) for k in range(3)]
+    vel = [g["crb_velocity_kms"] for g in general if g["crb_velocity_kms"] is not None]
+    result["crb_velocity_kms"] = [float(np.mean([v[k] for v in vel])) for k in range(3)] if vel else None
+    result["full_pose_crb_x_km"] = float(np.mean([g["crb_x_km"] for g in general]))
+    result["full_pose_crb_z_km"] = float(np.mean([g["crb_z_km"] for g in general]))
+    result["visible_stars_per_camera"] = [float(np.mean([g["visible_stars"][k] for g in general]))
+                                          for k in range(len(general[0]["visible_stars"]))] if general else []
     result.update(
         sigma_px=sigma_px, poses=poses, stars=len(sky), catalog=sky.catalog_name,
         distance_model=config.distance_model, radius=config.radius if config.distance_model == "sphere" else None,
@@ -96,13 +184,33 @@ def observability(sky: Sky, config: GenConfig, sigma_px: float = 0.05, poses: in
     return result
 
 
+def _general_lines(result: dict[str, Any]) -> list[str]:
+    """The full-pose figures (any rig) as text lines."""
+    att = result["crb_attitude_arcsec"]
+    lines = [
+        f"  full pose (x, z, y, attitude{', velocity' if result.get('crb_velocity_kms') else ''}):",
+        f"    visible stars per camera      {', '.join(f'{v:.0f}' for v in result['visible_stars_per_camera'])}",
+        f"    Cramer-Rao bound on x, z, y   {result['full_pose_crb_x_km']:.4g}, {result['full_pose_crb_z_km']:.4g}, {result['crb_y_km']:.4g} km",
+        f"    ... on attitude (b1, b2, b3)  {att[0]:.4g}, {att[1]:.4g}, {att[2]:.4g} arcsec",
+    ]
+    if result.get("crb_velocity_kms"):
+        v = result["crb_velocity_kms"]
+        lines.append(f"    ... on velocity (X, Y, Z)     {v[0]:.4g}, {v[1]:.4g}, {v[2]:.4g} km/s (from aberration)")
+    return lines
+
+
 def format_table(result: dict[str, Any]) -> str:
     """A short human-readable table of an observability result."""
     model = f"sphere of radius {result['radius']:g} x 1e6 km" if result["distance_model"] == "sphere" else "Hipparcos distances"
     c = result["config"]
+    head = (f"star distance model: {model}; rig {c.get('rig', 'seed')}, attitude {c.get('attitude', 'yaw')}, "
+            f"velocity {c.get('velocity', 'none')}, aberration {'on' if c.get('aberration') else 'off'}; "
+            f"{c['resolution']} px, FOV {c['fov_deg']:g} deg, mag <= {c['mag_limit']:g}, "
+            f"{result['stars']} stars; means over {result['poses']} poses; centroid noise {result['sigma_px']:g} px")
+    if "crb_yaw_arcsec" not in result:
+        return "\n".join([head] + _general_lines(result))
     lines = [
-        f"star distance model: {model}; {c['resolution']} px, FOV {c['fov_deg']:g} deg, mag <= {c['mag_limit']:g}, "
-        f"{result['stars']} stars; means over {result['poses']} poses; centroid noise {result['sigma_px']:g} px",
+        head,
         f"  visible stars per camera        {result['stars_per_camera']:12.1f}",
         f"  pixel motion per 1e6 km of x    {result['px_per_mkm_x']:12.4g} px",
         f"  pixel motion per 1e6 km of z    {result['px_per_mkm_z']:12.4g} px",
@@ -111,7 +219,7 @@ def format_table(result: dict[str, Any]) -> str:
         f"  Cramer-Rao bound on z           {result['crb_z_km']:12.4g} km",
         f"  Cramer-Rao bound on yaw         {result['crb_yaw_arcsec']:12.4g} arcsec",
     ]
-    return "\n".join(lines)
+    return "\n".join(lines + _general_lines(result))
 
 
 def main(argv: Sequence[str] | None = None, prog: str = "starnav observe") -> int:
@@ -134,8 +242,17 @@ def main(argv: Sequence[str] | None = None, prog: str = "starnav observe") -> in
         if poses <= 0:
             raise ConfigError(f"--poses must be positive, got {poses}")
         config = resolve(args)
-        result = observability(load_sky(config), config, sigma, poses)
+        from starnav.sensor_render import star_sigma_for
+
+        sky = load_sky(config)
+        star_sigma = star_sigma_for(config, sky)  # --sensor: each star's centroid sigma from its SNR
+        result = observability(sky, config, sigma, poses, star_sigma)
         print(format_table(result))
+        if star_sigma is not None:
+            seen = star_sigma[np.isfinite(star_sigma)]
+            result["sensor_sigma_px_median"] = float(np.median(seen)) if seen.size else math.inf
+            print(f"  (sensor {config.sensor}: per-star centroid noise from SNR, median {result['sensor_sigma_px_median']:.4g} px "
+                  f"over {seen.size} detectable catalogue stars; --sigma unused for the seed figures)")
         if json_path:
             try:
                 Path(json_path).write_text(json.dumps(result, indent=2) + "\n")

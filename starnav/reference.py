@@ -18,7 +18,7 @@ import numpy as np
 from starnav import __version__
 from starnav.config import GenConfig
 from starnav.dataset import atomic_file
-from starnav.frames import apparent_directions, camera_axes, focal_length_px, project
+from starnav.frames import aberrate, apparent_directions, project
 from starnav.imaging import quantise, srgb_encode, write_exr
 from starnav.pngio import png_from_scanlines
 from starnav.poses import Pose, position_bounds
@@ -88,29 +88,32 @@ def splat_with_support(
 
 def splat_sparse(
     col: np.ndarray, row: np.ndarray, flux: np.ndarray, rgb: np.ndarray, resolution: int, sigma: float,
-    slot: np.ndarray | None = None,
+    slot: np.ndarray | None = None, height: int | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`splat` on the covered pixels only: their distinct flat indices ``lit`` (unsorted) and values (3, len(lit)).
 
     Every pixel not in ``lit`` is 0.  The sums are accumulated in the same order as a
     dense ``bincount`` over W * W bins, so the values are bit-identical to :func:`splat`'s.
-    ``slot``: optional scratch int array of W * W entries (contents ignored), reused between calls.
+    ``slot``: optional scratch int array of W * H entries (contents ignored), reused between calls.
+    ``resolution`` is the width W; ``height`` H defaults to it (square images).
     """
+    width = resolution
+    height = resolution if height is None else int(height)
     radius = stamp_radius(sigma)
     size = 2 * radius + 1
-    npix = resolution * resolution
+    npix = width * height
     n = len(col)
     first, w = pixel_weights(np.concatenate([col, row]), sigma, radius)  # one pass over both axes
     c0, r0, wc, wr = first[:n], first[n:], w[:n], w[n:]
     steps = np.arange(size)
     cc = c0[:, None] + steps[None, :]
     rr = r0[:, None] + steps[None, :]
-    wc[(cc < 0) | (cc >= resolution)] = 0.0
-    wr[(rr < 0) | (rr >= resolution)] = 0.0
+    wc[(cc < 0) | (cc >= width)] = 0.0
+    wr[(rr < 0) | (rr >= height)] = 0.0
     wr *= flux[:, None]
-    np.clip(cc, 0, resolution - 1, out=cc)
-    np.clip(rr, 0, resolution - 1, out=rr)
-    rr *= resolution
+    np.clip(cc, 0, width - 1, out=cc)
+    np.clip(rr, 0, height - 1, out=rr)
+    rr *= width
     flat = (rr[:, :, None] + cc[:, None, :]).ravel()
     weight = wr[:, :, None] * wc[:, None, :]
     if slot is None or slot.shape[0] < npix:
@@ -146,13 +149,29 @@ class ReferenceRenderer:
     version = __version__
 
     def __init__(self, config: GenConfig, sky: Sky):
+        from starnav.rigs import load_rig
+
         self.config = config
         self.sky = sky
+        self.rig = load_rig(config.rig, config.resolution, config.fov_deg)
+        self.cameras = self.rig.names
+        self.seed_geometry = config.rig == "seed" and config.attitude == "yaw"
+        """The seed rig with a yaw attitude renders through frames.project, exactly as version 0.1."""
         self.margin = stamp_radius(config.psf_sigma) + 1.0
         self.lut = _srgb_lut(16 if config.png16 else 8)
-        self.candidates = {camera: self._cone(camera) for camera in ("top", "bottom")}
+        self.candidates = {camera: self._cone(camera) for camera in self.cameras}
         self._slot: np.ndarray | None = None  # scratch pixel -> lit-slot map for splat_sparse
-        self._scanlines: dict[int, np.ndarray] = {}  # all-zero scanline buffers by bit depth, reused
+        self._scanlines: dict[tuple[int, int, int], np.ndarray] = {}  # all-zero scanline buffers, reused
+
+    def sigma(self, camera: str) -> float:
+        """PSF sigma in px of one camera (its own, or --psf-sigma)."""
+        own = self.rig.camera(camera).psf_sigma
+        return self.config.psf_sigma if own is None else own
+
+    def size(self, camera: str) -> tuple[int, int]:
+        """(width, height) in px of one camera's images."""
+        cam = self.rig.camera(camera)
+        return cam.width, cam.height
 
     def _cone(self, camera: str) -> np.ndarray:
         """Indices of the stars that can reach this camera's image from any pose the sampler draws.
@@ -162,69 +181,88 @@ class ReferenceRenderer:
         (plus the PSF margin) plus the largest parallactic shift the probe's reach allows.
         """
         c = self.config
-        bounds = position_bounds(c.sampler, c.position_range)
+        cam = self.rig.camera(camera)
+        forward = cam.mount[2]
+        if c.attitude != "yaw" or abs(abs(forward[2]) - 1.0) > 1e-12 or cam.distorted:
+            return np.arange(len(self.sky))  # the boresight sweeps the sky: no culling
+        bounds = position_bounds(c.sampler, c.position_range, c.y_range)
         reach = math.sqrt(sum(max(abs(lo), abs(hi)) ** 2 for key, (lo, hi) in bounds.items() if key != "yaw_deg"))
-        half_diagonal = math.atan(math.sqrt(2.0) * (c.resolution / 2.0 + self.margin) / focal_length_px(c.resolution, c.fov_deg))
+        margin = stamp_radius(self.sigma(camera)) + 1.0
+        half_diagonal = math.atan(math.hypot((cam.width / 2.0 + margin) / cam.fx, (cam.height / 2.0 + margin) / cam.fy))
         shift = np.arcsin(np.minimum(1.0, reach / self.sky.distance))
-        _, _, forward = camera_axes(0.0, camera)
+        if c.aberration and c.velocity != "none":
+            shift = shift + 2e-3  # aberration moves stars by up to v/c (2e-3 rad = 600 km/s)
+        if not self.seed_geometry:
+            forward = np.array([0.0, 0.0, float(np.sign(forward[2]))])
         angle = np.arccos(np.clip(self.sky.unit @ forward, -1.0, 1.0))
         return np.flatnonzero(angle <= half_diagonal + shift + 1e-6)
 
     def render_planes(self, pose: Pose, camera: str) -> np.ndarray:
-        """Linear-light colour planes (3, W * W) of one camera, before clipping at saturation."""
+        """Linear-light colour planes (3, W * H) of one camera, before clipping at saturation."""
         lit, values = self.render_lit(pose, camera)
-        planes = np.zeros((3, self.config.resolution ** 2))
+        w, h = self.size(camera)
+        planes = np.zeros((3, w * h))
         planes[:, lit] = values
         return planes
+
+    def project(self, pose: Pose, camera: str, stars: np.ndarray, margin: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(col, row, inside) of Sky stars in one camera: apparent directions (with aberration when on), the camera model."""
+        c = self.config
+        dirs = apparent_directions(self.sky.unit[stars], self.sky.distance[stars], pose.position)
+        if c.aberration and pose.velocity is not None:
+            dirs = aberrate(dirs, pose.velocity_kms)
+        if self.seed_geometry:
+            return project(dirs, pose.yaw_deg, camera, c.resolution, c.fov_deg, margin=margin)
+        return self.rig.camera(camera).project(dirs, pose.attitude, margin)
 
     def render_lit(self, pose: Pose, camera: str) -> tuple[np.ndarray, np.ndarray]:
         """The distinct flat indices (unsorted) of the pixels any star reaches, and their unclipped linear values (3, n).
 
         The same numbers as :meth:`render_planes` at those pixels; every other pixel is 0.
         """
-        c = self.config
         near = self.candidates[camera]
-        dirs = apparent_directions(self.sky.unit[near], self.sky.distance[near], pose.position)
-        col, row, inside = project(dirs, pose.yaw_deg, camera, c.resolution, c.fov_deg, margin=self.margin)
+        sigma = self.sigma(camera)
+        w, h = self.size(camera)
+        col, row, inside = self.project(pose, camera, near, margin=stamp_radius(sigma) + 1.0)
         lit = near[inside]
-        if self._slot is None:
-            self._slot = np.empty(c.resolution * c.resolution, dtype=np.int32)
-        return splat_sparse(col[inside], row[inside], self.sky.flux[lit], self.sky.rgb[lit], c.resolution, c.psf_sigma, self._slot)
+        if self._slot is None or self._slot.shape[0] < w * h:
+            self._slot = np.empty(w * h, dtype=np.int32)
+        return splat_sparse(col[inside], row[inside], self.sky.flux[lit], self.sky.rgb[lit], w, sigma, self._slot, height=h)
 
     def render_linear(self, pose: Pose, camera: str) -> np.ndarray:
-        """Linear-light (W, W, 3) float image of one camera, clipped at 1.0."""
-        w = self.config.resolution
-        return np.minimum(self.render_planes(pose, camera), 1.0).T.reshape(w, w, 3)
+        """Linear-light (H, W, 3) float image of one camera, clipped at 1.0."""
+        w, h = self.size(camera)
+        return np.minimum(self.render_planes(pose, camera), 1.0).T.reshape(h, w, 3)
 
-    def encode(self, planes: np.ndarray) -> np.ndarray:
-        """The sRGB PNG pixels (W, W, 3), uint8 or uint16 with --png16, of linear planes (clipped here)."""
-        w = self.config.resolution
+    def encode(self, planes: np.ndarray, camera: str | None = None) -> np.ndarray:
+        """The sRGB PNG pixels (H, W, 3), uint8 or uint16 with --png16, of linear planes (clipped here)."""
+        w, h = self.size(camera or self.cameras[0])
         idx = (np.minimum(planes, 1.0) * (LUT_LEVELS - 1)).astype(np.int32)
-        return self.lut[idx].T.reshape(w, w, 3)
+        return self.lut[idx].T.reshape(h, w, 3)
 
-    def png_bytes(self, planes: np.ndarray, lit: np.ndarray | None = None) -> bytes:
+    def png_bytes(self, planes: np.ndarray, lit: np.ndarray | None = None, camera: str | None = None) -> bytes:
         """The PNG file of linear planes (3, W * W): :meth:`png_from_lit` of their non-zero pixels.
 
         ``lit``: flat indices of all pixels that may be non-zero (default: found from the planes).
         """
         if lit is None:
             lit = np.flatnonzero(planes[0] + planes[1] + planes[2])
-        return self.png_from_lit(lit, planes[:, lit])
+        return self.png_from_lit(lit, planes[:, lit], camera)
 
-    def png_from_lit(self, lit: np.ndarray, values: np.ndarray) -> bytes:
+    def png_from_lit(self, lit: np.ndarray, values: np.ndarray, camera: str | None = None) -> bytes:
         """The PNG file of an image that is 0 except at flat pixel indices ``lit`` with linear ``values`` (3, n).
 
         Only those pixels are encoded, straight into a reused all-zero scanline buffer
         (filter None, 8 or 16 bits), which is zeroed again after compression; the file
         decodes to exactly :meth:`encode` of the dense planes.
         """
-        w = self.config.resolution
+        w, h = self.size(camera or self.cameras[0])
         depth = 16 if self.config.png16 else 8
         nbytes = depth // 8
         stride = 1 + 3 * nbytes * w
-        scan = self._scanlines.get(depth)
+        scan = self._scanlines.get((depth, w, h))
         if scan is None:
-            scan = self._scanlines[depth] = np.zeros((w, stride), dtype=np.uint8)
+            scan = self._scanlines[(depth, w, h)] = np.zeros((h, stride), dtype=np.uint8)
         level = np.minimum(values, 1.0)
         level *= LUT_LEVELS - 1
         codes = self.lut.take(level.astype(np.int32))
@@ -242,17 +280,17 @@ class ReferenceRenderer:
             scan.fill(0)  # a memset of the buffer is cheaper than scattering zeros back
 
     def render_pair(self, pose: Pose, paths: dict[tuple[str, str], Path]) -> None:
-        """Render both cameras and write every requested file atomically.
+        """Render every camera of the rig and write every requested file atomically.
 
         ``paths`` maps (camera, extension) with extension ``png`` or ``exr`` to final paths.
         """
-        w = self.config.resolution
-        for camera in ("top", "bottom"):
+        for camera in self.cameras:
+            w, h = self.size(camera)
             lit, values = self.render_lit(pose, camera)
             with atomic_file(paths[(camera, "png")]) as tmp:
-                tmp.write_bytes(self.png_from_lit(lit, values))
+                tmp.write_bytes(self.png_from_lit(lit, values, camera))
             if (camera, "exr") in paths:
-                planes = np.zeros((3, w * w))
+                planes = np.zeros((3, w * h))
                 planes[:, lit] = np.minimum(values, 1.0)
                 with atomic_file(paths[(camera, "exr")]) as tmp:
-                    write_exr(tmp, planes.T.reshape(w, w, 3))
+                    write_exr(tmp, planes.T.reshape(h, w, 3))

@@ -12,7 +12,7 @@ import numpy as np
 from catalogs import load_catalog
 from catalogs.table import StarTable
 from starnav.config import GenConfig
-from starnav.frames import PARSEC_UNITS, apparent_directions, star_unit_vectors
+from starnav.frames import PARSEC_UNITS, aberrate, apparent_directions, star_unit_vectors
 
 
 @dataclass(frozen=True)
@@ -37,9 +37,9 @@ class Sky:
     def __len__(self) -> int:
         return int(self.unit.shape[0])
 
-    def directions_from(self, position: np.ndarray) -> np.ndarray:
-        """Apparent unit directions of all stars from a probe at ``position`` (world, 1e6 km)."""
-        return apparent_directions(self.unit, self.distance, position)
+    def directions_from(self, position: np.ndarray, velocity_kms: np.ndarray | None = None) -> np.ndarray:
+        """Apparent unit directions of all stars from a probe at ``position`` (world, 1e6 km), aberrated by a velocity."""
+        return aberrate(apparent_directions(self.unit, self.distance, position), velocity_kms)
 
 
 def sky_from_table(stars: StarTable, config: GenConfig) -> Sky:

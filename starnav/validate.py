@@ -21,11 +21,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from starnav.dataset import LABELS_DIR, SHARDS_DIR, DatasetError, config_differences, read_label_rows
+from starnav.dataset import LABELS_DIR, SHARDS_DIR, DatasetError, config_differences, label_cameras, read_label_rows
 from starnav.poses import position_bounds
 
 INPUT_KINDS = ("png", "exr")
 THETA_TOLERANCE = 1e-6
+QUATERNION_TOLERANCE = 1e-6
+"""A label quaternion's norm must be 1 within this."""
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 MAX_LISTED = 200
 
@@ -43,6 +45,15 @@ class Sample:
     top: Path
     bottom: Path
     where: str  # "labels/0000000.csv line 5"
+    images: dict[str, Path] | None = None
+    """Every camera's image by camera name (general label form; None for the seed's two-camera form)."""
+    quat: tuple[float, float, float, float] | None = None
+    velocity: tuple[float, float, float] | None = None
+
+    @property
+    def image_paths(self) -> dict[str, Path]:
+        """Images by camera name, in rig order, for either label form."""
+        return self.images if self.images is not None else {"top": self.top, "bottom": self.bottom}
 
 
 @dataclass(frozen=True)
@@ -156,8 +167,12 @@ def png_integrity(blob: bytes) -> tuple[int, int, int, int]:
     return width, height, depth, colour
 
 
-def check_image(path: Path, kind: str, resolution: int, bits: int) -> str | None:
-    """None if the image is usable, else a short description of what is wrong."""
+def check_image(path: Path, kind: str, resolution: int | tuple[int, int], bits: int) -> str | None:
+    """None if the image is usable, else a short description of what is wrong.
+
+    ``resolution``: the square size in px, or (width, height).
+    """
+    want = (resolution, resolution) if isinstance(resolution, int) else tuple(resolution)
     if kind == "exr":
         if not path.is_file():
             return "missing image file"
@@ -168,8 +183,8 @@ def check_image(path: Path, kind: str, resolution: int, bits: int) -> str | None
         except Exception as exc:  # OpenEXR raises several types for bad files
             return f"unreadable or corrupt EXR ({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''})"
         h, w = pixels.shape[:2]
-        if (w, h) != (resolution, resolution):
-            return f"{w}x{h} px, the manifest says {resolution}x{resolution}"
+        if (w, h) != want:
+            return f"{w}x{h} px, the manifest says {want[0]}x{want[1]}"
         import numpy as np
 
         if not np.isfinite(pixels).all():
@@ -185,8 +200,8 @@ def check_image(path: Path, kind: str, resolution: int, bits: int) -> str | None
         width, height, depth, _ = png_header(blob)
     except ValueError as exc:
         return str(exc) if blob else "empty file, not a PNG"
-    if (width, height) != (resolution, resolution):
-        return f"{width}x{height} px, the manifest says {resolution}x{resolution}"
+    if (width, height) != want:
+        return f"{width}x{height} px, the manifest says {want[0]}x{want[1]}"
     if depth != bits:
         return f"{depth}-bit PNG, the manifest says {bits}-bit"
     try:
@@ -269,9 +284,16 @@ def check_dataset(root: Path | str, input_kind: str = "png", decode: bool = True
         raise DatasetError(f"--input exr: {root / ref_name} says the dataset was generated without --exr")
     try:
         resolution = int(config["resolution"])
-        bounds = position_bounds(config["sampler"], float(config["position_range"]))
+        bounds = position_bounds(config["sampler"], float(config["position_range"]), float(config.get("y_range", 0.0)))
     except (KeyError, ValueError, TypeError) as exc:
         raise DatasetError(f"{root / ref_name}: manifest config lacks a usable resolution/sampler/position_range ({exc})") from None
+    try:
+        from starnav.rigs import load_rig
+
+        rig = load_rig(str(config.get("rig", "seed")), resolution, float(config.get("fov_deg", 60.0)))
+    except Exception as exc:  # ConfigError (a rig file that moved or changed)
+        raise DatasetError(f"{root / ref_name}: the manifest's rig cannot be loaded ({exc})") from None
+    sizes = {c.name: (c.width, c.height) for c in rig.cameras}
     bits = 16 if config.get("png16") else 8
 
     rows: list[tuple[dict[str, Any], str, int]] = []  # (parsed row, where, offset)
@@ -297,16 +319,36 @@ def check_dataset(root: Path | str, input_kind: str = "png", decode: bool = True
                     index = int(row["index"])
                 except (TypeError, ValueError):
                     raise ValueError(f"index={row['index']!r} is not an integer") from None
-                parsed = {key: _float(row, key) for key in ("x", "z", "y", "yaw_deg", "theta")}
+                general = "qw" in row
+                keys = ("x", "z", "y") + (("yaw_deg", "theta") if "yaw_deg" in row else ())
+                parsed = {key: _float(row, key) for key in keys}
                 parsed["index"] = index
+                if general:
+                    q = tuple(_float(row, key) for key in ("qw", "qx", "qy", "qz"))
+                    norm = math.sqrt(sum(v * v for v in q))
+                    if abs(norm - 1.0) > QUATERNION_TOLERANCE:
+                        raise ValueError(f"quaternion (qw, qx, qy, qz) has norm {norm:.9g}, not 1")
+                    parsed["quat"] = q
+                    if "vx" in row:
+                        parsed["velocity"] = tuple(_float(row, key) for key in ("vx", "vy", "vz"))
                 for key, (lo, hi) in bounds.items():
+                    if key not in parsed:
+                        continue
                     tol = 1e-9 * max(1.0, abs(lo), abs(hi))
                     if not (lo - tol <= parsed[key] <= hi + tol):
                         raise ValueError(f"{key}={parsed[key]:g} outside [{lo:g}, {hi:g}] of the {config['sampler']} sampler")
-                expect = math.sin(math.radians(parsed["yaw_deg"]) / 2.0)
-                if abs(parsed["theta"] - expect) > THETA_TOLERANCE:
-                    raise ValueError(f"theta={parsed['theta']:g} is not sin(yaw/2)={expect:g}")
-                for cam in ("top", "bottom"):
+                if "yaw_deg" in parsed:
+                    expect = math.sin(math.radians(parsed["yaw_deg"]) / 2.0)
+                    if abs(parsed["theta"] - expect) > THETA_TOLERANCE:
+                        raise ValueError(f"theta={parsed['theta']:g} is not sin(yaw/2)={expect:g}")
+                else:
+                    parsed["yaw_deg"] = parsed["theta"] = math.nan
+                cams = label_cameras(tuple(row.keys()))
+                unknown = [c for c in cams if c not in sizes]
+                if unknown:
+                    raise ValueError(f"unknown camera {unknown[0]!r} (the rig {rig.name} has {', '.join(sizes)})")
+                parsed["cams"] = cams
+                for cam in cams:
                     value = row.get(cam) or ""
                     p = Path(value)
                     if not value or p.is_absolute() or ".." in p.parts:
@@ -337,14 +379,14 @@ def check_dataset(root: Path | str, input_kind: str = "png", decode: bool = True
                 problems.append(Problem(str(root / where.split(" line ")[0]), f"duplicate index {index} (also at {places[0]})", where))
             bad.update(places)
 
-    jobs = [(parsed, where, cam) for parsed, where, _ in rows if where not in bad for cam in ("top", "bottom")]
+    jobs = [(parsed, where, cam) for parsed, where, _ in rows if where not in bad for cam in parsed["cams"]]
 
     def one(job: tuple[dict[str, Any], str, str]) -> tuple[str, Path, str | None]:
         parsed, where, cam = job
         path = parsed[cam]
         if not decode and input_kind == "png":
             return where, path, None if path.is_file() else "missing image file"
-        return where, path, check_image(path, input_kind, resolution, bits)
+        return where, path, check_image(path, input_kind, sizes[cam], bits)
 
     with ThreadPoolExecutor(max_workers=workers or min(8, (os.cpu_count() or 1) + 2)) as pool:
         for where, path, msg in pool.map(one, jobs):
@@ -352,15 +394,21 @@ def check_dataset(root: Path | str, input_kind: str = "png", decode: bool = True
                 problems.append(Problem(str(path), msg, where))
                 bad.add(where)
 
-    samples = [
-        Sample(index=p["index"], x=p["x"], z=p["z"], y=p["y"], yaw_deg=p["yaw_deg"], theta=p["theta"],
-               top=p["top"], bottom=p["bottom"], where=where)
-        for p, where, _ in rows if where not in bad
-    ]
+    samples = [_sample(p, where) for p, where, _ in rows if where not in bad]
     samples.sort(key=lambda s: s.index)
     bad_rows = total - len(samples)
     return DatasetCheck(root=root, config=config, manifests=manifests, samples=samples, problems=problems,
                         bad_rows=bad_rows, total_rows=total)
+
+
+def _sample(p: dict[str, Any], where: str) -> Sample:
+    """A Sample from a parsed label row of either form."""
+    images = {cam: p[cam] for cam in p["cams"]}
+    cams = list(images)
+    seed_form = "quat" not in p
+    return Sample(index=p["index"], x=p["x"], z=p["z"], y=p["y"], yaw_deg=p["yaw_deg"], theta=p["theta"],
+                  top=images.get("top", images[cams[0]]), bottom=images.get("bottom", images[cams[min(1, len(cams) - 1)]]),
+                  where=where, images=None if seed_form else images, quat=p.get("quat"), velocity=p.get("velocity"))
 
 
 def load_checked(root: Path | str, input_kind: str = "png", skip_bad: bool = False, log=print) -> DatasetCheck:
