@@ -45,6 +45,8 @@ def _decode_table(bits: int) -> np.ndarray:
 def linear_from_png_pixels(pixels: np.ndarray) -> np.ndarray:
     """Linear float64 RGB from sRGB-encoded uint8/uint16 PNG pixels (alpha dropped), by table lookup."""
     table = _decode_table(8 if pixels.dtype == np.uint8 else 16)
+    if pixels.ndim == 3 and pixels.shape[2] < 3:  # grey (+ alpha) decoded as (H, W, 1 or 2)
+        pixels = pixels[..., 0]
     rgb = pixels[..., :3] if pixels.ndim == 3 else pixels[..., None].repeat(3, axis=-1)
     return table[rgb]
 

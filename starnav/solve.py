@@ -28,7 +28,8 @@ from typing import Mapping
 import numpy as np
 
 from starnav.config import GenConfig
-from starnav.detect import Detections, detect_stars
+from starnav.detect import Detections, detect_stars  # noqa: F401
+from starnav.sensor_render import detect_for_config
 from starnav.frames import CAMERAS, UNITS_KM, focal_length_px
 from starnav.identify import associate, lost_in_space, reachable_stars
 from starnav.posefit import PoseFit, PoseModel, fit_pose
@@ -117,7 +118,7 @@ class PoseSolver:
 
     def detect(self, image: np.ndarray) -> Detections:
         """Stars in one camera's linear image."""
-        return detect_stars(image)
+        return detect_for_config(self.config, image)  # ideal: detect_stars; a sensor: detect_stars_robust, calibrated
 
     def _frame_problem(self, camera: str, image: np.ndarray) -> str | None:
         """Why a frame cannot be used at all (wrong size, saturated), or None."""

@@ -1,0 +1,703 @@
+"""Sensor realism: photometry in physical units, detector noise, optics, motion smear and defects.
+
+One implementation for every engine: :func:`apply_sensor` takes the *linear* luminance
+image a renderer produced (the reference renderer's float planes, or Blender's linear
+EXR), in the renderers' unit where a star of magnitude ``zero_point_mag`` deposits a
+total signal of 1.0, and returns the frame a real camera would read out, in ADU.
+
+Photometry.  A star of magnitude m delivers ``F0 * band * 10^(-0.4 m)`` photons per s
+per cm^2 at the entrance pupil, with ``F0 = zero_point_photons`` photons s^-1 cm^-2 A^-1
+for m = 0 and ``band`` the pass band in Angstrom.  Default: F0 = 1000, band = 880 A,
+i.e. 8.8e5 photons s^-1 cm^-2 for V = 0 over the Johnson V band (Bessell, Castelli &
+Plez 1998, A&A 333, 231, Table A2: f_lambda(V=0) = 3.63e-9 erg cm^-2 s^-1 A^-1 at 5500 A,
+i.e. 1005 photons s^-1 cm^-2 A^-1).  Photo-electrons per unit of linear signal::
+
+    e_per_unit = F0 * band * 10^(-0.4 zero_point_mag) * pi (D/2)^2 * transmission * QE * t
+
+Catalogue magnitudes (Hipparcos Hp) are taken as V; a wider band at the same
+photon density per Angstrom (a flat spectrum) is the stated approximation.
+
+Detector (Janesick, *Photon Transfer*, SPIE 2007, ch. 2-5, for the model's terms):
+signal x vignetting + stray light, times PRNU (1 + prnu N(0,1), a fixed map); plus
+dark current (``dark_e_s`` x (1 + dsnu N(0,1)), a fixed map, with a fixed hot-pixel map
+at ``hot_dark_e_s``); Poisson shot noise of the sum; cosmic-ray tracks; full well with
+blooming along columns; Gaussian read noise; gain (e-/ADU), bias and fixed per-column
+offsets; dead pixels and columns (no photo-response); rounding and clipping to
+``bits``.  Fixed-pattern maps depend on (dataset seed, camera) only; the per-frame
+noise on (dataset seed, index, camera): a sample renders the same on any machine or shard.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+import zlib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from starnav.config import ConfigError
+
+SENSOR_STREAM = 0x53454E53  # "SENS": per-frame noise, keyed (seed, index, camera)
+PATTERN_STREAM = 0x46504E53  # "FPNS": fixed-pattern maps, keyed (seed, camera)
+RANDOM_STREAM = 0x52414E44  # "RAND": domain-randomisation draws, keyed (seed, index)
+MISSING_STREAM = 0x4D495353  # "MISS": which catalogue stars the sensor never sees, keyed (seed)
+
+PSFS = ("none", "gaussian", "airy", "defocus")
+VIGNETTING = ("none", "cos4", "poly")
+AIRY_FIRST_ZERO = 3.8317059702075125
+"""First zero of the Bessel function J1: the Airy disc's first dark ring is at x = 3.8317."""
+MIP_ELECTRONS_PER_UM = 80.0
+"""Electron-hole pairs a minimum-ionising particle frees per um of silicon (PDG, Passage of particles through matter)."""
+
+
+@dataclass(frozen=True)
+class Sensor:
+    """A camera's sensor and optics.  ``ideal`` (the paper's) means no sensor model at all."""
+
+    name: str = "custom"
+    description: str = ""
+    source: str = ""
+    ideal: bool = False
+    # photometry
+    exposure_s: float = 0.1
+    aperture_mm: float = 25.0
+    transmission: float = 0.8
+    qe: float = 0.6
+    zero_point_photons: float = 1000.0
+    band_A: float = 880.0
+    pixel_um: float = 10.0
+    # detector
+    gain_e_per_adu: float = 1.0
+    bits: int = 12
+    bias_adu: float = 100.0
+    read_noise_e: float = 5.0
+    dark_e_s: float = 10.0
+    dsnu: float = 0.0
+    prnu: float = 0.0
+    column_offset_adu: float = 0.0
+    hot_fraction: float = 0.0
+    hot_dark_e_s: float = 2000.0
+    full_well_e: float = 20000.0
+    blooming: bool = True
+    # optics
+    psf: str = "none"
+    psf_sigma_px: float = 0.0
+    airy_radius_px: float = 1.5
+    defocus_radius_px: float = 1.5
+    vignetting: str = "none"
+    vignetting_poly: tuple[float, ...] = ()
+    stray_gradient_e_s: float = 0.0
+    stray_glow_e_s: float = 0.0
+    stray_glow_scale: float = 0.3
+    # motion over the exposure: rate about the camera axes (image right, image down, boresight) in deg/s
+    rate_deg_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    # defects
+    dead_pixel_fraction: float = 0.0
+    dead_columns: int = 0
+    cosmic_rate_cm2_s: float = 0.0
+    cosmic_length_px: float = 3.0
+    cosmic_e: float = 800.0
+    false_stars: float = 0.0
+    false_star_mag: tuple[float, float] = (4.0, 6.5)
+    missing_star_fraction: float = 0.0
+
+    @property
+    def adc_max(self) -> int:
+        """The largest ADU code, 2^bits - 1."""
+        return (1 << int(self.bits)) - 1
+
+    def electrons_per_unit(self, zero_point_mag: float) -> float:
+        """Photo-electrons per unit of the renderers' linear signal (a star of ``zero_point_mag`` gives 1.0)."""
+        area_cm2 = math.pi * (0.05 * self.aperture_mm) ** 2  # D/2 in cm = 0.05 D[mm]
+        return (self.zero_point_photons * self.band_A * 10.0 ** (-0.4 * zero_point_mag) * area_cm2
+                * self.transmission * self.qe * self.exposure_s)
+
+    def star_electrons(self, mag: float | np.ndarray) -> float | np.ndarray:
+        """Expected photo-electrons of a star of magnitude ``mag`` (before vignetting and PRNU)."""
+        return self.electrons_per_unit(0.0) * 10.0 ** (-0.4 * np.asarray(mag, dtype=np.float64))
+
+    def background_variance_e(self) -> float:
+        """Per-pixel noise variance of an empty sky pixel in e^2: dark shot noise, read noise, ADC rounding."""
+        return self.dark_e_s * self.exposure_s + self.read_noise_e ** 2 + self.gain_e_per_adu ** 2 / 12.0
+
+    def params(self) -> dict[str, Any]:
+        """All parameters as a JSON-ready dict (tuples as lists)."""
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()}
+
+
+# (lower bound, lower inclusive, upper bound) of each numeric parameter; None = unbounded
+_BOUNDS: dict[str, tuple[float | None, bool, float | None]] = {
+    "exposure_s": (0.0, False, None), "aperture_mm": (0.0, False, None), "transmission": (0.0, False, 1.0),
+    "qe": (0.0, False, 1.0), "zero_point_photons": (0.0, False, None), "band_A": (0.0, False, None),
+    "pixel_um": (0.0, False, None), "gain_e_per_adu": (0.0, False, None), "bits": (1, True, 16),
+    "bias_adu": (0.0, True, None), "read_noise_e": (0.0, True, None), "dark_e_s": (0.0, True, None),
+    "dsnu": (0.0, True, None), "prnu": (0.0, True, None), "column_offset_adu": (0.0, True, None),
+    "hot_fraction": (0.0, True, 1.0), "hot_dark_e_s": (0.0, True, None), "full_well_e": (0.0, False, None),
+    "psf_sigma_px": (0.0, True, 20.0), "airy_radius_px": (0.0, False, 20.0), "defocus_radius_px": (0.0, False, 20.0),
+    "stray_gradient_e_s": (0.0, True, None), "stray_glow_e_s": (0.0, True, None), "stray_glow_scale": (0.0, False, None),
+    "dead_pixel_fraction": (0.0, True, 1.0), "dead_columns": (0, True, None), "cosmic_rate_cm2_s": (0.0, True, None),
+    "cosmic_length_px": (0.0, True, 1000.0), "cosmic_e": (0.0, True, None), "false_stars": (0.0, True, 1000.0),
+    "missing_star_fraction": (0.0, True, 1.0),
+}
+_CHOICES = {"psf": PSFS, "vignetting": VIGNETTING}
+_FIELDS = {f.name: f for f in dataclasses.fields(Sensor)}
+_INT_KEYS = ("bits", "dead_columns")
+
+
+def _check_value(key: str, value: Any, where: str) -> Any:
+    """The validated value of one sensor key (converted to its type); ConfigError naming the key."""
+    if key not in _FIELDS:
+        raise ConfigError(f"{where}: unknown key {key!r}; known keys: {', '.join(sorted(_FIELDS))}")
+    default = _FIELDS[key].default
+    if key in _CHOICES:
+        if value not in _CHOICES[key]:
+            raise ConfigError(f"{where}: key {key!r}: {value!r} is not one of {', '.join(_CHOICES[key])}")
+        return value
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where}: key {key!r} must be true or false, got {value!r}")
+        return value
+    if isinstance(default, str):
+        if not isinstance(value, str):
+            raise ConfigError(f"{where}: key {key!r} must be a string, got {value!r}")
+        return value
+    if isinstance(default, tuple):
+        if not isinstance(value, (list, tuple)) or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+            raise ConfigError(f"{where}: key {key!r} must be a list of numbers, got {value!r}")
+        vals = tuple(float(v) for v in value)
+        if key == "rate_deg_s" and len(vals) != 3:
+            raise ConfigError(f"{where}: key 'rate_deg_s' needs 3 numbers (right, down, boresight axes), got {len(vals)}")
+        if key == "false_star_mag" and (len(vals) != 2 or vals[0] > vals[1]):
+            raise ConfigError(f"{where}: key 'false_star_mag' needs [brightest, faintest], got {list(vals)}")
+        if not all(math.isfinite(v) for v in vals):
+            raise ConfigError(f"{where}: key {key!r} must be finite, got {list(vals)}")
+        return vals
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ConfigError(f"{where}: key {key!r} must be a finite number, got {value!r}")
+    if key in _INT_KEYS:
+        if int(value) != value:
+            raise ConfigError(f"{where}: key {key!r} must be an integer, got {value!r}")
+        value = int(value)
+    else:
+        value = float(value)
+    lo, lo_incl, hi = _BOUNDS[key]
+    if lo is not None and (value < lo or (value == lo and not lo_incl)):
+        rel = ">=" if lo_incl else ">"
+        what = "negative noise is impossible" if key in ("read_noise_e", "dark_e_s", "dsnu", "prnu", "column_offset_adu") else f"must be {rel} {lo:g}"
+        raise ConfigError(f"{where}: key {key!r} = {value:g}: {what}")
+    if hi is not None and value > hi:
+        raise ConfigError(f"{where}: key {key!r} = {value:g}: must be <= {hi:g}")
+    return value
+
+
+def make_sensor(values: dict[str, Any], where: str = "sensor", base: Sensor | None = None) -> Sensor:
+    """A validated Sensor from ``values`` over ``base`` (default: the plain defaults); ConfigError naming a bad key."""
+    checked = {k: _check_value(k, v, where) for k, v in values.items()}
+    return dataclasses.replace(base or Sensor(), **checked)
+
+
+# ---------------------------------------------------------------- built-in sensors
+
+BUILTIN: dict[str, Sensor] = {
+    "ideal": Sensor(
+        name="ideal", ideal=True,
+        description="the paper's: no sensor model, the renderer's linear image as is (pixel for pixel today's images)",
+        source="N. Madhani 2023 (the seed code renders noiseless images)",
+    ),
+    "startracker": Sensor(
+        name="startracker",
+        description="modern CMOS star tracker: 1024x1024 APS, 18 um pixels, 47.7 mm f/1.4 lens, 12-bit, 100 ms",
+        source=("optics, format and pixel pitch: SSTL RIGEL-L star tracker FAQ (1024x1024 18 um APS, 47.7 mm f/1.4 custom lens, "
+                "66 ms exposure; sstl.co.uk star-trackers-faqs), exposure set to 100 ms (issue 13's goal); "
+                "read noise, dark current, full well, PRNU/DSNU, hot pixels: assumed typical space-APS values, not from a datasheet; "
+                "cosmic rays: ~5 /cm^2/s galactic flux outside the magnetosphere, 80 e-/um MIP deposit over ~10 um"),
+        exposure_s=0.1, aperture_mm=47.7 / 1.4, transmission=0.8, qe=0.5, band_A=3000.0, pixel_um=18.0,
+        gain_e_per_adu=20.0, bits=12, bias_adu=64.0, read_noise_e=30.0, dark_e_s=200.0, dsnu=0.3, prnu=0.01,
+        column_offset_adu=0.5, hot_fraction=1e-4, hot_dark_e_s=2e4, full_well_e=80000.0, blooming=True,
+        psf="none", vignetting="cos4", cosmic_rate_cm2_s=5.0, cosmic_length_px=3.0, cosmic_e=800.0,
+    ),
+    "cheap": Sensor(
+        name="cheap",
+        description="amateur star-tracker camera: Raspberry Pi HQ camera (Sony IMX477, 1.55 um pixels, 12-bit) with a 16 mm f/1.4 lens",
+        source=("IMX477 black level 256 DN, white level 4095, read noise 3 e-, full well 8180 e-, system gain 0.47 DN/e- "
+                "(strollswithmydog.com, 'Pi HQ Cam Sensor Performance'); 16 mm f/1.4 kit lens (Raspberry Pi); "
+                "QE, dark current, hot pixels, PRNU, defocus, stray light: assumed for an uncooled consumer BSI sensor"),
+        exposure_s=0.2, aperture_mm=16.0 / 1.4, transmission=0.7, qe=0.5, band_A=2000.0, pixel_um=1.55,
+        gain_e_per_adu=1.0 / 0.47, bits=12, bias_adu=256.0, read_noise_e=3.0, dark_e_s=20.0, dsnu=0.5, prnu=0.015,
+        column_offset_adu=1.0, hot_fraction=1e-3, hot_dark_e_s=500.0, full_well_e=8180.0, blooming=True,
+        psf="defocus", defocus_radius_px=1.2, vignetting="cos4", stray_gradient_e_s=200.0, stray_glow_e_s=500.0,
+        cosmic_rate_cm2_s=5.0, cosmic_length_px=3.0, cosmic_e=200.0, dead_pixel_fraction=1e-4, false_stars=1.0,
+        missing_star_fraction=0.02,
+    ),
+}
+
+
+def list_sensors() -> list[str]:
+    """One line per built-in sensor, name first."""
+    return [f"{name}  {s.description}" for name, s in BUILTIN.items()]
+
+
+_FILE_CACHE: dict[str, Sensor] = {}
+
+
+def load_sensor(spec: str) -> Sensor:
+    """The sensor named ``spec`` (built-in) or read from a TOML file; ConfigError in one line.
+
+    A file may set ``base = "NAME"`` (a built-in to start from, default the plain
+    defaults) and any Sensor key.  Unknown keys, negative noise, ``bits`` outside 1-16
+    or an exposure <= 0 are refused, naming the key.
+    """
+    if spec in BUILTIN:
+        return BUILTIN[spec]
+    if spec in _FILE_CACHE:
+        return _FILE_CACHE[spec]
+    path = Path(spec)
+    if path.suffix.lower() != ".toml" and not path.exists():
+        raise ConfigError(f"--sensor: {spec!r} is neither a built-in sensor ({', '.join(BUILTIN)}) nor a .toml file")
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ConfigError(f"--sensor {spec}: cannot read ({exc.strerror})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"--sensor {spec}: not valid TOML ({exc})") from None
+    base_name = data.pop("base", None)
+    if base_name is not None and base_name not in BUILTIN:
+        raise ConfigError(f"--sensor {spec}: key 'base': {base_name!r} is not a built-in sensor ({', '.join(BUILTIN)})")
+    base = BUILTIN[base_name] if base_name else Sensor()
+    data.setdefault("name", path.stem)
+    sensor = make_sensor(data, f"--sensor {spec}", dataclasses.replace(base, ideal=False))
+    _FILE_CACHE[spec] = sensor
+    return sensor
+
+
+# ---------------------------------------------------------------- domain randomisation
+
+DISTRIBUTIONS = ("uniform", "loguniform", "normal", "choice")
+
+
+@dataclass(frozen=True)
+class Randomization:
+    """Per-parameter distributions, drawn per sample: {key: (kind, args)}."""
+
+    path: str
+    ranges: dict[str, tuple[str, tuple[Any, ...]]] = field(default_factory=dict)
+
+    def table(self) -> dict[str, Any]:
+        """JSON-ready {key: {kind: args}}."""
+        return {k: {kind: list(args)} for k, (kind, args) in self.ranges.items()}
+
+
+def load_randomization(path: str, base: Sensor) -> Randomization:
+    """Read a TOML file of ``key = {uniform = [lo, hi]}`` (or loguniform, normal = [mean, sd], choice = [...]) entries.
+
+    Every key must be a Sensor key, every end of a range a valid value of it; ConfigError in one line.
+    """
+    where = f"--randomize {path}"
+    try:
+        data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ConfigError(f"{where}: cannot read ({exc.strerror})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{where}: not valid TOML ({exc})") from None
+    ranges: dict[str, tuple[str, tuple[Any, ...]]] = {}
+    for key, spec in data.items():
+        if key not in _FIELDS or key in ("name", "description", "source", "ideal"):
+            raise ConfigError(f"{where}: unknown key {key!r}")
+        if not isinstance(spec, dict) or len(spec) != 1 or next(iter(spec)) not in DISTRIBUTIONS:
+            raise ConfigError(f"{where}: key {key!r}: give one of {', '.join(d + ' = [...]' for d in DISTRIBUTIONS)}")
+        kind, args = next(iter(spec.items()))
+        if not isinstance(args, list) or not args:
+            raise ConfigError(f"{where}: key {key!r}: {kind} needs a list")
+        if kind == "choice":
+            for v in args:
+                _check_value(key, v, where)
+        else:
+            if len(args) != 2 or not all(isinstance(a, (int, float)) and not isinstance(a, bool) for a in args):
+                raise ConfigError(f"{where}: key {key!r}: {kind} needs two numbers")
+            if isinstance(_FIELDS[key].default, (tuple, str, bool)):
+                raise ConfigError(f"{where}: key {key!r}: only 'choice' fits a non-numeric key")
+            if kind in ("uniform", "loguniform"):
+                if args[0] > args[1]:
+                    raise ConfigError(f"{where}: key {key!r}: {kind} [{args[0]}, {args[1]}] has low > high")
+                for a in args:
+                    _check_value(key, a, where)
+                if kind == "loguniform" and args[0] <= 0:
+                    raise ConfigError(f"{where}: key {key!r}: loguniform needs positive ends")
+            elif args[1] < 0:
+                raise ConfigError(f"{where}: key {key!r}: normal sd must be >= 0")
+        ranges[key] = (kind, tuple(args))
+    return Randomization(path=str(path), ranges=ranges)
+
+
+def _clip_to_bounds(key: str, value: float) -> float:
+    lo, incl, hi = _BOUNDS[key]
+    if lo is not None:
+        value = max(value, lo if incl else math.nextafter(lo, math.inf))
+    if hi is not None:
+        value = min(value, hi)
+    return value
+
+
+def draw_sensor(base: Sensor, randomization: Randomization | None, seed: int, index: int) -> tuple[Sensor, dict[str, Any]]:
+    """The sensor of sample ``index``: ``base`` with each randomised key drawn from its distribution; also the drawn values."""
+    if randomization is None or not randomization.ranges:
+        return base, {}
+    rng = np.random.default_rng([RANDOM_STREAM, int(seed), int(index)])
+    drawn: dict[str, Any] = {}
+    for key in sorted(randomization.ranges):
+        kind, args = randomization.ranges[key]
+        if kind == "choice":
+            value = args[int(rng.integers(len(args)))]
+        elif kind == "uniform":
+            value = float(rng.uniform(args[0], args[1]))
+        elif kind == "loguniform":
+            value = float(math.exp(rng.uniform(math.log(args[0]), math.log(args[1]))))
+        else:
+            value = _clip_to_bounds(key, float(rng.normal(args[0], args[1])))
+        if key in _INT_KEYS and not isinstance(value, (list, tuple)):
+            value = int(round(value))
+        drawn[key] = value
+    checked = {k: _check_value(k, v, f"--randomize {randomization.path}") for k, v in drawn.items()}
+    return dataclasses.replace(base, **checked), drawn
+
+
+# ---------------------------------------------------------------- the image model
+
+def camera_code(camera: str) -> int:
+    """A stable integer for a camera name (seeds its noise streams; any rig camera name works)."""
+    return zlib.crc32(camera.encode("utf-8"))
+
+
+def frame_rng(seed: int, index: int, camera: str) -> np.random.Generator:
+    """The per-frame noise generator of (dataset seed, sample index, camera)."""
+    return np.random.default_rng([SENSOR_STREAM, int(seed), int(index), camera_code(camera)])
+
+
+_PATTERNS: dict[tuple[int, str, int], dict[str, np.ndarray]] = {}
+
+
+def fixed_patterns(seed: int, camera: str, width: int, height: int | None = None) -> dict[str, np.ndarray]:
+    """Unit fixed-pattern maps of one camera (cached): normal PRNU/DSNU maps, uniform hot/dead maps, column maps.
+
+    The sensor's amplitudes scale them, so randomised amplitudes keep one physical sensor's pattern.
+    """
+    height = width if height is None else height
+    key = (int(seed), camera, int(width), int(height))
+    maps = _PATTERNS.get(key)
+    if maps is None:
+        rng = np.random.default_rng([PATTERN_STREAM, int(seed), camera_code(camera), int(width), int(height)])
+        shape = (height, width)
+        maps = {
+            "prnu": rng.standard_normal(shape, dtype=np.float32),
+            "dsnu": rng.standard_normal(shape, dtype=np.float32),
+            "hot": rng.random(shape, dtype=np.float32),
+            "dead": rng.random(shape, dtype=np.float32),
+            "column": rng.standard_normal(width).astype(np.float32),
+            "dead_order": rng.permutation(width),
+        }
+        if len(_PATTERNS) > 16:
+            _PATTERNS.clear()
+        _PATTERNS[key] = maps
+    return maps
+
+
+def focal_px(width: int, fov_deg: float) -> float:
+    """Pinhole focal length in px (as starnav.frames.focal_length_px)."""
+    return (width / 2.0) / math.tan(math.radians(fov_deg) / 2.0)
+
+
+_VIGNETTE: dict[tuple, np.ndarray] = {}
+
+
+def vignetting_map(sensor: Sensor, width: int, fov_deg: float) -> np.ndarray | None:
+    """Relative illumination (W, W) float32: cos^4 of the off-axis angle, or 1 + sum a_k rho^(2k) (rho = r / half-diagonal)."""
+    if sensor.vignetting == "none":
+        return None
+    key = (sensor.vignetting, sensor.vignetting_poly, width, fov_deg)
+    if key not in _VIGNETTE:
+        c = np.arange(width, dtype=np.float64) + 0.5 - width / 2.0
+        x, y = np.meshgrid(c, c)
+        r2 = x * x + y * y
+        if sensor.vignetting == "cos4":
+            f = focal_px(width, fov_deg)
+            v = (1.0 / (1.0 + r2 / (f * f))) ** 2  # cos^2 = f^2 / (f^2 + r^2)
+        else:
+            rho2 = r2 / (2.0 * (width / 2.0) ** 2)
+            v = np.ones_like(r2)
+            for k, a in enumerate(sensor.vignetting_poly, start=1):
+                v += a * rho2 ** k
+            v = np.clip(v, 0.0, None)
+        if len(_VIGNETTE) > 16:
+            _VIGNETTE.clear()
+        _VIGNETTE[key] = v.astype(np.float32)
+    return _VIGNETTE[key]
+
+
+def _bessel_j1(x: np.ndarray) -> np.ndarray:
+    """J1(x) by Bessel's integral (1/pi) int_0^pi cos(t - x sin t) dt, 96-point midpoint rule (|error| < 1e-9 for x < 40)."""
+    t = (np.arange(96) + 0.5) * (math.pi / 96)
+    return np.cos(t[None, :] - np.asarray(x).reshape(-1, 1) * np.sin(t)[None, :]).mean(axis=1).reshape(np.shape(x))
+
+
+def psf_kernel(sensor: Sensor) -> np.ndarray | None:
+    """The optics' extra PSF as a normalised 2-D kernel (odd size), supersampled 5x over each pixel; None for 'none'."""
+    if sensor.psf == "none" or (sensor.psf == "gaussian" and sensor.psf_sigma_px <= 0):
+        return None
+    if sensor.psf == "gaussian":
+        radius = int(math.ceil(3.5 * sensor.psf_sigma_px))
+    elif sensor.psf == "airy":
+        radius = int(math.ceil(3.0 * sensor.airy_radius_px))  # out to the third dark ring
+    else:
+        radius = int(math.ceil(sensor.defocus_radius_px + 0.5))
+    radius = max(radius, 1)
+    ss = 5
+    g = (np.arange((2 * radius + 1) * ss) + 0.5) / ss - (radius + 0.5)
+    x, y = np.meshgrid(g, g)
+    r = np.hypot(x, y)
+    if sensor.psf == "gaussian":
+        k = np.exp(-0.5 * (r / sensor.psf_sigma_px) ** 2)
+    elif sensor.psf == "airy":
+        u = AIRY_FIRST_ZERO * r / sensor.airy_radius_px
+        u = np.where(u == 0, 1e-12, u)
+        k = (2.0 * _bessel_j1(u) / u) ** 2
+    else:
+        k = (r <= sensor.defocus_radius_px).astype(np.float64)
+    k = k.reshape(2 * radius + 1, ss, 2 * radius + 1, ss).sum(axis=(1, 3))
+    return k / k.sum()
+
+
+def convolve(img: np.ndarray, kernel: np.ndarray) -> np.ndarray:
+    """Linear (zero-padded) 2-D convolution by FFT, same size as ``img``; flux leaving the image is lost."""
+    h, w = img.shape
+    kh, kw = kernel.shape
+    sh, sw = h + kh - 1, w + kw - 1
+    f = np.fft.rfft2(img, s=(sh, sw)) * np.fft.rfft2(kernel, s=(sh, sw))
+    out = np.fft.irfft2(f, s=(sh, sw))
+    return out[kh // 2:kh // 2 + h, kw // 2:kw // 2 + w].astype(np.float32)
+
+
+def _bilinear(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Bilinear samples of ``img`` at continuous pixel coordinates (x = col, y = row of pixel centres - 0.5); 0 outside."""
+    h, w = img.shape
+    x0 = np.floor(x).astype(np.int64)
+    y0 = np.floor(y).astype(np.int64)
+    fx, fy = (x - x0).astype(np.float32), (y - y0).astype(np.float32)
+    out = np.zeros(x.shape, dtype=np.float32)
+    for dy, wy in ((0, 1.0 - fy), (1, fy)):
+        for dx, wx in ((0, 1.0 - fx), (1, fx)):
+            xi, yi = x0 + dx, y0 + dy
+            ok = (xi >= 0) & (xi < w) & (yi >= 0) & (yi < h)
+            out += np.where(ok, img[np.clip(yi, 0, h - 1), np.clip(xi, 0, w - 1)], 0.0) * wx * wy
+    return out
+
+
+def smear_displacements(rate_deg_s: tuple[float, float, float], exposure_s: float, width: int, fov_deg: float,
+                        fraction: float) -> tuple[np.ndarray, np.ndarray]:
+    """Image motion (d col, d row) in px of a fixed star at every pixel after ``fraction`` of the exposure's rotation.
+
+    The camera turns by ``fraction * rate * exposure`` about its axes (x = image right,
+    y = image down, z = boresight: right-handed); a star's camera-frame direction d
+    becomes R^T d and lands by the pinhole model of starnav.frames
+    (col = W/2 + f x/z, row = W/2 + f y/z).  Exact for any angle (Rodrigues).
+    """
+    theta = np.radians(np.asarray(rate_deg_s, dtype=np.float64)) * exposure_s * fraction
+    f = focal_px(width, fov_deg)
+    c = (np.arange(width, dtype=np.float64) + 0.5 - width / 2.0) / f
+    x, y = np.meshgrid(c, c)
+    d = np.stack([x, y, np.ones_like(x)], axis=-1)
+    angle = float(np.linalg.norm(theta))
+    if angle == 0.0:
+        return np.zeros_like(x), np.zeros_like(x)
+    k = -theta / angle  # a fixed star turns the other way in the camera frame
+    cos, sin = math.cos(angle), math.sin(angle)
+    rot = d * cos + np.cross(k, d) * sin + k * (d @ k)[..., None] * (1.0 - cos)
+    z = np.where(rot[..., 2] > 1e-9, rot[..., 2], np.nan)
+    return f * (rot[..., 0] / z - x), f * (rot[..., 1] / z - y)
+
+
+def motion_smear(img: np.ndarray, rate_deg_s: tuple[float, float, float], exposure_s: float, fov_deg: float) -> np.ndarray:
+    """The image integrated over the exposure while the camera turns at ``rate_deg_s``: streaks along the stars' motion.
+
+    The exposure is split into K equal steps (K = twice the largest motion in px, 2..128);
+    each step samples the image where a star now at p was at that instant.
+    """
+    w = img.shape[0]
+    end_c, end_r = smear_displacements(rate_deg_s, exposure_s, w, fov_deg, 0.5)
+    longest = float(np.nanmax(np.hypot(end_c, end_r))) * 2.0 if np.isfinite(end_c).any() else 0.0
+    if longest < 0.05:
+        return img
+    steps = int(min(128, max(2, math.ceil(2.0 * longest))))
+    grid = np.arange(w, dtype=np.float64)
+    gx, gy = np.meshgrid(grid, grid)
+    out = np.zeros_like(img, dtype=np.float32)
+    for s in range(steps):
+        frac = (s + 0.5) / steps - 0.5
+        dc, dr = smear_displacements(rate_deg_s, exposure_s, w, fov_deg, frac)
+        out += _bilinear(img, np.nan_to_num(gx - dc, nan=-10.0), np.nan_to_num(gy - dr, nan=-10.0))
+    return out / steps
+
+
+def stray_light(sensor: Sensor, width: int, sun_image_dir: tuple[float, float] | None, sun_offaxis_deg: float,
+                fov_deg: float) -> np.ndarray | None:
+    """Stray light in e- per pixel over the exposure: a linear gradient and an exponential glow rising toward the Sun's side.
+
+    ``sun_image_dir``: unit (d col, d row) toward the Sun's projection; the glow is
+    ``stray_glow_e_s`` at the Sun-side edge when the Sun is at the field's edge and falls
+    as (half-FOV / off-axis angle)^2 beyond it (a point-source transmittance of the
+    baffle's simplest form); ``stray_glow_scale`` is its e-folding length in image widths.
+    """
+    if (sensor.stray_gradient_e_s <= 0 and sensor.stray_glow_e_s <= 0) or sun_image_dir is None:
+        return None
+    ux, uy = sun_image_dir
+    c = (np.arange(width, dtype=np.float32) + 0.5) / width - 0.5
+    t = c[None, :] * np.float32(ux) + c[:, None] * np.float32(uy)  # -0.5..0.5 across the image toward the Sun (edge at 0.5)
+    half = fov_deg / 2.0
+    falloff = min(1.0, (half / max(sun_offaxis_deg, 1e-6)) ** 2)
+    out = sensor.stray_gradient_e_s * (t + 0.5)
+    out = out + sensor.stray_glow_e_s * falloff * np.exp((t - 0.5) / sensor.stray_glow_scale)
+    return (out * sensor.exposure_s).astype(np.float32)
+
+
+def cosmic_rays(rng: np.random.Generator, sensor: Sensor, width: int) -> np.ndarray | None:
+    """Electrons (W, W) of the cosmic-ray hits of one exposure, or None.
+
+    Hits ~ Poisson(rate x sensor area x t); each a straight track from a random point in
+    a random direction, length exponential with mean ``cosmic_length_px`` (at least
+    one pixel), depositing ``cosmic_e`` electrons per pixel of path.
+    """
+    if sensor.cosmic_rate_cm2_s <= 0 or sensor.cosmic_e <= 0:
+        return None
+    area_cm2 = (width * sensor.pixel_um * 1e-4) ** 2
+    n = int(rng.poisson(sensor.cosmic_rate_cm2_s * area_cm2 * sensor.exposure_s))
+    if n == 0:
+        return None
+    img = np.zeros(width * width, dtype=np.float32)
+    for _ in range(n):
+        x0, y0 = rng.uniform(0, width, size=2)
+        ang = rng.uniform(0, 2 * math.pi)
+        length = max(1.0, float(rng.exponential(sensor.cosmic_length_px)))
+        k = max(2, int(math.ceil(length * 4)))
+        s = (np.arange(k) + 0.5) / k * length
+        xs, ys = x0 + s * math.cos(ang), y0 + s * math.sin(ang)
+        ok = (xs >= 0) & (xs < width) & (ys >= 0) & (ys < width)
+        np.add.at(img, ys[ok].astype(np.int64) * width + xs[ok].astype(np.int64), sensor.cosmic_e * length / k)
+    return img.reshape(width, width)
+
+
+def bloom(e: np.ndarray, full_well: float) -> np.ndarray:
+    """Charge above the full well spills half up, half down its column until it finds room (lost past the ends)."""
+    cols = np.flatnonzero((e > full_well).any(axis=0))
+    if cols.size == 0:
+        return e
+    sub = e[:, cols].astype(np.float64)
+    for _ in range(4 * e.shape[0]):
+        over = sub - full_well
+        np.clip(over, 0.0, None, out=over)
+        if not over.any():
+            break
+        sub -= over
+        half = 0.5 * over
+        sub[:-1] += half[1:]
+        sub[1:] += half[:-1]
+    e[:, cols] = np.minimum(sub, full_well)
+    return e
+
+
+def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_deg: float, rng: np.random.Generator,
+                 patterns: dict[str, np.ndarray] | None = None, stray: np.ndarray | None = None,
+                 cosmic: np.ndarray | None = None) -> np.ndarray:
+    """ADU frame (W, W) uint16 of a linear luminance image (W, W) in the renderers' unit (zero-point star = 1.0 total).
+
+    Order: optics PSF, motion smear, vignetting, stray light, PRNU, dark current
+    (DSNU, hot pixels), Poisson shot noise, cosmic rays, full well and blooming, dead
+    pixels/columns, read noise, gain, bias and column offsets, rounding and clipping.
+    """
+    w = signal.shape[0]
+    img = np.asarray(signal, dtype=np.float32)
+    kernel = psf_kernel(sensor)
+    if kernel is not None:
+        img = convolve(img, kernel)
+    if any(sensor.rate_deg_s):
+        img = motion_smear(img, sensor.rate_deg_s, sensor.exposure_s, fov_deg)
+    lam = img * np.float32(sensor.electrons_per_unit(zero_point_mag))  # expected photo-electrons
+    vig = vignetting_map(sensor, w, fov_deg)
+    if vig is not None:
+        lam *= vig
+    if stray is not None:
+        lam += stray
+    if sensor.prnu > 0 and patterns is not None:
+        lam *= np.maximum(1.0 + np.float32(sensor.prnu) * patterns["prnu"], 0.0)
+    dark = np.float32(sensor.dark_e_s * sensor.exposure_s)
+    if patterns is not None and sensor.dsnu > 0:
+        lam += np.maximum(dark * (1.0 + np.float32(sensor.dsnu) * patterns["dsnu"]), 0.0)
+    else:
+        lam += dark
+    if patterns is not None and sensor.hot_fraction > 0:
+        hot = patterns["hot"] < sensor.hot_fraction
+        lam[hot] += np.float32(sensor.hot_dark_e_s * sensor.exposure_s)
+    np.clip(lam, 0.0, None, out=lam)
+    e = rng.poisson(lam).astype(np.float32)
+    cr = cosmic_rays(rng, sensor, w) if cosmic is None else cosmic  # ``cosmic``: a given hit map (e-) instead of a draw
+    if cr is not None:
+        e += cr
+    if sensor.blooming:
+        e = bloom(e, sensor.full_well_e)
+    else:
+        np.minimum(e, np.float32(sensor.full_well_e), out=e)
+    if patterns is not None and (sensor.dead_pixel_fraction > 0 or sensor.dead_columns > 0):
+        if sensor.dead_pixel_fraction > 0:
+            e[patterns["dead"] < sensor.dead_pixel_fraction] = 0.0
+        if sensor.dead_columns > 0:
+            e[:, patterns["dead_order"][:sensor.dead_columns]] = 0.0
+    if sensor.read_noise_e > 0:
+        e += rng.standard_normal((w, w), dtype=np.float32) * np.float32(sensor.read_noise_e)
+    adu = e * np.float32(1.0 / sensor.gain_e_per_adu)
+    adu += np.float32(sensor.bias_adu)
+    if patterns is not None and sensor.column_offset_adu > 0:
+        adu += np.float32(sensor.column_offset_adu) * patterns["column"][None, :]
+    np.rint(adu, out=adu)
+    np.clip(adu, 0, sensor.adc_max, out=adu)
+    return adu.astype(np.uint16)
+
+
+def calibrated_linear(adu: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_deg: float) -> np.ndarray:
+    """ADU back to the renderers' linear unit: bias off, times gain, over electrons per unit, flat-fielded by the vignetting."""
+    lin = (np.asarray(adu, dtype=np.float32) - np.float32(sensor.bias_adu)) * np.float32(
+        sensor.gain_e_per_adu / sensor.electrons_per_unit(zero_point_mag))
+    vig = vignetting_map(sensor, lin.shape[0], fov_deg)
+    if vig is not None:
+        lin /= np.maximum(vig, 1e-3)
+    return lin
+
+
+def effective_psf_sigma(sensor: Sensor, render_sigma: float) -> float:
+    """Gaussian-equivalent PSF sigma in px of the renderer's PSF convolved with the optics' (second moments add)."""
+    k = psf_kernel(sensor)
+    if k is None:
+        return float(render_sigma)
+    r = k.shape[0] // 2
+    g = np.arange(-r, r + 1, dtype=np.float64)
+    var = float((k.sum(axis=0) * g * g).sum())  # per axis; pixel sampling adds 1/12
+    return math.sqrt(render_sigma ** 2 + max(var - 1.0 / 12.0, 0.0))
+
+
+def centroid_sigma_px(sensor: Sensor, mag: np.ndarray, psf_sigma: float, zero_point_mag: float = 3.0,
+                      min_snr: float = 5.0) -> np.ndarray:
+    """Per-axis centroid noise (px) of stars of magnitude ``mag``; inf below ``min_snr`` (not detected).
+
+    Thompson, Larson & Webb (2002), Biophys. J. 82, 2775, eq. 17, for a Gaussian PSF of
+    sigma s on pixels of size a = 1 with N signal electrons and background noise b per
+    pixel: sigma^2 = (s^2 + a^2/12) / N + 8 pi s^4 b^2 / (a^2 N^2).  b^2 holds the dark
+    shot noise, read noise and ADC rounding; SNR = N / sqrt(N + 4 pi s^2 b^2).
+    """
+    del zero_point_mag  # photo-electrons follow from the magnitude alone
+    n = np.asarray(sensor.star_electrons(mag), dtype=np.float64)
+    b2 = sensor.background_variance_e()
+    s = float(psf_sigma)
+    var = (s * s + 1.0 / 12.0) / n + 8.0 * math.pi * s ** 4 * b2 / (n * n)
+    snr = n / np.sqrt(n + 4.0 * math.pi * s * s * b2)
+    return np.where(snr >= min_snr, np.sqrt(var), np.inf)

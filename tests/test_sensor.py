@@ -1,0 +1,262 @@
+"""The sensor model: noise statistics against theory, photometry, defects, options, outputs, solver and bound."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from starnav.config import ConfigError, resolve
+from starnav.detect import detect_stars_robust
+from starnav.frames import project, apparent_directions
+from starnav.generate import main as gen_main, run
+from starnav.poses import sample_pose
+from starnav.pngio import read_png
+from starnav.reference import ReferenceRenderer, splat
+from starnav.sensor import (BUILTIN, Sensor, apply_sensor, calibrated_linear, cosmic_rays, fixed_patterns, frame_rng, load_sensor,
+                            make_sensor, motion_smear, smear_displacements)
+from starnav.sensor_render import detect_for_config, sensor_frame, star_sigma_for
+from starnav.sky import load_sky
+
+QUIET = lambda *_: None  # noqa: E731
+
+
+def _plain(**kw) -> Sensor:
+    """A sensor with no fixed pattern, no optics and no defects, for statistics against theory."""
+    base = dict(prnu=0.0, dsnu=0.0, hot_fraction=0.0, column_offset_adu=0.0, vignetting="none", psf="none",
+                cosmic_rate_cm2_s=0.0, bits=16, full_well_e=1e9, blooming=False)
+    base.update(kw)
+    return dataclasses.replace(Sensor(), **base)
+
+
+def test_dark_frame_mean_and_variance_match_theory():
+    s = _plain(exposure_s=1.0, dark_e_s=50.0, read_noise_e=5.0, gain_e_per_adu=2.0, bias_adu=500.0)
+    adu = apply_sensor(np.zeros((400, 400), np.float32), s, 3.0, 60.0, np.random.default_rng(1))
+    mean_adu = float(adu.mean())
+    expected_mean = s.bias_adu + s.dark_e_s * s.exposure_s / s.gain_e_per_adu
+    assert abs(mean_adu - expected_mean) / expected_mean < 0.03
+    # variance in e-: ADU variance times gain^2, less the ADC's rounding (1/12 ADU^2)
+    var_e = (float(adu.astype(np.float64).var()) - 1.0 / 12.0) * s.gain_e_per_adu ** 2
+    expected_var = s.read_noise_e ** 2 + s.dark_e_s * s.exposure_s
+    assert abs(var_e - expected_var) / expected_var < 0.03
+    # the dark signal alone in e- (bias removed) also matches dark x t within 3%
+    dark_e = (mean_adu - s.bias_adu) * s.gain_e_per_adu
+    assert abs(dark_e - 50.0) / 50.0 < 0.03
+
+
+def test_star_total_counts_match_the_photometric_zero_point():
+    s = _plain(exposure_s=0.1, aperture_mm=25.0, transmission=0.8, qe=0.6, read_noise_e=2.0, dark_e_s=0.0,
+               gain_e_per_adu=1.5, bias_adu=100.0)
+    mag, zp, w = 4.0, 3.0, 64
+    # by hand: 1000 photons s^-1 cm^-2 A^-1 x 880 A (V = 0), x 10^(-0.4 m), x pi (1.25 cm)^2, x 0.8 x 0.6 x 0.1 s
+    expected = 1000.0 * 880.0 * 10 ** (-0.4 * mag) * math.pi * 1.25 ** 2 * 0.8 * 0.6 * 0.1
+    assert s.star_electrons(mag) == pytest.approx(expected, rel=1e-12)
+    flux = 10 ** (-0.4 * (mag - zp))
+    lum = splat(np.array([32.3]), np.array([31.7]), np.array([flux]), np.ones((1, 3)), w, 0.8)[0].reshape(w, w)
+    totals = []
+    for k in range(5):
+        adu = apply_sensor(lum, s, zp, 60.0, np.random.default_rng(k))
+        totals.append(float(((adu.astype(np.float64) - s.bias_adu) * s.gain_e_per_adu).sum()))
+    assert abs(np.mean(totals) - expected) / expected < 0.02
+    assert expected > 5000  # a real test: shot noise of the sum is ~1%, not the whole tolerance
+
+
+def test_cosmic_ray_hit_is_not_detected_as_a_star():
+    s = dataclasses.replace(BUILTIN["startracker"], cosmic_rate_cm2_s=1000.0, hot_fraction=0.0)
+    w, zp = 128, 3.0
+    flux = 10 ** (-0.4 * (5.0 - zp))
+    lum = splat(np.array([40.5]), np.array([90.2]), np.array([flux]), np.ones((1, 3)), w, 0.8)[0].reshape(w, w)
+    hits = cosmic_rays(np.random.default_rng(3), s, w)  # about 5 tracks; drawn here so the test knows where they are
+    assert hits is not None and (hits > 0).sum() >= 6
+    adu = apply_sensor(lum.astype(np.float32), s, zp, 60.0, np.random.default_rng(7), fixed_patterns(0, "top", w), cosmic=hits)
+    cfg = resolve({"n": 1, "resolution": w, "sensor": "startracker"})
+    det = detect_for_config(cfg, adu.astype(np.float64) / s.adc_max)  # what the pose solver runs on a sensor's frame
+    d = np.hypot(det.col - 40.5, det.row - 90.2)
+    assert d.min() < 0.3  # the star is found
+    hr, hc = np.nonzero(hits > 0)
+    near_hit = np.hypot(det.col[:, None] - (hc + 0.5)[None, :], det.row[:, None] - (hr + 0.5)[None, :]).min(axis=1) < 2.0
+    assert not near_hit.any(), f"cosmic rays detected as stars at {list(zip(det.col[near_hit], det.row[near_hit]))}"
+    # without the shape tests the same tracks are found: the test can fail
+    plain = detect_stars_robust(calibrated_linear(adu, s, zp, 60.0), nsigma=5.0, psf_sigma=0.8, max_code=1.0)
+    plain_near = np.hypot(plain.col[:, None] - (hc + 0.5)[None, :], plain.row[:, None] - (hr + 0.5)[None, :]).min(axis=1) < 2.0
+    assert plain_near.any()
+
+
+def test_ideal_reproduces_todays_images_pixel_for_pixel(tmp_path):
+    config = resolve({"n": 2, "out": str(tmp_path / "d"), "resolution": 64, "quiet": True, "sensor": "ideal"})
+    assert "sensor" not in config.identity() and "raw" not in config.identity()
+    run(config, log=QUIET)
+    renderer = ReferenceRenderer(config, load_sky(config))
+    for index in range(2):
+        pose = sample_pose(config.seed, index, config.sampler, config.position_range)
+        for camera in ("top", "bottom"):
+            lit, values = renderer.render_lit(pose, camera)
+            today = renderer.png_from_lit(lit, values)
+            assert (tmp_path / "d" / "images" / f"{index:07d}_{camera}.png").read_bytes() == today
+
+
+def test_frames_are_seeded_by_seed_index_and_camera(tmp_path):
+    a = resolve({"n": 1, "out": str(tmp_path / "a"), "resolution": 64, "quiet": True, "sensor": "cheap", "png16": True})
+    b = resolve({"n": 1, "out": str(tmp_path / "b"), "resolution": 64, "quiet": True, "sensor": "cheap", "png16": True})
+    run(a, log=QUIET)
+    run(b, log=QUIET)
+    top_a = read_png(tmp_path / "a" / "images" / "0000000_top.png")
+    assert np.array_equal(top_a, read_png(tmp_path / "b" / "images" / "0000000_top.png"))
+    assert not np.array_equal(top_a, read_png(tmp_path / "a" / "images" / "0000000_bottom.png"))
+    assert frame_rng(0, 1, "top").random() != frame_rng(0, 2, "top").random() != frame_rng(1, 1, "top").random()
+    manifest = json.loads((tmp_path / "a" / "shards" / "0000000.json").read_text())
+    assert manifest["config"]["sensor"] == "cheap"
+    assert manifest["run"]["sensor"]["parameters"]["full_well_e"] == 8180.0
+
+
+def test_raw_mode_writes_the_adu(tmp_path):
+    config = resolve({"n": 1, "out": str(tmp_path / "r"), "resolution": 64, "quiet": True, "sensor": "startracker", "raw": True})
+    run(config, log=QUIET)
+    png = read_png(tmp_path / "r" / "images" / "0000000_top.png")
+    assert png.dtype == np.uint16 and (png.ndim == 2 or png.shape[2] == 1)
+    renderer = ReferenceRenderer(config, load_sky(config))
+    pose = sample_pose(0, 0)
+    lum = (np.array([0.2126, 0.7152, 0.0722]) @ renderer.render_planes(pose, "top")).reshape(64, 64)
+    adu = sensor_frame(lum, config, BUILTIN["startracker"], pose, "top", renderer.sky)
+    assert np.array_equal(png.reshape(64, 64), adu)
+    assert 55 < np.percentile(adu, 10) < 75  # the dark sky: the bias (64 ADU) plus a little dark signal, read noise 1.5 ADU
+
+
+def test_motion_smear_follows_the_pinhole_model():
+    w, fov = 128, 40.0
+    rate, t = (0.0, 0.0, 20.0), 0.5  # 10 deg about the boresight over the exposure
+    lum = np.zeros((w, w), np.float32)
+    col0, row0 = 100.5, 64.5  # 36 px right of the centre: a roll moves it along the row axis
+    lum[int(row0), int(col0)] = 1.0
+    out = motion_smear(lum, rate, t, fov)
+    assert abs(out.sum() - 1.0) < 0.02
+    # the path of a fixed star, by the module's Rodrigues rotation and independently by a 2-D rotation about the centre
+    dc, dr = smear_displacements(rate, t, w, fov, 0.5)
+    ang = math.radians(5.0)
+    x, y = col0 - 64.0, row0 - 64.0
+    # the camera turns +5 deg about its boresight (x right, y down, z forward): a fixed star turns -5 deg in (x, y)
+    x2, y2 = x * math.cos(ang) + y * math.sin(ang), -x * math.sin(ang) + y * math.cos(ang)
+    assert dc[int(row0), int(col0)] == pytest.approx(x2 - x, abs=0.02)
+    assert dr[int(row0), int(col0)] == pytest.approx(y2 - y, abs=0.02)
+    rr, cc = np.mgrid[0:w, 0:w] + 0.5
+    m = out / out.sum()
+    mr, mc = (m * rr).sum(), (m * cc).sum()
+    vrr, vcc = (m * (rr - mr) ** 2).sum(), (m * (cc - mc) ** 2).sum()
+    length = 2 * math.hypot(x2 - x, y2 - y)
+    assert vrr == pytest.approx(length ** 2 / 12.0, rel=0.15)  # a uniform streak along the rows ...
+    assert vcc < 0.3  # ... not across
+
+
+def test_motion_smear_matches_frames_yaw_for_the_top_camera():
+    """The top camera's boresight is +Z, so a roll about it is a yaw change: compare with starnav.frames.project."""
+    config = resolve({"n": 1, "resolution": 128})
+    sky = load_sky(config)
+    pose = sample_pose(0, 3)
+    dirs = apparent_directions(sky.unit, sky.distance, pose.position)
+    c0, r0, ins = project(dirs, pose.yaw_deg, "top", 128, 60.0)
+    c1, r1, _ = project(dirs, pose.yaw_deg + 2.0, "top", 128, 60.0)
+    dc, dr = smear_displacements((0.0, 0.0, 2.0), 1.0, 128, 60.0, 1.0)
+    sel = np.flatnonzero(ins & (np.hypot(c0 - 64, r0 - 64) > 20))[:20]
+    ci, ri = c0[sel].astype(int), r0[sel].astype(int)
+    # displacement field at pixel centres vs the exact displacement of stars at sub-pixel positions: 0.15 px apart
+    assert np.allclose(dc[ri, ci], (c1 - c0)[sel], atol=0.15)
+    assert np.allclose(dr[ri, ci], (r1 - r0)[sel], atol=0.15)
+
+
+@pytest.mark.parametrize("body,key", [
+    ("sensor_bogus = 3\n", "sensor_bogus"),
+    ("read_noise_e = -1.0\n", "read_noise_e"),
+    ("bits = 17\n", "bits"),
+    ("bits = 0\n", "bits"),
+    ("exposure_s = 0\n", "exposure_s"),
+    ("exposure_s = -0.1\n", "exposure_s"),
+])
+def test_bad_sensor_file_is_one_line_naming_the_key(tmp_path, capsys, body, key):
+    path = tmp_path / "bad.toml"
+    path.write_text('base = "startracker"\n' + body)
+    code = gen_main(["--n", "1", "--out", str(tmp_path / "d"), "--sensor", str(path)])
+    err = capsys.readouterr().err.strip()
+    assert code == 2
+    assert len(err.splitlines()) == 1 and key in err
+
+
+def test_bad_randomize_file_and_ideal_raw_are_refused(tmp_path, capsys):
+    path = tmp_path / "r.toml"
+    path.write_text('gain = {uniform = [1, 2]}\n')
+    assert gen_main(["--n", "1", "--out", str(tmp_path / "d"), "--sensor", "startracker", "--randomize", str(path)]) == 2
+    assert "gain" in capsys.readouterr().err
+    path.write_text('read_noise_e = {uniform = [-1, 2]}\n')
+    assert gen_main(["--n", "1", "--out", str(tmp_path / "d"), "--sensor", "startracker", "--randomize", str(path)]) == 2
+    assert "read_noise_e" in capsys.readouterr().err
+    assert gen_main(["--n", "1", "--out", str(tmp_path / "d"), "--raw"]) == 2
+    assert "--raw" in capsys.readouterr().err
+
+
+def test_sensor_list_prints_one_a_line_name_first(capsys):
+    assert gen_main(["--sensor", "list"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert [line.split()[0] for line in lines] == list(BUILTIN)
+
+
+def test_sensor_file_over_a_builtin(tmp_path):
+    path = tmp_path / "mine.toml"
+    path.write_text('base = "startracker"\nexposure_s = 0.05\nrate_deg_s = [0.0, 0.5, 0.0]\n')
+    s = load_sensor(str(path))
+    assert s.exposure_s == 0.05 and s.rate_deg_s == (0.0, 0.5, 0.0) and s.full_well_e == BUILTIN["startracker"].full_well_e
+    with pytest.raises(ConfigError, match="rate_deg_s"):
+        make_sensor({"rate_deg_s": [1.0, 2.0]})
+
+
+def test_randomize_draws_per_sample_into_a_sidecar(tmp_path):
+    path = tmp_path / "r.toml"
+    path.write_text('exposure_s = {uniform = [0.05, 0.2]}\nread_noise_e = {loguniform = [5, 50]}\npsf = {choice = ["none", "gaussian"]}\n')
+    config = resolve({"n": 4, "out": str(tmp_path / "d"), "resolution": 32, "quiet": True, "sensor": "startracker",
+                      "randomize": str(path)})
+    run(config, log=QUIET)
+    rows = list(csv.DictReader(open(tmp_path / "d" / "labels" / "sensor_0000000.csv")))
+    assert [int(r["index"]) for r in rows] == [0, 1, 2, 3]
+    exposures = [float(r["exposure_s"]) for r in rows]
+    assert all(0.05 <= e <= 0.2 for e in exposures) and len(set(exposures)) == 4
+    assert all(5 <= float(r["read_noise_e"]) <= 50 for r in rows)
+    manifest = json.loads((tmp_path / "d" / "shards" / "0000000.json").read_text())
+    assert manifest["run"]["sensor"]["randomize"]["ranges"]["exposure_s"] == {"uniform": [0.05, 0.2]}
+    from starnav.validate import check_dataset
+
+    check_dataset(tmp_path / "d")  # the sidecar is not mistaken for a label CSV
+
+
+def test_observe_bound_follows_the_sensor():
+    config = resolve({"n": 1, "resolution": 256, "sensor": "startracker"})
+    sky = load_sky(config)
+    sigma = star_sigma_for(config, sky)
+    order = np.argsort(sky.mag)
+    assert sigma[order[-1]] > sigma[order[len(order) // 2]] > sigma[order[0]] > 0  # fainter stars, noisier centroids
+    from starnav.observe import observability
+
+    cheap = resolve({"n": 1, "resolution": 256, "sensor": "cheap"})
+    a = observability(sky, config, 0.05, 3, sigma)
+    b = observability(sky, cheap, 0.05, 3, star_sigma_for(cheap, sky))
+    assert 0 < a["crb_yaw_arcsec"] < b["crb_yaw_arcsec"] < math.inf  # the cheap camera's stars are noisier
+
+
+def test_solver_uses_the_robust_detector_and_solves_star_tracker_frames(tmp_path):
+    config = resolve({"n": 3, "out": str(tmp_path / "s"), "resolution": 256, "quiet": True, "sensor": "startracker",
+                      "preset": "physical"})
+    run(config, log=QUIET)
+    from starnav.solve_dataset import run as solve_run
+
+    summary = solve_run({"data_dir": tmp_path / "s", "split": "all", "fractions": "0.7,0.15,0.15", "prior": "none",
+                         "out": None, "json_path": None, "workers": 1, "limit": None, "bound_poses": 3, "quiet": True},
+                        log=QUIET)
+    assert summary["success_rate"] == 1.0
+    # the detector in use is the robust one: hot pixels are not among the detections
+    img = np.zeros((64, 64))
+    adu = np.full((64, 64), BUILTIN["startracker"].bias_adu)
+    adu[30, 30] = 4000  # one hot pixel, saturated
+    img[...] = adu / BUILTIN["startracker"].adc_max
+    assert len(detect_for_config(config, img)) == 0
