@@ -589,21 +589,27 @@ def cosmic_rays(rng: np.random.Generator, sensor: Sensor, width: int) -> np.ndar
 
 
 def bloom(e: np.ndarray, full_well: float) -> np.ndarray:
-    """Charge above the full well spills half up, half down its column until it finds room (lost past the ends)."""
+    """Charge above the full well spills along its column, half up and half down, filling the nearest pixels with room.
+
+    Each run of over-full pixels in a column gives its excess to the pixels beyond its two
+    ends, each filled to the full well in turn; charge reaching the array's ends is lost.
+    """
     cols = np.flatnonzero((e > full_well).any(axis=0))
-    if cols.size == 0:
-        return e
-    sub = e[:, cols].astype(np.float64)
-    for _ in range(4 * e.shape[0]):
-        over = sub - full_well
-        np.clip(over, 0.0, None, out=over)
-        if not over.any():
-            break
-        sub -= over
-        half = 0.5 * over
-        sub[:-1] += half[1:]
-        sub[1:] += half[:-1]
-    e[:, cols] = np.minimum(sub, full_well)
+    for c in cols:
+        v = e[:, c].astype(np.float64)
+        idx = np.flatnonzero(v > full_well)
+        runs = np.split(idx, np.flatnonzero(np.diff(idx) > 1) + 1)
+        for run in runs:
+            excess = float((v[run] - full_well).sum())
+            v[run] = full_well
+            for step, start in ((-1, int(run[0]) - 1), (1, int(run[-1]) + 1)):
+                left, i = 0.5 * excess, start
+                while left > 0 and 0 <= i < v.size:
+                    take = min(max(full_well - v[i], 0.0), left)
+                    v[i] += take
+                    left -= take
+                    i += step
+        e[:, c] = v
     return e
 
 

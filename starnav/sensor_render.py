@@ -197,21 +197,32 @@ def sensor_frame(lum: np.ndarray, config: GenConfig, sensor: Sensor, pose: Any, 
     return apply_sensor(lum, sensor, config.zero_point_mag, config.fov_deg, rng, fixed_patterns(config.seed, camera, w), stray)
 
 
+_TABLES: dict[tuple[int, int], np.ndarray] = {}
+
+
+def _encode_table(adc_max: int, depth: int) -> np.ndarray:
+    """The sRGB code (8 or 16 bits) of every ADU value 0..adc_max as linear ADU / adc_max."""
+    from starnav.imaging import quantise, srgb_encode
+
+    key = (adc_max, depth)
+    if key not in _TABLES:
+        _TABLES[key] = quantise(srgb_encode(np.arange(adc_max + 1, dtype=np.float64) / adc_max), depth)
+    return _TABLES[key]
+
+
 def encode_frame(adu: np.ndarray, sensor: Sensor, config: GenConfig) -> tuple[bytes, np.ndarray]:
     """(PNG bytes, EXR float image (W, W, 3)) of an ADU frame, as the configuration asks (developed or --raw)."""
-    from starnav.imaging import quantise, srgb_encode
     from starnav.pngio import png_from_scanlines
 
     h, w = adu.shape
     if getattr(config, "raw", False):
         pixels = adu.astype(np.uint16)
         depth = 16
-        exr = np.repeat(adu.astype(np.float32)[..., None], 3, axis=2)
+        exr = np.repeat(adu.astype(np.float32)[..., None], 3, axis=2) if config.exr else None
     else:
-        linear = adu.astype(np.float64) / sensor.adc_max
         depth = 16 if config.png16 else 8
-        pixels = quantise(srgb_encode(linear), depth)
-        exr = np.repeat(linear.astype(np.float32)[..., None], 3, axis=2)
+        pixels = _encode_table(sensor.adc_max, depth)[adu]  # sRGB codes of ADU / full scale, by table
+        exr = np.repeat((adu.astype(np.float32) / np.float32(sensor.adc_max))[..., None], 3, axis=2) if config.exr else None
     if depth == 16:
         body = pixels.astype(">u2").view(np.uint8).reshape(h, 2 * w)
     else:

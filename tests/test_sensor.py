@@ -260,3 +260,13 @@ def test_solver_uses_the_robust_detector_and_solves_star_tracker_frames(tmp_path
     adu[30, 30] = 4000  # one hot pixel, saturated
     img[...] = adu / BUILTIN["startracker"].adc_max
     assert len(detect_for_config(config, img)) == 0
+
+
+def test_full_well_blooms_along_the_column_and_keeps_the_charge():
+    from starnav.sensor import bloom
+
+    e = np.zeros((40, 9), np.float32)
+    e[20, 4] = 10_500.0  # ten and a half full wells in one pixel
+    out = bloom(e.copy(), 1000.0)
+    assert out.max() <= 1000.0 and out.sum() == pytest.approx(10_500.0)
+    assert np.count_nonzero(out[:, 4]) == 11 and np.count_nonzero(out[:, [3, 5]]) == 0  # a vertical trail, nothing sideways

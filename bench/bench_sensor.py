@@ -1,0 +1,104 @@
+"""Benchmark: the sensor model's rendering cost on top of the reference renderer, at 512 px.
+
+    python bench/bench_sensor.py [--n 40] [--resolution 512] [--repeats 3]
+
+Runs the real generator (`starnav.generate.run`, one process, into a temporary folder,
+PNG encoding and atomic writes included) for ``--sensor ideal`` (today's sparse path),
+``startracker`` and ``cheap``, interleaved, median of the repeats, and prints pairs/s and
+the overhead over ideal, with the command and the machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from starnav.config import resolve  # noqa: E402
+from starnav.generate import run  # noqa: E402
+from starnav.machine import describe_machine  # noqa: E402
+
+
+def time_sensor(sensor: str, n: int, resolution: int) -> float:
+    """Seconds to generate n pairs with this sensor (one process)."""
+    out = tempfile.mkdtemp(prefix="starnav-bench-sensor-")
+    try:
+        config = resolve({"n": n, "out": out, "resolution": resolution, "quiet": True, "sensor": sensor})
+        t = time.perf_counter()
+        run(config, log=lambda *_: None)
+        return time.perf_counter() - t
+    finally:
+        shutil.rmtree(out, ignore_errors=True)
+
+
+def picture(path: Path, resolution: int = 512) -> None:
+    """docs/images/sensors.png: sample 0's top camera (centre 192 px) under each built-in sensor, the same asinh stretch."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from starnav.poses import sample_pose
+    from starnav.reference import ReferenceRenderer
+    from starnav.sensor import BUILTIN, calibrated_linear
+    from starnav.sensor_render import sensor_frame
+    from starnav.sky import load_sky
+
+    fig, axes = plt.subplots(1, 3, figsize=(12, 4.3))
+    pose = sample_pose(0, 0)
+    for ax, name in zip(axes, BUILTIN):
+        config = resolve({"n": 1, "resolution": resolution, "sensor": name})
+        r = ReferenceRenderer(config, load_sky(config))
+        lum = (np.array([0.2126, 0.7152, 0.0722]) @ r.render_planes(pose, "top")).reshape(resolution, resolution)
+        if name == "ideal":
+            img = np.minimum(lum, 1.0)
+        else:
+            s = BUILTIN[name]
+            img = calibrated_linear(sensor_frame(lum, config, s, pose, "top", r.sky), s, config.zero_point_mag, config.fov_deg)
+        c = resolution // 2
+        crop = img[c - 96:c + 96, c - 96:c + 96]
+        ax.imshow(np.arcsinh(np.clip(crop, -0.01, None) / 0.002), cmap="gray", vmin=0, vmax=np.arcsinh(0.3 / 0.002))
+        ax.set_title(f"{name}" + ("" if name == "ideal" else f" ({BUILTIN[name].exposure_s * 1000:g} ms)"))
+        ax.axis("off")
+    fig.suptitle("sample 0, top camera, centre 192 px of 512 (asinh stretch, calibrated to the renderer's linear unit)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Print the table (or, with --image, draw the picture)."""
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--n", type=int, default=40)
+    p.add_argument("--resolution", type=int, default=512)
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--sensors", default="ideal,startracker,cheap")
+    p.add_argument("--image", type=Path, default=None, help="draw docs/images/sensors.png instead")
+    a = p.parse_args(argv)
+    if a.image is not None:
+        picture(a.image)
+        return 0
+    sensors = a.sensors.split(",")
+    times: dict[str, list[float]] = {s: [] for s in sensors}
+    for _ in range(a.repeats):
+        for s in sensors:
+            times[s].append(time_sensor(s, a.n, a.resolution))
+    print(f"command: python bench/bench_sensor.py --n {a.n} --resolution {a.resolution} --repeats {a.repeats}")
+    print(f"machine: {describe_machine()}")
+    base = statistics.median(times[sensors[0]]) / a.n
+    print("| sensor | ms/pair (median) | pairs/s | overhead over ideal |")
+    print("| --- | --- | --- | --- |")
+    for s in sensors:
+        per = statistics.median(times[s]) / a.n
+        print(f"| {s} | {1000 * per:.1f} | {1 / per:.1f} | {100 * (per / base - 1):+.0f}% |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
