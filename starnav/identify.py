@@ -26,7 +26,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from starnav.detect import Detections
-from starnav.frames import CAMERAS, apparent_directions, camera_axes, focal_length_px, unproject
+from starnav.frames import CAMERAS, apparent_directions
 from starnav.posefit import CameraMatches, PoseModel
 
 GRID_STEP_RAD = 0.012
@@ -93,15 +93,15 @@ def associate(model: PoseModel, theta: np.ndarray, detections: Mapping[str, Dete
     part (large gates need sparse fields to stay unambiguous).
     """
     out: dict[str, CameraMatches] = {}
-    res = model.resolution
     for camera, det in detections.items():
+        width, height = model.size(camera)
         cand = candidates[camera]
         col, row, inside = model.pixels(theta, camera, cand)
         idx = cand[inside]
         col, row = col[inside], row[inside]
         flux = model.sky.flux[idx]
         good = ~crowded(col, row, flux, min_sep)
-        good &= (col > edge) & (col < res - edge) & (row > edge) & (row < res - edge)
+        good &= (col > edge) & (col < width - edge) & (row > edge) & (row < height - edge)
         idx, col, row, flux = idx[good], col[good], row[good], flux[good]
         eligible = len(idx)
         dsel = np.arange(len(det))
@@ -118,14 +118,17 @@ def associate(model: PoseModel, theta: np.ndarray, detections: Mapping[str, Dete
 def reachable_stars(model: PoseModel, reach: float, cameras: tuple[str, ...] = CAMERAS) -> dict[str, np.ndarray]:
     """Sky indices of the stars that can appear in each camera from any position within ``reach`` (1e6 km), any yaw."""
     sky = model.sky
-    f = focal_length_px(model.resolution, model.fov_deg)
-    half_diag = math.atan(math.sqrt(2.0) * (model.resolution / 2.0 + 8.0) / f)
     shift = np.arcsin(np.minimum(1.0, reach / sky.distance))
     out = {}
     for camera in cameras:
-        _, _, fwd = camera_axes(0.0, camera)
-        angle = np.arccos(np.clip(sky.unit @ fwd, -1.0, 1.0))
-        out[camera] = np.flatnonzero(angle <= half_diag + shift + 1e-6)
+        cam = model.rig.camera(camera)
+        fwd = cam.mount[2]
+        if not model.yaw_only or abs(abs(fwd[2]) - 1.0) > 1e-12 or cam.distorted:
+            out[camera] = np.arange(len(sky))  # the boresight can point anywhere
+            continue
+        half_diag = math.atan(math.hypot((cam.width / 2.0 + 8.0) / cam.fx, (cam.height / 2.0 + 8.0) / cam.fy))
+        angle = np.arccos(np.clip(sky.unit @ np.array([0.0, 0.0, float(np.sign(fwd[2]))]), -1.0, 1.0))
+        out[camera] = np.flatnonzero(angle <= half_diag + shift + 2e-3 + 1e-6)
     return out
 
 
@@ -156,7 +159,7 @@ def lost_in_space(model: PoseModel, detections: Mapping[str, Detections], bounds
         order = order[:VOTERS]
         if len(order) < 3:
             continue
-        d0 = unproject(det.col[order], det.row[order], 0.0, camera, model.resolution, model.fov_deg)
+        d0 = model.rig.camera(camera).unproject(det.col[order], det.row[order], np.eye(3))
         polar_d = np.arccos(np.clip(d0[:, 2], -1.0, 1.0))
         az_d = np.degrees(np.arctan2(d0[:, 1], d0[:, 0]))
         near_axis = (polar_d < MIN_POLAR_RAD) | (polar_d > math.pi - MIN_POLAR_RAD)

@@ -20,7 +20,7 @@ from typing import Mapping
 
 import numpy as np
 
-from starnav.frames import apparent_directions, label_to_world, project
+from starnav.frames import aberrate, apparent_directions, label_to_world, project, rotation_vector_matrix, yaw_rotation
 
 PARAMS = ("x", "z", "y", "yaw_deg")
 STEPS = np.array([0.5, 0.5, 0.5, 0.01])
@@ -63,23 +63,55 @@ class PoseFit:
 
 
 class PoseModel:
-    """Pixel positions of catalogue stars in each camera as a function of the pose parameters."""
+    """Pixel positions of catalogue stars in each camera as a function of the pose parameters.
 
-    def __init__(self, sky, resolution: int, fov_deg: float):
+    Yaw-only attitudes: ``theta = (x, z, y, yaw_deg)``.  Any attitude:
+    ``theta = (x, z, y, r1, r2, r3)``, the attitude being ``reference @ R(r)`` with ``r`` a
+    rotation vector (radians) in the body frame about the model's reference attitude.
+    ``velocity`` (km/s, world) aberrates the apparent directions when set.
+    """
+
+    def __init__(self, sky, resolution: int, fov_deg: float, rig=None, yaw_only: bool = True, fit_velocity: bool = False):
+        from starnav.rigs import builtin_rig
+
         self.sky = sky
         self.resolution = int(resolution)
         self.fov_deg = float(fov_deg)
+        self.rig = rig if rig is not None else builtin_rig("seed", self.resolution, self.fov_deg)
+        self.yaw_only = bool(yaw_only)
+        self.seed_geometry = self.yaw_only and self.rig.name == "seed"
+        self.reference = np.eye(3)
+        self.velocity: np.ndarray | None = None
+        self.fit_velocity = bool(fit_velocity) and not self.yaw_only
+        """With it, ``theta`` gains (vx, vy, vz) in km/s: the velocity seen through stellar aberration."""
+        self.steps = STEPS if self.yaw_only else np.array([0.5, 0.5, 0.5, 1e-5, 1e-5, 1e-5] + [0.5] * (3 * self.fit_velocity))
 
     @staticmethod
     def position(theta: np.ndarray) -> np.ndarray:
         """World position of the probe for parameters ``theta``."""
         return label_to_world(float(theta[0]), float(theta[1]), float(theta[2]))
 
+    def attitude(self, theta: np.ndarray) -> np.ndarray:
+        """Body-to-world rotation for parameters ``theta``."""
+        if self.yaw_only:
+            return yaw_rotation(float(theta[3]))
+        return self.reference @ rotation_vector_matrix(theta[3:6])
+
+    def size(self, camera: str) -> tuple[int, int]:
+        """(width, height) of a camera's images."""
+        cam = self.rig.camera(camera)
+        return cam.width, cam.height
+
     def pixels(self, theta: np.ndarray, camera: str, star: np.ndarray, margin: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(col, row, inside) of the Sky stars ``star`` in ``camera`` for parameters ``theta``."""
         star = np.asarray(star, dtype=np.int64)
         dirs = apparent_directions(self.sky.unit[star], self.sky.distance[star], self.position(theta))
-        return project(dirs, float(theta[3]), camera, self.resolution, self.fov_deg, margin)
+        velocity = theta[6:9] if self.fit_velocity else self.velocity
+        if velocity is not None:
+            dirs = aberrate(dirs, velocity)
+        if self.seed_geometry:
+            return project(dirs, float(theta[3]), camera, self.resolution, self.fov_deg, margin)
+        return self.rig.camera(camera).project(dirs, self.attitude(theta), margin)
 
     def predict(self, theta: np.ndarray, matches: Mapping[str, CameraMatches]) -> np.ndarray:
         """Stacked (col, row) predictions, camera after camera, of all matched stars: shape (2 n,)."""
@@ -90,9 +122,9 @@ class PoseModel:
         return np.concatenate(parts) if parts else np.zeros(0)
 
     def jacobian(self, theta: np.ndarray, matches: Mapping[str, CameraMatches]) -> np.ndarray:
-        """d predictions / d theta by central differences: shape (2 n, 4)."""
+        """d predictions / d theta by central differences: shape (2 n, len(theta))."""
         cols = []
-        for k, h in enumerate(STEPS):
+        for k, h in enumerate(self.steps):
             plus, minus = theta.copy(), theta.copy()
             plus[k] += h
             minus[k] -= h
@@ -144,7 +176,7 @@ def fit_pose(
     model: PoseModel,
     matches: Mapping[str, CameraMatches],
     theta0: np.ndarray,
-    free: tuple[bool, ...] = (True, True, True, True),
+    free: tuple[bool, ...] | None = None,
     iterations: int = 12,
     tol: float = 1e-7,
 ) -> PoseFit:
@@ -155,7 +187,7 @@ def fit_pose(
     position comes back with a huge 1-sigma, never a confident number.
     """
     theta = np.asarray(theta0, dtype=np.float64).copy()
-    freemask = np.asarray(free, dtype=bool)
+    freemask = np.ones(theta.size, dtype=bool) if free is None else np.asarray(free, dtype=bool)
     obs = observed(matches)
     n = obs.size // 2
     if n < 2:
@@ -170,7 +202,7 @@ def fit_pose(
         norm = np.hypot(resid[0::2], resid[1::2])
         w = huber_weights(norm, robust_scale(norm))
         w2 = np.repeat(w, 2)
-        if it > 1 and np.any(np.abs(theta - jac_at) > 10 * STEPS):
+        if it > 1 and np.any(np.abs(theta - jac_at) > 10 * model.steps):
             full_jac, jac_at = model.jacobian(theta, matches), theta.copy()  # pixel motion is nearly linear: refresh rarely
         jac = full_jac[:, freemask]
         cost = float(np.sum(w2 * resid**2))
@@ -198,7 +230,7 @@ def fit_pose(
     w2 = np.repeat(w, 2)
     dof = max(2 * n - int(freemask.sum()), 1)
     s2 = float(np.sum(w2 * resid**2) / dof)
-    cov = _covariance(model.jacobian(theta, matches) if np.any(np.abs(theta - jac_at) > STEPS) else full_jac, w2, resid)
+    cov = _covariance(model.jacobian(theta, matches) if np.any(np.abs(theta - jac_at) > model.steps) else full_jac, w2, resid)
     per_camera, at = {}, 0
     for camera, m in matches.items():
         per_camera[camera] = resid[at:at + 2 * len(m)].reshape(-1, 2)

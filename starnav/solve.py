@@ -30,7 +30,7 @@ import numpy as np
 from starnav.config import GenConfig
 from starnav.detect import Detections, detect_stars  # noqa: F401
 from starnav.sensor_render import detect_for_config
-from starnav.frames import CAMERAS, UNITS_KM, focal_length_px
+from starnav.frames import CAMERAS, UNITS_KM, matrix_to_quaternion, quaternion_to_matrix
 from starnav.identify import associate, lost_in_space, reachable_stars
 from starnav.posefit import PoseFit, PoseModel, fit_pose
 from starnav.poses import position_bounds
@@ -63,6 +63,13 @@ class SolveResult:
     sigma_z: float = math.nan
     sigma_y: float = math.nan
     sigma_yaw_deg: float = math.nan
+    quat: tuple[float, float, float, float] | None = None
+    """Body-to-world unit quaternion (w, x, y, z) of the solved attitude (any attitude model)."""
+    sigma_attitude_arcsec: tuple[float, float, float] | None = None
+    """1-sigma of the attitude about the body axes b1, b2, b3 (general attitudes)."""
+    velocity: tuple[float, float, float] | None = None
+    """The velocity fitted from stellar aberration (km/s, world), when the dataset has one."""
+    sigma_velocity_kms: tuple[float, float, float] | None = None
     matched: dict[str, int] = field(default_factory=dict)
     detected: dict[str, int] = field(default_factory=dict)
     rms_px: float = math.nan
@@ -84,6 +91,12 @@ class SolveResult:
             "sigma_x_km": self.sigma_x * UNITS_KM, "sigma_z_km": self.sigma_z * UNITS_KM,
             "sigma_y_km": self.sigma_y * UNITS_KM, "sigma_yaw_arcsec": self.sigma_yaw_deg * 3600.0,
         }
+        q = self.quat or (math.nan,) * 4
+        a = self.sigma_attitude_arcsec or (math.nan,) * 3
+        out.update(qw=q[0], qx=q[1], qy=q[2], qz=q[3], sigma_att1_arcsec=a[0], sigma_att2_arcsec=a[1], sigma_att3_arcsec=a[2])
+        v = self.velocity or (math.nan,) * 3
+        sv = self.sigma_velocity_kms or (math.nan,) * 3
+        out.update(vx=v[0], vy=v[1], vz=v[2], sigma_vx_kms=sv[0], sigma_vy_kms=sv[1], sigma_vz_kms=sv[2])
         for c in cameras:
             out[f"matched_{c}"] = self.matched.get(c, 0)
         for c in cameras:
@@ -100,19 +113,25 @@ def _failed(reason: str, **kw) -> SolveResult:
 class PoseSolver:
     """Solver for the samples of one dataset configuration (its sky, cameras and pose range)."""
 
-    def __init__(self, config: GenConfig, sky: Sky, cameras: tuple[str, ...] = CAMERAS):
+    def __init__(self, config: GenConfig, sky: Sky, cameras: tuple[str, ...] | None = None):
+        from starnav.rigs import load_rig
+
         self.config = config
         self.sky = sky
-        self.cameras = tuple(cameras)
-        self.model = PoseModel(sky, config.resolution, config.fov_deg)
-        self.bounds = position_bounds(config.sampler, config.position_range)
+        self.rig = load_rig(config.rig, config.resolution, config.fov_deg)
+        self.cameras = tuple(cameras) if cameras is not None else self.rig.names
+        self.yaw_only = config.attitude == "yaw"
+        self.fit_velocity = not self.yaw_only and config.aberration and config.velocity != "none"
+        self.model = PoseModel(sky, config.resolution, config.fov_deg, self.rig, self.yaw_only, self.fit_velocity)
+        self.bounds = position_bounds(config.sampler, config.position_range, config.y_range)
         reach = math.hypot(max(map(abs, self.bounds["x"])), max(map(abs, self.bounds["z"])))
         self.candidates = reachable_stars(self.model, reach, self.cameras)
-        f = focal_length_px(config.resolution, config.fov_deg)
+        f = max(cam.fx for cam in self.rig.cameras)
         self.position_free = bool(f * config.position_range / float(np.median(sky.distance)) >= UNOBSERVABLE_PX)
         self.centre = np.array([0.5 * sum(self.bounds[k]) for k in ("x", "z", "y")])
         y_free = self.bounds["y"][1] > self.bounds["y"][0]
-        self.free = (self.position_free, self.position_free, self.position_free and y_free, True)
+        position = (self.position_free, self.position_free, self.position_free and y_free)
+        self.free = position + ((True,) if self.yaw_only else (True, True, True)) + (True,) * (3 * self.fit_velocity)
 
     # ------------------------------------------------------------------ detection
 
@@ -122,10 +141,10 @@ class PoseSolver:
 
     def _frame_problem(self, camera: str, image: np.ndarray) -> str | None:
         """Why a frame cannot be used at all (wrong size, saturated), or None."""
-        res = self.config.resolution
+        want_w, want_h = self.model.size(camera)
         h, w = image.shape[:2]
-        if (h, w) != (res, res):
-            return f"camera {camera}: image is {w}x{h} px, the configuration's cameras are {res}x{res}"
+        if (w, h) != (want_w, want_h):
+            return f"camera {camera}: image is {w}x{h} px, the configuration's camera is {want_w}x{want_h}"
         if not np.all(np.isfinite(image)):
             return f"camera {camera}: image has NaN or infinite pixels"
         top = np.maximum(np.maximum(image[..., 0], image[..., 1]), image[..., 2]) if image.ndim == 3 else image
@@ -137,7 +156,12 @@ class PoseSolver:
     # ------------------------------------------------------------------ solving
 
     def solve(self, images: Mapping[str, np.ndarray], prior: np.ndarray | None = None) -> SolveResult:
-        """Solve one sample from linear images keyed by camera; ``prior`` is (x, z, y, yaw_deg) or None."""
+        """Solve one sample from linear images keyed by camera.
+
+        ``prior``: None (lost in space); (x, z, y, yaw_deg) for yaw-only attitudes;
+        (x, z, y, qw, qx, qy, qz[, vx, vy, vz]) for any attitude (the velocity, when given,
+        aberrates the model's directions; it is not fitted).
+        """
         t0 = time.perf_counter()
         result = self._solve(images, None if prior is None else np.asarray(prior, dtype=np.float64))
         result.seconds = time.perf_counter() - t0
@@ -163,10 +187,11 @@ class PoseSolver:
         if sum(len(d) for d in usable.values()) < MIN_STARS or not usable:
             return _failed(f"{total} stars detected, {MIN_STARS} needed", detected=detected)
         mode = "prior" if prior is not None else "lost-in-space"
-        starts = [prior] if prior is not None else []
+        self.model.velocity = None
+        starts = [self._start(prior)] if prior is not None else []
         tried_lis = prior is None
         if prior is None:
-            starts = [h.theta for h in lost_in_space(self.model, usable, self.bounds, self.candidates)]
+            starts = self._lost_in_space(usable)
         best: tuple[int, PoseFit | None, str] = (-1, None, "no pose hypothesis (no consistent star pattern)")
         while True:
             for theta0 in starts:
@@ -180,11 +205,44 @@ class PoseSolver:
                 break
             notes.append(f"prior rejected ({best[2]}); solved lost in space")
             mode, tried_lis = "lost-in-space after prior", True
-            starts = [h.theta for h in lost_in_space(self.model, usable, self.bounds, self.candidates)]
+            starts = self._lost_in_space(usable)
         return _failed(f"no consistent pose: {best[2]}", detected=detected, mode=mode, note="; ".join(notes))
 
-    def _refine(self, theta0: np.ndarray, detections: Mapping[str, Detections]) -> tuple[PoseFit | None, str | None]:
-        """Associate and fit with shrinking gates from ``theta0``; (fit, None) when it is accepted, else (fit, why)."""
+    def _start(self, prior: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(theta, reference attitude) of a prior."""
+        prior = np.asarray(prior, dtype=np.float64)
+        if self.yaw_only:
+            return prior[:4].copy(), np.eye(3)
+        q = prior[3:7] / np.linalg.norm(prior[3:7])
+        velocity = prior[7:10] if len(prior) >= 10 else np.zeros(3)
+        return np.r_[prior[:3], 0.0, 0.0, 0.0, velocity[:3 * self.fit_velocity]], quaternion_to_matrix(q)
+
+    def _lost_in_space(self, usable: Mapping[str, Detections]) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Starting poses without a prior: yaw voting over a position grid, or a star tracker per camera."""
+        if self.yaw_only:
+            return [(h.theta, np.eye(3)) for h in lost_in_space(self.model, usable, self.bounds, self.candidates)]
+        from starnav import tracker
+        from starnav.frames import equatorial_to_ecliptic_matrix
+
+        to_world = equatorial_to_ecliptic_matrix() if self.config.frame == "ecliptic" else np.eye(3)
+        starts = []
+        for camera, det in sorted(usable.items(), key=lambda kv: -len(kv[1])):
+            cam = self.rig.camera(camera)
+            order = det.order()
+            x, y = cam.undistort((det.col[order] - cam.width / 2) / cam.fx, (det.row[order] - cam.height / 2) / cam.fy)
+            col, row = cam.width / 2 + cam.fx * x, cam.height / 2 + cam.fx * y  # square pixels for the tracker
+            sol = tracker.solve(col, row, cam.width, round(cam.height * cam.fx / cam.fy), cam.hfov_deg, distortion=False)
+            if not sol.solved:
+                continue
+            r_cw = to_world @ np.asarray(sol.rotation)  # camera (x right, y down, z boresight) to world
+            axes = np.stack([r_cw[:, 0], -r_cw[:, 1], r_cw[:, 2]])  # rows right, up, forward in world
+            starts.append((np.r_[self.centre, 0.0, 0.0, 0.0, np.zeros(3 * self.fit_velocity)], axes.T @ cam.mount))
+        return starts
+
+    def _refine(self, start: tuple[np.ndarray, np.ndarray], detections: Mapping[str, Detections]) -> tuple[PoseFit | None, str | None]:
+        """Associate and fit with shrinking gates from a start; (fit, None) when it is accepted, else (fit, why)."""
+        theta0, reference = start
+        self.model.reference = reference
         theta = np.asarray(theta0, dtype=np.float64).copy()
         free = self.free
         fit: PoseFit | None = None
@@ -207,10 +265,18 @@ class PoseSolver:
 
     def _result(self, fit: PoseFit, detected: dict[str, int], usable, mode: str, notes: list[str]) -> SolveResult:
         std = fit.std
+        attitude = self.model.attitude(fit.theta)
+        general = {}
+        if self.yaw_only:
+            general.update(yaw_deg=float(fit.theta[3] % 360.0), sigma_yaw_deg=float(std[3]))
+        else:
+            general.update(sigma_attitude_arcsec=tuple(float(a * 206264.80624709636) for a in std[3:6]))
+            if self.fit_velocity:
+                general.update(velocity=tuple(float(v) for v in fit.theta[6:9]), sigma_velocity_kms=tuple(float(v) for v in std[6:9]))
         return SolveResult(
             status="solved", x=float(fit.theta[0]), z=float(fit.theta[1]), y=float(fit.theta[2]),
-            yaw_deg=float(fit.theta[3] % 360.0), sigma_x=float(std[0]), sigma_z=float(std[1]),
-            sigma_y=float(std[2]), sigma_yaw_deg=float(std[3]),
+            sigma_x=float(std[0]), sigma_z=float(std[1]), sigma_y=float(std[2]),
+            quat=tuple(float(v) for v in matrix_to_quaternion(attitude)), **general,
             matched={c: fit.matched.get(c, 0) for c in self.cameras}, detected=detected, rms_px=fit.rms_px, sigma_px=fit.sigma_px,
             mode=mode, position_observable=self.position_free, note="; ".join(notes),
         )

@@ -85,7 +85,7 @@ def _solve_one(job: tuple[Sample, np.ndarray | None]) -> tuple[int, SolveResult]
     solver: PoseSolver = _WORKER["solver"]
     t0 = time.perf_counter()
     try:
-        images = {"top": load_linear(sample.top), "bottom": load_linear(sample.bottom)}
+        images = {cam: load_linear(path) for cam, path in sample.image_paths.items()}
     except (OSError, ValueError) as exc:
         result = SolveResult(status=f"failed: cannot read image ({' '.join(str(exc).split())})")
         result.seconds = time.perf_counter() - t0
@@ -109,6 +109,13 @@ def solver_for(manifest_config: dict[str, Any], root: Path) -> tuple[GenConfig, 
 
     config = config_of(manifest_config, root)
     return config, PoseSolver(config, load_sky(config))
+
+
+def _label_prior(s: Sample, solver: PoseSolver) -> np.ndarray:
+    """The labels of a sample as the solver's prior (see :meth:`PoseSolver.solve`)."""
+    if solver.yaw_only:
+        return np.array([s.x, s.z, s.y, s.yaw_deg])
+    return np.array([s.x, s.z, s.y, *s.quat, *(s.velocity or (0.0, 0.0, 0.0))])
 
 
 def solve_samples(solver: PoseSolver, samples: Sequence[Sample], priors: dict[int, np.ndarray | None] | None = None,
@@ -141,16 +148,39 @@ def solve_samples(solver: PoseSolver, samples: Sequence[Sample], priors: dict[in
 def _errors(samples: list[Sample], results: dict[int, SolveResult]) -> dict[str, np.ndarray]:
     ok = [s for s in samples if results[s.index].solved]
     dpos = np.array([math.hypot(results[s.index].x - s.x, results[s.index].z - s.z) * UNITS_KM for s in ok])
-    dyaw = np.array([((results[s.index].yaw_deg - s.yaw_deg + 180.0) % 360.0 - 180.0) * 3600.0 for s in ok])
-    syaw = np.array([results[s.index].sigma_yaw_deg * 3600.0 for s in ok])
+    if ok and ok[0].quat is not None and results[ok[0].index].sigma_attitude_arcsec is not None:  # any attitude: the rotation angle
+        dyaw = np.array([attitude_error_arcsec(results[s.index].quat, s.quat) for s in ok])
+        syaw = np.array([math.sqrt(sum(a * a for a in results[s.index].sigma_attitude_arcsec)) for s in ok])
+    else:
+        dyaw = np.array([((results[s.index].yaw_deg - s.yaw_deg + 180.0) % 360.0 - 180.0) * 3600.0 for s in ok])
+        syaw = np.array([results[s.index].sigma_yaw_deg * 3600.0 for s in ok])
     spos = np.array([math.hypot(results[s.index].sigma_x, results[s.index].sigma_z) * UNITS_KM for s in ok])
-    return {"pos": dpos, "yaw": dyaw, "sigma_yaw": syaw, "sigma_pos": spos}
+    dvel = np.array([np.linalg.norm(np.subtract(results[s.index].velocity, s.velocity)) for s in ok
+                     if results[s.index].velocity is not None and s.velocity is not None])
+    return {"pos": dpos, "yaw": dyaw, "sigma_yaw": syaw, "sigma_pos": spos, "vel": dvel}
+
+
+def attitude_error_arcsec(q_est, q_true) -> float:
+    """The angle of the rotation between two attitudes given as unit quaternions (w, x, y, z), in arcsec."""
+    a, b = np.asarray(q_est, dtype=np.float64), np.asarray(q_true, dtype=np.float64)
+    dot = min(1.0, abs(float(a @ b)) / (np.linalg.norm(a) * np.linalg.norm(b)))
+    return math.degrees(2.0 * math.acos(dot)) * 3600.0
 
 
 def bound_for(config: GenConfig, solver: PoseSolver, samples: list[Sample], sigma_px: float, poses: int) -> dict[str, float]:
     """RMS over the samples' own poses of the `starnav observe` Cramer-Rao bound at ``sigma_px``."""
-    from starnav.observe import pose_observability
+    from starnav.observe import general_observability, pose_observability
     from starnav.poses import Pose
+
+    if not solver.yaw_only or solver.rig.name != "seed":
+        rows = [general_observability(solver.sky, Pose(s.index, s.x, s.z, s.y, s.yaw_deg, quat=s.quat, velocity=s.velocity),
+                                      config, sigma_px) for s in samples[:poses]]
+        rms = lambda k: float(np.sqrt(np.mean([r[k] ** 2 for r in rows])))  # noqa: E731
+        att = [float(np.sqrt(np.mean([r["crb_attitude_arcsec"][k] ** 2 for r in rows]))) for k in range(3)]
+        return {"crb_x_km": rms("crb_x_km"), "crb_z_km": rms("crb_z_km"), "crb_y_km": rms("crb_y_km"),
+                "crb_position_km": float(math.hypot(rms("crb_x_km"), rms("crb_z_km"))), "crb_attitude_arcsec": att,
+                "crb_attitude_total_arcsec": float(math.sqrt(sum(a * a for a in att))),
+                "crb_yaw_arcsec": float(att[2]) if solver.yaw_only else float("nan")}
 
     rows = [pose_observability(solver.sky, Pose(s.index, s.x, s.z, s.y, s.yaw_deg), config, sigma_px) for s in samples[:poses]]
     rms = lambda k: float(np.sqrt(np.mean([getattr(r, k) ** 2 for r in rows]))) if rows else math.nan  # noqa: E731
@@ -168,7 +198,11 @@ def summarise(config: GenConfig, solver: PoseSolver, samples: list[Sample], resu
     summary: dict[str, Any] = {
         "n": len(samples), "solved": len(solved), "success_rate": len(solved) / len(samples) if samples else math.nan,
         "position_rmse_km": q(e["pos"], lambda a: np.sqrt(np.mean(a**2))), "position_median_km": q(e["pos"], np.median),
-        "yaw_rmse_arcsec": q(e["yaw"], lambda a: np.sqrt(np.mean(a**2))), "yaw_median_arcsec": q(np.abs(e["yaw"]), np.median),
+        "yaw_rmse_arcsec": q(e["yaw"], lambda a: np.sqrt(np.mean(a**2))) if solver.yaw_only else math.nan,
+        "yaw_median_arcsec": q(np.abs(e["yaw"]), np.median) if solver.yaw_only else math.nan,
+        "attitude_rmse_arcsec": q(e["yaw"], lambda a: np.sqrt(np.mean(a**2))),
+        "attitude_median_arcsec": q(np.abs(e["yaw"]), np.median), "attitude_model": "yaw" if solver.yaw_only else "any",
+        "velocity_rmse_kms": q(e["vel"], lambda a: np.sqrt(np.mean(a**2))), "velocity_fitted": bool(solver.fit_velocity),
         "position_sigma_median_km": q(e["sigma_pos"], np.median), "yaw_sigma_median_arcsec": q(e["sigma_yaw"], np.median),
         "confident_wrong": int(np.sum((np.abs(e["yaw"]) > CONFIDENT_SIGMAS * e["sigma_yaw"]) & (np.abs(e["yaw"]) > 1.0))),
         "seconds_per_pair": float(np.mean([results[s.index].seconds for s in samples])) if samples else math.nan,
@@ -198,11 +232,16 @@ def format_summary(s: dict[str, Any]) -> str:
         pos = "unobservable (held at the range centre)" if not s["position_observable"] else \
             f"RMSE {s['position_rmse_km']:,.0f} km, median {s['position_median_km']:,.0f} km"
         lines.append(f"  position {pos}; fit 1-sigma median {s['position_sigma_median_km']:.4g} km")
-        lines.append(f"  yaw RMSE {s['yaw_rmse_arcsec']:.3f} arcsec, median {s['yaw_median_arcsec']:.3f} arcsec; "
+        lines.append(f"  {'yaw' if s['attitude_model'] == 'yaw' else 'attitude'} RMSE {s['attitude_rmse_arcsec']:.3f} arcsec, "
+                     f"median {s['attitude_median_arcsec']:.3f} arcsec; "
                      f"confidently wrong: {s['confident_wrong']}")
         if "crb_x_km" in s:
             lines.append(f"  bound at the measured centroid noise {s['centroid_sigma_px']:.4f} px: x {s['crb_x_km']:.4g} km, "
-                         f"z {s['crb_z_km']:.4g} km, yaw {s['crb_yaw_arcsec']:.4g} arcsec")
+                         f"z {s['crb_z_km']:.4g} km, " + (f"yaw {s['crb_yaw_arcsec']:.4g} arcsec" if s["attitude_model"] == "yaw" and
+                                                           "crb_attitude_arcsec" not in s else
+                                                           "attitude " + ", ".join(f"{a:.3g}" for a in s.get("crb_attitude_arcsec", [s.get("crb_yaw_arcsec")])) + " arcsec"))
+    if s.get("velocity_fitted") and s["solved"]:
+        lines.append(f"  velocity (from aberration) RMSE {s['velocity_rmse_kms']:.3g} km/s")
     lines.append(f"  {s['seconds_per_pair'] * 1e3:.1f} ms per pair (one process)")
     return "\n".join(lines)
 
@@ -234,7 +273,7 @@ def run(args: dict[str, Any], log=print) -> dict[str, Any]:
     if prior_name == "none":
         priors = {s.index: None for s in samples}
     elif prior_name == "labels":
-        priors = {s.index: np.array([s.x, s.z, s.y, s.yaw_deg]) for s in samples}
+        priors = {s.index: _label_prior(s, solver) for s in samples}
     else:
         table = read_prior_csv(Path(prior_name))
         missing = [s.index for s in samples if s.index not in table]
@@ -246,10 +285,10 @@ def run(args: dict[str, Any], log=print) -> dict[str, Any]:
     wall = time.perf_counter() - t0
     out = args["out"] or root / f"solve_{args['split']}.csv"
     json_path = args["json_path"] or root / f"solve_{args['split']}.json"
-    header = ["index", *results[samples[0].index].row(CAMERAS).keys()]
+    header = ["index", *results[samples[0].index].row(solver.cameras).keys()]
     lines = [",".join(header)]
     for s in samples:
-        row = results[s.index].row(CAMERAS)
+        row = results[s.index].row(solver.cameras)
         lines.append(",".join([str(s.index)] + [_csv(row[k]) for k in header[1:]]))
     summary = summarise(config, solver, samples, results, prior_name, args["bound_poses"], wall)
     try:

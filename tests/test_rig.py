@@ -194,3 +194,24 @@ def test_label_problems_are_reported(tmp_path):
     problems = [str(p) for p in check_dataset(out).problems]
     assert any("norm" in p and "line 2" in p for p in problems)
     assert any("unknown camera 'rear'" in p for p in problems)
+
+
+def test_solver_fits_the_full_pose_and_velocity_on_tracker3(tmp_path):
+    """Lost in space on three star trackers at a uniform attitude: attitude near its bound, velocity from aberration."""
+    from starnav.solve_dataset import attitude_error_arcsec, solve_samples, solver_for
+
+    out = tmp_path / "t3"
+    assert generate(["--rig", "tracker3", "--attitude", "uniform", "--velocity", "orbital", "--preset", "physical",
+                     "--n", "3", "--out", str(out), "--quiet"]) == 0
+    check = check_dataset(out)
+    _, solver = solver_for(check.config, out)
+    assert solver.fit_velocity and not solver.position_free
+    results = solve_samples(solver, check.samples)
+    for s in check.samples:
+        r = results[s.index]
+        assert r.solved and r.mode == "lost-in-space", r.status
+        err = attitude_error_arcsec(r.quat, s.quat)
+        sigma = math.sqrt(sum(a * a for a in r.sigma_attitude_arcsec))
+        assert err < 1.0 and err < 5 * sigma
+        assert np.linalg.norm(np.subtract(r.velocity, s.velocity)) < 1.5  # km/s; the bound is ~0.1 km/s at 0.008 px
+        assert r.sigma_x * 1e6 > 1e7  # position stays unobservable on the real sky
