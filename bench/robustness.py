@@ -75,6 +75,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--solve-pairs", type=int, default=100)
     p.add_argument("--exposures", default="0.1,0.03,0.01")
     p.add_argument("--out", type=Path, default=REPO / "bench_out" / "robustness")
+    p.add_argument("--skip-networks", action="store_true", help="only the solver part")
     a = p.parse_args(argv)
     if a.quick:
         a.pairs, a.test_pairs, a.epochs, a.solve_pairs, a.exposures = 40, 12, 1, 3, "0.1"
@@ -84,21 +85,23 @@ def main(argv: list[str] | None = None) -> int:
     rand = a.out / "randomize.toml"
     rand.write_text(RANDOMIZE)
     res = 128
-    train_ideal = gen(a.out / "train_ideal", a.pairs, 0, res, log)
-    train_rand = gen(a.out / "train_rand", a.pairs, 0, res, log, "--sensor", "startracker", "--randomize", str(rand))
-    tests = {name: gen(a.out / f"test_{name}", a.test_pairs, 1_000_000, res, log, *([] if name == "ideal" else ["--sensor", name]))
-             for name in ("ideal", "startracker", "cheap")}
-    runs = {}
-    for name, data in (("ideal", train_ideal), ("randomised", train_rand)):
-        run = a.out / f"run_{name}"
-        sh([sys.executable, "-m", "trainer", str(data), "--out", str(run), "--arch", "resnet18", "--image-size", "64",
-            "--epochs", str(a.epochs), "--batch-size", "16", "--device", "cpu"], log)
-        runs[name] = run
-    nets = {}
-    for rname, run in runs.items():
-        for tname, data in tests.items():
-            rep = evaluate(run, data, log)
-            nets[(rname, tname)] = {k: rep.get(k) for k in ("yaw_mae_deg", "position_rmse_km", "baseline_yaw_mae_deg", "n")}
+    runs: dict[str, Path] = {}
+    nets: dict = {}
+    tests: dict[str, Path] = {}
+    if not a.skip_networks:
+        train_ideal = gen(a.out / "train_ideal", a.pairs, 0, res, log)
+        train_rand = gen(a.out / "train_rand", a.pairs, 0, res, log, "--sensor", "startracker", "--randomize", str(rand))
+        tests = {name: gen(a.out / f"test_{name}", a.test_pairs, 1_000_000, res, log, *([] if name == "ideal" else ["--sensor", name]))
+                 for name in ("ideal", "startracker", "cheap")}
+        for name, data in (("ideal", train_ideal), ("randomised", train_rand)):
+            run = a.out / f"run_{name}"
+            sh([sys.executable, "-m", "trainer", str(data), "--out", str(run), "--arch", "resnet18", "--image-size", "64",
+                "--epochs", str(a.epochs), "--batch-size", "16", "--device", "cpu"], log)
+            runs[name] = run
+        for rname, run in runs.items():
+            for tname, data in tests.items():
+                rep = evaluate(run, data, log)
+                nets[(rname, tname)] = {k: rep.get(k) for k in ("yaw_mae_deg", "position_rmse_km", "baseline_yaw_mae_deg", "n")}
     solver = []
     from starnav.config import resolve
     from starnav.observe import observability
