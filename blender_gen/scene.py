@@ -1,31 +1,48 @@
-"""The Blender scene: the probe's two cameras and the whole sky as one star mesh.
+"""The Blender scene: every camera of the probe's rig and the whole sky as one star mesh.
 
-Geometry (all of it from :mod:`starnav.frames`, nothing re-derived here):
+Geometry (all of it from :mod:`starnav.frames` and :mod:`starnav.rigs`, nothing re-derived here):
 
-* The camera rig stays at the world origin.  Per sample the star mesh's vertices
-  move to ``apparent_direction * RENDER_RADIUS``, the directions coming from
-  ``sky.directions_from(pose.position)``; so every preset (a 1000-unit sphere or
-  Hipparcos distances of 1e12 units) renders from one float32-safe geometry.
-* Each camera's world matrix has columns ``right, up, -forward`` from
-  ``frames.camera_axes`` (Blender cameras look down local -Z with +Y up).
+* The cameras stay at the world origin.  Before each camera renders, the star mesh's
+  vertices move to ``apparent_direction * RENDER_RADIUS``, the directions coming from
+  ``sky.directions_from(pose.position, velocity)`` (the velocity only with
+  ``--aberration``); so every preset (a 1000-unit sphere or Hipparcos distances of
+  1e12 units) renders from one float32-safe geometry.
+* One Blender camera per rig camera (named ``starnav_<camera>``), its world matrix
+  with columns ``right, up, -forward`` from ``CameraModel.axes(pose.attitude)``
+  (Blender cameras look down local -Z with +Y up).  Its field of view is the rig
+  camera's ``hfov`` on the horizontal sensor fit, and ``resolution_x/y`` are set to
+  the camera's width and height before it renders: a Blender pinhole with square
+  pixels, so its focal length is ``fx`` on both axes.
+* A camera that pinhole cannot show exactly (Brown-Conrady distortion, or ``fy != fx``)
+  renders with every star moved to the direction whose Blender-pinhole projection is
+  the star's true pixel ``CameraModel.project`` would give: ``normalise(x_d right -
+  (fy / fx) y_d up + forward)``, ``(x_d, y_d)`` the distorted normalised coordinates.
+  Stars behind that camera or beyond the distortion polynomial's valid part are hidden.
+  The next camera puts the mesh back (each camera's geometry is rebuilt only when it
+  differs from what the mesh holds, so the seed's top and bottom share one).
 
 Stars: one mesh, one vertex per star, with per-vertex attributes ``star_emit``
 (linear RGB x peak emission), ``star_radius`` and ``star_show``.  A geometry-nodes
 modifier instances a quad facing the origin on every shown vertex and realises
 them into one mesh.  The quad's shader emits a Gaussian profile
 ``exp(-b^2 / 2 s^2)`` cut at ``b = PROFILE_SIGMAS s`` and is otherwise transparent,
-so overlapping stars add up.  With ``s = psf_sigma`` px on axis and a 1-px box
-pixel filter, each pixel integrates the same Gaussian over its square as the
-reference renderer does, and a peak emission ``flux / (2 pi s^2 (1 - e^-K))``
-records a total signal of exactly ``sky.flux``.  Off axis a pinhole magnifies a
-solid angle by ``1 / cos^3``; shrinking each quad by ``cos^1.5`` keeps its image
-area, so total signal and mean PSF width stay put (the PSF gets elongated
-radially by ``1 / cos``: 1.29 at the corner of a 60 degree image).
+so overlapping stars add up.  With ``s`` the camera's PSF sigma in px on axis (its
+own ``psf_sigma`` or ``--psf-sigma``) and a 1-px box pixel filter, each pixel
+integrates the same Gaussian over its square as the reference renderer does, and a
+peak emission ``flux / (2 pi s^2 (1 - e^-K))`` records a total signal of exactly
+``sky.flux``.  Off axis a pinhole magnifies a solid angle by ``1 / cos^3``,
+``cos`` taken to the boresight of the camera being rendered; shrinking each quad by
+``cos^1.5`` keeps its image area, so total signal and mean PSF width stay put (the
+PSF gets elongated radially by ``1 / cos``: 1.29 at the corner of a 60 degree
+image).  For a moved (distorted) star the cosine is that of its moved direction, so
+its image is a round Gaussian of ``s`` px at its distorted pixel, as the
+reference's.
 
 Cycles: black world, no bounces but transparent ones, denoising / adaptive
 sampling / clamping off, box pixel filter 1 px, sampler seed fixed from (dataset
-seed, index, camera).  View transform Standard, dither off: a PNG holds the sRGB
-encoding of the linear image clipped at 1.0, an EXR the linear float values.
+seed, index, camera's place in the rig).  View transform Standard, dither off: a
+PNG holds the sRGB encoding of the linear image clipped at 1.0, an EXR the linear
+float values.
 
 Blender 4.2 LTS to 5.0: EEVEE is ``BLENDER_EEVEE_NEXT`` before 5.0; materials and
 worlds get their node tree from ``use_nodes`` in 4.x (a no-op in 5.0); the
@@ -45,8 +62,9 @@ import numpy as np
 
 from starnav.config import ConfigError, GenConfig
 from starnav.dataset import atomic_file
-from starnav.frames import CAMERAS, camera_axes, focal_length_px
+from starnav.frames import CameraModel
 from starnav.poses import Pose
+from starnav.rigs import Rig, load_rig
 from starnav.sky import Sky
 
 RENDER_RADIUS = 100.0
@@ -100,27 +118,57 @@ def star_radiance_scale(sigma_px: float) -> float:
     return 1.0 / (2.0 * math.pi * sigma_px * sigma_px * (1.0 - math.exp(-PROFILE_K)))
 
 
-def sampler_seed(dataset_seed: int, index: int, camera: str) -> int:
-    """Cycles' noise seed for one image: a function of (dataset seed, global index, camera) only."""
-    h = (int(dataset_seed) * 0x9E3779B1 + int(index) * 2 + CAMERAS.index(camera)) & 0xFFFFFFFF
+def sampler_seed(dataset_seed: int, index: int, camera: int) -> int:
+    """Cycles' noise seed for one image: a function of (dataset seed, global index, camera's place in the rig) only.
+
+    The seed rig's top and bottom are places 0 and 1, as in version 0.1.
+    """
+    h = (int(dataset_seed) * 0x9E3779B1 + int(index) * 2 + int(camera)) & 0xFFFFFFFF
     h ^= h >> 16
     h = (h * 0x85EBCA6B) & 0xFFFFFFFF
     h ^= h >> 13
     return int(h & 0x7FFFFFFF)
 
 
-def camera_matrix(yaw_deg: float, camera: str) -> np.ndarray:
-    """4x4 world matrix of a Blender camera at the origin: columns right, up, -forward."""
-    right, up, fwd = camera_axes(yaw_deg, camera)
+def camera_matrix(axes: np.ndarray) -> np.ndarray:
+    """4x4 world matrix of a Blender camera at the origin from rows right, up, forward: columns right, up, -forward."""
+    right, up, fwd = np.asarray(axes, dtype=np.float64)
     m = np.eye(4)
     m[:3, 0], m[:3, 1], m[:3, 2] = right, up, -fwd
     return m
 
 
-def off_axis_cos(directions: np.ndarray) -> np.ndarray:
-    """Cosine of each direction's angle to the nearer camera axis (top and bottom look along opposite axes)."""
-    _, _, forward = camera_axes(0.0, "top")  # the boresight does not depend on yaw
-    return np.abs(np.asarray(directions) @ forward)
+def needs_remap(cam: CameraModel) -> bool:
+    """Whether a Blender pinhole (square pixels, focal ``fx``) cannot show the camera as it is: distortion or ``fy != fx``."""
+    return cam.distorted or abs(cam.fy - cam.fx) > 1e-9 * cam.fx
+
+
+def boresight_key(forward: np.ndarray) -> tuple[float, ...]:
+    """The camera axis up to its sign: cameras looking along opposite directions share quad sizes."""
+    f = np.asarray(forward, dtype=np.float64)
+    f = f if f[int(np.argmax(np.abs(f)))] > 0 else -f
+    return tuple(float(v) + 0.0 for v in f)
+
+
+def pinhole_directions(cam: CameraModel, axes: np.ndarray, directions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each direction moved to where a square-pixel pinhole of focal ``fx`` shows the camera model's pixel, and a validity mask.
+
+    ``(x, y)`` the undistorted normalised coordinates, ``(x_d, y_d) = cam.distort(x, y)``:
+    the moved direction is ``normalise(x_d right - (fy / fx) y_d up + forward)``.  Invalid:
+    behind the camera, or beyond the distortion polynomial's valid part (the rule of
+    ``CameraModel.project``).
+    """
+    right, up, fwd = axes
+    d = np.asarray(directions, dtype=np.float64)
+    dr, du, df = d @ right, d @ up, d @ fwd
+    front = df > 0
+    safe = np.where(front, df, 1.0)
+    x, y = dr / safe, -du / safe
+    valid = front & (np.hypot(x, y) < 1.5 * cam.half_diagonal_tan)
+    xd, yd = cam.distort(x, y)
+    yb = yd * (cam.fy / cam.fx)
+    v = xd[:, None] * right[None, :] - yb[:, None] * up[None, :] + fwd[None, :]
+    return v / np.linalg.norm(v, axis=1, keepdims=True), valid
 
 
 @contextlib.contextmanager
@@ -143,20 +191,48 @@ def _quiet_stdout():
 
 
 class BlenderRenderer:
-    """Renders a probe's two cameras with Cycles or EEVEE through bpy; built once per process."""
+    """Renders every camera of a probe's rig with Cycles or EEVEE through bpy; built once per process."""
 
-    def __init__(self, config: GenConfig, sky: Sky):
+    def __init__(self, config: GenConfig, sky: Sky, rig: Rig | None = None):
         if config.engine not in ("cycles", "eevee"):
             raise ConfigError(f"--engine {config.engine}: BlenderRenderer renders cycles or eevee")
         self.config = config
         self.sky = sky
+        self.rig = load_rig(config.rig, config.resolution, config.fov_deg) if rig is None else rig
+        self.camera_names: tuple[str, ...] = self.rig.names
         self.bpy = _bpy()
         self.name = config.engine
         self.version = blender_version()
         self.gpu_device: str | None = None
-        self._radiance = star_radiance_scale(config.psf_sigma)
-        self._position_key: tuple[float, ...] | None = None
+        self._dirs_key: tuple[Any, ...] | None = None
+        self._dirs: np.ndarray | None = None
+        self._geometry_key: tuple[Any, ...] | None = None
+        self._emit_sigma: float | None = None
         self._build()
+
+    def sigma(self, camera: str) -> float:
+        """PSF sigma in px of one camera: its own, or --psf-sigma."""
+        own = self.rig.camera(camera).psf_sigma
+        return self.config.psf_sigma if own is None else float(own)
+
+    def size(self, camera: str) -> tuple[int, int]:
+        """(width, height) in px of one camera's images."""
+        cam = self.rig.camera(camera)
+        return cam.width, cam.height
+
+    def rho_axis(self, camera: str) -> float:
+        """Angular half-width (rad, small-angle) of a star quad on the camera's axis: PROFILE_SIGMAS sigmas of its PSF."""
+        return PROFILE_SIGMAS * self.sigma(camera) / self.rig.camera(camera).fx
+
+    def cull_cos(self, camera: str) -> float:
+        """Cosine to the boresight below which a star cannot reach the image: its corner plus the PSF's reach (Blender's pinhole)."""
+        cam = self.rig.camera(camera)
+        f = cam.fx
+        if cam.width == cam.height:
+            corner = math.atan(math.sqrt(2.0) * (cam.width / 2.0) / f)  # the seed's expression
+        else:
+            corner = math.atan(math.hypot(cam.width / 2.0, cam.height / 2.0) / f)
+        return math.cos(min(corner + self.rho_axis(camera) + 2.0 / f, math.pi / 2))
 
     # ----------------------------------------------------------------- build
     def _build(self) -> None:
@@ -166,7 +242,8 @@ class BlenderRenderer:
         self.scene = scene
         c = self.config
         scene.render.engine = "CYCLES" if c.engine == "cycles" else eevee_engine_id(bpy)
-        scene.render.resolution_x = scene.render.resolution_y = c.resolution
+        first = self.rig.cameras[0]
+        scene.render.resolution_x, scene.render.resolution_y = first.width, first.height
         scene.render.resolution_percentage = 100
         scene.render.pixel_aspect_x = scene.render.pixel_aspect_y = 1.0
         scene.render.use_border = False
@@ -181,7 +258,7 @@ class BlenderRenderer:
         self._world(scene)
         material = self._material()
         self.star_object = self._star_object(material)
-        self.cameras = {cam: self._camera(cam) for cam in CAMERAS}
+        self.cameras = {cam.name: self._camera(cam) for cam in self.rig.cameras}
         if c.engine == "cycles":
             self._cycles(scene)
         else:
@@ -319,42 +396,53 @@ class BlenderRenderer:
 
     def _star_object(self, material: Any) -> Any:
         bpy = self.bpy
-        c = self.config
         n = len(self.sky)
         mesh = bpy.data.meshes.new(f"{PREFIX}_stars")
         mesh.vertices.add(n)
         mesh.attributes.new(ATTRIBUTE, "FLOAT_COLOR", "POINT")
         mesh.attributes.new(RADIUS, "FLOAT", "POINT")
         mesh.attributes.new(SHOW, "BOOLEAN", "POINT")
-        emit = np.concatenate([self.sky.rgb * (self.sky.flux * self._radiance)[:, None], np.ones((n, 1))], axis=1)
-        mesh.attributes[ATTRIBUTE].data.foreach_set("color", emit.astype(np.float32).ravel())
         self.mesh = mesh
+        self._set_emission(self.sigma(self.camera_names[0]))
         obj = bpy.data.objects.new(f"{PREFIX}_stars", mesh)
         self.scene.collection.objects.link(obj)
         mod = obj.modifiers.new("points", "NODES")
         mod.node_group = self._points_node_group(material)
-        f = focal_length_px(c.resolution, c.fov_deg)
-        # On axis a star quad's half-width is PROFILE_SIGMAS * psf_sigma px; see set_pose for off axis.
-        self._rho_axis = PROFILE_SIGMAS * c.psf_sigma / f
-        # Stars farther off axis than the image corner plus the PSF's reach are left out of the point cloud.
-        corner = math.atan(math.sqrt(2.0) * (c.resolution / 2.0) / f)
-        self._cull_cos = math.cos(min(corner + self._rho_axis + 2.0 / f, math.pi / 2))
         return obj
 
-    def _camera(self, name: str) -> Any:
+    def _set_emission(self, sigma: float) -> None:
+        """Peak emission of every star for a PSF of ``sigma`` px: total signal = sky.flux (no-op when already set)."""
+        if sigma == self._emit_sigma:
+            return
+        n = len(self.sky)
+        radiance = star_radiance_scale(sigma)
+        emit = np.concatenate([self.sky.rgb * (self.sky.flux * radiance)[:, None], np.ones((n, 1))], axis=1)
+        self.mesh.attributes[ATTRIBUTE].data.foreach_set("color", emit.astype(np.float32).ravel())
+        self._emit_sigma = sigma
+
+    def _camera(self, model: CameraModel) -> Any:
+        """A Blender pinhole for one rig camera: horizontal sensor fit at its hfov, so its focal length is ``fx`` px."""
         bpy = self.bpy
-        c = self.config
-        cam = bpy.data.cameras.new(f"{PREFIX}_{name}")
+        cam = bpy.data.cameras.new(f"{PREFIX}_{model.name}")
         cam.type = "PERSP"
         cam.sensor_fit = "HORIZONTAL"
         cam.lens_unit = "FOV"
-        cam.angle = math.radians(c.fov_deg)
+        cam.angle = math.radians(model.hfov_deg)
+        # The sensor height a square-pixel image of this aspect uses (angle_y); only the width fits.
+        cam.sensor_height = cam.sensor_width * model.height / model.width
         cam.shift_x = cam.shift_y = 0.0
         cam.clip_start = RENDER_RADIUS * 0.01
         cam.clip_end = RENDER_RADIUS * 10.0
-        obj = bpy.data.objects.new(f"{PREFIX}_{name}", cam)
+        obj = bpy.data.objects.new(f"{PREFIX}_{model.name}", cam)
         self.scene.collection.objects.link(obj)
         return obj
+
+    def focal_px(self, camera: str) -> tuple[float, float]:
+        """(fx, fy) in px of the Blender camera as it is set up: lens / sensor width x image width, square pixels."""
+        data = self.cameras[camera].data
+        w, _ = self.size(camera)
+        f = data.lens / data.sensor_width * w
+        return f, f
 
     def _cycles(self, scene: Any) -> None:
         c = self.config
@@ -428,32 +516,59 @@ class BlenderRenderer:
         self._format = ext
 
     # ---------------------------------------------------------------- render
-    def set_pose(self, pose: Pose) -> None:
-        """Move stars to their apparent directions from the pose's position and orient both cameras."""
-        key = tuple(float(v) for v in pose.position)
-        if key != self._position_key:
-            dirs = self.sky.directions_from(pose.position)
-            co = (dirs * RENDER_RADIUS).astype(np.float32)
-            self.mesh.vertices.foreach_set("co", co.ravel())
-            cos = off_axis_cos(dirs)
-            # A pinhole magnifies a solid angle by 1 / cos^3 off axis: shrinking the quad by
-            # cos^1.5 keeps every star's image area, hence its total signal and mean sigma.
-            radius = RENDER_RADIUS * np.tan(self._rho_axis * cos ** 1.5)
-            self.mesh.attributes[RADIUS].data.foreach_set("value", radius.astype(np.float32))
-            show = cos >= self._cull_cos
-            self.mesh.attributes[SHOW].data.foreach_set("value", show)
-            self.mesh.update()
-            self._position_key = key
+    def directions(self, pose: Pose) -> np.ndarray:
+        """Apparent star directions from the pose: parallax, and aberration by its velocity with --aberration."""
+        velocity = pose.velocity_kms if self.config.aberration else None
+        key = (tuple(float(v) for v in pose.position), None if velocity is None else tuple(float(v) for v in velocity))
+        if key != self._dirs_key or self._dirs is None:
+            self._dirs = self.sky.directions_from(pose.position, velocity)
+            self._dirs_key = key
+        return self._dirs
+
+    def set_camera(self, pose: Pose, camera: str) -> None:
+        """Make the scene show one camera at the pose: star geometry, emission, resolution, world matrix, active camera."""
         from mathutils import Matrix
 
-        for cam, obj in self.cameras.items():
-            obj.matrix_world = Matrix(camera_matrix(pose.yaw_deg, cam).tolist())
+        cam = self.rig.camera(camera)
+        axes = cam.axes(pose.attitude)
+        dirs = self.directions(pose)
+        sigma = self.sigma(camera)
+        rho, cull = self.rho_axis(camera), self.cull_cos(camera)
+        if needs_remap(cam):
+            key: tuple[Any, ...] = ("moved", self._dirs_key, camera, tuple(axes.ravel()), rho, cull)
+        else:
+            key = ("plain", self._dirs_key, boresight_key(axes[2]), rho, cull)
+        changed = key != self._geometry_key or sigma != self._emit_sigma
+        if key != self._geometry_key:
+            if needs_remap(cam):
+                placed, valid = pinhole_directions(cam, axes, dirs)
+                cos = placed @ axes[2]
+                show = valid & (cos >= cull)
+            else:
+                placed = dirs
+                cos = np.abs(dirs @ np.array(key[2]))
+                show = cos >= cull
+            co = (placed * RENDER_RADIUS).astype(np.float32)
+            self.mesh.vertices.foreach_set("co", co.ravel())
+            # A pinhole magnifies a solid angle by 1 / cos^3 off axis: shrinking the quad by
+            # cos^1.5 keeps every star's image area, hence its total signal and mean sigma.
+            radius = RENDER_RADIUS * np.tan(rho * np.clip(cos, 0.0, 1.0) ** 1.5)
+            self.mesh.attributes[RADIUS].data.foreach_set("value", radius.astype(np.float32))
+            self.mesh.attributes[SHOW].data.foreach_set("value", show)
+            self._geometry_key = key
+        self._set_emission(sigma)
+        if changed:
+            self.mesh.update()
+        render = self.scene.render
+        render.resolution_x, render.resolution_y = cam.width, cam.height
+        obj = self.cameras[camera]
+        obj.matrix_world = Matrix(camera_matrix(axes).tolist())
+        self.scene.camera = obj
 
     def _render_still(self, pose: Pose, camera: str) -> None:
-        scene = self.scene
-        scene.camera = self.cameras[camera]
+        self.set_camera(pose, camera)
         if self.config.engine == "cycles":
-            scene.cycles.seed = sampler_seed(self.config.seed, pose.index, camera)
+            self.scene.cycles.seed = sampler_seed(self.config.seed, pose.index, self.camera_names.index(camera))
         with _quiet_stdout():
             self.bpy.ops.render.render(write_still=False)
 
@@ -465,9 +580,17 @@ class BlenderRenderer:
             result.save_render(filepath=os.fspath(tmp), scene=self.scene)
 
     def render_pair(self, pose: Pose, paths: dict[tuple[str, str], Path]) -> None:
-        """Render both cameras of a pose; write each requested (camera, ext) file atomically."""
-        self.set_pose(pose)
-        for camera in CAMERAS:
+        """Render every rig camera ``paths`` asks for (in rig order); write each requested (camera, ext) file atomically.
+
+        (Named for the seed's two cameras; a rig renders all of its cameras here.)
+        """
+        wanted = {cam for cam, _ in paths}
+        unknown = sorted(wanted - set(self.camera_names))
+        if unknown:
+            raise ConfigError(f"camera {unknown[0]!r} is not in rig {self.rig.name!r} ({', '.join(self.camera_names)})")
+        for camera in self.camera_names:
+            if camera not in wanted:
+                continue
             self._render_still(pose, camera)
             for ext in ("png", "exr"):
                 if (camera, ext) in paths:
