@@ -255,3 +255,28 @@ def test_make_writes_every_camera_of_a_builtin_rig(tmp_path, engine, rig) -> Non
             assert np.corrcoef(image.ravel(), theirs.ravel())[0, 1] > 0.9, cam.name
             lit += 1
     assert lit >= 2
+
+
+def test_cycles_tracker3_physical_orbital_aberration(tmp_path) -> None:
+    """Three 1024 px, 20 deg trackers, Hipparcos distances, orbital velocity (~30 km/s, aberration on by the preset).
+
+    At fx = 2904 px the ~1e-4 rad aberration moves stars by ~0.3 px: rendered, the
+    centroids sit on the aberrated projection, and fit the unaberrated one worse.
+    """
+    from blender_gen.scene import BlenderRenderer
+
+    config = resolve({"engine": "cycles", "rig": "tracker3", "attitude": "uniform", "velocity": "orbital",
+                      "preset": "physical", "samples": 2})
+    assert config.aberration
+    sky = load_sky(config)
+    renderer = BlenderRenderer(config, sky)
+    ref = ReferenceRenderer(config, sky)
+    pose = pose_of(config, 0)
+    renderer.render_pair(pose, {(cam, "png"): tmp_path / f"{cam}.png" for cam in renderer.camera_names})
+    for cam in renderer.camera_names:
+        image = linear_from_png_pixels(read_png(tmp_path / f"{cam}.png"))
+        assert image.shape == (1024, 1024, 3)
+        dist = centroid_offsets(image, ref, pose, cam, sky)[0]
+        still = centroid_offsets(image, ref, pose, cam, sky, aberrated=False)[0]
+        assert len(dist) >= 20 and np.median(dist) <= 0.25, (cam, len(dist), np.median(dist))
+        assert np.median(still) > 2 * np.median(dist), (cam, np.median(still), np.median(dist))
