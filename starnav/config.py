@@ -207,3 +207,5 @@ def _validate_probe(c: GenConfig) -> None:
     if c.aberration and c.velocity == "none" and c.preset != "physical":
         raise ConfigError("--aberration needs a velocity (--velocity orbital or uniform:KMS)")
     load_rig(c.rig, c.resolution, c.fov_deg)  # raises ConfigError naming the rig file and field
+    if (c.sensor != "ideal" or c.randomize is not None or c.raw) and c.rig != "seed":
+        raise ConfigError(f"--sensor {c.sensor}: the sensor model takes the seed rig's square cameras for now, not --rig {c.rig}")
