@@ -247,9 +247,12 @@ def detect_stars(
     empty = np.zeros(0)
     if count == 0:
         return Detections(empty, empty, empty, empty, np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool))
-    npix = np.bincount(labels.ravel(), minlength=count + 1)[1:]
+    labelled = labels[labels > 0]
+    npix = np.bincount(labelled, minlength=count + 1)[1:]
     chan_max = np.maximum(np.maximum(img[..., 0], img[..., 1]), img[..., 2]) if img.ndim == 3 else img  # fast max over channels
-    sat = np.bincount(labels.ravel(), weights=(chan_max >= SATURATION).ravel(), minlength=count + 1) > 0
+    sat = np.zeros(count + 1, dtype=bool)
+    sat[labels[chan_max >= SATURATION]] = True
+    sat[0] = False
     grown = grow_labels(labels, grow) if grow > 0 else labels
     flat = grown.ravel()
     sel = flat > 0

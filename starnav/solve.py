@@ -47,6 +47,8 @@ UNOBSERVABLE_PX = 0.01
 SATURATED_FRACTION = 0.5
 """A frame with more than this share of pixels at full scale is saturated."""
 GATES = ((16.0, 40), (6.0, 150), (2.5, None), (1.2, None))
+SKIP_TO_FINAL = 0.25
+"""A pass whose RMS residual is below this share of the final gate jumps to the final gate."""
 """(gate px, brightest-star limit) of the successive association passes; large gates use sparse fields."""
 
 
@@ -247,15 +249,20 @@ class PoseSolver:
         free = self.free
         fit: PoseFit | None = None
         eligible = 0
-        for k, (gate, limit) in enumerate(GATES):
+        k = 0
+        while k < len(GATES):
+            gate, limit = GATES[k]
             matches = associate(self.model, theta, detections, self.candidates, gate, limit)
             n = sum(len(m) for m in matches.values())
             if n < MIN_STARS:
                 return fit, f"{n} stars matched within {gate:g} px, {MIN_STARS} needed"
             eligible = sum(m.eligible for m in matches.values())
             matches = {c: m for c, m in matches.items() if len(m)}
-            fit = fit_pose(self.model, matches, theta, free, iterations=10 if k == len(GATES) - 1 else 4)
+            last = k == len(GATES) - 1
+            fit = fit_pose(self.model, matches, theta, free, iterations=10 if last else 4)
             theta = fit.theta
+            # converged far inside this gate (a good prior): go straight to the final gate
+            k = len(GATES) - 1 if not last and fit.rms_px < SKIP_TO_FINAL * GATES[-1][0] else k + 1
         n = sum(fit.matched.values())
         if n < MIN_MATCHED_FRACTION * eligible:
             return fit, f"{n} of {eligible} matchable catalogue stars matched ({100 * MIN_MATCHED_FRACTION:.0f}% needed)"
