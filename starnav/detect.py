@@ -213,8 +213,14 @@ def deblend(labels: np.ndarray, lum: np.ndarray, threshold: float) -> tuple[np.n
     return out, next_label - 1
 
 
+BACKGROUND_SUBSAMPLE_PX = 1 << 16
+"""Images with more pixels than this estimate the background from every other row and column."""
+
+
 def background_level(lum: np.ndarray) -> tuple[float, float]:
-    """Median and robust sigma (1.4826 MAD) of an image's luminance."""
+    """Median and robust sigma (1.4826 MAD) of an image's luminance (a 1-in-4 subsample for large images)."""
+    if lum.ndim == 2 and lum.size > BACKGROUND_SUBSAMPLE_PX:
+        lum = lum[::2, ::2]
     med = float(np.median(lum))
     return med, float(1.4826 * np.median(np.abs(lum - med)))
 
