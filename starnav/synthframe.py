@@ -28,7 +28,7 @@ import numpy as np
 
 from starnav.frames import radec_to_equatorial
 from starnav.imaging import quantise, srgb_encode
-from starnav.reference import pixel_weights, stamp_radius
+from starnav.reference import splat_sparse
 
 
 def camera_matrix(ra_deg: float, dec_deg: float, roll_deg: float) -> np.ndarray:
@@ -114,22 +114,12 @@ class Frame:
 
 def _splat_mono(col: np.ndarray, row: np.ndarray, flux: np.ndarray, width: int, height: int,
                 sigma: float) -> np.ndarray:
-    """(H, W) image of Gaussian point sources integrated over pixels (stamp pixels off the image dropped)."""
+    """(H, W) image of Gaussian point sources integrated over pixels: the reference renderer's splat, one channel."""
     img = np.zeros(height * width)
     if col.size == 0:
         return img.reshape(height, width)
-    radius = stamp_radius(sigma)
-    size = 2 * radius + 1
-    c0, wc = pixel_weights(col, sigma, radius)
-    r0, wr = pixel_weights(row, sigma, radius)
-    cc = c0[:, None] + np.arange(size)[None, :]
-    rr = r0[:, None] + np.arange(size)[None, :]
-    wc = np.where((cc >= 0) & (cc < width), wc, 0.0)
-    wr = np.where((rr >= 0) & (rr < height), wr, 0.0) * flux[:, None]
-    np.clip(cc, 0, width - 1, out=cc)
-    np.clip(rr, 0, height - 1, out=rr)
-    flat = (rr[:, :, None] * width + cc[:, None, :]).ravel()
-    img += np.bincount(flat, weights=(wr[:, :, None] * wc[:, None, :]).ravel(), minlength=height * width)
+    lit, values = splat_sparse(col, row, flux, np.ones((col.size, 3)), width, sigma, height=height)
+    img[lit] = values[0]
     return img.reshape(height, width)
 
 
