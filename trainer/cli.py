@@ -17,7 +17,7 @@ from typing import Any, Callable
 import click
 from click.core import ParameterSource
 
-from trainer.options import DOWNSAMPLE, SCHEDULES, TrainConfig
+from trainer.options import AUGMENTS, DOWNSAMPLE, NORMS, SCHEDULES, TrainConfig
 
 D = TrainConfig(data_dir="")
 """The training defaults (trainer.options is their one source)."""
@@ -84,9 +84,26 @@ def _guard(fn: Callable[..., Any]) -> Callable[..., Any]:
 
 def _train_options(f: Callable[..., Any]) -> Callable[..., Any]:
     opts = [
-        click.argument("data_dir", type=click.Path(path_type=str)),
+        click.argument("data_dir", type=click.Path(path_type=str), required=False, default=""),
         click.option("--out", default=None, help="run folder (default runs/<timestamp>)"),
-        click.option("--arch", default=D.arch, show_default=True, help="torchvision classifier: resnet18/34/50/101, efficientnet_b0, convnext_tiny, ..."),
+        click.option("--arch", default=D.arch, show_default=True,
+                     help="torchvision classifier (resnet18/34/50/101, efficientnet_b0, ...), coord_resnet18/34/50 "
+                          "(sub-pixel stem with coordinate channels) or stars_pointnet (detected star lists)"),
+        click.option("--online", default=None, metavar="CONFIG",
+                     help="render fresh training samples: a generator command line ('--preset seed --resolution 256') "
+                          "or a shard JSON; without DATA_DIR a held-out folder RUN/heldout gives val and test"),
+        click.option("--online-samples", type=int, default=D.online_samples, show_default=True,
+                     help="online samples per epoch"),
+        click.option("--heldout", type=int, default=D.heldout, show_default=True,
+                     help="pairs of the held-out folder rendered once when --online has no DATA_DIR"),
+        click.option("--norm", type=click.Choice(list(NORMS)), default=D.norm, show_default=True,
+                     help="normalisation of ResNets and coord_ stems (group: GroupNorm(32))"),
+        click.option("--augment", type=click.Choice(list(AUGMENTS)), default=D.augment, show_default=True,
+                     help="yaw90: turn the probe by random multiples of 90 deg yaw (exact: images and label together)"),
+        click.option("--time-limit", type=float, default=None, metavar="MIN",
+                     help="stop after the epoch that passes MIN minutes of training"),
+        click.option("--stars", type=int, default=D.stars, show_default=True,
+                     help="stars_ models: brightest detections per camera"),
         click.option("--weights", default=D.weights, show_default=True, help="none | imagenet (local torch hub cache only) | PATH to weights"),
         click.option("--epochs", type=int, default=D.epochs, show_default=True),
         click.option("--batch-size", type=int, default=D.batch_size, show_default=True, help="per process; effective batch = this x world size"),

@@ -62,7 +62,7 @@ def truth_of(samples: Sequence[Sample]) -> dict[str, np.ndarray]:
 def model_from_checkpoint(ckpt: dict[str, Any]) -> torch.nn.Module:
     """The network of a checkpoint, weights loaded, on CPU, in eval mode."""
     meta = ckpt["meta"]
-    model = build_model(meta["arch"], meta["input"]["channels"], targets.OUTPUTS[meta["target"]], "none")
+    model = build_model(meta["arch"], meta["input"]["channels"], targets.OUTPUTS[meta["target"]], "none", meta.get("norm", "batch"))
     model.load_state_dict(ckpt["model"])
     return model.eval()
 

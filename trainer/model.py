@@ -56,16 +56,38 @@ def _first_conv_weight(old: torch.Tensor, channels: int) -> torch.Tensor:
     return old.repeat(1, reps, 1, 1)[:, :channels] * (old.shape[1] / channels)
 
 
-def build_model(arch: str, channels: int, outputs: int, weights: str = "none") -> nn.Module:
-    """The adapted network; ``weights`` is none, imagenet or a file (our checkpoint or a state dict)."""
+def build_model(arch: str, channels: int, outputs: int, weights: str = "none", norm: str = "batch") -> nn.Module:
+    """The adapted network; ``weights`` is none, imagenet or a file (our checkpoint or a state dict).
+
+    ``arch`` is a torchvision classifier or one of :data:`trainer.archs.OWN_ARCHS`; ``norm``
+    (batch | group) picks the normalisation of ResNets and of the coord_ stems.
+    """
     import torchvision
 
+    from trainer.archs import NORMS, OWN_ARCHS, build_own
+
+    if norm not in NORMS:
+        raise TrainerError(f"--norm: unknown normalisation {norm!r}; choose batch or group")
+    if arch in OWN_ARCHS:
+        if weights == "imagenet":
+            raise TrainerError(f"--weights imagenet: {arch} has no ImageNet weights; use --weights none")
+        model = build_own(arch, channels, outputs, norm)
+        if weights != "none":
+            _load_file(model, Path(weights), arch, channels, outputs)
+        return model
     names = classifier_names()
     if arch not in names:
-        raise TrainerError(f"--arch: {arch!r} is not a torchvision classifier (e.g. resnet18, resnet50, efficientnet_b0, convnext_tiny)")
+        raise TrainerError(f"--arch: {arch!r} is not a torchvision classifier (e.g. resnet18, resnet50, efficientnet_b0, "
+                           f"convnext_tiny) nor one of {', '.join(OWN_ARCHS)}")
+    if norm == "group" and not arch.startswith(("resnet", "resnext", "wide_resnet")):
+        raise TrainerError(f"--norm group: only ResNets and the coord_/stars_ models take it, not {arch}")
     if arch.startswith(("vit_", "swin_", "maxvit_")):
         raise TrainerError(f"--arch {arch}: transformer classifiers need a fixed square input; use a CNN such as resnet50")
     kwargs = {"aux_logits": False, "init_weights": True} if arch in ("inception_v3", "googlenet") else {}
+    if norm == "group":
+        from trainer.archs import norm_layer
+
+        kwargs["norm_layer"] = norm_layer(norm)
     model = torchvision.models.get_model(arch, weights=None, **kwargs)
     pretrained = weights == "imagenet"
     if pretrained:
@@ -100,14 +122,18 @@ def build_model(arch: str, channels: int, outputs: int, weights: str = "none") -
     _set(model, lin_name, nn.Linear(lin.in_features, outputs))
 
     if weights not in ("none", "imagenet"):
-        path = Path(weights)
-        if not path.is_file():
-            raise TrainerError(f"--weights: {path}: no such file (use none, imagenet or a weights file)")
-        try:
-            state = torch.load(path, map_location="cpu", weights_only=True)
-            state = state.get("model", state) if isinstance(state, dict) else state
-            model.load_state_dict(state)
-        except Exception as exc:
-            first = str(exc).strip().splitlines()[0][:160] if str(exc).strip() else type(exc).__name__
-            raise TrainerError(f"--weights: {path}: not weights of {arch} with {channels} channels and {outputs} outputs ({first})") from None
+        _load_file(model, Path(weights), arch, channels, outputs)
     return model
+
+
+def _load_file(model: nn.Module, path: Path, arch: str, channels: int, outputs: int) -> None:
+    """Load a state dict or a starnav checkpoint into ``model`` (TrainerError naming the file otherwise)."""
+    if not path.is_file():
+        raise TrainerError(f"--weights: {path}: no such file (use none, imagenet or a weights file)")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+        state = state.get("model", state) if isinstance(state, dict) else state
+        model.load_state_dict(state)
+    except Exception as exc:
+        first = str(exc).strip().splitlines()[0][:160] if str(exc).strip() else type(exc).__name__
+        raise TrainerError(f"--weights: {path}: not weights of {arch} with {channels} channels and {outputs} outputs ({first})") from None

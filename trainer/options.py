@@ -14,6 +14,8 @@ from trainer.errors import TrainerError
 from starnav.split import parse_fractions
 
 SCHEDULES = ("none", "cosine", "step")
+NORMS = ("batch", "group")
+AUGMENTS = ("none", "yaw90")
 DOWNSAMPLE = ("sum", "max")
 """Pooling methods that keep point sources: area sum (a star's signal) or max (its peak)."""
 
@@ -44,6 +46,13 @@ class TrainConfig:
     max_samples: int | None = None
     amp: bool = True
     progress: bool | None = None
+    online: str | None = None
+    online_samples: int = 2000
+    heldout: int = 1000
+    norm: str = "batch"
+    augment: str = "none"
+    stars: int = 512
+    time_limit: float | None = None
 
     def check(self) -> None:
         """TrainerError naming the first impossible option."""
@@ -69,4 +78,16 @@ class TrainConfig:
             raise TrainerError(f"--seed must be >= 0, got {self.seed}")
         if self.max_samples is not None and self.max_samples < 2:
             raise TrainerError(f"--max-samples must be >= 2, got {self.max_samples}")
+        if self.norm not in NORMS:
+            raise TrainerError(f"--norm: unknown normalisation {self.norm!r}; choose batch or group")
+        if self.augment not in AUGMENTS:
+            raise TrainerError(f"--augment: unknown augmentation {self.augment!r}; choose none or yaw90")
+        if self.stars < 8:
+            raise TrainerError(f"--stars must be >= 8 detections per camera, got {self.stars}")
+        if self.time_limit is not None and not self.time_limit > 0:
+            raise TrainerError(f"--time-limit must be a positive number of minutes, got {self.time_limit}")
+        if self.online_samples < 1:
+            raise TrainerError(f"--online-samples must be >= 1, got {self.online_samples}")
+        if not self.data_dir and not self.online:
+            raise TrainerError("give a DATA_DIR, --online CONFIG, or both")
         self.split = parse_fractions(self.split)

@@ -12,7 +12,7 @@ from trainer import checkpoint
 from trainer.distributed import resolve_device
 from trainer.errors import TrainerError
 from trainer.evaluate import compatible, select
-from trainer.images import load_pair
+from trainer.data import load_input
 from trainer.infer import check_image_files, model_from_checkpoint, poses_from_outputs, predict_samples, spec_of
 from trainer.metrics import KM_PER_UNIT
 from starnav.validate import load_checked
@@ -22,7 +22,7 @@ def predict_pair(ckpt: dict[str, Any], top: Path, bottom: Path, device: torch.de
     """The pose of one image pair."""
     spec = spec_of(ckpt)
     check_image_files([top, bottom], spec)
-    x = load_pair(top, bottom, spec.kind, spec.factor, spec.method, spec.channels)[None]
+    x = load_input(spec, top, bottom)[None]
     model = model_from_checkpoint(ckpt).to(device)
     with torch.no_grad():
         out = model(x.to(device)).float().cpu().numpy()

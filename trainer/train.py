@@ -26,7 +26,7 @@ from torch.utils.data import DataLoader, DistributedSampler
 
 from starnav.dataset import write_text_atomic
 from trainer import checkpoint, distributed, targets
-from trainer.data import InputSpec, PairDataset
+from trainer.data import EpochSampler, InputSpec, PairDataset, detect_all
 from trainer.errors import TrainerError
 from trainer.images import downsample_factor
 from trainer.infer import autocast, outputs_for, poses_from_outputs, truth_of
@@ -40,7 +40,7 @@ from starnav.validate import DatasetCheck, Sample, load_checked
 
 METRIC_COLUMNS = ("epoch", "train_loss", "val_loss", "val_position_rmse_km", "val_yaw_mae_deg", "val_yaw_median_deg",
                   "lr", "seconds")
-RESUME_MAY_CHANGE = ("epochs", "patience", "workers", "device", "progress")
+RESUME_MAY_CHANGE = ("epochs", "patience", "workers", "device", "progress", "time_limit")
 """Options a --resume may set differently from the original run; any other must match."""
 
 
@@ -143,11 +143,35 @@ def write_metrics(history: list[dict[str, Any]], run: Path) -> None:
     write_text_atomic(run / "metrics.csv", "\n".join(lines) + "\n")
 
 
-def _prepare_data(cfg: TrainConfig, dist: distributed.Dist, log: Callable[[str], None]) -> DatasetCheck:
-    """Rank 0 checks the dataset; every rank gets its result (or its error)."""
+class MixedDataset(torch.utils.data.Dataset):
+    """A folder's training samples followed by online ones; item j is item j % len in epoch j // len."""
+
+    def __init__(self, folder: PairDataset, online: Any):
+        self.folder, self.online = folder, online
+        self.targets = folder.targets
+
+    def __len__(self) -> int:
+        return len(self.folder) + len(self.online)
+
+    def __getitem__(self, j: int) -> Any:
+        epoch, i = divmod(int(j), len(self))
+        nf = len(self.folder)
+        if i < nf:
+            return self.folder[epoch * nf + i]
+        return self.online[epoch * len(self.online) + i - nf]
+
+
+def _prepare_data(cfg: TrainConfig, dist: distributed.Dist, log: Callable[[str], None],
+                  online: Any = None) -> DatasetCheck:
+    """Rank 0 checks the dataset (rendering the held-out folder first for --online alone); every rank gets its result."""
     result: Any = None
     if dist.main:
         try:
+            if online is not None and not cfg.data_dir:
+                from trainer.online import render_heldout
+
+                render_heldout(online, Path(cfg.out) / "heldout", cfg.heldout, log)
+                cfg.data_dir = str(Path(cfg.out) / "heldout")
             result = load_checked(cfg.data_dir, cfg.input, cfg.skip_bad, log=log)
         except (TrainerError, DatasetError, ConfigError) as exc:
             result = exc
@@ -183,12 +207,34 @@ def _train(cfg: TrainConfig, dist: distributed.Dist, log: Callable[[str], None],
         torch.use_deterministic_algorithms(True, warn_only=True)
     else:
         torch.backends.cudnn.benchmark = True
-    check = _prepare_data(cfg, dist, log)
+    online = None
+    if cfg.online:
+        from trainer.online import parse_online
+
+        online = parse_online(cfg.online)
+        if not cfg.data_dir:
+            if not cfg.out:
+                cfg.out = str(dist.broadcast(str(new_run_dir()) if dist.main else None))
+            if not resume and ((Path(cfg.out) / checkpoint.LAST).exists() or (Path(cfg.out) / "config.json").exists()):
+                raise TrainerError(f"--out {cfg.out}: already holds a run; use --resume {cfg.out} or another folder")
+            Path(cfg.out).mkdir(parents=True, exist_ok=True)
+    check = _prepare_data(cfg, dist, log, online)
+    if not cfg.data_dir:
+        cfg.data_dir = str(Path(cfg.out) / "heldout")
     config = check.config
+    if online is not None:
+        from trainer.online import ONLINE_BASE, check_compatible
+
+        check_compatible(online, config, cfg.data_dir)
+        if max(s.index for s in check.samples) >= ONLINE_BASE:
+            raise TrainerError(f"--online: {cfg.data_dir} has indices >= {ONLINE_BASE}, where online samples start")
+    from trainer.archs import STAR_ARCHS
+
+    stars = cfg.stars if cfg.arch in STAR_ARCHS else 0
     position_range = float(config["position_range"])
     resolution = int(config["resolution"])
     spec = InputSpec(kind=cfg.input, resolution=resolution, factor=downsample_factor(resolution, cfg.image_size),
-                     method=cfg.downsample, channels=cfg.channels)
+                     method=cfg.downsample, channels=cfg.channels, stars=stars)
     parts = _splits(cfg, check)
     train_s, val_s = parts["train"], parts["val"]
 
@@ -209,7 +255,7 @@ def _train(cfg: TrainConfig, dist: distributed.Dist, log: Callable[[str], None],
 
     seed_everything(cfg.seed)
     outputs = targets.OUTPUTS[cfg.target]
-    net = build_model(cfg.arch, cfg.channels, outputs, cfg.weights).to(device)
+    net = build_model(cfg.arch, cfg.channels, outputs, cfg.weights, cfg.norm).to(device)
     model: torch.nn.Module = net
     if dist.active:
         model = torch.nn.parallel.DistributedDataParallel(net, device_ids=[device.index] if device.type == "cuda" else None)
@@ -222,7 +268,8 @@ def _train(cfg: TrainConfig, dist: distributed.Dist, log: Callable[[str], None],
     tr = truth_of(train_s)
     baseline = baseline_of(tr["x"], tr["z"], tr["yaw_deg"])
     meta = {
-        "arch": cfg.arch, "target": cfg.target, "input": dataclasses.asdict(spec), "split": list(cfg.split),
+        "arch": cfg.arch, "norm": cfg.norm, "target": cfg.target, "input": dataclasses.asdict(spec), "split": list(cfg.split),
+        "online": None if online is None else {"config": cfg.online, "samples_per_epoch": cfg.online_samples},
         "baseline": baseline,
         "data": {"dir": str(Path(cfg.data_dir).resolve()), "position_range": position_range, "resolution": resolution,
                  "distance_model": config.get("distance_model"), "radius": config.get("radius"),
@@ -262,17 +309,26 @@ def _train(cfg: TrainConfig, dist: distributed.Dist, log: Callable[[str], None],
         log(f"{run}: {cfg.arch} on {device} x{dist.world}, input {'x'.join(map(str, spec.shape()))}, "
             f"{len(train_s)} train / {len(val_s)} val / {len(parts['test'])} test samples")
 
-    train_ds = PairDataset(train_s, spec, cfg.target, position_range)
-    val_ds = PairDataset(val_s[dist.rank::dist.world], spec, cfg.target, position_range)
+    val_part = val_s[dist.rank::dist.world]
+    cache = detect_all(list(train_s) + list(val_part), stars, max(1, cfg.workers), log) if stars else None
+    train_ds: Any = PairDataset(train_s, spec, cfg.target, position_range, cfg.augment, cfg.seed, cache)
+    val_ds = PairDataset(val_part, spec, cfg.target, position_range, cache=cache)
+    if online is not None:
+        from trainer.online import OnlineDataset
+
+        online_ds = OnlineDataset(online, cfg.online_samples, spec, cfg.target, cfg.seed, cfg.augment)
+        online_ds.renderer()  # built once here; forked workers inherit it
+        train_ds = MixedDataset(train_ds, online_ds)
     sampler = DistributedSampler(train_ds, num_replicas=dist.world, rank=dist.rank, shuffle=True, seed=cfg.seed)
     per_rank = len(sampler)
     loader_gen = torch.Generator()
-    loader = DataLoader(train_ds, batch_size=cfg.batch_size, sampler=sampler, num_workers=cfg.workers,
+    loader = DataLoader(train_ds, batch_size=cfg.batch_size, sampler=EpochSampler(sampler, len(train_ds)), num_workers=cfg.workers,
                         pin_memory=device.type == "cuda", persistent_workers=cfg.workers > 0,
                         drop_last=per_rank > 1 and per_rank % cfg.batch_size == 1, generator=loader_gen)
     show = dist.main and (sys.stderr.isatty() if cfg.progress is None else cfg.progress)
     from tqdm import tqdm
 
+    t_start = time.perf_counter()
     for epoch in range(start_epoch, cfg.epochs):
         t0 = time.perf_counter()
         sampler.set_epoch(epoch)
@@ -332,6 +388,9 @@ def _train(cfg: TrainConfig, dist: distributed.Dist, log: Callable[[str], None],
                 f"pos RMSE {m['position_rmse_km']:.4g} km  yaw MAE {m['yaw_mae_deg']:.3g} deg"
                 f"{'  *best' if improved else ''}  ({row['seconds']:.1f} s)")
         dist.barrier()
+        if cfg.time_limit and (time.perf_counter() - t_start) / 60.0 >= cfg.time_limit:
+            log(f"time limit: stopped after epoch {epoch + 1} ({(time.perf_counter() - t_start) / 60.0:.1f} min, --time-limit {cfg.time_limit:g})")
+            break
         if cfg.patience and since_best >= cfg.patience:
             log(f"early stop: validation loss has not improved for {since_best} epochs (--patience {cfg.patience})")
             break
