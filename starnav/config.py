@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 ENGINES = ("reference", "cycles", "eevee")
-PRESETS = ("default", "seed", "physical")
+PRESETS = ("default", "seed", "physical", "solar")
 DISTANCE_MODELS = ("sphere", "catalogue")
 SAMPLERS = ("uniform", "seed")
 DEVICES = ("cpu", "gpu")
@@ -39,6 +39,10 @@ class Preset:
     radius: float = SEED_RADIUS
     fov_deg: float = SEED_FOV_DEG
     aberration: bool = False
+    rig: str = "seed"
+    velocity: str = "none"
+    bodies: str = "none"
+    epoch_range: str | None = None
 
 
 PRESET_VALUES: dict[str, Preset] = {
@@ -48,6 +52,10 @@ PRESET_VALUES: dict[str, Preset] = {
     "seed": Preset(frame="equatorial", distance_model="sphere", sampler="seed"),
     # The real sky: each star at its Hipparcos distance; stellar aberration on (with --velocity).
     "physical": Preset(frame="ecliptic", distance_model="catalogue", sampler="uniform", aberration=True),
+    # The real sky with the solar system: Hipparcos distances, Sun, Moon and planets from DE421 at epochs
+    # uniform in 2025..2035, orbital velocity with aberration, and the ecliptic4 rig (cameras along the ecliptic).
+    "solar": Preset(frame="ecliptic", distance_model="catalogue", sampler="uniform", aberration=True, rig="ecliptic4",
+                    velocity="orbital", bodies="all", epoch_range="2025-01-01/2035-01-01"),
 }
 
 
@@ -89,6 +97,10 @@ class GenConfig:
     velocity: str = "none"
     y_range: float = 0.0
     aberration: bool = False
+    bodies: str = "none"
+    epoch: str | None = None
+    epoch_range: str | None = None
+    sun_exclusion_deg: float = 45.0
     extra: dict[str, Any] = field(default_factory=dict)
 
     # Fields that change only how a run goes, not what it produces.
@@ -98,17 +110,26 @@ class GenConfig:
     # Fields added with the general probe: left out of identity() at their defaults, so the
     # seed's and the default preset's manifests (and older datasets) keep their identity.
     PROBE_DEFAULTS = {"rig": "seed", "attitude": "yaw", "velocity": "none", "y_range": 0.0, "aberration": False}
+    # The solar system (starnav/bodies.py): left out of identity() at these defaults too.
+    BODY_DEFAULTS = {"bodies": "none", "epoch": None, "epoch_range": None, "sun_exclusion_deg": 45.0}
 
     def identity(self) -> dict[str, Any]:
         """The configuration that every shard of one dataset must share."""
         return {k: v for k, v in dataclasses.asdict(self).items()
                 if k not in self.RUN_ONLY and not (k in self.PROBE_DEFAULTS and v == self.PROBE_DEFAULTS[k])
-                and not (k in self.SENSOR_DEFAULTS and v == self.SENSOR_DEFAULTS[k])}
+                and not (k in self.SENSOR_DEFAULTS and v == self.SENSOR_DEFAULTS[k])
+                and not (k in self.BODY_DEFAULTS and v == self.BODY_DEFAULTS[k])}
 
     @property
     def general_labels(self) -> bool:
         """Whether the labels take the general form (quaternion, velocity, a column per camera) instead of the seed's."""
-        return self.rig != "seed" or self.attitude != "yaw" or self.velocity != "none"
+        return (self.rig != "seed" or self.attitude != "yaw" or self.velocity != "none" or self.bodies != "none"
+                or self.has_epoch)
+
+    @property
+    def has_epoch(self) -> bool:
+        """Whether every sample has a time (--epoch or --epoch-range): labels gain epoch_tdb."""
+        return self.epoch is not None or self.epoch_range is not None
 
     def to_dict(self) -> dict[str, Any]:
         """All fields as a JSON-ready dict."""
@@ -129,6 +150,8 @@ def resolve(overrides: dict[str, Any]) -> GenConfig:
         raise ConfigError(f"--preset: unknown preset {preset_name!r}; choose from {', '.join(PRESETS)}")
     values = dataclasses.asdict(PRESET_VALUES[preset_name])
     values.update(given)
+    if given.get("epoch") is not None and given.get("epoch_range") is None:
+        values["epoch_range"] = None  # an explicit --epoch replaces a preset's epoch range
     config = GenConfig(**values)
     validate(config)
     return config
@@ -204,8 +227,12 @@ def _validate_probe(c: GenConfig) -> None:
         raise ConfigError("--y-range applies to the uniform sampler (the seed preset draws its own thin slab)")
     if c.distance_model == "sphere" and c.radius <= 1.5 * max(c.position_range, c.y_range):
         raise ConfigError(f"--radius {c.radius} must exceed the probe's reach: the probe would leave the star sphere")
-    if c.aberration and c.velocity == "none" and c.preset != "physical":
+    if c.aberration and c.velocity == "none" and c.preset not in ("physical", "solar"):
         raise ConfigError("--aberration needs a velocity (--velocity orbital or uniform:KMS)")
     load_rig(c.rig, c.resolution, c.fov_deg)  # raises ConfigError naming the rig file and field
+    if c.bodies != "none" or c.epoch is not None or c.epoch_range is not None:
+        from starnav.bodies import check_config as check_bodies  # --bodies, --epoch, --epoch-range
+
+        check_bodies(c)
     if (c.sensor != "ideal" or c.randomize is not None or c.raw) and c.rig != "seed":
         raise ConfigError(f"--sensor {c.sensor}: the sensor model takes the seed rig's square cameras for now, not --rig {c.rig}")

@@ -83,6 +83,9 @@ def write_text_atomic(final: Path, text: str) -> None:
 GENERAL_POSE_COLUMNS = ("index", "x", "z", "y", "qw", "qx", "qy", "qz")
 YAW_COLUMNS = ("yaw_deg", "theta")
 VELOCITY_COLUMNS = ("vx", "vy", "vz")
+EPOCH_COLUMN = "epoch_tdb"
+SUN_PREFIX = "sun_in_view_"
+"""``sun_in_view_<camera>``: 1 when the camera's boresight is within --sun-exclusion of the Sun's limb, else 0."""
 
 
 def label_columns(config: GenConfig, cameras: tuple[str, ...] = ("top", "bottom")) -> tuple[str, ...]:
@@ -94,7 +97,12 @@ def label_columns(config: GenConfig, cameras: tuple[str, ...] = ("top", "bottom"
         cols += YAW_COLUMNS
     if config.velocity != "none":
         cols += VELOCITY_COLUMNS
-    return cols + tuple(cameras)
+    if config.has_epoch:
+        cols += (EPOCH_COLUMN,)
+    cols += tuple(cameras)
+    if config.bodies != "none":
+        cols += tuple(SUN_PREFIX + cam for cam in cameras)
+    return cols
 
 
 def label_row(pose: Pose, columns: tuple[str, ...] = LABEL_COLUMNS) -> dict[str, Any]:
@@ -113,8 +121,10 @@ def label_row(pose: Pose, columns: tuple[str, ...] = LABEL_COLUMNS) -> dict[str,
     if "vx" in columns:
         v = pose.velocity or (0.0, 0.0, 0.0)
         row.update(vx=repr(float(v[0])), vy=repr(float(v[1])), vz=repr(float(v[2])))
+    if EPOCH_COLUMN in columns:
+        row[EPOCH_COLUMN] = pose.epoch_tdb
     for cam in columns[columns.index("qz") + 1:]:
-        if cam not in YAW_COLUMNS + VELOCITY_COLUMNS:
+        if cam not in YAW_COLUMNS + VELOCITY_COLUMNS + (EPOCH_COLUMN,) and not cam.startswith(SUN_PREFIX):
             row[cam] = image_relpath(pose.index, cam)
     return row
 
@@ -134,7 +144,8 @@ def label_cameras(header: tuple[str, ...]) -> tuple[str, ...]:
     """The camera (image) columns of a label header of either form."""
     if header == LABEL_COLUMNS:
         return ("top", "bottom")
-    return tuple(c for c in header[len(GENERAL_POSE_COLUMNS):] if c not in YAW_COLUMNS + VELOCITY_COLUMNS)
+    return tuple(c for c in header[len(GENERAL_POSE_COLUMNS):]
+                 if c not in YAW_COLUMNS + VELOCITY_COLUMNS + (EPOCH_COLUMN,) and not c.startswith(SUN_PREFIX))
 
 
 def read_manifests(out: Path) -> dict[int, dict[str, Any]]:
@@ -241,7 +252,15 @@ class ShardWriter:
             for ext in self._exts():
                 if not self.image_path(pose.index, cam, ext).exists():
                     raise DatasetError(f"{self.image_path(pose.index, cam, ext)}: missing after render")
-        self._add_row(pose.index, label_row(pose, self.columns))
+        row = label_row(pose, self.columns)
+        if self.config.bodies != "none":  # the Sun flags need the rig and the ephemeris
+            from starnav.bodies import sun_in_view
+            from starnav.rigs import load_rig
+
+            rig = load_rig(self.config.rig, self.config.resolution, self.config.fov_deg)
+            for cam, flag in zip(rig.names, sun_in_view(self.config, pose, rig.cameras)):
+                row[SUN_PREFIX + cam] = int(flag)
+        self._add_row(pose.index, row)
         self.render_seconds += render_seconds
         self.rendered += 1
         if time.monotonic() - self._last_csv_write >= CSV_FLUSH_SECONDS:

@@ -67,14 +67,28 @@ def build_parser(prog: str = "starnav gen", default_engine: str = "reference") -
     p.add_argument("--randomize", default=None, help="TOML file of per-parameter sensor distributions, drawn per sample")
     p.add_argument("--raw", action="store_true", help="write the sensor's ADU as uint16 grey PNGs (and EXRs) instead of developed images")
     p.add_argument("--workers", type=int, default=d.workers, help="processes rendering in parallel (reference engine only)")
-    p.add_argument("--rig", default=d.rig, help="camera rig: seed (default), tracker3, ecliptic4 or a rig .toml file")
+    p.add_argument("--rig", default=None, help="camera rig: seed (default), tracker3, ecliptic4 or a rig .toml file")
     p.add_argument("--attitude", default=d.attitude, help="yaw (default), uniform (on SO(3)) or cone:RA,DEC,DEG")
-    p.add_argument("--velocity", default=d.velocity, help="none (default), orbital or uniform:KMS (km/s)")
+    p.add_argument("--velocity", default=None, help="none (default), orbital or uniform:KMS (km/s)")
     p.add_argument("--y-range", type=float, default=d.y_range, help="y drawn within +-Y (1e6 km; uniform sampler)")
     p.add_argument("--aberration", action=argparse.BooleanOptionalAction, default=None,
                    help="stellar aberration from the probe's velocity (default: on for the physical preset)")
+    p.add_argument("--bodies", choices=("none", "planets", "all"), default=None,
+                   help="solar-system bodies from JPL DE421: none (default), planets (Mercury..Neptune) or all (+ Sun, Moon)")
+    p.add_argument("--epoch", default=None, help="every sample's time, ISO 8601 TDB (e.g. 2030-06-01T12:00)")
+    p.add_argument("--epoch-range", nargs=2, metavar=("START", "END"), default=None, action=_JoinRange,
+                   help="sample times uniform between two ISO 8601 TDB dates")
+    p.add_argument("--sun-exclusion", dest="sun_exclusion_deg", type=float, default=None,
+                   help=f"flag a camera whose boresight is within DEG of the Sun's limb (default {d.sun_exclusion_deg:g})")
     p.add_argument("--quiet", action="store_true", help="print only the summary line")
     return p
+
+
+class _JoinRange(argparse.Action):
+    """Store --epoch-range START END as the ISO 8601 interval 'START/END'."""
+
+    def __call__(self, parser, namespace, values, option_string=None) -> None:  # noqa: D102
+        setattr(namespace, self.dest, "/".join(str(v) for v in values))
 
 
 SHARD_OPTIONS = ("shard_index", "shard_index_from_env", "shard_size", "total")
@@ -207,6 +221,10 @@ def run(config: GenConfig, log=print) -> dict[str, Any]:
         "machine": describe_machine(),
         "sensor": __import__("starnav.sensor_render", fromlist=["sensor_manifest"]).sensor_manifest(config),
     }
+    if config.bodies != "none" or config.has_epoch:
+        from starnav.bodies import manifest_entry
+
+        run_info["solar_system"] = manifest_entry(config)
     writer = ShardWriter(config, run_info)
     todo = writer.open()
     done_before = config.n - len(todo)

@@ -73,7 +73,9 @@ def pose_observability(sky: Sky, pose: Pose, config: GenConfig, sigma_px: float,
         columns.append(d.reshape(-1))
     jac = np.stack(columns, axis=1)  # rows: (col, row) of each visible star; columns: x [px/1e6 km], z, yaw [px/deg]
     if star_sigma is not None:  # per-star sigma: rows weighted sigma_px / sigma_i, so cov = inv(sum J^T J / sigma_i^2)
-        jac = jac * (sigma_px / np.repeat(np.concatenate([star_sigma[m] for m in masks]), 2))[:, None]
+        at = getattr(star_sigma, "at", None)  # a sensor's bound also depends on the star's place (vignetting)
+        per = [at(px[m], m) if at is not None else star_sigma[m] for (px, _), m in zip(base, masks)]
+        jac = jac * (sigma_px / np.repeat(np.concatenate(per), 2))[:, None]
     fisher = jac.T @ jac
     try:
         cov = np.linalg.inv(fisher) * sigma_px**2 if len(jac) >= 3 else None
@@ -116,6 +118,18 @@ def general_observability(sky: Sky, pose: Pose, config: GenConfig, sigma_px: flo
         return [np.stack(cam.project(dirs, att)[:2], axis=1) for cam in rig.cameras]
 
     masks = [cam.project(sky.directions_from(p0, v0), r0)[2] for cam in rig.cameras]
+    bodies = None
+    if config.bodies != "none" and pose.epoch_tdb is not None:  # the Sun, Moon and planets as beacons
+        from starnav.bodies import beacons
+
+        bodies = beacons(config, pose, rig.cameras, v0)
+        masks = [m & (not off) for m, off in zip(masks, bodies.blinded)]  # a camera that sees the Sun is blinded
+
+    def body_pixels(dp=np.zeros(3), dang=np.zeros(3), dv=np.zeros(3)) -> list[np.ndarray]:
+        dirs = bodies.directions(p0 + dp - p0, None if v0 is None else v0 + dv)
+        att = r0 @ rotation_vector_matrix(dang)
+        return [np.stack(cam.project(dirs, att)[:2], axis=1) for cam in rig.cameras]
+
     steps: list[tuple[str, dict[str, np.ndarray], float]] = []
     for k, name in enumerate(("x", "z", "y")):  # label (x, z, y) = world (X, Y, Z)
         e = np.zeros(3)
@@ -130,28 +144,45 @@ def general_observability(sky: Sky, pose: Pose, config: GenConfig, sigma_px: flo
             e = np.zeros(3)
             e[k] = VELOCITY_STEP_KMS
             steps.append((f"v{k + 1}", {"dv": e}, VELOCITY_STEP_KMS))
-    cols = []
+    cols, body_cols = [], []
     for _, kw, h in steps:
         plus = pixels(**kw)
         minus = pixels(**{k: -v for k, v in kw.items()})
         cols.append(np.concatenate([((pl - mi) / (2 * h))[m].reshape(-1) for pl, mi, m in zip(plus, minus, masks)]))
+        if bodies is not None:
+            plus, minus = body_pixels(**kw), body_pixels(**{k: -v for k, v in kw.items()})
+            body_cols.append(np.concatenate([((pl - mi) / (2 * h))[m].reshape(-1)
+                                             for pl, mi, m in zip(plus, minus, bodies.masks)]))
     jac = np.stack(cols, axis=1)
     n = int(sum(m.sum() for m in masks))
-    std = np.full(len(steps), math.inf)
-    if n >= len(steps):
-        fisher = jac.T @ jac
-        d = np.sqrt(np.clip(np.diag(fisher), 1e-300, None))
-        try:
-            cov = np.linalg.inv(fisher / np.outer(d, d)) / np.outer(d, d) * sigma_px**2
-            std = np.sqrt(np.clip(np.diag(cov), 0, None))
-        except np.linalg.LinAlgError:
-            pass
+
+    def bound(jac: np.ndarray, n: int) -> np.ndarray:
+        std = np.full(len(steps), math.inf)
+        if n >= len(steps):
+            fisher = jac.T @ jac
+            d = np.sqrt(np.clip(np.diag(fisher), 1e-300, None))
+            try:
+                cov = np.linalg.inv(fisher / np.outer(d, d)) / np.outer(d, d) * sigma_px**2
+                std = np.sqrt(np.clip(np.diag(cov), 0, None))
+            except np.linalg.LinAlgError:
+                pass
+        return std
+
+    std = bound(jac, n)
+    stars_only = std
+    if bodies is not None:
+        stars_only = std
+        std = bound(np.concatenate([jac, np.stack(body_cols, axis=1)]), n + int(sum(m.sum() for m in bodies.masks)))
     out: dict[str, Any] = {
         "crb_x_km": float(std[0] * UNITS_KM), "crb_z_km": float(std[1] * UNITS_KM), "crb_y_km": float(std[2] * UNITS_KM),
         "crb_attitude_arcsec": [float(a * 206264.80624709636) for a in std[3:6]],
         "visible_stars": [int(m.sum()) for m in masks],
     }
     out["crb_velocity_kms"] = [float(v) for v in std[6:9]] if with_velocity else None
+    if bodies is not None:  # with the bodies above; the stars alone here
+        out.update(crb_x_km_stars_only=float(stars_only[0] * UNITS_KM), crb_z_km_stars_only=float(stars_only[1] * UNITS_KM),
+                   crb_y_km_stars_only=float(stars_only[2] * UNITS_KM), bodies_in_view=bodies.seen(rig.cameras),
+                   sun_in_view=[bool(b) for b in bodies.blinded])
     return out
 
 
@@ -176,6 +207,18 @@ def observability(sky: Sky, config: GenConfig, sigma_px: float = 0.05, poses: in
     result["full_pose_crb_z_km"] = float(np.mean([g["crb_z_km"] for g in general]))
     result["visible_stars_per_camera"] = [float(np.mean([g["visible_stars"][k] for g in general]))
                                           for k in range(len(general[0]["visible_stars"]))] if general else []
+    if general and "crb_x_km_stars_only" in general[0]:  # the solar system: medians over poses (a pose that sees
+        result["full_pose_crb_y_km"] = result["crb_y_km"]  # fewer than two bodies leaves position unobservable)
+        for axis in ("x", "z", "y"):
+            result[f"crb_{axis}_km"] = float(np.median([g[f"crb_{axis}_km"] for g in general]))
+            result[f"crb_{axis}_km_stars_only"] = float(np.median([g[f"crb_{axis}_km_stars_only"] for g in general]))
+            result[f"crb_{axis}_km_p10"] = float(np.percentile([g[f"crb_{axis}_km"] for g in general], 10))
+        result["bodies_in_view_mean"] = float(np.mean([len(g["bodies_in_view"]) for g in general]))
+        result["sun_in_view_fraction"] = [float(np.mean([g["sun_in_view"][k] for g in general]))
+                                          for k in range(len(general[0]["sun_in_view"]))]
+        result["per_pose"] = [{"index": p.index, "epoch_tdb": p.epoch_tdb, "bodies_in_view": g["bodies_in_view"],
+                               "sun_in_view": g["sun_in_view"], "crb_x_km": g["crb_x_km"], "crb_z_km": g["crb_z_km"],
+                               "crb_y_km": g["crb_y_km"]} for p, g in zip(drawn, general)]
     result.update(
         sigma_px=sigma_px, poses=poses, stars=len(sky), catalog=sky.catalog_name,
         distance_model=config.distance_model, radius=config.radius if config.distance_model == "sphere" else None,
@@ -190,12 +233,27 @@ def _general_lines(result: dict[str, Any]) -> list[str]:
     lines = [
         f"  full pose (x, z, y, attitude{', velocity' if result.get('crb_velocity_kms') else ''}):",
         f"    visible stars per camera      {', '.join(f'{v:.0f}' for v in result['visible_stars_per_camera'])}",
-        f"    Cramer-Rao bound on x, z, y   {result['full_pose_crb_x_km']:.4g}, {result['full_pose_crb_z_km']:.4g}, {result['crb_y_km']:.4g} km",
+        f"    Cramer-Rao bound on x, z, y   {result['full_pose_crb_x_km']:.4g}, {result['full_pose_crb_z_km']:.4g}, {result.get('full_pose_crb_y_km', result['crb_y_km']):.4g} km",
         f"    ... on attitude (b1, b2, b3)  {att[0]:.4g}, {att[1]:.4g}, {att[2]:.4g} arcsec",
     ]
     if result.get("crb_velocity_kms"):
         v = result["crb_velocity_kms"]
         lines.append(f"    ... on velocity (X, Y, Z)     {v[0]:.4g}, {v[1]:.4g}, {v[2]:.4g} km/s (from aberration)")
+    if "bodies_in_view_mean" in result:
+        lines += [
+            "  the solar system as beacons (medians over poses; cameras that see the Sun are blinded):",
+            f"    bodies in view per pose       {result['bodies_in_view_mean']:.2f} (mean)",
+            f"    cameras with the Sun in view  {', '.join(f'{100 * f:.0f}%' for f in result['sun_in_view_fraction'])}",
+            f"    bound on x, z, y with bodies  {result['crb_x_km']:.4g}, {result['crb_z_km']:.4g}, {result['crb_y_km']:.4g} km "
+            f"(best decile {result['crb_x_km_p10']:.4g}, {result['crb_z_km_p10']:.4g}, {result['crb_y_km_p10']:.4g})",
+            f"    ... with the stars alone      {result['crb_x_km_stars_only']:.4g}, {result['crb_z_km_stars_only']:.4g}, "
+            f"{result['crb_y_km_stars_only']:.4g} km",
+            "    per pose: index, epoch (TDB), bodies in view, bound on x, z, y (km)",
+        ]
+        for p in result["per_pose"]:
+            seen = " ".join(p["bodies_in_view"]) or "-"
+            lines.append(f"      {p['index']:5d} {p['epoch_tdb'][:16]}  {seen:40s} {p['crb_x_km']:.3g}, {p['crb_z_km']:.3g}, "
+                         f"{p['crb_y_km']:.3g}")
     return lines
 
 

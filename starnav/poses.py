@@ -18,6 +18,7 @@ POSE_STREAM = 0x5354524E  # "STRN": keeps pose draws apart from any other use of
 ATTITUDE_STREAM = 0x41545444  # "ATTD": attitude draws beyond yaw, apart from the seed's pose draws
 VELOCITY_STREAM = 0x56454C4F  # "VELO"
 Y_STREAM = 0x59524E47  # "YRNG": y draws of the uniform sampler with --y-range
+EPOCH_STREAM = 0x45504F43  # "EPOC": epoch draws of --epoch-range
 GM_SUN_KM3_S2 = 1.32712440018e11
 """Heliocentric gravitational constant (km^3 s^-2, IAU 2015 nominal)."""
 ORBITAL_SCATTER_KMS = 1.0
@@ -39,6 +40,8 @@ class Pose:
     """Body-to-world unit quaternion (w, x, y, z) for attitudes beyond yaw (then ``yaw_deg`` is NaN)."""
     velocity: tuple[float, float, float] | None = None
     """The probe's velocity in km/s, world frame (None: at rest, no aberration)."""
+    epoch_tdb: str | None = None
+    """The sample's time, ISO 8601 TDB to the microsecond (--epoch / --epoch-range; None: timeless)."""
 
     @property
     def theta(self) -> float:
@@ -190,8 +193,21 @@ def _base_pose(seed: int, index: int, sampler: str, position_range: float) -> Po
 
 def pose_of(config, index: int) -> Pose:
     """The pose of sample ``index`` under a generation config (:class:`starnav.config.GenConfig`)."""
-    return sample_pose(config.seed, index, config.sampler, config.position_range, config.attitude, config.velocity,
+    pose = sample_pose(config.seed, index, config.sampler, config.position_range, config.attitude, config.velocity,
                        config.y_range, config.frame)
+    if getattr(config, "epoch", None) is not None or getattr(config, "epoch_range", None) is not None:
+        pose = dataclasses.replace(pose, epoch_tdb=draw_epoch(config, index))
+    return pose
+
+
+def draw_epoch(config, index: int) -> str:
+    """The epoch of sample ``index`` (ISO 8601, TDB, microseconds): --epoch, or uniform over --epoch-range."""
+    from starnav.bodies import epoch_bounds
+    from starnav.ephemeris import format_epoch
+
+    start, end = epoch_bounds(config)
+    u = float(np.random.default_rng([EPOCH_STREAM, int(config.seed), int(index)]).uniform()) if end > start else 0.0
+    return format_epoch(start + u * (end - start))
 
 
 def position_bounds(sampler: str, position_range: float, y_range: float = 0.0) -> dict[str, tuple[float, float]]:

@@ -227,7 +227,12 @@ class ReferenceRenderer:
         lit = near[inside]
         if self._slot is None or self._slot.shape[0] < w * h:
             self._slot = np.empty(w * h, dtype=np.int32)
-        return splat_sparse(col[inside], row[inside], self.sky.flux[lit], self.sky.rgb[lit], w, sigma, self._slot, height=h)
+        stars = splat_sparse(col[inside], row[inside], self.sky.flux[lit], self.sky.rgb[lit], w, sigma, self._slot, height=h)
+        if self.config.bodies == "none":
+            return stars
+        from starnav.bodies import merge_lit, render_bodies  # the Sun, Moon and planets (starnav/bodies.py)
+
+        return merge_lit(*stars, *render_bodies(self, pose, camera))
 
     def render_linear(self, pose: Pose, camera: str) -> np.ndarray:
         """Linear-light (H, W, 3) float image of one camera, clipped at 1.0."""

@@ -49,6 +49,8 @@ class Sample:
     """Every camera's image by camera name (general label form; None for the seed's two-camera form)."""
     quat: tuple[float, float, float, float] | None = None
     velocity: tuple[float, float, float] | None = None
+    epoch_tdb: str | None = None
+    """The sample's time (ISO 8601 TDB) when the dataset has epochs."""
 
     @property
     def image_paths(self) -> dict[str, Path]:
@@ -331,6 +333,14 @@ def check_dataset(root: Path | str, input_kind: str = "png", decode: bool = True
                     parsed["quat"] = q
                     if "vx" in row:
                         parsed["velocity"] = tuple(_float(row, key) for key in ("vx", "vy", "vz"))
+                    if "epoch_tdb" in row:  # the solar system's columns (starnav/bodies.py)
+                        from starnav.ephemeris import parse_epoch
+
+                        parse_epoch(row["epoch_tdb"] or "", "epoch_tdb")  # a ConfigError is a ValueError: one line
+                        parsed["epoch_tdb"] = row["epoch_tdb"]
+                    for key in (k for k in row if k.startswith("sun_in_view_")):
+                        if row[key] not in ("0", "1"):
+                            raise ValueError(f"{key}={row[key]!r} is not 0 or 1")
                 for key, (lo, hi) in bounds.items():
                     if key not in parsed:
                         continue
@@ -408,7 +418,8 @@ def _sample(p: dict[str, Any], where: str) -> Sample:
     seed_form = "quat" not in p
     return Sample(index=p["index"], x=p["x"], z=p["z"], y=p["y"], yaw_deg=p["yaw_deg"], theta=p["theta"],
                   top=images.get("top", images[cams[0]]), bottom=images.get("bottom", images[cams[min(1, len(cams) - 1)]]),
-                  where=where, images=None if seed_form else images, quat=p.get("quat"), velocity=p.get("velocity"))
+                  where=where, images=None if seed_form else images, quat=p.get("quat"), velocity=p.get("velocity"),
+                  epoch_tdb=p.get("epoch_tdb"))
 
 
 def load_checked(root: Path | str, input_kind: str = "png", skip_bad: bool = False, log=print) -> DatasetCheck:
