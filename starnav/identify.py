@@ -111,7 +111,9 @@ def associate(model: PoseModel, theta: np.ndarray, detections: Mapping[str, Dete
             idx, col, row = idx[keep], col[keep], row[keep]
         d, r = mutual_matches(det.col[dsel], det.row[dsel], col, row, gate)
         d = dsel[d]
-        out[camera] = CameraMatches(col=det.col[d], row=det.row[d], star=idx[r], eligible=eligible)
+        sigma = getattr(det, "sigma", None)
+        out[camera] = CameraMatches(col=det.col[d], row=det.row[d], star=idx[r], eligible=eligible,
+                                    sigma=None if sigma is None else sigma[d])
     return out
 
 

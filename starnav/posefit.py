@@ -38,6 +38,8 @@ class CameraMatches:
     star: np.ndarray
     eligible: int = 0
     """How many catalogue stars could have been matched (projected inside, uncrowded)."""
+    sigma: np.ndarray | None = None
+    """Per-star centroid 1-sigma (px) from the detector, when it estimates one: the fit then weights each star by 1/sigma^2."""
 
     def __len__(self) -> int:
         return int(self.star.shape[0])
@@ -138,6 +140,23 @@ def observed(matches: Mapping[str, CameraMatches]) -> np.ndarray:
     return np.concatenate(parts) if parts else np.zeros(0)
 
 
+def star_scales(matches: Mapping[str, CameraMatches]) -> np.ndarray | None:
+    """Per-star relative centroid sigmas (mean 1/s^2 = 1) when every camera's matches carry ``sigma``, else None.
+
+    Non-finite sigmas take the largest finite one; the normalisation keeps ``sigma_px``
+    in px (the uniform-weight equivalent).
+    """
+    parts = [m.sigma for m in matches.values()]
+    if not parts or any(p is None for p in parts):
+        return None
+    s = np.concatenate([np.asarray(p, dtype=np.float64) for p in parts])
+    ok = np.isfinite(s) & (s > 0)
+    if not ok.any():
+        return None
+    s = np.where(ok, s, s[ok].max())
+    return s * math.sqrt(float(np.mean(1.0 / s**2)))
+
+
 def huber_weights(residual_norm: np.ndarray, scale: float, k: float = HUBER_K) -> np.ndarray:
     """Huber IRLS weights of per-star residual lengths for a robust scale."""
     t = residual_norm / max(scale, 1e-12)
@@ -194,14 +213,21 @@ def fit_pose(
         raise ValueError("at least two matched stars are needed")
     lam = 1e-3
     w2 = np.ones(2 * n)
+    scale = star_scales(matches)  # None: uniform weights (the plain detector); else each star by 1/sigma^2
+    inv2 = np.ones(n) if scale is None else 1.0 / scale**2
+    unit = np.ones(n) if scale is None else scale
+
+    def weights(norm: np.ndarray) -> np.ndarray:
+        z = norm / unit
+        return np.repeat(huber_weights(z, robust_scale(z)) * inv2, 2)
+
     it = 0
     full_jac = model.jacobian(theta, matches)
     jac_at = theta.copy()
     for it in range(1, iterations + 1):
         resid = model.predict(theta, matches) - obs
         norm = np.hypot(resid[0::2], resid[1::2])
-        w = huber_weights(norm, robust_scale(norm))
-        w2 = np.repeat(w, 2)
+        w2 = weights(norm)
         if it > 1 and np.any(np.abs(theta - jac_at) > 10 * model.steps):
             full_jac, jac_at = model.jacobian(theta, matches), theta.copy()  # pixel motion is nearly linear: refresh rarely
         jac = full_jac[:, freemask]
@@ -226,8 +252,7 @@ def fit_pose(
             break
     resid = model.predict(theta, matches) - obs
     norm = np.hypot(resid[0::2], resid[1::2])
-    w = huber_weights(norm, robust_scale(norm))
-    w2 = np.repeat(w, 2)
+    w2 = weights(norm)
     dof = max(2 * n - int(freemask.sum()), 1)
     s2 = float(np.sum(w2 * resid**2) / dof)
     cov = _covariance(model.jacobian(theta, matches) if np.any(np.abs(theta - jac_at) > model.steps) else full_jac, w2, resid)

@@ -613,6 +613,10 @@ def bloom(e: np.ndarray, full_well: float) -> np.ndarray:
     return e
 
 
+POISSON_MIN_E = 1.0
+"""Scene electrons per pixel from which shot noise is drawn as an exact Poisson count (below: Gaussian, same mean and variance)."""
+
+
 def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_deg: float, rng: np.random.Generator,
                  patterns: dict[str, np.ndarray] | None = None, stray: np.ndarray | None = None,
                  cosmic: np.ndarray | None = None) -> np.ndarray:
@@ -621,6 +625,10 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
     Order: optics PSF, motion smear, vignetting, stray light, PRNU, dark current
     (DSNU, hot pixels), Poisson shot noise, cosmic rays, full well and blooming, dead
     pixels/columns, read noise, gain, bias and column offsets, rounding and clipping.
+    Shot noise is an exact Poisson draw where the scene gives at least POISSON_MIN_E
+    electrons; the background's (dark, stray light) is drawn together with the read
+    noise as one Gaussian of the same mean and variance, after the full well (a
+    background pixel is far below it): the same first two moments, a fraction of the cost.
     """
     w = signal.shape[0]
     img = np.asarray(signal, dtype=np.float32)
@@ -629,24 +637,35 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
         img = convolve(img, kernel)
     if any(sensor.rate_deg_s):
         img = motion_smear(img, sensor.rate_deg_s, sensor.exposure_s, fov_deg)
-    lam = img * np.float32(sensor.electrons_per_unit(zero_point_mag))  # expected photo-electrons
+    lam = img * np.float32(sensor.electrons_per_unit(zero_point_mag))  # expected photo-electrons of the scene
     vig = vignetting_map(sensor, w, fov_deg)
     if vig is not None:
         lam *= vig
-    if stray is not None:
-        lam += stray
+    gain_map = None
     if sensor.prnu > 0 and patterns is not None:
-        lam *= np.maximum(1.0 + np.float32(sensor.prnu) * patterns["prnu"], 0.0)
+        gain_map = np.maximum(1.0 + np.float32(sensor.prnu) * patterns["prnu"], 0.0)
+        lam *= gain_map
+    # the smooth background: stray light (through the PRNU), dark current (DSNU, hot pixels)
     dark = np.float32(sensor.dark_e_s * sensor.exposure_s)
     if patterns is not None and sensor.dsnu > 0:
-        lam += np.maximum(dark * (1.0 + np.float32(sensor.dsnu) * patterns["dsnu"]), 0.0)
+        bg = np.maximum(dark * (1.0 + np.float32(sensor.dsnu) * patterns["dsnu"]), 0.0)
     else:
-        lam += dark
+        bg = np.full((w, w), dark, dtype=np.float32)
+    if stray is not None:
+        bg += stray * gain_map if gain_map is not None else stray
     if patterns is not None and sensor.hot_fraction > 0:
         hot = patterns["hot"] < sensor.hot_fraction
-        lam[hot] += np.float32(sensor.hot_dark_e_s * sensor.exposure_s)
+        bg[hot] += np.float32(sensor.hot_dark_e_s * sensor.exposure_s)
     np.clip(lam, 0.0, None, out=lam)
-    e = rng.poisson(lam).astype(np.float32)
+    # shot noise: exact Poisson where the scene gives at least POISSON_MIN_E (the stars: few pixels); the
+    # background's shot noise (and the scene's below POISSON_MIN_E) is drawn with the read noise as one
+    # Gaussian of the same mean and variance (Poisson(a + b) = Poisson(a) + Poisson(b))
+    lit = np.flatnonzero(lam >= POISSON_MIN_E)
+    faint = lam.copy()
+    faint.flat[lit] = 0.0
+    bg += faint
+    e = bg.copy()
+    e.flat[lit] += rng.poisson(lam.flat[lit]).astype(np.float32)
     cr = cosmic_rays(rng, sensor, w) if cosmic is None else cosmic  # ``cosmic``: a given hit map (e-) instead of a draw
     if cr is not None:
         e += cr
@@ -654,13 +673,19 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
         e = bloom(e, sensor.full_well_e)
     else:
         np.minimum(e, np.float32(sensor.full_well_e), out=e)
-    if patterns is not None and (sensor.dead_pixel_fraction > 0 or sensor.dead_columns > 0):
-        if sensor.dead_pixel_fraction > 0:
-            e[patterns["dead"] < sensor.dead_pixel_fraction] = 0.0
-        if sensor.dead_columns > 0:
-            e[:, patterns["dead_order"][:sensor.dead_columns]] = 0.0
+    var = bg
     if sensor.read_noise_e > 0:
-        e += rng.standard_normal((w, w), dtype=np.float32) * np.float32(sensor.read_noise_e)
+        var += np.float32(sensor.read_noise_e) ** 2
+    if patterns is not None and (sensor.dead_pixel_fraction > 0 or sensor.dead_columns > 0):
+        dead = np.zeros((w, w), dtype=bool)
+        if sensor.dead_pixel_fraction > 0:
+            dead |= patterns["dead"] < sensor.dead_pixel_fraction
+        if sensor.dead_columns > 0:
+            dead[:, patterns["dead_order"][:sensor.dead_columns]] = True
+        e[dead] = 0.0
+        var[dead] = np.float32(sensor.read_noise_e) ** 2  # a dead pixel collects nothing: read noise only
+    if sensor.read_noise_e > 0 or np.any(var > 0):
+        e += rng.standard_normal((w, w), dtype=np.float32) * np.sqrt(var)
     adu = e * np.float32(1.0 / sensor.gain_e_per_adu)
     adu += np.float32(sensor.bias_adu)
     if patterns is not None and sensor.column_offset_adu > 0:
@@ -689,6 +714,86 @@ def effective_psf_sigma(sensor: Sensor, render_sigma: float) -> float:
     g = np.arange(-r, r + 1, dtype=np.float64)
     var = float((k.sum(axis=0) * g * g).sum())  # per axis; pixel sampling adds 1/12
     return math.sqrt(render_sigma ** 2 + max(var - 1.0 / 12.0, 0.0))
+
+
+def saturation_e(sensor: Sensor) -> float:
+    """Electrons at which a pixel stops responding: the full well or the ADC's top code, whichever comes first."""
+    return float(min(sensor.full_well_e, (sensor.adc_max - 0.5 - sensor.bias_adu) * sensor.gain_e_per_adu))
+
+
+def fixed_pattern_variance_e(sensor: Sensor) -> float:
+    """Per-pixel variance (e^2) of the dark signal's fixed pattern (DSNU), which no solver subtracts."""
+    return (sensor.dsnu * sensor.dark_e_s * sensor.exposure_s) ** 2
+
+
+_CRB_TABLES: dict[tuple, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+CRB_PHASES = 4
+"""Sub-pixel phases per axis the centroid bound is averaged over (the star's position in its pixel is uniform)."""
+
+
+def centroid_crb_table(sensor: Sensor, psf_sigma: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(log10 electrons, per-axis centroid CRB in px, SNR) on a grid of star signals, cached per sensor and PSF.
+
+    The Cramer-Rao bound of a star's (col, row) fitted with its flux and a constant
+    background: the Fisher information of a pixel-integrated Gaussian of sigma
+    ``psf_sigma`` under Poisson shot noise of the star plus a background variance
+    ``b^2`` (dark shot noise, read noise, ADC rounding, DSNU) per pixel; pixels the star
+    drives past the saturation level (:func:`saturation_e`) carry no information, nor does
+    the rest of their column (blooming).  The per-axis variance is averaged over
+    CRB_PHASES^2 sub-pixel phases.  SNR: the matched filter's, sqrt(sum mu^2 / (mu + b^2)).
+    Exact where Thompson, Larson & Webb (2002) eq. 17 is an approximation for a
+    least-squares fit (Mortensen et al. 2010, Nat. Methods 7, 377).
+    """
+    key = (sensor, round(float(psf_sigma), 6))
+    if key in _CRB_TABLES:
+        return _CRB_TABLES[key]
+    from scipy.special import erf
+
+    s = max(float(psf_sigma), 0.05)
+    b2 = sensor.background_variance_e() + fixed_pattern_variance_e(sensor)
+    dark = sensor.dark_e_s * sensor.exposure_s
+    sat = saturation_e(sensor)
+    logn = np.linspace(0.0, 9.0, 181)
+    n = 10.0 ** logn
+    k = int(math.ceil(4.0 * s)) + 8  # wide enough for a saturated core's wings
+    edges = np.arange(-k, k + 2, dtype=np.float64)
+    var = np.zeros(n.size)
+    snr2 = np.zeros(n.size)
+    phases = (np.arange(CRB_PHASES) + 0.5) / CRB_PHASES
+    for fy in phases:
+        for fx in phases:
+            ty, tx = (edges - fy) / s, (edges - fx) / s
+            py = np.diff(0.5 * erf(ty / math.sqrt(2.0)))
+            px = np.diff(0.5 * erf(tx / math.sqrt(2.0)))
+            gy = np.exp(-0.5 * ty * ty) / (s * math.sqrt(2.0 * math.pi))
+            gx = np.exp(-0.5 * tx * tx) / (s * math.sqrt(2.0 * math.pi))
+            dpy, dpx = gy[:-1] - gy[1:], gx[:-1] - gx[1:]
+            prof = np.outer(py, px)
+            mu = n[:, None, None] * prof  # (N, rows, cols)
+            lost = (mu + dark) >= sat
+            cols_lost = lost.any(axis=1, keepdims=True)
+            use = ~(lost | cols_lost)
+            wgt = np.where(use, 1.0 / (mu + b2), 0.0)
+            d = np.stack([n[:, None, None] * np.outer(py, dpx), n[:, None, None] * np.outer(dpy, px),
+                          np.broadcast_to(prof, mu.shape), np.ones_like(mu)], axis=-1)
+            fisher = np.einsum("nrci,nrc,nrcj->nij", d, wgt, d)
+            fisher += np.eye(4) * 1e-30
+            with np.errstate(all="ignore"):
+                cov = np.linalg.pinv(fisher)
+            var += 0.5 * (cov[:, 0, 0] + cov[:, 1, 1])
+            snr2 += np.sum(np.where(use, mu * mu, 0.0) * wgt, axis=(1, 2))
+    m = CRB_PHASES * CRB_PHASES
+    out = (logn, np.sqrt(var / m), np.sqrt(snr2 / m))
+    _CRB_TABLES[key] = out
+    return out
+
+
+def centroid_crb_px(sensor: Sensor, electrons: np.ndarray, psf_sigma: float, min_snr: float = 5.0) -> np.ndarray:
+    """Per-axis centroid Cramer-Rao bound (px) of stars of ``electrons`` signal e- (:func:`centroid_crb_table`); inf below ``min_snr``."""
+    logn, sig, snr = centroid_crb_table(sensor, psf_sigma)
+    x = np.log10(np.clip(np.asarray(electrons, dtype=np.float64), 1.0, 10.0 ** logn[-1]))
+    out = 10.0 ** np.interp(x, logn, np.log10(sig))
+    return np.where(np.interp(x, logn, snr) >= min_snr, out, np.inf)
 
 
 def centroid_sigma_px(sensor: Sensor, mag: np.ndarray, psf_sigma: float, zero_point_mag: float = 3.0,

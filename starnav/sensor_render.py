@@ -30,6 +30,8 @@ import numpy as np
 from starnav.config import ConfigError, GenConfig
 from starnav.sensor import (BUILTIN, Randomization, Sensor, apply_sensor, calibrated_linear, draw_sensor, effective_psf_sigma,
                             fixed_patterns, frame_rng, list_sensors, load_randomization, load_sensor, stray_light, centroid_sigma_px,
+                            centroid_crb_px,
+                            vignetting_map,
                             MISSING_STREAM)
 
 LUMA = np.array([0.2126, 0.7152, 0.0722])
@@ -235,6 +237,11 @@ def encode_frame(adu: np.ndarray, sensor: Sensor, config: GenConfig) -> tuple[by
 def linear_luminance(renderer: Any, pose: Any, camera: str, config: GenConfig, tmpdir: Path | None) -> np.ndarray:
     """One camera's unclipped linear luminance (W, W): the reference renderer's planes, or a Blender engine's EXR."""
     w = config.resolution
+    if hasattr(renderer, "render_lit"):  # the sparse pixels the stars reach, straight to luminance
+        lit, values = renderer.render_lit(pose, camera)
+        lum = np.zeros(w * w, dtype=np.float32)
+        lum[lit] = LUMA @ values
+        return lum.reshape(w, w)
     if hasattr(renderer, "render_planes"):
         planes = renderer.render_planes(pose, camera)
         return (LUMA @ planes.reshape(3, -1)).reshape(w, w).astype(np.float32)
@@ -297,8 +304,17 @@ def detect_for_config(config: GenConfig, image: np.ndarray):
     saturation = float((sensor.adc_max - 0.5 - sensor.bias_adu) * sensor.gain_e_per_adu / sensor.electrons_per_unit(config.zero_point_mag))
     saturation = min(saturation, sensor.full_well_e / sensor.electrons_per_unit(config.zero_point_mag))
     psf = effective_psf_sigma(sensor, config.psf_sigma)
-    det = detect_stars_robust(lin, nsigma=5.0, psf_sigma=psf, max_code=1.0, saturation=saturation * 0.98)
+    gain = electrons_per_unit_map(sensor, config.zero_point_mag, config.fov_deg, lin.shape[0])
+    det = detect_stars_robust(lin, nsigma=5.0, psf_sigma=psf, max_code=1.0, saturation=saturation * 0.98,
+                              psf_fit=True, gain=gain, columns=sensor.column_offset_adu > 0)
     return reject_non_stellar(det, lin, psf, smeared=any(sensor.rate_deg_s))
+
+
+def electrons_per_unit_map(sensor: Sensor, zero_point_mag: float, fov_deg: float, width: int) -> float | np.ndarray:
+    """Signal electrons per unit of the calibrated linear image at each pixel (vignetting lowers it off axis)."""
+    epu = sensor.electrons_per_unit(zero_point_mag)
+    vig = vignetting_map(sensor, width, fov_deg)
+    return epu if vig is None else epu * np.maximum(vig, 1e-3)
 
 
 SHAPE_NSIGMA = 2.5
@@ -345,15 +361,51 @@ def reject_non_stellar(det, lin: np.ndarray, psf_sigma: float, smeared: bool = F
         ok &= major <= MAX_ELONGATION * np.maximum(minor, 1e-9)
     ok |= det.saturated
     return Detections(col=det.col[ok], row=det.row[ok], flux=det.flux[ok], peak=det.peak[ok], npix=det.npix[ok],
-                      saturated=det.saturated[ok])
+                      saturated=det.saturated[ok], sigma=None if det.sigma is None else det.sigma[ok])
+
+
+class StarSigma(np.ndarray):
+    """Per-catalogue-star centroid bound (px, per axis) on the optical axis, with :meth:`at` for a star's place in the image.
+
+    An ndarray (one value per catalogue star, inf where undetectable) so callers that
+    only want a typical figure keep working; :func:`starnav.observe.pose_observability`
+    calls :meth:`at` with each visible star's pixel position, where vignetting has cut
+    its signal.
+    """
+
+    def __new__(cls, values: np.ndarray, electrons: np.ndarray, sensor: Sensor, psf_sigma: float, width: int, fov_deg: float):
+        obj = np.asarray(values, dtype=np.float64).view(cls)
+        obj.electrons, obj.sensor, obj.psf_sigma, obj.width, obj.fov_deg = electrons, sensor, psf_sigma, width, fov_deg
+        return obj
+
+    def __array_finalize__(self, obj):
+        for k in ("electrons", "sensor", "psf_sigma", "width", "fov_deg"):
+            setattr(self, k, getattr(obj, k, None))
+
+    def at(self, pixels: np.ndarray, stars: np.ndarray) -> np.ndarray:
+        """Bounds (px) of the catalogue stars ``stars`` (a mask or indices) at pixels (n, 2) of (col, row)."""
+        e = np.asarray(self.electrons)[stars]
+        vig = vignetting_map(self.sensor, self.width, self.fov_deg)
+        if vig is not None and len(e):
+            c = np.clip(np.asarray(pixels[:, 0]).astype(np.int64), 0, self.width - 1)
+            r = np.clip(np.asarray(pixels[:, 1]).astype(np.int64), 0, self.width - 1)
+            e = e * vig[r, c]
+        return centroid_crb_px(self.sensor, e, self.psf_sigma)
 
 
 def star_sigma_for(config: GenConfig, sky: Any) -> np.ndarray | None:
-    """Per-star centroid noise (px, per axis) of every catalogue star under the configured sensor; None for ideal."""
+    """Per-star centroid bound (px, per axis) of every catalogue star under the configured sensor; None for ideal.
+
+    The Cramer-Rao bound of a fitted star (:func:`starnav.sensor.centroid_crb_px`: shot,
+    dark, read, ADC and DSNU noise, saturation), a :class:`StarSigma` whose ``at`` method
+    also applies the vignetting at each star's place in the image.
+    """
     if not sensor_active(config):
         return None
     sensor = base_sensor(config)
-    return centroid_sigma_px(sensor, np.asarray(sky.mag, dtype=np.float64), effective_psf_sigma(sensor, config.psf_sigma))
+    psf = effective_psf_sigma(sensor, config.psf_sigma)
+    electrons = np.asarray(sensor.star_electrons(np.asarray(sky.mag, dtype=np.float64)), dtype=np.float64)
+    return StarSigma(centroid_crb_px(sensor, electrons, psf), electrons, sensor, psf, config.resolution, config.fov_deg)
 
 
 __all__ = ["BUILTIN", "check_config", "detect_for_config", "maybe_list_sensors", "render_pair_with_sensor",

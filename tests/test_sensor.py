@@ -270,3 +270,80 @@ def test_full_well_blooms_along_the_column_and_keeps_the_charge():
     out = bloom(e.copy(), 1000.0)
     assert out.max() <= 1000.0 and out.sum() == pytest.approx(10_500.0)
     assert np.count_nonzero(out[:, 4]) == 11 and np.count_nonzero(out[:, [3, 5]]) == 0  # a vertical trail, nothing sideways
+
+
+def test_psf_fit_centroids_reach_the_bound_on_star_tracker_frames():
+    """Issue 13: the solver path's centroids (detect_for_config: calibrated frame, PSF fit) on synthetic star-tracker
+    frames err by what their own sigma and the observability bound (centroid_crb_px, vignetting included) say."""
+    from scipy.spatial import cKDTree
+
+    from starnav.poses import pose_of
+    from starnav.reference import ReferenceRenderer
+    from starnav.sensor import centroid_crb_px, vignetting_map
+    from starnav.sensor_render import linear_luminance
+    from starnav.sky import load_sky
+
+    config = resolve({"n": 1, "resolution": 256, "sensor": "startracker"})
+    sky = load_sky(config)
+    renderer = ReferenceRenderer(config, sky)
+    sensor = BUILTIN["startracker"]
+    vig = vignetting_map(sensor, 256, config.fov_deg)
+    err, own, bound, bright = [], [], [], []
+    for i in range(3):
+        pose = pose_of(config, i)
+        for camera in renderer.cameras:
+            adu = sensor_frame(linear_luminance(renderer, pose, camera, config, None), config, sensor, pose, camera, sky)
+            det = detect_for_config(config, adu.astype(np.float64) / sensor.adc_max)
+            assert det.sigma is not None and len(det) > 20
+            stars = np.arange(len(sky))
+            col, row, inside = renderer.project(pose, camera, stars)
+            idx, col, row = stars[inside], col[inside], row[inside]
+            tree = cKDTree(np.c_[col, row])
+            d, j = tree.query(np.c_[det.col, det.row])
+            near = [len(n) for n in tree.query_ball_point(np.c_[col[j], row[j]], 5.0)]
+            ok = (d < 1.0) & (np.array(near) == 1) & ~det.saturated  # isolated, unsaturated
+            e = np.hypot(det.col[ok] - col[j[ok]], det.row[ok] - row[j[ok]]) / np.sqrt(2.0)
+            crb = centroid_crb_px(sensor, sensor.star_electrons(sky.mag[idx[j[ok]]])
+                                  * vig[row[j[ok]].astype(int), col[j[ok]].astype(int)], config.psf_sigma)
+            err.append(e), own.append(det.sigma[ok]), bound.append(crb), bright.append(sky.mag[idx[j[ok]]] < 4.5)
+    err, own, bound, bright = (np.concatenate(a) for a in (err, own, bound, bright))
+    assert len(err) > 100
+    clean = err < 6 * own  # a hot pixel or cosmic ray on a star is an outlier, for the solver's Huber weights
+    assert clean.mean() > 0.95
+    z = np.sqrt(np.mean((err[clean] / own[clean]) ** 2))
+    assert 0.7 < z < 1.4, z  # the detector's own sigma is honest
+    ratio = np.sqrt(np.mean(err[clean] ** 2) / np.mean(bound[clean] ** 2))
+    assert 0.7 < ratio < 1.5, ratio  # and the fit is within a factor 1.5 of the bound, faint and bright stars alike
+    rb = np.sqrt(np.mean(err[clean & bright] ** 2) / np.mean(bound[clean & bright] ** 2))
+    assert rb < 2.0, rb  # no pixel-phase bias floor on bright stars (the windowed centroid's was ~0.01 px)
+
+
+def test_fit_weights_stars_by_their_sigma_only_when_given():
+    """posefit: matches without sigma fit as before (uniform Huber); with per-star sigma each star counts 1/sigma^2."""
+    from starnav.posefit import CameraMatches, PoseModel, fit_pose, star_scales
+    from starnav.sky import load_sky
+
+    config = resolve({"n": 1, "resolution": 256})
+    sky = load_sky(config)
+    model = PoseModel(sky, 256, config.fov_deg)
+    theta = np.array([3.0, -2.0, 0.0, 40.0])
+    rng = np.random.default_rng(5)
+    free = (False, False, False, True)
+    errs = {"uniform": [], "weighted": []}
+    for _ in range(20):
+        parts = {}
+        for camera in ("top", "bottom"):
+            stars = np.arange(len(sky))
+            col, row, inside = model.pixels(theta, camera, stars)
+            n = int(inside.sum())
+            sigma = np.where(rng.random(n) < 0.2, 0.005, 0.2)  # a few sharp stars among many poor ones
+            parts[camera] = (col[inside] + sigma * rng.standard_normal(n), row[inside] + sigma * rng.standard_normal(n),
+                             stars[inside], sigma)
+        plain = {c: CameraMatches(col=a, row=b, star=s) for c, (a, b, s, _) in parts.items()}
+        assert star_scales(plain) is None
+        weighted = {c: CameraMatches(col=a, row=b, star=s, sigma=g) for c, (a, b, s, g) in parts.items()}
+        start = theta + np.array([0, 0, 0, 0.01])
+        errs["uniform"].append(fit_pose(model, plain, start, free).theta[3] - theta[3])
+        errs["weighted"].append(fit_pose(model, weighted, start, free).theta[3] - theta[3])
+    rms = {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in errs.items()}
+    assert rms["weighted"] < 0.5 * rms["uniform"], rms
