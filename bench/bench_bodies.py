@@ -1,0 +1,72 @@
+"""Bench for issue 12: the position bound with the Sun, Moon and planets as beacons, and the cost of rendering them.
+
+    python bench/bench_bodies.py [--poses 200] [--sigma 0.05 0.008] [--resolutions 512 2048] [--render 20]
+
+For each resolution and centroid noise: ``starnav observe --preset solar``'s figures (medians over
+poses, best decile, the fraction of poses under 10,000 and 2,000 km) beside the stars alone; then the
+reference renderer's seconds per sample of the solar preset with and without bodies.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from starnav.config import resolve  # noqa: E402
+from starnav.observe import observability  # noqa: E402
+from starnav.poses import pose_of  # noqa: E402
+from starnav.sky import load_sky  # noqa: E402
+
+
+def bound_rows(poses: int, sigmas: list[float], resolutions: list[int]) -> None:
+    """Print one row per (resolution, sigma)."""
+    print("| px | sigma px | bodies/pose | Sun-flagged fore, aft | x, z, y median (km) | best decile | poses < 10,000 km | < 2,000 km | stars alone (median x) |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    for res in resolutions:
+        config = resolve({"preset": "solar", "resolution": res})
+        sky = load_sky(config)
+        for sigma in sigmas:
+            r = observability(sky, config, sigma, poses)
+            worst = np.array([max(p["crb_x_km"], p["crb_z_km"], p["crb_y_km"]) for p in r["per_pose"]])
+            print(f"| {res} | {sigma:g} | {r['bodies_in_view_mean']:.2f} | {100 * r['sun_in_view_fraction'][2]:.0f}%, "
+                  f"{100 * r['sun_in_view_fraction'][3]:.0f}% | {r['crb_x_km']:.3g}, {r['crb_z_km']:.3g}, {r['crb_y_km']:.3g} | "
+                  f"{r['crb_x_km_p10']:.3g}, {r['crb_z_km_p10']:.3g}, {r['crb_y_km_p10']:.3g} | {100 * np.mean(worst < 1e4):.0f}% | "
+                  f"{100 * np.mean(worst < 2e3):.0f}% | {r['crb_x_km_stars_only']:.3g} |", flush=True)
+
+
+def render_seconds(n: int, resolution: int = 512) -> None:
+    """Seconds per sample (all four cameras) of the solar preset, with and without bodies."""
+    from starnav.reference import ReferenceRenderer
+
+    for bodies in ("all", "none"):
+        config = resolve({"preset": "solar", "resolution": resolution, "bodies": bodies})
+        renderer = ReferenceRenderer(config, load_sky(config))
+        t = time.perf_counter()
+        for i in range(n):
+            pose = pose_of(config, i)
+            for cam in renderer.cameras:
+                renderer.render_lit(pose, cam)
+        print(f"render --bodies {bodies}: {(time.perf_counter() - t) / n:.4f} s/sample ({resolution} px, 4 cameras, {n} samples)")
+
+
+def main() -> None:
+    """Command line."""
+    p = argparse.ArgumentParser(description=__doc__)
+    p.add_argument("--poses", type=int, default=200)
+    p.add_argument("--sigma", type=float, nargs="+", default=[0.05, 0.008])
+    p.add_argument("--resolutions", type=int, nargs="+", default=[512, 2048])
+    p.add_argument("--render", type=int, default=20, help="samples to time (0: skip)")
+    a = p.parse_args()
+    bound_rows(a.poses, a.sigma, a.resolutions)
+    if a.render:
+        render_seconds(a.render)
+
+
+if __name__ == "__main__":
+    main()
