@@ -171,6 +171,22 @@ def _unfilter(data: np.ndarray, h: int, stride: int, bpp: int, name: str) -> np.
     return out
 
 
+def _decode_with_pillow(blob: bytes, shape: tuple[int, int, int]) -> np.ndarray | None:
+    """8-bit PNG pixels decoded by Pillow (exact, lossless), or None when Pillow is absent or disagrees on the shape."""
+    try:
+        import io
+
+        from PIL import Image
+    except ImportError:
+        return None
+    with Image.open(io.BytesIO(blob)) as im:
+        arr = np.asarray(im)
+    if arr.dtype != np.uint8:
+        return None
+    arr = arr.reshape(shape[0], shape[1], -1)
+    return np.ascontiguousarray(arr) if arr.shape == shape else None
+
+
 def decode_png(blob: bytes, name: str = "<bytes>") -> np.ndarray:
     """Decode PNG bytes to an (H, W, C) uint8 or uint16 array; PNGError on anything else."""
     if not blob.startswith(_SIGNATURE):
@@ -210,6 +226,8 @@ def decode_png(blob: bytes, name: str = "<bytes>") -> np.ndarray:
     data = np.frombuffer(raw, dtype=np.uint8).reshape(h, stride + 1)
     if np.all(data[:, 0] == 0):
         pixels = data[:, 1:]
+    elif depth == 8 and np.any(data[:, 0] >= 3) and (fast := _decode_with_pillow(blob, (h, w, channels))) is not None:
+        return fast  # Average/Paeth rows (Blender's PNGs) decode pixel by pixel in numpy: Pillow's C decoder instead
     else:
         pixels = _unfilter(data, h, stride, bpp, name)
     if depth == 16:

@@ -225,3 +225,26 @@ def test_solve_usage_errors_are_one_line(tmp_path: Path, args, names):
     proc = subprocess.run([sys.executable, "-m", "starnav", "solve", *argv], capture_output=True, text=True, timeout=120)
     lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
     assert proc.returncode == 2 and len(lines) == 1 and names in lines[0] and "Traceback" not in proc.stderr, proc.stderr
+
+
+def test_png_with_paeth_rows_decodes_the_same_through_pillow(tmp_path: Path):
+    """Blender writes Average/Paeth rows; the fast (Pillow) path must give exactly the numpy decoder's pixels."""
+    import io
+    import zlib
+
+    from PIL import Image
+
+    from starnav import pngio
+
+    rng = np.random.default_rng(5)
+    img = (np.cumsum(rng.integers(0, 3, size=(64, 80, 3)), axis=1) % 256).astype(np.uint8)
+    buf = io.BytesIO()
+    Image.fromarray(img).save(buf, format="PNG")
+    blob = buf.getvalue()
+    at = blob.index(b"IDAT") + 4
+    raw = zlib.decompress(blob[at:at + int.from_bytes(blob[at - 8:at - 4], "big")])
+    filters = np.frombuffer(raw, dtype=np.uint8)[:: 80 * 3 + 1]
+    assert np.any(filters >= 3)  # the file really has Average or Paeth rows
+    fast = pngio.decode_png(blob)
+    slow = pngio._unfilter(np.frombuffer(raw, dtype=np.uint8).reshape(64, -1), 64, 80 * 3, 3, "x").reshape(64, 80, 3)
+    assert np.array_equal(fast, img) and np.array_equal(slow, img)
