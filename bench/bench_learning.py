@@ -25,7 +25,7 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 ONLINE = "--resolution 512"
-SPLIT = "0.5,0.25,0.25"
+SPLIT = "0.1,0.45,0.45"
 
 ARMS = {
     # name: (trainer options, description)
@@ -44,8 +44,8 @@ ARMS = {
     "stars_fourier": ("--arch stars_fourier --stars 512 --batch-size 64 --lr 1e-3 --lr-schedule cosine --online '{online}'",
                       "learned Fourier pooling of detected star lists (512/camera), batch 64, cosine, online"),
 }
-RATE = {"paper": 4.0, "paper_online": 4.0, "resnet18": 12.0, "resnet18_gn12": 10.0, "coord_resnet18": 3.0,
-        "stars_pointnet": 25.0, "stars_fourier": 25.0}
+RATE = {"paper": 2.0, "paper_online": 2.0, "resnet18": 6.0, "resnet18_gn12": 5.0, "coord_resnet18": 1.5,
+        "stars_pointnet": 15.0, "stars_fourier": 15.0}
 """Rough training samples/s on the 2-core machine; sizes each arm's epochs to the time budget."""
 
 
@@ -79,10 +79,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default="bench_out/learning")
     ap.add_argument("--minutes", type=float, default=5.0, help="training wall time per arm")
     ap.add_argument("--epochs", type=int, default=5, help="epochs per arm (samples per epoch from the budget)")
-    ap.add_argument("--pairs", type=int, default=600, help="fixed folder: half train, a quarter val, a quarter test")
+    ap.add_argument("--pairs", type=int, default=400, help="fixed folder: 10% train, 45% val, 45% test (SPLIT)")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--workers", type=int, default=1, help="DataLoader workers (online rendering)")
-    ap.add_argument("--arms", default=",".join(ARMS))
+    ap.add_argument("--arms", default="paper,paper_online,resnet18,coord_resnet18,stars_fourier,stars_pointnet")
     ap.add_argument("--skip-throughput", action="store_true")
     a = ap.parse_args(argv)
     out = Path(a.out).resolve()
@@ -115,7 +115,7 @@ def main(argv: list[str] | None = None) -> int:
             opts += f" --online-samples {per_epoch}"
         workers = max(a.workers, 2) if name.startswith("stars_") else a.workers  # detection is the loader's cost
         cmd = (f"{sys.executable} -m trainer {data} --out {run} {opts.format(online=ONLINE)} --split {SPLIT} "
-               f"--epochs {a.epochs} --workers {workers} --time-limit {a.minutes * 1.5:g} --device cpu --no-progress")
+               f"--epochs {a.epochs} --workers {workers} --time-limit {a.minutes:g} --device cpu --no-progress")
         if not (run / "last.pt").is_file():
             t = time.perf_counter()
             sh(cmd, env, log)
