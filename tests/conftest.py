@@ -1,0 +1,14 @@
+"""Test-session setup shared by every test module.
+
+Mesa's llvmpipe (the software OpenGL that EEVEE renders through headless) and
+triton (which torch imports with ``torch._dynamo``, e.g. through
+``torchvision.models``) each load their own LLVM; importing triton *after* an
+EEVEE render in the same process segfaults (reproduced with
+``python -c "render one EEVEE frame; import torchvision.models"``).  The suite
+renders EEVEE and trains networks in one pytest process, so triton is loaded
+first, here.  Separate processes (``starnav demo``, the CLI) are not affected.
+"""
+
+from __future__ import annotations
+
+import torchvision.models  # noqa: F401  loads torch._dynamo and triton before any EEVEE render
