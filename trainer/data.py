@@ -189,7 +189,7 @@ def _check_split(split: str) -> None:
 def _checked_samples(data_dir: Path | str, input_kind: str = "png") -> list[Sample]:
     from starnav.config import ConfigError
     from starnav.dataset import DatasetError
-    from starnav.validate import load_checked
+    from trainer.probe import load_checked
 
     try:
         return load_checked(data_dir, input_kind, log=lambda _m: None).samples
@@ -213,7 +213,7 @@ class StarnavDataset(Dataset):
                  downsample: str = "sum", stars: int = 0, target: str = "yaw",
                  fractions: Sequence[float] = (0.7, 0.15, 0.15), input: str = "png"):
         from starnav.split import parse_fractions, split_of
-        from starnav.validate import load_checked
+        from trainer.probe import load_checked
         from starnav.config import ConfigError
         from starnav.dataset import DatasetError
         from trainer.images import downsample_factor

@@ -14,7 +14,8 @@ from trainer.errors import TrainerError
 from trainer.infer import predict_samples, spec_of, truth_of
 from trainer.metrics import baseline_metrics, finite_or_none, pose_metrics
 from starnav.split import assign
-from starnav.validate import Sample, load_checked
+from starnav.validate import Sample
+from trainer.probe import load_checked
 
 EVAL_SPLITS = ("test", "val", "train", "all")
 

@@ -15,7 +15,7 @@ from trainer.evaluate import compatible, select
 from trainer.data import load_input
 from trainer.infer import check_image_files, model_from_checkpoint, poses_from_outputs, predict_samples, spec_of
 from trainer.metrics import KM_PER_UNIT
-from starnav.validate import load_checked
+from trainer.probe import load_checked
 
 
 def predict_pair(ckpt: dict[str, Any], top: Path, bottom: Path, device: torch.device) -> dict[str, float]:

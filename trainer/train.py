@@ -36,7 +36,8 @@ from trainer.options import TrainConfig
 from starnav.split import assign, parse_fractions
 from starnav.config import ConfigError
 from starnav.dataset import DatasetError
-from starnav.validate import DatasetCheck, Sample, load_checked
+from starnav.validate import DatasetCheck, Sample
+from trainer.probe import load_checked
 
 METRIC_COLUMNS = ("epoch", "train_loss", "val_loss", "val_position_rmse_km", "val_yaw_mae_deg", "val_yaw_median_deg",
                   "lr", "seconds")
