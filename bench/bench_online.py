@@ -30,7 +30,8 @@ sys.path.insert(0, str(REPO / "bench"))
 def loader_rate(ds, workers: int, batches: int, batch: int = 12) -> float:
     dl = DataLoader(ds, batch_size=batch, shuffle=False, num_workers=workers)
     it = iter(dl)
-    next(it)  # worker start-up not counted
+    for _ in range(1 + 2 * workers):  # worker start-up and the prefetched batches not counted
+        next(it)
     t = time.perf_counter()
     n = 0
     for _ in range(batches):
@@ -113,7 +114,8 @@ def main(argv: list[str] | None = None) -> int:
     for arch in ("stars_fourier", "stars_pointnet"):
         table.append(f"| {arch} (512 px, both cameras) | {detect_ms:.1f} | {cost[arch]:.2f} | {detect_ms + cost[arch]:.1f} |")
     for key in ("resnet18_128", "coord_resnet18_128", "resnet50_128", "resnet50_512"):
-        table.append(f"| {key.replace('_', ' at ')} px | - | {cost[key]:.1f} | {cost[key]:.1f} |")
+        arch, size = key.rsplit("_", 1)
+        table.append(f"| {arch} at {size} px | - | {cost[key]:.1f} | {cost[key]:.1f} |")
     print("\n".join(table))
     if a.json:
         Path(a.json).write_text(json.dumps({"table": table, "online": results, "cost": cost}, indent=2))
