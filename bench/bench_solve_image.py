@@ -104,8 +104,8 @@ def main() -> None:
         t3 = None
         print("tetra3: not installed; starnav only (to compare: pip install cedar-solve)")
     stars = load_catalog()
-    db = load_database(stars, a.fov * 1.04)
-    load_database(stars, a.fov * 0.96)
+    for fov in (a.fov * 1.04, a.fov * 0.96):  # build (or load) the databases before timing
+        load_database(stars, fov)
     rng = np.random.default_rng(a.seed)
     ours, t3_own, t3_ours = Tally("starnav solve-image"), Tally("tetra3, own centroids"), Tally("tetra3, starnav centroids")
     diff = []

@@ -29,8 +29,7 @@ import numpy as np
 
 from starnav.config import ConfigError, GenConfig
 from starnav.sensor import (BUILTIN, Randomization, Sensor, apply_sensor, calibrated_linear, draw_sensor, effective_psf_sigma,
-                            fixed_patterns, frame_rng, list_sensors, load_randomization, load_sensor, stray_light, centroid_sigma_px,
-                            centroid_crb_px,
+                            fixed_patterns, frame_rng, list_sensors, load_randomization, load_sensor, stray_light, centroid_crb_px,
                             vignetting_map,
                             MISSING_STREAM)
 

@@ -25,7 +25,7 @@ import numpy as np
 
 from starnav.config import ConfigError, GenConfig
 from starnav.dataset import DatasetError, write_text_atomic
-from starnav.frames import CAMERAS, UNITS_KM
+from starnav.frames import UNITS_KM
 from starnav.solve import PoseSolver, SolveResult, load_linear
 from starnav.split import SPLITS, assign, parse_fractions
 from starnav.validate import Sample, check_dataset

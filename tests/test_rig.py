@@ -14,7 +14,7 @@ import pytest
 
 from starnav.config import ConfigError, resolve
 from starnav.detect import detect_stars, match, triangle_orientation
-from starnav.frames import SEED_MOUNTS, CameraModel, aberrate, mount_from, project, quaternion_to_matrix, yaw_rotation
+from starnav.frames import CameraModel, aberrate, mount_from, project, quaternion_to_matrix, yaw_rotation
 from starnav.generate import main as generate
 from starnav.pngio import read_png
 from starnav.poses import sample_pose
