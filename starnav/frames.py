@@ -89,9 +89,11 @@ def label_to_world(x: float, z: float, y: float) -> np.ndarray:
 def body_axes(yaw_deg: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Probe body axes b1, b2, b3 in world coordinates for a yaw in degrees."""
     a = np.radians(yaw_deg)
-    b1 = np.array([np.cos(a), np.sin(a), 0.0])
+    c, s = float(np.cos(a)), float(np.sin(a))
+    b1 = np.array([c, s, 0.0])
     b3 = np.array([0.0, 0.0, 1.0])
-    b2 = np.cross(b3, b1)
+    # b2 = b3 x b1, written out with np.cross's own products (same bits, signed zeros included; np.cross is slow)
+    b2 = np.array([0.0 * 0.0 - 1.0 * s, 1.0 * c - 0.0 * 0.0, 0.0 * s - 0.0 * c])
     return b1, b2, b3
 
 
