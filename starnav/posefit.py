@@ -20,7 +20,8 @@ from typing import Mapping
 
 import numpy as np
 
-from starnav.frames import aberrate, apparent_directions, label_to_world, project, rotation_vector_matrix, yaw_rotation
+from starnav.frames import (aberrate, apparent_directions, camera_axes, focal_length_px, label_to_world, project,
+                            rotation_vector_matrix, yaw_rotation)
 
 PARAMS = ("x", "z", "y", "yaw_deg")
 STEPS = np.array([0.5, 0.5, 0.5, 0.01])
@@ -124,7 +125,14 @@ class PoseModel:
         return np.concatenate(parts) if parts else np.zeros(0)
 
     def jacobian(self, theta: np.ndarray, matches: Mapping[str, CameraMatches]) -> np.ndarray:
-        """d predictions / d theta by central differences: shape (2 n, len(theta))."""
+        """d predictions / d theta: shape (2 n, len(theta)).
+
+        Analytic for the seed's geometry without aberration (the pinhole's quotient rule,
+        checked against central differences of frames.project in a test); central
+        differences otherwise.
+        """
+        if self.seed_geometry and self.velocity is None:
+            return self._seed_jacobian(theta, matches)
         cols = []
         for k, h in enumerate(self.steps):
             plus, minus = theta.copy(), theta.copy()
@@ -132,6 +140,31 @@ class PoseModel:
             minus[k] -= h
             cols.append((self.predict(plus, matches) - self.predict(minus, matches)) / (2 * h))
         return np.stack(cols, axis=1)
+
+
+    def _seed_jacobian(self, theta: np.ndarray, matches: Mapping[str, CameraMatches]) -> np.ndarray:
+        """Exact derivatives of (col, row) with respect to (x, z, y, yaw_deg) for yaw-only seed cameras."""
+        f = focal_length_px(self.resolution, self.fov_deg)
+        p = self.position(theta)
+        z_hat = np.array([0.0, 0.0, 1.0])
+        parts = []
+        for camera, m in matches.items():
+            right, up, fwd = camera_axes(float(theta[3]), camera)
+            star = np.asarray(m.star, dtype=np.int64)
+            v = self.sky.distance[star, None] * self.sky.unit[star] - p[None, :]  # the pinhole ignores |v|
+            a, b, c = v @ right, v @ up, v @ fwd
+            c2 = c * c
+            jac = np.empty((len(star), 2, 4))
+            # position: dv/dp = -I; label (x, z, y) = world (X, Y, Z)
+            jac[:, 0, :3] = f * (-right[None, :] * c[:, None] + a[:, None] * fwd[None, :]) / c2[:, None]
+            jac[:, 1, :3] = -f * (-up[None, :] * c[:, None] + b[:, None] * fwd[None, :]) / c2[:, None]
+            # yaw: every axis turns about world Z, d(axis)/d(yaw) = z x axis per radian
+            da, db, dc = v @ np.cross(z_hat, right), v @ np.cross(z_hat, up), v @ np.cross(z_hat, fwd)
+            k = np.pi / 180.0
+            jac[:, 0, 3] = k * f * (da * c - a * dc) / c2
+            jac[:, 1, 3] = -k * f * (db * c - b * dc) / c2
+            parts.append(jac.reshape(-1, 4))
+        return np.concatenate(parts) if parts else np.zeros((0, 4))
 
 
 def observed(matches: Mapping[str, CameraMatches]) -> np.ndarray:

@@ -248,3 +248,23 @@ def test_png_with_paeth_rows_decodes_the_same_through_pillow(tmp_path: Path):
     fast = pngio.decode_png(blob)
     slow = pngio._unfilter(np.frombuffer(raw, dtype=np.uint8).reshape(64, -1), 64, 80 * 3, 3, "x").reshape(64, 80, 3)
     assert np.array_equal(fast, img) and np.array_equal(slow, img)
+
+
+def test_analytic_jacobian_matches_central_differences(setup):
+    """The seed geometry's analytic derivatives equal central differences of the camera model's projection."""
+    from starnav.posefit import CameraMatches, PoseModel
+
+    config, sky, _ = setup
+    model = PoseModel(sky, config.resolution, config.fov_deg)
+    pose = sample_pose(config.seed, 7, config.sampler, config.position_range)
+    theta = _truth(pose)
+    matches = {}
+    for cam in CAMERAS:
+        col, row, inside = model.pixels(theta, cam, np.arange(len(sky)))
+        idx = np.flatnonzero(inside)
+        matches[cam] = CameraMatches(col[idx], row[idx], idx)
+    analytic = model.jacobian(theta, matches)
+    model.seed_geometry = False  # the same cameras through CameraModel.project, differentiated numerically
+    numeric = model.jacobian(theta, matches)
+    scale = np.max(np.abs(numeric), axis=0)
+    assert analytic.shape == numeric.shape and np.all(np.max(np.abs(analytic - numeric), axis=0) < 1e-5 * scale)
