@@ -148,17 +148,25 @@ def _label_components_numpy(m: np.ndarray, connectivity: int) -> tuple[np.ndarra
     return out, 0
 
 
+def _dilate8(mask: np.ndarray) -> np.ndarray:
+    """The 8-neighbourhood (3x3) dilation of a boolean image, as two separable 3-px passes."""
+    rows = mask.copy()
+    rows[1:] |= mask[:-1]
+    rows[:-1] |= mask[1:]
+    out = rows.copy()
+    out[:, 1:] |= rows[:, :-1]
+    out[:, :-1] |= rows[:, 1:]
+    return out
+
+
 def grow_labels(labels: np.ndarray, steps: int = 1) -> np.ndarray:
     """Dilate labelled components by ``steps`` px (8-neighbourhood) into unlabelled pixels only."""
     lab = labels.copy()
     h, w = lab.shape
     for _ in range(int(steps)):
         # only free pixels next to a label can change: visit them, neighbours in _NEIGHBOURS_8 order
-        near = np.zeros((h + 2, w + 2), dtype=bool)
         occupied = lab > 0
-        for dr, dc in _NEIGHBOURS_8:
-            near[1 + dr:1 + dr + h, 1 + dc:1 + dc + w] |= occupied
-        rr, cc = np.nonzero(near[1:-1, 1:-1] & ~occupied)
+        rr, cc = np.nonzero(_dilate8(occupied) & ~occupied)
         if rr.size == 0:
             break
         padded = np.zeros((h + 2, w + 2), dtype=lab.dtype)
@@ -183,12 +191,16 @@ def deblend(labels: np.ndarray, lum: np.ndarray, threshold: float) -> tuple[np.n
     pr, pc = np.nonzero((labels > 0) & (lum > threshold))
     # a candidate is a peak when its key beats all 8 neighbours (outside the image: -inf)
     scale = 1e-12 * max(float(lum.max()), 1e-30)
-    padded = np.full((h + 2, w + 2), -np.inf)
-    padded[1:-1, 1:-1] = lum + np.arange(lum.size).reshape(lum.shape) * scale
-    key = padded[pr + 1, pc + 1]
+
+    def key_at(r: np.ndarray, c: np.ndarray) -> np.ndarray:
+        inside = (r >= 0) & (r < h) & (c >= 0) & (c < w)
+        rc, cc = np.clip(r, 0, h - 1), np.clip(c, 0, w - 1)
+        return np.where(inside, lum[rc, cc] + (rc * w + cc).astype(np.float64) * scale, -np.inf)
+
+    key = key_at(pr, pc)
     peak = np.ones(pr.size, dtype=bool)
     for dr, dc in _NEIGHBOURS_8:
-        peak &= key > padded[pr + 1 + dr, pc + 1 + dc]
+        peak &= key > key_at(pr + dr, pc + dc)
     pr, pc = pr[peak], pc[peak]
     owner = labels[pr, pc]
     per_label = np.bincount(owner, minlength=int(labels.max()) + 1)
@@ -197,22 +209,33 @@ def deblend(labels: np.ndarray, lum: np.ndarray, threshold: float) -> tuple[np.n
     split = np.flatnonzero(per_label > 1)
     if split.size == 0:
         return out, next_label - 1
-    # the pixels of every component to split, grouped by label (raster order within each)
-    flat = labels.ravel()
-    pix = np.flatnonzero(np.isin(flat, split))
-    pix = pix[np.argsort(flat[pix], kind="stable")]
-    starts = np.searchsorted(flat[pix], split)
-    ends = np.searchsorted(flat[pix], split, side="right")
-    width = labels.shape[1]
-    for lab, a, b in zip(split, starts, ends):
+    for lab, (rr, cc) in zip(split, _component_pixels(labels, split)):
         seeds = np.flatnonzero(owner == lab)
-        rr, cc = np.divmod(pix[a:b], width)
         d = (rr[:, None] - pr[seeds][None, :]) ** 2 + (cc[:, None] - pc[seeds][None, :]) ** 2
         nearest = np.argmin(d, axis=1)
         new_ids = np.concatenate([[lab], next_label + np.arange(len(seeds) - 1)])
         out[rr, cc] = new_ids[nearest]
         next_label += len(seeds) - 1
     return out, next_label - 1
+
+
+def _component_pixels(labels: np.ndarray, which: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(rows, cols) of every pixel of each label in ``which``, in raster order."""
+    try:
+        from scipy import ndimage
+    except ImportError:
+        flat = labels.ravel()
+        pix = np.flatnonzero(np.isin(flat, which))
+        pix = pix[np.argsort(flat[pix], kind="stable")]
+        starts, ends = np.searchsorted(flat[pix], which), np.searchsorted(flat[pix], which, side="right")
+        return [np.divmod(pix[a:b], labels.shape[1]) for a, b in zip(starts, ends)]
+    boxes = ndimage.find_objects(labels)
+    out = []
+    for lab in which:
+        box = boxes[int(lab) - 1]
+        rr, cc = np.nonzero(labels[box] == lab)
+        out.append((rr + box[0].start, cc + box[1].start))
+    return out
 
 
 BACKGROUND_SUBSAMPLE_PX = 1 << 16
