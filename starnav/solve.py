@@ -205,7 +205,7 @@ class PoseSolver:
                     best = (n, fit, why)
             if tried_lis:
                 break
-            notes.append(f"prior rejected ({best[2]}); solved lost in space")
+            notes.append(f"prior rejected ({best[2]}); tried lost in space")
             mode, tried_lis = "lost-in-space after prior", True
             starts = self._lost_in_space(usable)
         return _failed(f"no consistent pose: {best[2]}", detected=detected, mode=mode, note="; ".join(notes))
