@@ -174,6 +174,7 @@ def test_bad_rig_files_are_one_line_naming_the_field(tmp_path, text, field):
     (["--velocity", "uniform:-3"], "--velocity"), (["--rig", "nine"], "--rig"), (["--y-range", "-1"], "--y-range"),
     (["--sensor", "startracker", "--rig", "tracker3"], "--sensor"),
     (["--engine", "cycles", "--preset", "solar"], "--bodies"),
+    (["--aberration"], "--aberration"),
 ])
 def test_bad_probe_options_are_one_line(tmp_path, args, names):
     proc = subprocess.run([sys.executable, "-m", "starnav", "gen", *args, "--n", "1", "--out", str(tmp_path / "o")],
