@@ -48,12 +48,15 @@ def installed_backends() -> list[str]:
 BACKENDS = installed_backends()
 
 
+def test_declared_deflate_backends_are_installed() -> None:
+    """zlib (stdlib) and isal (the `fast` extra, in `all`) must be there; zlib-ng is tested when present."""
+    assert {"zlib", "isal"} <= set(BACKENDS), BACKENDS
+
+
 @pytest.fixture
 def backend(request):
     """Switch the PNG deflate backend for one test, and back to auto afterwards."""
     name = request.param
-    if name not in BACKENDS:
-        pytest.skip(f"deflate backend {name} is not installed")
     pngio.set_deflate(name)
     yield name
     pngio.set_deflate("auto")
@@ -111,7 +114,7 @@ CASES = [
 ]
 
 
-@pytest.mark.parametrize("backend", ["zlib", "isal", "zlib-ng"], indirect=True)
+@pytest.mark.parametrize("backend", BACKENDS, indirect=True)  # every installed backend, nothing skipped
 @pytest.mark.parametrize("png16", [False, True], ids=["8bit", "16bit"])
 @pytest.mark.parametrize("overrides,indices", CASES, ids=["512px", "64px", "200px"])
 def test_written_pngs_decode_to_the_plain_paths_pixels(tmp_path: Path, backend: str, png16: bool, overrides, indices) -> None:
