@@ -267,41 +267,175 @@ def detect_stars(
     fluxes use each component grown by ``grow`` px (to keep the PSF wings that the
     threshold cut), weighted by luminance minus the background median.  With ``split``
     a component holding several local maxima is divided between them (:func:`deblend`).
+
+    After the luminance, the background and the labelling, the work runs on the few
+    pixels above threshold and their neighbours only (:func:`_deblend_sparse`,
+    :func:`_grow_sparse`).  The detections are identical, bit for bit and in order, to
+    those of the dense pipeline (:func:`label_components`, :func:`deblend`,
+    :func:`grow_labels`, per-label sums over the whole image); a test checks it on renders.
     """
     img = np.asarray(image, dtype=np.float64)
     lum = luminance(img)
     bg, sigma = background_level(lum)
     thr = max(DEFAULT_THRESHOLD, nsigma * sigma) if threshold is None else float(threshold)
-    labels, count = label_components(lum - bg > thr, connectivity)
-    if split and count:
-        labels, count = deblend(labels, lum - bg, thr)
+    resid = lum if bg == 0.0 else lum - bg  # x - 0.0 == x exactly: no full-image pass on a black background
+    mask = resid > thr
+    labels, count = _label(mask, connectivity)
     empty = np.zeros(0)
     if count == 0:
         return Detections(empty, empty, empty, empty, np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool))
-    labelled = labels[labels > 0]
-    npix = np.bincount(labelled, minlength=count + 1)[1:]
-    chan_max = np.maximum(np.maximum(img[..., 0], img[..., 1]), img[..., 2]) if img.ndim == 3 else img  # fast max over channels
+    h, w = lum.shape
+    flat_lab = labels.reshape(-1)  # a view: the label edits below land in ``labels``
+    flat_res = resid.reshape(-1)
+    pix = np.flatnonzero(mask)  # the pixels above threshold (all labelled), raster order
+    rows, cols = np.divmod(pix, w)
+    inside = _inside(rows, cols, h, w)
+    lab = flat_lab[pix]
+    if split:
+        lab, count = _deblend_sparse(pix, rows, cols, inside, lab, count, flat_res, w)
+        flat_lab[pix] = lab
+    npix = np.bincount(lab, minlength=count + 1)[1:]
     sat = np.zeros(count + 1, dtype=bool)
-    sat[labels[chan_max >= SATURATION]] = True
-    sat[0] = False
-    grown = grow_labels(labels, grow) if grow > 0 else labels
-    flat = grown.ravel()
-    sel = flat > 0
-    lab = flat[sel]
-    w = np.clip(lum.ravel()[sel] - bg, 0.0, None)
-    rr, cc = np.divmod(np.flatnonzero(sel), lum.shape[1])
-    flux = np.bincount(lab, weights=w, minlength=count + 1)[1:]
+    if img.ndim == 3:
+        chan = img.reshape(-1, img.shape[2])[pix, :3]
+        chan_max = np.maximum(np.maximum(chan[:, 0], chan[:, 1]), chan[:, 2])
+    else:
+        chan_max = img.reshape(-1)[pix]
+    sat[lab[chan_max >= SATURATION]] = True  # only labelled pixels count (label 0 is never flagged)
+    if grow > 0:
+        sel = _grow_sparse(flat_lab, pix, inside, h, w, int(grow))
+        lab = flat_lab[sel]
+        rr, cc = np.divmod(sel, w)
+    else:
+        sel, rr, cc = pix, rows, cols
+    value = lum.reshape(-1)[sel] - bg
+    wgt = np.clip(value, 0.0, None)
+    flux = np.bincount(lab, weights=wgt, minlength=count + 1)[1:]
     with np.errstate(invalid="ignore", divide="ignore"):
-        col = np.bincount(lab, weights=w * (cc + 0.5), minlength=count + 1)[1:] / flux
-        row = np.bincount(lab, weights=w * (rr + 0.5), minlength=count + 1)[1:] / flux
+        col = np.bincount(lab, weights=wgt * (cc + 0.5), minlength=count + 1)[1:] / flux
+        row = np.bincount(lab, weights=wgt * (rr + 0.5), minlength=count + 1)[1:] / flux
     peak = np.zeros(count + 1)
-    value = lum.ravel()[sel] - bg
-    order = np.lexsort((value, lab))  # by label, then value: the last of each label is its peak
-    last = np.r_[lab[order][1:] != lab[order][:-1], True]
-    peak[lab[order][last]] = np.maximum(value[order][last], 0.0)
+    np.maximum.at(peak, lab, value)  # each label's brightest pixel, floored at 0 (max is exact: any order)
     keep = (npix >= min_pixels) & (flux > 0)
     return Detections(col=col[keep], row=row[keep], flux=flux[keep], peak=peak[1:][keep],
                       npix=npix[keep].astype(np.int64), saturated=sat[1:][keep])
+
+
+def _label(mask: np.ndarray, connectivity: int) -> tuple[np.ndarray, int]:
+    """:func:`label_components` without the copy to int64 (scipy's int32 labels, the same numbers)."""
+    try:
+        from scipy import ndimage
+    except ImportError:
+        return label_components(mask, connectivity)
+    if connectivity not in (4, 8):
+        raise ValueError(f"connectivity must be 4 or 8, got {connectivity}")
+    labels, count = ndimage.label(mask, structure=np.ones((3, 3), dtype=bool) if connectivity == 8 else None)
+    return labels, int(count)
+
+
+_SPLIT_VECTOR_SEEDS = 8
+"""Components with at most this many peaks are deblended together in one padded array; larger ones one by one."""
+
+
+def _inside(rows: np.ndarray, cols: np.ndarray, h: int, w: int) -> list[np.ndarray]:
+    """Per ``_NEIGHBOURS_8`` offset, the mask of pixels whose neighbour there lies inside the (h, w) image."""
+    ok_r = {-1: rows > 0, 0: None, 1: rows < h - 1}
+    ok_c = {-1: cols > 0, 0: None, 1: cols < w - 1}
+    out = []
+    for dr, dc in _NEIGHBOURS_8:
+        a, b = ok_r[dr], ok_c[dc]
+        out.append(a if b is None else b if a is None else a & b)
+    return out
+
+
+def _deblend_sparse(pix: np.ndarray, rows: np.ndarray, cols: np.ndarray, inside: list[np.ndarray], lab: np.ndarray,
+                    count: int, flat_res: np.ndarray, w: int) -> tuple[np.ndarray, int]:
+    """:func:`deblend` on the pixels above threshold only: their new labels (same order as ``pix``) and the new count.
+
+    ``pix``: the flat indices (raster order) of every pixel above threshold, ``rows``/``cols``
+    theirs, ``inside`` from :func:`_inside`, ``lab`` their labels 1..``count``; ``flat_res``:
+    the flat background-subtracted luminance, ``w`` the image width.  Same peaks, same
+    nearest-peak assignment, same label numbering as :func:`deblend` (whose candidate peaks
+    are exactly these pixels).
+    """
+    scale = 1e-12 * max(float(flat_res.max()), 1e-30)
+    key = flat_res[pix] + pix.astype(np.float64) * scale
+    peak = np.ones(pix.size, dtype=bool)
+    for (dr, dc), ok in zip(_NEIGHBOURS_8, inside):
+        q = np.where(ok, pix + (dr * w + dc), 0)
+        peak &= key > np.where(ok, flat_res[q] + q.astype(np.float64) * scale, -np.inf)
+    owner = lab[peak]  # peaks in raster order, as deblend's np.nonzero gives them
+    per_label = np.bincount(owner, minlength=count + 1)
+    split = np.flatnonzero(per_label > 1)
+    if split.size == 0:
+        return lab, count
+    out = lab.copy()
+    nseeds = per_label[split]
+    first_new = count + 1 + np.concatenate([[0], np.cumsum(nseeds - 1)[:-1]])  # deblend's next_label per split label
+    seed_order = np.argsort(owner, kind="stable")  # peaks grouped by label, raster order within
+    seed_order = seed_order[per_label[owner[seed_order]] > 1]
+    seed_start = np.concatenate([[0], np.cumsum(nseeds)[:-1]])
+    prr, prc = rows[peak][seed_order], cols[peak][seed_order]
+    which = np.full(count + 1, -1, dtype=np.int64)  # label -> its index in ``split``
+    which[split] = np.arange(split.size)
+    k_all = which[lab]
+    small = nseeds <= _SPLIT_VECTOR_SEEDS
+    # the common case: every pixel of the components with few peaks against their peaks, padded
+    sel = np.flatnonzero((k_all >= 0) & small[np.maximum(k_all, 0)])
+    if sel.size:
+        k = k_all[sel]
+        slot = np.arange(_SPLIT_VECTOR_SEEDS)
+        valid = slot[None, :] < nseeds[k][:, None]
+        idx = np.where(valid, seed_start[k][:, None] + slot[None, :], 0)
+        rr, cc = rows[sel], cols[sel]
+        d = (rr[:, None] - prr[idx]) ** 2 + (cc[:, None] - prc[idx]) ** 2
+        nearest = np.argmin(np.where(valid, d, np.iinfo(np.int64).max), axis=1)
+        out[sel] = np.where(nearest == 0, split[k], first_new[k] + nearest - 1)
+    for j in np.flatnonzero(~small):  # few: a large blend, one at a time as deblend does
+        sel = np.flatnonzero(lab == split[j])
+        rr, cc = rows[sel], cols[sel]
+        s = slice(seed_start[j], seed_start[j] + nseeds[j])
+        d = (rr[:, None] - prr[s][None, :]) ** 2 + (cc[:, None] - prc[s][None, :]) ** 2
+        nearest = np.argmin(d, axis=1)
+        out[sel] = np.where(nearest == 0, split[j], first_new[j] + nearest - 1)
+    return out, int(count + (nseeds - 1).sum())
+
+
+def _grow_sparse(flat_lab: np.ndarray, pix: np.ndarray, inside: list[np.ndarray], h: int, w: int, steps: int) -> np.ndarray:
+    """:func:`grow_labels` in place on a flat label image, visiting only the neighbours of labelled pixels.
+
+    ``pix``: the flat indices of every labelled pixel, ``inside`` theirs from :func:`_inside`.
+    A free pixel next to a label takes the label of its first labelled neighbour in
+    ``_NEIGHBOURS_8`` order, all at once per step, as in :func:`grow_labels`; a step's
+    candidates are the free neighbours of the pixels the previous step labelled (the
+    others were taken then).  Returns the flat indices of every labelled pixel afterwards,
+    raster order.
+    """
+    grown = np.zeros(flat_lab.size, dtype=bool)  # every labelled pixel
+    grown[pix] = True
+    mark = np.zeros(flat_lab.size, dtype=bool)
+    front = pix
+    for step in range(steps):
+        if step:
+            mark[:] = False
+            rr, cc = np.divmod(front, w)
+            inside = _inside(rr, cc, h, w)
+        for (dr, dc), ok in zip(_NEIGHBOURS_8, inside):
+            mark[front[ok] + (dr * w + dc)] = True
+        mark &= ~grown
+        cand = np.flatnonzero(mark)
+        if cand.size == 0:
+            break
+        rr, cc = np.divmod(cand, w)
+        new = np.zeros(cand.size, dtype=flat_lab.dtype)
+        for (dr, dc), ok in zip(_NEIGHBOURS_8, _inside(rr, cc, h, w)):
+            nb = np.where(ok, flat_lab[np.where(ok, cand + (dr * w + dc), 0)], 0)
+            take = (new == 0) & (nb > 0)
+            new[take] = nb[take]
+        flat_lab[cand] = new
+        grown[cand] = True
+        front = cand
+    return np.flatnonzero(grown)
 
 
 def project_catalogue(sky, pose, camera: str, resolution: int, fov_deg: float, margin: float = 0.0) -> Projected:
