@@ -466,3 +466,44 @@ def beacons(config: Any, pose: Any, cameras: tuple[CameraModel, ...], velocity_k
         inside = cam.project(dirs, pose.attitude)[2]
         b.masks.append(inside & usable & (not off))
     return b
+
+
+# ---------------------------------------------------------------------------------------------------
+# For the pose solver (starnav/solve.py): the bodies from a trial position, with no pose or attitude.
+
+
+@dataclass(frozen=True)
+class _ProbeAt:
+    """The few fields of a pose that :func:`body_view` reads (a trial position of the solver)."""
+
+    position: np.ndarray
+    epoch_tdb: str
+    velocity: None = None
+
+
+def body_view_at(config: Any, epoch_tdb: str, position: np.ndarray, names: tuple[str, ...] | None = None) -> BodyView:
+    """The bodies of ``config.bodies`` (or ``names``) from a probe at world ``position`` (1e6 km), unaberrated."""
+    return body_view(config, _ProbeAt(np.asarray(position, dtype=np.float64), epoch_tdb), names, aberration=False)
+
+
+def heliocentric_positions(config: Any, epoch_tdb: str, names: tuple[str, ...]) -> np.ndarray:
+    """(n, 3) world positions (1e6 km) of the bodies relative to the Sun, seen from the Sun (its light time)."""
+    view = body_view_at(config, epoch_tdb, np.zeros(3), names)
+    return view.unit * view.distance[:, None]
+
+
+def circular_velocity(position: np.ndarray, frame: str = "ecliptic") -> np.ndarray | None:
+    """The circular heliocentric velocity (km/s, world) at ``position``, prograde in the ecliptic plane.
+
+    The mean of ``--velocity orbital``'s draws (their random part is N(0, 1 km/s) per axis);
+    None at the Sun or on the ecliptic's axis.
+    """
+    from starnav.poses import GM_SUN_KM3_S2, ecliptic_pole
+
+    p = np.asarray(position, dtype=np.float64)
+    r_km = float(np.linalg.norm(p)) * UNITS_KM
+    along = np.cross(ecliptic_pole(frame), p)
+    norm = float(np.linalg.norm(along))
+    if r_km <= 0 or norm <= 1e-12 * max(r_km / UNITS_KM, 1e-300):
+        return None
+    return along / norm * math.sqrt(GM_SUN_KM3_S2 / r_km)

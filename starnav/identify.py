@@ -205,3 +205,116 @@ def lost_in_space(model: PoseModel, detections: Mapping[str, Detections], bounds
         if len(out) >= hypotheses:
             break
     return out
+
+
+# ---------------------------------------------------------------------------------------------------
+# Solar-system bodies as beacons (the solar preset): detections no star explains, and positions from them.
+
+BODY_CLEAR_PX = 1.5
+"""A detection this close to a projected catalogue star bright enough to have made it is that star's, not a body's."""
+FRAGMENT_PX = 4.0
+"""Saturated detections closer than this are pieces of one saturated blob (the deblender can split a flat top)."""
+HYPOTHESIS_MIN_SINE = math.sin(math.radians(0.5))
+"""Two lines of sight closer than this in direction intersect too obliquely to seed a position."""
+
+
+@dataclass(frozen=True)
+class BodyCandidates:
+    """Detections of one camera that no catalogue star explains (saturated fragments merged): possible bodies."""
+
+    col: np.ndarray
+    row: np.ndarray
+    flux: np.ndarray
+    saturated: np.ndarray
+    npix: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.col.shape[0])
+
+
+def _merge_fragments(col, row, flux, sat, npix) -> tuple[np.ndarray, ...]:
+    """Saturated detections within FRAGMENT_PX of each other as one (flux-weighted centroid of the pieces)."""
+    n = len(col)
+    parent = np.arange(n)
+
+    def root(i: int) -> int:
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    idx = np.flatnonzero(sat)
+    if len(idx) > 1:
+        for a, b in cKDTree(np.stack([col[idx], row[idx]], axis=1)).query_pairs(FRAGMENT_PX):
+            parent[root(int(idx[a]))] = root(int(idx[b]))
+    groups: dict[int, list[int]] = {}
+    for i in range(n):
+        groups.setdefault(root(i), []).append(i)
+    out = []
+    for members in groups.values():
+        m = np.array(members)
+        w = np.maximum(flux[m], 1e-300)
+        out.append((float(np.sum(col[m] * w) / w.sum()), float(np.sum(row[m] * w) / w.sum()), float(flux[m].sum()),
+                    bool(sat[m].any()), int(npix[m].sum())))
+    if not out:
+        return tuple(np.zeros(0) for _ in range(5))
+    c, r, f, s, p = (np.array(v) for v in zip(*out))
+    return c, r, f, s.astype(bool), p.astype(np.int64)
+
+
+def body_candidates(model: PoseModel, theta: np.ndarray, camera: str, det: Detections, stars: np.ndarray) -> BodyCandidates:
+    """The detections of ``camera`` that no catalogue star (of ``stars``, projected at ``theta``) explains.
+
+    A detection is a star's when a projected catalogue star lies within BODY_CLEAR_PX and is
+    at least 1/FLUX_FACTOR as bright as it (a body much brighter than a nearby faint star stays
+    a candidate).  Saturated pieces of one blob are merged.
+    """
+    if len(det) == 0:
+        z = np.zeros(0)
+        return BodyCandidates(z, z, z, np.zeros(0, dtype=bool), np.zeros(0, dtype=np.int64))
+    col, row, inside = model.pixels(theta, camera, stars, margin=BODY_CLEAR_PX)
+    flux = model.sky.flux[stars[inside]]
+    explained = np.zeros(len(det), dtype=bool)
+    if inside.any():
+        tree = cKDTree(np.stack([col[inside], row[inside]], axis=1))
+        for i, near in enumerate(tree.query_ball_point(np.stack([det.col, det.row], axis=1), BODY_CLEAR_PX)):
+            if near and float(np.max(flux[near])) * FLUX_FACTOR >= det.flux[i]:
+                explained[i] = True
+    keep = ~explained
+    c, r, f, s, p = _merge_fragments(det.col[keep], det.row[keep], det.flux[keep], det.saturated[keep], det.npix[keep])
+    return BodyCandidates(c, r, f, s, p)
+
+
+def body_position_hypotheses(directions: np.ndarray, bodies: np.ndarray, bounds: Mapping[str, tuple[float, float]],
+                             height: float, margin: float = 0.05) -> np.ndarray:
+    """Probe positions (H, 3) where two lines of sight through two different bodies cross, in the plane Z = ``height``.
+
+    ``directions``: (K, 3) world unit vectors of the candidate detections; ``bodies``: (N, 3)
+    world positions of the bodies.  Each (detection, body) pair puts the probe on the line
+    ``body - t direction`` (t > 0); two pairs with different detections and bodies cross at one
+    point of the ecliptic plane (label y = world Z held at ``height``; out of the plane the
+    lines are checked when the hypotheses are scored).  Positions outside the sampler's
+    ``bounds`` (widened by ``margin`` of their span) are dropped.
+    """
+    k_idx, b_idx = np.meshgrid(np.arange(len(directions)), np.arange(len(bodies)), indexing="ij")
+    k_idx, b_idx = k_idx.ravel(), b_idx.ravel()
+    e = directions[k_idx, :2]
+    b = bodies[b_idx, :2]
+    i, j = np.triu_indices(len(k_idx), 1)
+    ok = (k_idx[i] != k_idx[j]) & (b_idx[i] != b_idx[j])
+    i, j = i[ok], j[ok]
+    e1, e2, d = e[i], e[j], b[i] - b[j]
+    cross = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+    scale = np.linalg.norm(e1, axis=1) * np.linalg.norm(e2, axis=1)
+    good = np.abs(cross) > HYPOTHESIS_MIN_SINE * np.maximum(scale, 1e-300)
+    i, j, e1, e2, d, cross = i[good], j[good], e1[good], e2[good], d[good], cross[good]
+    # b_i - t1 e1 = b_j - t2 e2  <=>  t1 e1 - t2 e2 = d
+    t1 = (d[:, 0] * e2[:, 1] - d[:, 1] * e2[:, 0]) / cross
+    t2 = -(e1[:, 0] * d[:, 1] - e1[:, 1] * d[:, 0]) / cross
+    p = b[i] - t1[:, None] * e1
+    front = (t1 > 0) & (t2 > 0)
+    (x0, x1), (z0, z1) = bounds["x"], bounds["z"]
+    mx, mz = margin * (x1 - x0), margin * (z1 - z0)
+    inside = (p[:, 0] >= x0 - mx) & (p[:, 0] <= x1 + mx) & (p[:, 1] >= z0 - mz) & (p[:, 1] <= z1 + mz)
+    p = p[front & inside]
+    return np.concatenate([p, np.full((len(p), 1), float(height))], axis=1)

@@ -41,9 +41,31 @@ class CameraMatches:
     """How many catalogue stars could have been matched (projected inside, uncrowded)."""
     sigma: np.ndarray | None = None
     """Per-star centroid 1-sigma (px) from the detector, when it estimates one: the fit then weights each star by 1/sigma^2."""
+    camera: str | None = None
+    """The camera, when the matches' key is not its name (body matches are keyed ``camera:bodies``)."""
+    bodies: bool = False
+    """True: ``star`` indexes the model's :class:`Beacons` (solar-system bodies), and ``sigma`` is each one's
+    absolute centroid 1-sigma in px (required): the fit weights them by it and its covariance uses it."""
 
     def __len__(self) -> int:
         return int(self.star.shape[0])
+
+
+@dataclass(frozen=True)
+class Beacons:
+    """Solar-system bodies as beacons: light-time vectors from a probe at ``origin`` (world, 1e6 km).
+
+    From a probe at ``position`` a body is seen along ``vectors - (position - origin)``
+    (the light time held at the origin's: a few metres per km of displacement).
+    """
+
+    vectors: np.ndarray
+    origin: np.ndarray
+
+    def directions(self, index: np.ndarray, position: np.ndarray) -> np.ndarray:
+        """Unit directions (unaberrated) of bodies ``index`` from ``position``."""
+        v = self.vectors[np.asarray(index, dtype=np.int64)] - (np.asarray(position) - self.origin)[None, :]
+        return v / np.linalg.norm(v, axis=1, keepdims=True)
 
 
 @dataclass(frozen=True)
@@ -85,9 +107,16 @@ class PoseModel:
         self.seed_geometry = self.yaw_only and self.rig.name == "seed"
         self.reference = np.eye(3)
         self.velocity: np.ndarray | None = None
-        self.fit_velocity = bool(fit_velocity) and not self.yaw_only
-        """With it, ``theta`` gains (vx, vy, vz) in km/s: the velocity seen through stellar aberration."""
-        self.steps = STEPS if self.yaw_only else np.array([0.5, 0.5, 0.5, 1e-5, 1e-5, 1e-5] + [0.5] * (3 * self.fit_velocity))
+        self.beacons: Beacons | None = None
+        """Bodies that matches with ``bodies=True`` refer to (set by the solver per sample)."""
+        self.fit_velocity = bool(fit_velocity)
+        """With it, ``theta`` gains (vx, vy, vz) in km/s: the velocity seen through stellar aberration
+        (after yaw for yaw-only attitudes: the solver asks for it there only with bodies in the sky)."""
+        self.velocity_at = 4 if self.yaw_only else 6
+        if self.yaw_only:
+            self.steps = STEPS if not self.fit_velocity else np.r_[STEPS, [0.5] * 3]
+        else:
+            self.steps = np.array([0.5, 0.5, 0.5, 1e-5, 1e-5, 1e-5] + [0.5] * (3 * self.fit_velocity))
 
     @staticmethod
     def position(theta: np.ndarray) -> np.ndarray:
@@ -105,11 +134,15 @@ class PoseModel:
         cam = self.rig.camera(camera)
         return cam.width, cam.height
 
-    def pixels(self, theta: np.ndarray, camera: str, star: np.ndarray, margin: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(col, row, inside) of the Sky stars ``star`` in ``camera`` for parameters ``theta``."""
+    def pixels(self, theta: np.ndarray, camera: str, star: np.ndarray, margin: float = 0.0,
+               bodies: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(col, row, inside) of the Sky stars ``star`` (or, with ``bodies``, the Beacons) in ``camera`` for ``theta``."""
         star = np.asarray(star, dtype=np.int64)
-        dirs = apparent_directions(self.sky.unit[star], self.sky.distance[star], self.position(theta))
-        velocity = theta[6:9] if self.fit_velocity else self.velocity
+        if bodies:
+            dirs = self.beacons.directions(star, self.position(theta))
+        else:
+            dirs = apparent_directions(self.sky.unit[star], self.sky.distance[star], self.position(theta))
+        velocity = theta[self.velocity_at:self.velocity_at + 3] if self.fit_velocity else self.velocity
         if velocity is not None:
             dirs = aberrate(dirs, velocity)
         if self.seed_geometry:
@@ -120,7 +153,7 @@ class PoseModel:
         """Stacked (col, row) predictions, camera after camera, of all matched stars: shape (2 n,)."""
         parts = []
         for camera, m in matches.items():
-            col, row, _ = self.pixels(theta, camera, m.star)
+            col, row, _ = self.pixels(theta, m.camera or camera, m.star, bodies=m.bodies)
             parts.append(np.stack([col, row], axis=1).ravel())
         return np.concatenate(parts) if parts else np.zeros(0)
 
@@ -131,7 +164,7 @@ class PoseModel:
         checked against central differences of frames.project in a test); central
         differences otherwise.
         """
-        if self.seed_geometry and self.velocity is None:
+        if self.seed_geometry and self.velocity is None and not self.fit_velocity and not any(m.bodies for m in matches.values()):
             return self._seed_jacobian(theta, matches)
         cols = []
         for k, h in enumerate(self.steps):
@@ -203,16 +236,22 @@ def robust_scale(residual_norm: np.ndarray) -> float:
     return float(np.median(residual_norm) / 1.1774)
 
 
-def _covariance(jac: np.ndarray, w2: np.ndarray, resid: np.ndarray) -> np.ndarray:
+def _covariance(jac: np.ndarray, w2: np.ndarray, resid: np.ndarray, known_var: np.ndarray | None = None) -> np.ndarray:
     """Sandwich covariance ``A^-1 B A^-1``, ``A = J^T W J``, ``B = J^T W^2 diag(r^2) J``, with Jacobi scaling.
 
     For unit weights and white noise this is ``s^2 (J^T J)^-1`` (the Cramer-Rao bound);
     for down-weighted outliers and star-to-star differences in centroid noise it stays
     honest where ``s^2 (J^T W J)^-1`` would not.  Parameters the data cannot fix come
-    back with huge variances, never NaN.
+    back with huge variances, never NaN.  ``known_var``: per row, a known noise variance (px^2) used
+    in ``B`` instead of ``r^2`` where finite (the bodies: too few residuals to estimate their own noise,
+    and the fit pulls them towards zero).
     """
     a = jac.T @ (jac * w2[:, None])
-    b = jac.T @ (jac * ((w2 * resid) ** 2)[:, None])
+    if known_var is None:
+        b = jac.T @ (jac * ((w2 * resid) ** 2)[:, None])
+    else:
+        r2 = np.where(np.isfinite(known_var), known_var, resid**2)
+        b = jac.T @ (jac * (w2**2 * r2)[:, None])
     d = np.sqrt(np.clip(np.diag(a), 1e-300, None))
     scaled = a / np.outer(d, d)
     try:
@@ -246,13 +285,32 @@ def fit_pose(
         raise ValueError("at least two matched stars are needed")
     lam = 1e-3
     w2 = np.ones(2 * n)
-    scale = star_scales(matches)  # None: uniform weights (the plain detector); else each star by 1/sigma^2
-    inv2 = np.ones(n) if scale is None else 1.0 / scale**2
-    unit = np.ones(n) if scale is None else scale
+    isbody = np.concatenate([np.full(len(m), bool(m.bodies)) for m in matches.values()])
+    with_bodies = bool(isbody.any())
+    known_var = None
+    if not with_bodies:
+        scale = star_scales(matches)  # None: uniform weights (the plain detector); else each star by 1/sigma^2
+        inv2 = np.ones(n) if scale is None else 1.0 / scale**2
+        unit = np.ones(n) if scale is None else scale
+    else:  # bodies: weighted by their own known sigma against the stars' robust scale, never Huber-clipped
+        scale = star_scales({k: m for k, m in matches.items() if not m.bodies})
+        inv2, unit = np.ones(n), np.ones(n)
+        if scale is not None:
+            inv2[~isbody], unit[~isbody] = 1.0 / scale**2, scale
+        body_sigma = np.concatenate([np.asarray(m.sigma, dtype=np.float64) for m in matches.values() if m.bodies])
+        known_var = np.repeat(np.where(isbody, 0.0, np.nan), 2)
+        known_var[np.repeat(isbody, 2)] = np.repeat(body_sigma**2, 2)
 
     def weights(norm: np.ndarray) -> np.ndarray:
         z = norm / unit
-        return np.repeat(huber_weights(z, robust_scale(z)) * inv2, 2)
+        if not with_bodies:
+            return np.repeat(huber_weights(z, robust_scale(z)) * inv2, 2)
+        zs = z[~isbody]
+        s = robust_scale(zs)
+        w = np.empty(n)
+        w[~isbody] = huber_weights(zs, s) * inv2[~isbody]
+        w[isbody] = (s / body_sigma) ** 2
+        return np.repeat(w, 2)
 
     it = 0
     full_jac = model.jacobian(theta, matches)
@@ -288,7 +346,10 @@ def fit_pose(
     w2 = weights(norm)
     dof = max(2 * n - int(freemask.sum()), 1)
     s2 = float(np.sum(w2 * resid**2) / dof)
-    cov = _covariance(model.jacobian(theta, matches) if np.any(np.abs(theta - jac_at) > model.steps) else full_jac, w2, resid)
+    cov = _covariance(model.jacobian(theta, matches) if np.any(np.abs(theta - jac_at) > model.steps) else full_jac, w2, resid,
+                      known_var)
+    if with_bodies:  # the stars' RMS (the acceptance test's); the bodies' residuals are in ``residuals``
+        norm = norm[~isbody]
     per_camera, at = {}, 0
     for camera, m in matches.items():
         per_camera[camera] = resid[at:at + 2 * len(m)].reshape(-1, 2)

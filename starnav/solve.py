@@ -14,7 +14,17 @@ the whole position range moves stars by less than ``UNOBSERVABLE_PX`` (the real
 sky), x and z stay at the prior (or the range's centre) and their reported
 1-sigma is the fit's information about them (about 1e9 km or more).  ``y`` is
 fitted where the sampler draws it (the seed preset's |y| <= 0.1) and held at 0
-elsewhere.  Pure numpy (+ scipy's KD-tree).
+elsewhere.
+
+Solar-system bodies (``--bodies``, the ``solar`` preset) are beacons: after the stars have
+fixed the attitude, the detections no catalogue star explains are paired with the bodies
+predicted from the ephemeris at the sample's epoch (``epoch_tdb``).  Lines of sight through
+two bodies cross at candidate positions; each is refined by one fit of stars and bodies with
+the position free, and accepted only when at least ``MIN_BODIES`` distinct bodies match within
+a few of their own sigmas, no bright body predicted in view is missing and no other position
+explains the images as well.  Otherwise the position stays held and unobservable, as before.
+A saturated frame (a camera blinded by the Sun) is then left out instead of failing the sample.
+Pure numpy (+ scipy's KD-tree).
 """
 
 from __future__ import annotations
@@ -26,13 +36,15 @@ from pathlib import Path
 from typing import Mapping
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from starnav.config import GenConfig
 from starnav.detect import Detections, detect_stars  # noqa: F401
 from starnav.sensor_render import detect_for_config
 from starnav.frames import CAMERAS, UNITS_KM, matrix_to_quaternion, quaternion_to_matrix
-from starnav.identify import associate, lost_in_space, reachable_stars
-from starnav.posefit import PoseFit, PoseModel, fit_pose
+from starnav.identify import (FLUX_FACTOR, associate, body_candidates, body_position_hypotheses, lost_in_space,
+                              mutual_matches, reachable_stars)
+from starnav.posefit import Beacons, CameraMatches, PoseFit, PoseModel, fit_pose
 from starnav.poses import position_bounds
 from starnav.sky import Sky
 
@@ -50,6 +62,32 @@ GATES = ((16.0, 40), (6.0, 150), (2.5, None), (1.2, None))
 SKIP_TO_FINAL = 0.25
 """A pass whose RMS residual is below this share of the final gate jumps to the final gate."""
 """(gate px, brightest-star limit) of the successive association passes; large gates use sparse fields."""
+
+MIN_BODIES = 2
+"""Fewest distinct bodies for the position to be fitted (one body fixes it only across its line of sight)."""
+HYPOTHESIS_GATE_PX = 5.0
+"""A candidate position scores a body when a possible body detection lies this close to its predicted pixel."""
+HYPOTHESES_REFINED = 6
+"""Best-scoring candidate positions refined by a full fit."""
+BODY_GATES = (3.0, 1.5, 1.5)
+"""Association gates (px) of the successive star-and-body fits (the last refreshes light time at the fitted position)."""
+BODY_EDGE_PX = 3.0
+"""Bodies predicted closer than this to the border are not used (their blobs are cut)."""
+BLEND_PX = 5.0
+"""Bodies predicted closer than this to each other are one blob: only the brightest is used, its sigma widened."""
+CROWD_CONTRAST = 0.02
+"""A body with a catalogue star within BLEND_PX brighter than this share of its detected flux is not used."""
+BODY_SIGMA_SATURATED_PX = 0.05
+"""Centroid 1-sigma per axis of a saturated body whose blob still has unsaturated edges (measured on reference renders)."""
+BODY_SIGMA_BLOWN_PX = 0.15
+"""... and of one saturated across most of its stamp (BLOWN_NPIX pixels or more): its centroid is near-quantised."""
+BLOWN_NPIX = 45
+BODY_RESIDUAL_SIGMAS = 5.0
+"""A fitted body's residual must stay within this many of its sigmas (per axis) plus 0.1 px."""
+MISSING_MAG = 4.0
+"""A body at least this bright predicted inside a used camera must be detected, else the position is wrong."""
+POSITION_SIGMA_MAX = 0.2
+"""A position fitted from bodies with a 1-sigma above this share of the position range is held as unobservable."""
 
 
 @dataclass
@@ -123,7 +161,15 @@ class PoseSolver:
         self.rig = load_rig(config.rig, config.resolution, config.fov_deg)
         self.cameras = tuple(cameras) if cameras is not None else self.rig.names
         self.yaw_only = config.attitude == "yaw"
-        self.fit_velocity = not self.yaw_only and config.aberration and config.velocity != "none"
+        from starnav.bodies import body_names
+
+        self.body_names = tuple(n for n in body_names(config.bodies) if n != "sun")
+        """The bodies used as beacons (the Sun never: it is a saturated disc and blinds its camera)."""
+        self.use_bodies = bool(self.body_names)
+        moving = bool(config.aberration and config.velocity != "none")
+        # with bodies the velocity is fitted for yaw-only attitudes too: an unmodelled aberration (30-70 km/s,
+        # 20-50 arcsec) biases yaw when a blinded camera breaks the rig's symmetry, and the bodies' lines of sight
+        self.fit_velocity = moving and (not self.yaw_only or self.use_bodies)
         self.model = PoseModel(sky, config.resolution, config.fov_deg, self.rig, self.yaw_only, self.fit_velocity)
         self.bounds = position_bounds(config.sampler, config.position_range, config.y_range)
         reach = math.hypot(max(map(abs, self.bounds["x"])), max(map(abs, self.bounds["z"])))
@@ -134,6 +180,7 @@ class PoseSolver:
         y_free = self.bounds["y"][1] > self.bounds["y"][0]
         position = (self.position_free, self.position_free, self.position_free and y_free)
         self.free = position + ((True,) if self.yaw_only else (True, True, True)) + (True,) * (3 * self.fit_velocity)
+        self.free_with_position = (True, True, y_free) + self.free[3:]
 
     # ------------------------------------------------------------------ detection
 
@@ -157,34 +204,40 @@ class PoseSolver:
 
     # ------------------------------------------------------------------ solving
 
-    def solve(self, images: Mapping[str, np.ndarray], prior: np.ndarray | None = None) -> SolveResult:
+    def solve(self, images: Mapping[str, np.ndarray], prior: np.ndarray | None = None, epoch_tdb: str | None = None) -> SolveResult:
         """Solve one sample from linear images keyed by camera.
 
         ``prior``: None (lost in space); (x, z, y, yaw_deg) for yaw-only attitudes;
         (x, z, y, qw, qx, qy, qz[, vx, vy, vz]) for any attitude (the velocity, when given,
-        aberrates the model's directions; it is not fitted).
+        aberrates the model's directions; it is not fitted).  ``epoch_tdb``: the sample's time
+        (ISO 8601 TDB), which a dataset with bodies needs to use them as beacons.
         """
         t0 = time.perf_counter()
-        result = self._solve(images, None if prior is None else np.asarray(prior, dtype=np.float64))
+        result = self._solve(images, None if prior is None else np.asarray(prior, dtype=np.float64), epoch_tdb)
         result.seconds = time.perf_counter() - t0
         return result
 
-    def _solve(self, images: Mapping[str, np.ndarray], prior: np.ndarray | None) -> SolveResult:
+    def _solve(self, images: Mapping[str, np.ndarray], prior: np.ndarray | None, epoch_tdb: str | None = None) -> SolveResult:
         detections: dict[str, Detections] = {}
         notes: list[str] = []
+        dropped: set[str] = set()
         for camera in self.cameras:
             if camera not in images:
                 return _failed(f"no image for camera {camera}")
             image = np.asarray(images[camera], dtype=np.float64)
             problem = self._frame_problem(camera, image)
+            if problem and self.use_bodies and "saturated frame" in problem:
+                notes.append(f"{problem}, not used (the Sun's glare?)")  # with the Sun in the sky: a blinded camera
+                dropped.add(camera)
+                continue
             if problem:
                 return _failed(problem)
             detections[camera] = self.detect(image)
-        detected = {c: len(d) for c, d in detections.items()}
+        detected = {c: len(detections[c]) if c in detections else 0 for c in self.cameras}
         total = sum(detected.values())
         usable = {c: d for c, d in detections.items() if len(d) >= MIN_STARS}
         for c in self.cameras:
-            if c not in usable:
+            if c not in usable and c not in dropped:
                 notes.append(f"camera {c}: {detected[c]} stars detected, not used")
         if sum(len(d) for d in usable.values()) < MIN_STARS or not usable:
             return _failed(f"{total} stars detected, {MIN_STARS} needed", detected=detected)
@@ -200,7 +253,10 @@ class PoseSolver:
                 fit, why = self._refine(theta0, usable)
                 n = sum(fit.matched.values()) if fit is not None else 0
                 if why is None:
-                    return self._result(fit, detected, usable, mode, notes)
+                    observable = None
+                    if self.use_bodies:
+                        fit, observable = self._with_bodies(fit, detections, usable, prior, epoch_tdb, notes)
+                    return self._result(fit, detected, usable, mode, notes, observable)
                 if n > best[0]:
                     best = (n, fit, why)
             if tried_lis:
@@ -214,6 +270,8 @@ class PoseSolver:
         """(theta, reference attitude) of a prior."""
         prior = np.asarray(prior, dtype=np.float64)
         if self.yaw_only:
+            if self.fit_velocity:
+                return np.r_[prior[:4], prior[4:7] if len(prior) >= 7 else np.zeros(3)], np.eye(3)
             return prior[:4].copy(), np.eye(3)
         q = prior[3:7] / np.linalg.norm(prior[3:7])
         velocity = prior[7:10] if len(prior) >= 10 else np.zeros(3)
@@ -222,7 +280,8 @@ class PoseSolver:
     def _lost_in_space(self, usable: Mapping[str, Detections]) -> list[tuple[np.ndarray, np.ndarray]]:
         """Starting poses without a prior: yaw voting over a position grid, or a star tracker per camera."""
         if self.yaw_only:
-            return [(h.theta, np.eye(3)) for h in lost_in_space(self.model, usable, self.bounds, self.candidates)]
+            tail = np.zeros(3 * self.fit_velocity)
+            return [(np.r_[h.theta, tail], np.eye(3)) for h in lost_in_space(self.model, usable, self.bounds, self.candidates)]
         from starnav import tracker
         from starnav.frames import equatorial_to_ecliptic_matrix
 
@@ -270,12 +329,185 @@ class PoseSolver:
             return fit, f"residual {fit.rms_px:.2f} px RMS (at most {MAX_RMS_PX:g})"
         return fit, None
 
-    def _result(self, fit: PoseFit, detected: dict[str, int], usable, mode: str, notes: list[str]) -> SolveResult:
+    # ------------------------------------------------------------------ bodies as beacons
+
+    def _with_bodies(self, fit: PoseFit, detections: Mapping[str, Detections], usable: Mapping[str, Detections],
+                     prior: np.ndarray | None, epoch_tdb: str | None, notes: list[str]) -> tuple[PoseFit, bool]:
+        """The star fit with the position fitted from the bodies in view, or the star fit unchanged (position held).
+
+        Returns (fit, position observable).  The position is fitted only when ``MIN_BODIES``
+        distinct bodies match one candidate position and no other candidate explains as many.
+        """
+        if epoch_tdb is None:
+            notes.append("bodies: the sample has no epoch_tdb; position held")
+            return fit, False
+        theta = fit.theta.copy()
+        cands = {c: body_candidates(self.model, theta, c, det, self.candidates[c]) for c, det in detections.items()}
+        total = sum(len(c) for c in cands.values())
+        if total < MIN_BODIES:
+            notes.append(f"bodies: {total} point sources not explained by stars, {MIN_BODIES} needed; position held")
+            return fit, False
+        from starnav.bodies import heliocentric_positions
+
+        helio = heliocentric_positions(self.config, epoch_tdb, self.body_names)
+        attitude = self.model.attitude(theta)
+        dirs = np.concatenate([self.rig.camera(c).unproject(k.col, k.row, attitude) for c, k in cands.items() if len(k)])
+        hyps = body_position_hypotheses(dirs, helio, self.bounds, float(self.centre[2]))
+        if prior is not None:
+            hyps = np.concatenate([np.asarray(prior[:3], dtype=np.float64)[None, :], hyps])
+        ranked = self._rank_positions(hyps, helio, attitude, cands)
+        accepted: list[tuple[PoseFit, list[str]]] = []
+        reasons: list[str] = []
+        saved_steps = self.model.steps.copy()
+        try:
+            for p in ranked[:HYPOTHESES_REFINED]:
+                got, why = self._fit_bodies(theta, p, cands, detections, usable, epoch_tdb, fit.sigma_px)
+                if got is not None:
+                    accepted.append(got)
+                else:
+                    reasons.append(why)
+        finally:
+            self.model.steps = saved_steps
+        if not accepted:
+            why = reasons[0] if reasons else f"no position puts {MIN_BODIES} bodies on the {total} unexplained point sources"
+            notes.append(f"bodies: {why}; position held")
+            return fit, False
+        accepted.sort(key=lambda a: -len(a[1]))
+        best, seen = accepted[0]
+        for other, other_seen in accepted[1:]:
+            apart = np.linalg.norm(other.theta[:3] - best.theta[:3])
+            if len(other_seen) == len(seen) and apart > max(1.0, 5.0 * float(np.max(best.std[:2]))):
+                notes.append(f"bodies: two positions {apart * UNITS_KM:.3g} km apart explain {len(seen)} bodies; position held")
+                return fit, False
+        sigma = float(np.max(best.std[:2]))
+        span = max(self.bounds["x"][1] - self.bounds["x"][0], self.bounds["z"][1] - self.bounds["z"][0])
+        if not sigma <= POSITION_SIGMA_MAX * span:
+            notes.append(f"bodies: {' '.join(seen)} fix the position only to {sigma * UNITS_KM:.3g} km; position held")
+            return fit, False
+        notes.append(f"bodies: {' '.join(seen)}")
+        return best, True
+
+    def _rank_positions(self, hyps: np.ndarray, helio: np.ndarray, attitude: np.ndarray, cands) -> list[np.ndarray]:
+        """Distinct candidate positions that put at least MIN_BODIES bodies on candidate detections, best first."""
+        if len(hyps) == 0:
+            return []
+        _, first = np.unique(np.round(hyps / 0.2), axis=0, return_index=True)
+        hyps = hyps[np.sort(first)]
+        v = helio[None, :, :] - hyps[:, None, :]
+        v /= np.linalg.norm(v, axis=2, keepdims=True)
+        score = np.zeros(len(hyps))
+        for c, k in cands.items():
+            if not len(k):
+                continue
+            col, row, inside = self.rig.camera(c).project(v.reshape(-1, 3), attitude)
+            col, row, inside = col.reshape(len(hyps), -1), row.reshape(len(hyps), -1), inside.reshape(len(hyps), -1)
+            d = np.hypot(col[:, :, None] - k.col[None, None, :], row[:, :, None] - k.row[None, None, :])
+            hit = (d < HYPOTHESIS_GATE_PX) & inside[:, :, None]
+            score += np.minimum(hit.any(axis=2).sum(axis=1), hit.any(axis=1).sum(axis=1))
+        order = np.argsort(-score, kind="stable")
+        return [hyps[i] for i in order if score[i] >= MIN_BODIES]
+
+    def _associate_bodies(self, theta: np.ndarray, view, cands, detections, gate: float,
+                          sigma_px: float) -> tuple[dict[str, CameraMatches], list[str], str | None]:
+        """Body matches per camera (keyed ``camera:bodies``), the 'camera:body' names, and why the position is wrong (or None)."""
+        out: dict[str, CameraMatches] = {}
+        seen: list[str] = []
+        index = np.arange(len(view.names))
+        usable = view.mag <= self.config.mag_limit
+        for c, k in cands.items():
+            cam = self.rig.camera(c)
+            col, row, inside = self.model.pixels(theta, c, index, bodies=True)
+            inside &= usable & (col > BODY_EDGE_PX) & (col < cam.width - BODY_EDGE_PX)
+            inside &= (row > BODY_EDGE_PX) & (row < cam.height - BODY_EDGE_PX)
+            det = detections[c]
+            for b in np.flatnonzero(inside & (view.mag <= MISSING_MAG)):
+                if not len(det) or np.min(np.hypot(det.col - col[b], det.row - row[b])) > max(gate, 2.0):
+                    return {}, [], f"{view.names[b]} (mag {view.mag[b]:.1f}) predicted in camera {c} is not there"
+            sel = np.flatnonzero(inside)
+            if not len(sel) or not len(k):
+                continue
+            widen = np.zeros(len(sel))
+            keep = np.ones(len(sel), dtype=bool)
+            for a in range(len(sel)):  # blends: the brightest of bodies closer than BLEND_PX stands for the blob
+                sep = np.hypot(col[sel] - col[sel[a]], row[sel] - row[sel[a]])
+                near = (sep < BLEND_PX) & (np.arange(len(sel)) != a)
+                if near.any():
+                    widen[a] = 0.5 * float(sep[near].max())
+                    keep[a] = bool(view.flux[sel[a]] >= view.flux[sel[near]].max())
+            sel, widen = sel[keep], widen[keep]
+            d, r = mutual_matches(k.col, k.row, col[sel], row[sel], gate)
+            fd, fp = k.flux[d], view.flux[sel[r]]
+            ok = np.where(k.saturated[d], fd <= fp * FLUX_FACTOR, (fd <= fp * FLUX_FACTOR) & (fd * FLUX_FACTOR >= fp))
+            d, r = d[ok], r[ok]
+            if len(d):  # a catalogue star within BLEND_PX pulls the blob's centroid: such bodies are left out, like stars
+                scol, srow, sin = self.model.pixels(theta, c, self.candidates[c], margin=BLEND_PX)
+                tree = cKDTree(np.stack([scol[sin], srow[sin]], axis=1)) if sin.any() else None
+                sflux = self.sky.flux[self.candidates[c][sin]]
+                clear = np.ones(len(d), dtype=bool)
+                for j in range(len(d)) if tree is not None else ():
+                    near = tree.query_ball_point([col[sel[r[j]]], row[sel[r[j]]]], BLEND_PX)
+                    clear[j] = not near or float(np.max(sflux[near])) < CROWD_CONTRAST * k.flux[d[j]]
+                d, r = d[clear], r[clear]
+            if not len(d):
+                continue
+            base = np.where(k.saturated[d], np.where(k.npix[d] >= BLOWN_NPIX, BODY_SIGMA_BLOWN_PX, BODY_SIGMA_SATURATED_PX), 0.0)
+            sigma = np.sqrt(sigma_px**2 + base**2 + widen[r] ** 2)
+            out[f"{c}:bodies"] = CameraMatches(col=k.col[d], row=k.row[d], star=sel[r], sigma=sigma, camera=c, bodies=True)
+            seen += [f"{c}:{view.names[b]}" for b in sel[r]]
+        return out, seen, None
+
+    def _fit_bodies(self, theta0: np.ndarray, p: np.ndarray, cands, detections, usable, epoch_tdb: str,
+                    sigma_px: float) -> tuple[tuple[PoseFit, list[str]] | None, str | None]:
+        """Stars and bodies fitted together from position ``p``: ((fit, bodies seen), None) when accepted, else (None, why)."""
+        from starnav.bodies import body_view_at, circular_velocity
+
+        theta = np.asarray(theta0, dtype=np.float64).copy()
+        theta[:3] = p
+        if not self.free_with_position[2]:
+            theta[2] = theta0[2]
+        fit, seen = None, []
+        for gate in BODY_GATES:
+            view = body_view_at(self.config, epoch_tdb, theta[:3], self.body_names)
+            self.model.beacons = Beacons(vectors=view.unit * view.distance[:, None], origin=theta[:3].copy())
+            if not self.fit_velocity:  # the velocity not fitted: the orbital sampler's mean at the position
+                orbital = self.config.aberration and self.config.velocity == "orbital"
+                self.model.velocity = circular_velocity(theta[:3], self.config.frame) if orbital else None
+            bodies, seen, wrong = self._associate_bodies(theta, view, cands, detections, gate, sigma_px)
+            if wrong:
+                return None, wrong
+            names = {s.split(":", 1)[1] for s in seen}
+            if len(names) < MIN_BODIES:
+                return None, f"{len(names)} bodies matched ({' '.join(seen) or 'none'}), {MIN_BODIES} needed"
+            nearest = float(np.min(view.distance[[view.names.index(n) for n in names]]))
+            self.model.steps = self.model.steps.copy()
+            self.model.steps[:3] = min(0.5, 0.01 * nearest)
+            stars = associate(self.model, theta, usable, self.candidates, GATES[-1][0])
+            stars = {c: m for c, m in stars.items() if len(m)}
+            if sum(len(m) for m in stars.values()) < MIN_STARS:
+                return None, "the stars no longer match"
+            fit = fit_pose(self.model, {**stars, **bodies}, theta, self.free_with_position, iterations=10)
+            theta = fit.theta
+        (x0, x1), (z0, z1) = self.bounds["x"], self.bounds["z"]
+        mx, mz = 0.05 * (x1 - x0), 0.05 * (z1 - z0)
+        if not (x0 - mx <= theta[0] <= x1 + mx and z0 - mz <= theta[1] <= z1 + mz):
+            return None, "the fitted position is outside the sampled range"
+        if not fit.rms_px < MAX_RMS_PX:
+            return None, f"star residual {fit.rms_px:.2f} px RMS with the bodies"
+        for key, m in bodies.items():
+            worst = np.abs(fit.residuals[key]) / (BODY_RESIDUAL_SIGMAS * m.sigma[:, None] + 0.1)
+            if np.any(worst > 1.0):
+                return None, f"a body's residual {np.max(np.abs(fit.residuals[key])):.2f} px is beyond {BODY_RESIDUAL_SIGMAS:g} sigma"
+        return (fit, seen), None
+
+    def _result(self, fit: PoseFit, detected: dict[str, int], usable, mode: str, notes: list[str],
+                observable: bool | None = None) -> SolveResult:
         std = fit.std
         attitude = self.model.attitude(fit.theta)
         general = {}
         if self.yaw_only:
             general.update(yaw_deg=float(fit.theta[3] % 360.0), sigma_yaw_deg=float(std[3]))
+            if self.fit_velocity:
+                general.update(velocity=tuple(float(v) for v in fit.theta[4:7]), sigma_velocity_kms=tuple(float(v) for v in std[4:7]))
         else:
             general.update(sigma_attitude_arcsec=tuple(float(a * 206264.80624709636) for a in std[3:6]))
             if self.fit_velocity:
@@ -285,7 +517,7 @@ class PoseSolver:
             sigma_x=float(std[0]), sigma_z=float(std[1]), sigma_y=float(std[2]),
             quat=tuple(float(v) for v in matrix_to_quaternion(attitude)), **general,
             matched={c: fit.matched.get(c, 0) for c in self.cameras}, detected=detected, rms_px=fit.rms_px, sigma_px=fit.sigma_px,
-            mode=mode, position_observable=self.position_free, note="; ".join(notes),
+            mode=mode, position_observable=self.position_free if observable is None else observable, note="; ".join(notes),
         )
 
 

@@ -90,7 +90,7 @@ def _solve_one(job: tuple[Sample, np.ndarray | None]) -> tuple[int, SolveResult]
         result = SolveResult(status=f"failed: cannot read image ({' '.join(str(exc).split())})")
         result.seconds = time.perf_counter() - t0
         return sample.index, result
-    result = solver.solve(images, prior)
+    result = solver.solve(images, prior, sample.epoch_tdb)
     result.seconds = time.perf_counter() - t0
     return sample.index, result
 
