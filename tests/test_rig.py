@@ -219,11 +219,3 @@ def test_solver_fits_the_full_pose_and_velocity_on_tracker3(tmp_path):
         assert np.linalg.norm(np.subtract(r.velocity, s.velocity)) < 1.5  # km/s; the bound is ~0.1 km/s at 0.008 px
         assert r.sigma_x * 1e6 > 1e7  # position stays unobservable on the real sky
 
-
-def test_trainer_refuses_other_rigs_with_one_line(tmp_path):
-    out = tmp_path / "t3"
-    assert generate(["--rig", "tracker3", "--n", "2", "--out", str(out), "--quiet"]) == 0
-    proc = subprocess.run([sys.executable, "-m", "trainer", str(out), "--out", str(tmp_path / "run"), "--epochs", "1"],
-                          capture_output=True, text=True, timeout=300)
-    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
-    assert proc.returncode == 2 and len(lines) == 1 and "--rig tracker3" in lines[0], proc.stderr

@@ -18,6 +18,7 @@ import click
 from click.core import ParameterSource
 
 from trainer.options import AUGMENTS, DOWNSAMPLE, NORMS, SCHEDULES, TrainConfig
+from trainer.targets import ALL_TARGETS
 
 D = TrainConfig(data_dir="")
 """The training defaults (trainer.options is their one source)."""
@@ -114,10 +115,12 @@ def _train_options(f: Callable[..., Any]) -> Callable[..., Any]:
         click.option("--image-size", type=int, default=None, help="px per camera after pooling (must divide the resolution)"),
         click.option("--downsample", type=click.Choice(list(DOWNSAMPLE)), default=D.downsample, show_default=True,
                      help="pooling that keeps point sources: area sum or max"),
-        click.option("--channels", type=click.Choice(["3", "6"]), default=str(D.channels), show_default=True,
-                     help="3: top above bottom (3 x 2H x W, the seed); 6: stacked channels"),
-        click.option("--target", type=click.Choice(["yaw", "theta"]), default=D.target, show_default=True,
-                     help="yaw: (x, z, cos, sin); theta: the seed's (x, z, sin(yaw/2))"),
+        click.option("--channels", type=int, default=D.channels, show_default=True,
+                     help="3: cameras tiled top to bottom (the seed: top above bottom, 3 x 2H x W); "
+                          "3 x cameras: stacked as channels (6 for the seed, 9 for tracker3)"),
+        click.option("--target", type=click.Choice(list(ALL_TARGETS)), default=D.target, show_default=True,
+                     help="auto: yaw for the seed's labels, rot6d for general labels; yaw: (x, z, cos, sin); "
+                          "theta: the seed's (x, z, sin(yaw/2)); rot6d: (x, z, y, 6-D rotation[, velocity])"),
         click.option("--split", default=",".join(f"{f:g}" for f in D.split), show_default=True, help="train,val,test fractions (hash of the index)"),
         click.option("--input", "input_kind", type=click.Choice(["png", "exr"]), default=D.input, show_default=True),
         click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default=D.device, show_default=True),
@@ -145,7 +148,6 @@ def _train(**kw: Any) -> None:
     resume = kw.pop("resume")
     explicit = {_PARAM_TO_FIELD.get(k, k) for k in kw if ctx.get_parameter_source(k) == ParameterSource.COMMANDLINE}
     options = {_PARAM_TO_FIELD.get(k, k): v for k, v in kw.items()}
-    options["channels"] = int(options["channels"])
     cfg = resolve(options, explicit, resume)
     if cfg.out:
         _RUN_HINT["run"] = cfg.out
@@ -207,7 +209,10 @@ def eval_cmd(run: str, data_dir: str, split: str, which: str, device: str, batch
 @_guard
 def predict_cmd(run: str, inputs: tuple[str, ...], as_json: bool, out: str | None, which: str, split: str, device: str,
                 skip_bad: bool, refine: bool) -> None:
-    """Print the pose (x, z in 1e6 km, yaw in degrees) for RUN TOP.png BOTTOM.png, or for every sample of RUN DATA_DIR."""
+    """Print the pose for RUN TOP.png BOTTOM.png (one image per camera of the run's rig), or for every sample of RUN DATA_DIR.
+
+    Seed runs give x, z (1e6 km) and yaw (deg); full-pose runs x, z, y, the quaternion qw..qz and the velocity.
+    """
     from trainer.predict import run_predict
 
     run_predict(run, inputs, which, device, split, as_json, out, skip_bad, log=click.echo, refine=refine)

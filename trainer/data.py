@@ -18,7 +18,7 @@ from torch.utils.data import Dataset, Sampler
 
 from trainer import targets
 from trainer.errors import TrainerError
-from trainer.images import downsample, load_pair, read_image, stack_pair
+from trainer.images import downsample, downsample_factor, load_cameras, read_image, stack_pair
 from starnav.validate import Sample
 
 AUGMENTS = ("none", "yaw90")
@@ -31,32 +31,104 @@ class InputSpec:
     """How image files become a network input; stored in every checkpoint."""
 
     kind: str  # png | exr
-    resolution: int  # the dataset's per-camera size
+    resolution: int  # the dataset's per-camera size (general rigs: the widest camera's width)
     factor: int  # integer downsampling factor
     method: str  # sum | max
-    channels: int  # 3 | 6
+    channels: int  # 3 (cameras tiled top to bottom) | 3 x cameras (stacked as channels)
     stars: int = 0  # > 0: star lists of this many detections per camera instead of images
+    cameras: tuple[str, ...] = ("top", "bottom")
+    """The cameras in input order (the rig's order)."""
+    sizes: tuple[tuple[int, int], ...] = ()
+    """Per camera (width, height) in px at full resolution; empty: every camera resolution x resolution."""
 
     @property
     def image_size(self) -> int:
         return self.resolution // self.factor
 
+    def camera_sizes(self) -> tuple[tuple[int, int], ...]:
+        """(width, height) of every camera at full resolution."""
+        return tuple(self.sizes) or tuple((self.resolution, self.resolution) for _ in self.cameras)
+
     def shape(self) -> tuple[int, int, int]:
         if self.stars:
             from trainer.stars import FEATURES
 
-            return (2, self.stars, FEATURES)
-        s = self.image_size
-        return (3, 2 * s, s) if self.channels == 3 else (6, s, s)
+            return (len(self.cameras), self.stars, FEATURES)
+        pooled = [(w // self.factor, h // self.factor) for w, h in self.camera_sizes()]
+        if self.channels == 3:
+            return (3, sum(h for _, h in pooled), pooled[0][0])
+        return (self.channels, pooled[0][1], pooled[0][0])
 
 
-def load_input(spec: InputSpec, top: Path, bottom: Path) -> torch.Tensor:
-    """One network input from two image files (images, or star lists when ``spec.stars``)."""
+def input_spec(config: dict[str, Any], kind: str, image_size: int | None, method: str, channels: int, stars: int,
+               general: bool) -> InputSpec:
+    """The input of a dataset: the seed's two square cameras, or (``general``) every camera of its rig.
+
+    TrainerError when ``--image-size`` or ``--channels`` cannot lay out the rig's cameras:
+    tiling (3 channels) needs equal pooled widths, stacking (3 x cameras) equal pooled sizes.
+    """
+    resolution = int(config["resolution"])
+    if not general:
+        if channels not in (3, 6):
+            raise TrainerError(f"--channels {channels}: the seed's two cameras take 3 (top above bottom) or 6 (stacked)")
+        return InputSpec(kind=kind, resolution=resolution, factor=downsample_factor(resolution, image_size), method=method,
+                         channels=channels, stars=stars)
+    from starnav.rigs import load_rig
+
+    rig = load_rig(str(config.get("rig", "seed")), resolution, float(config.get("fov_deg", 60.0)))
+    names, sizes = rig.names, tuple((c.width, c.height) for c in rig.cameras)
+    widest = max(w for w, _ in sizes)
+    factor = downsample_factor(widest, image_size)
+    for name, (w, h) in zip(names, sizes):
+        if w % factor or h % factor:
+            raise TrainerError(f"--image-size {widest // factor}: camera {name} is {w}x{h} px, not a multiple of the "
+                               f"pooling factor {factor}")
+    pooled = {(w // factor, h // factor) for w, h in sizes}
+    if channels not in (3, 3 * len(names)):
+        raise TrainerError(f"--channels {channels}: the {rig.name} rig has {len(names)} cameras; use 3 (tiled) "
+                           f"or {3 * len(names)} (stacked)")
+    if channels == 3 and len({w for w, _ in pooled}) > 1:
+        raise TrainerError(f"--channels 3: the {rig.name} rig's cameras have different widths ({sorted(pooled)}); "
+                           "tiling needs one width")
+    if channels > 3 and len(pooled) > 1:
+        raise TrainerError(f"--channels {channels}: the {rig.name} rig's cameras have different sizes "
+                           f"({sorted(pooled)}); stacking needs one size, use --channels 3")
+    return InputSpec(kind=kind, resolution=widest, factor=factor, method=method, channels=channels, stars=stars,
+                     cameras=names, sizes=sizes)
+
+
+def spec_problem(spec: InputSpec, config: dict[str, Any], general: bool) -> str | None:
+    """Why a network with this input cannot read a dataset (its manifest config), or None."""
+    if not general:
+        res = int(config["resolution"])
+        if res != spec.resolution or tuple(spec.cameras) != ("top", "bottom"):
+            return f"images are {res} px, the run was trained on {spec.resolution} px images"
+        return None
+    try:
+        other = input_spec(config, spec.kind, spec.image_size, spec.method, spec.channels, spec.stars, True)
+    except TrainerError as exc:
+        return str(exc)
+    if (other.cameras, other.camera_sizes()) != (tuple(spec.cameras), spec.camera_sizes()):
+        return (f"cameras {', '.join(f'{n} {w}x{h}' for n, (w, h) in zip(other.cameras, other.camera_sizes()))}; "
+                f"the run was trained on {', '.join(f'{n} {w}x{h}' for n, (w, h) in zip(spec.cameras, spec.camera_sizes()))}")
+    return None
+
+
+def sample_paths(spec: InputSpec, s: Sample) -> list[Path]:
+    """The image files of a sample in the spec's camera order."""
+    if tuple(spec.cameras) == ("top", "bottom") and s.images is None:
+        return [s.top, s.bottom]
+    images = s.image_paths
+    return [images[c] for c in spec.cameras]
+
+
+def load_input(spec: InputSpec, *paths: Path) -> torch.Tensor:
+    """One network input from one image file per camera, in ``spec.cameras`` order (star lists when ``spec.stars``)."""
     if spec.stars:
         from trainer.stars import load_star_pair
 
-        return load_star_pair(top, bottom, spec.stars)
-    return load_pair(top, bottom, spec.kind, spec.factor, spec.method, spec.channels)
+        return load_star_pair(paths[0], paths[1], spec.stars)
+    return load_cameras(paths, spec.kind, spec.factor, spec.method, spec.channels)
 
 
 def quarter_turns(seed: int, epoch: int, index: int) -> int:
@@ -104,16 +176,17 @@ class PairDataset(Dataset):
     """
 
     def __init__(self, samples: Sequence[Sample], spec: InputSpec, target: str, position_range: float,
-                 augment: str = "none", seed: int = 0, cache: dict[int, torch.Tensor] | None = None):
+                 augment: str = "none", seed: int = 0, cache: dict[int, torch.Tensor] | None = None, codec: Any = None):
+        from trainer.codec import SeedCodec
+
         self.samples = list(samples)
         self.spec = spec
         self.target, self.position_range = target, position_range
+        self.codec = codec if codec is not None else SeedCodec(target, position_range)
         self.augment, self.seed = augment, seed
         self.cache = cache if cache is not None else {}
-        self.targets = torch.from_numpy(targets.encode(
-            np.array([s.x for s in self.samples]), np.array([s.z for s in self.samples]),
-            np.array([s.yaw_deg for s in self.samples]), target, position_range,
-        )) if self.samples else torch.zeros(0, targets.OUTPUTS[target])
+        self.targets = (torch.from_numpy(self.codec.encode(self.samples)) if self.samples
+                        else torch.zeros(0, self.codec.outputs))
 
     def __len__(self) -> int:
         return len(self.samples)
@@ -123,7 +196,7 @@ class PairDataset(Dataset):
         s = self.samples[i]
         x = self.cache.get(s.index)
         if x is None:
-            x = load_input(self.spec, s.top, s.bottom)
+            x = load_input(self.spec, *sample_paths(self.spec, s))
         if self.augment == "yaw90":
             q = quarter_turns(self.seed, epoch, s.index)
             if q:
@@ -162,19 +235,31 @@ def read_labels(data_dir: Path | str, split: str = "all", fractions: Sequence[fl
     """The label table of a dataset folder as a pandas DataFrame (checked first; TrainerError on problems).
 
     Columns: index, x, z, y (1e6 km), yaw_deg, theta, top, bottom (absolute image paths) and
-    split (train | val | test by the index hash under ``fractions``).  ``split`` keeps one split.
+    split (train | val | test by the index hash under ``fractions``).  General labels (any rig,
+    attitude or velocity) have qw, qx, qy, qz, then vx, vy, vz when labelled, and one image path
+    column per camera instead of top, bottom.  ``split`` keeps one split.
     """
     import pandas as pd
 
     from starnav.split import split_of
 
     samples = _checked_samples(data_dir)
-    df = pd.DataFrame({
+    columns: dict[str, list[Any]] = {
         "index": [s.index for s in samples], "x": [s.x for s in samples], "z": [s.z for s in samples],
         "y": [s.y for s in samples], "yaw_deg": [s.yaw_deg for s in samples], "theta": [s.theta for s in samples],
-        "top": [str(s.top) for s in samples], "bottom": [str(s.bottom) for s in samples],
-        "split": [split_of(s.index, tuple(fractions)) for s in samples],
-    })
+    }
+    if samples and samples[0].quat is not None:  # general labels: the quaternion, the velocity, one path per camera
+        for k, key in enumerate(("qw", "qx", "qy", "qz")):
+            columns[key] = [s.quat[k] for s in samples]
+        if samples[0].velocity is not None:
+            for k, key in enumerate(("vx", "vy", "vz")):
+                columns[key] = [s.velocity[k] for s in samples]
+        for cam in samples[0].image_paths:
+            columns[cam] = [str(s.image_paths[cam]) for s in samples]
+    else:
+        columns.update(top=[str(s.top) for s in samples], bottom=[str(s.bottom) for s in samples])
+    columns["split"] = [split_of(s.index, tuple(fractions)) for s in samples]
+    df = pd.DataFrame(columns)
     if split != "all":
         _check_split(split)
         df = df[df["split"] == split].reset_index(drop=True)
@@ -189,7 +274,7 @@ def _check_split(split: str) -> None:
 def _checked_samples(data_dir: Path | str, input_kind: str = "png") -> list[Sample]:
     from starnav.config import ConfigError
     from starnav.dataset import DatasetError
-    from trainer.probe import load_checked
+    from starnav.validate import load_checked
 
     try:
         return load_checked(data_dir, input_kind, log=lambda _m: None).samples
@@ -201,41 +286,43 @@ class StarnavDataset(Dataset):
     """A starnav dataset folder for your own training loop.
 
     ``StarnavDataset("data/", split="train", image_size=128)`` yields ``(image, labels)``:
-    ``image`` a float32 tensor (3, 2S, S) (top camera above bottom; ``channels=6`` gives
-    (6, S, S)) of the stored sRGB values in [0, 1], area-sum pooled to ``image_size`` (default:
-    the dataset's resolution); with ``stars=K`` instead the (2, K, 4) star lists of
-    :mod:`trainer.stars`.  ``labels`` is a dict of tensors: ``index``, ``x``, ``z``, ``y``
-    (1e6 km), ``yaw_deg``, ``theta`` and ``target`` (the trainer's encoded target, ``target``
-    mode yaw or theta).  The split is the trainer's (hash of the index, ``fractions``).
+    ``image`` a float32 tensor of the stored sRGB values in [0, 1], area-sum pooled to
+    ``image_size`` px per camera (default: full resolution): the cameras tiled top to bottom
+    (3, C x S, S) (the seed: top above bottom), or with ``channels=3 C`` stacked (3 C, S, S);
+    with ``stars=K`` instead the (2, K, 4) star lists of :mod:`trainer.stars` (seed labels only).
+    ``labels`` is a dict of tensors: ``index``, ``x``, ``z``, ``y`` (1e6 km), ``yaw_deg``,
+    ``theta`` (NaN where the attitude is not yaw-only), for general labels also ``quat``
+    (qw, qx, qy, qz, body to world) and ``velocity`` (km/s) when labelled, and ``target``
+    (the trainer's encoded target: ``target`` auto, yaw, theta or rot6d, see
+    :mod:`trainer.targets`).  The split is the trainer's (hash of the index, ``fractions``).
     """
 
     def __init__(self, data_dir: Path | str, split: str = "train", image_size: int | None = None, channels: int = 3,
-                 downsample: str = "sum", stars: int = 0, target: str = "yaw",
+                 downsample: str = "sum", stars: int = 0, target: str = "auto",
                  fractions: Sequence[float] = (0.7, 0.15, 0.15), input: str = "png"):
-        from starnav.split import parse_fractions, split_of
-        from trainer.probe import load_checked
         from starnav.config import ConfigError
         from starnav.dataset import DatasetError
-        from trainer.images import downsample_factor
+        from starnav.split import parse_fractions, split_of
+        from starnav.validate import load_checked
+        from trainer.codec import codec_for
 
         _check_split(split)
-        if target not in targets.TARGETS:
-            raise TrainerError(f"target: unknown target {target!r}; choose yaw or theta")
-        if channels not in (3, 6):
-            raise TrainerError(f"channels must be 3 or 6, got {channels}")
+        if target not in targets.ALL_TARGETS:
+            raise TrainerError(f"target: unknown target {target!r}; choose {', '.join(targets.ALL_TARGETS)}")
         try:
             check = load_checked(data_dir, input, log=lambda _m: None)
             fr = parse_fractions(fractions)
         except (DatasetError, ConfigError) as exc:
             raise TrainerError(str(exc)) from None
-        res = int(check.config["resolution"])
         self.config = check.config
         self.position_range = float(check.config["position_range"])
-        self.spec = InputSpec(kind=input, resolution=res, factor=downsample_factor(res, image_size), method=downsample,
-                              channels=channels, stars=int(stars))
+        self.codec = codec_for(target, check.config, check.samples, str(data_dir))
+        if self.codec.full and stars:
+            raise TrainerError("stars: star lists are made for the seed's two cameras; this dataset has general labels")
+        self.spec = input_spec(check.config, input, image_size, downsample, channels, int(stars), self.codec.full)
         self.samples = [s for s in check.samples if split == "all" or split_of(s.index, fr) == split]
-        self.target = target
-        self._targets = PairDataset(self.samples, self.spec, target, self.position_range).targets
+        self.target = self.codec.target
+        self._targets = PairDataset(self.samples, self.spec, self.target, self.position_range, codec=self.codec).targets
 
     def __len__(self) -> int:
         return len(self.samples)
@@ -244,13 +331,17 @@ class StarnavDataset(Dataset):
         s = self.samples[i]
         labels = {"index": torch.tensor(s.index), "x": torch.tensor(s.x), "z": torch.tensor(s.z), "y": torch.tensor(s.y),
                   "yaw_deg": torch.tensor(s.yaw_deg), "theta": torch.tensor(s.theta), "target": self._targets[i]}
-        return load_input(self.spec, s.top, s.bottom), labels
+        if s.quat is not None:
+            labels["quat"] = torch.tensor(s.quat, dtype=torch.float64)
+        if s.velocity is not None:
+            labels["velocity"] = torch.tensor(s.velocity, dtype=torch.float64)
+        return load_input(self.spec, *sample_paths(self.spec, s)), labels
 
     def decode(self, outputs: torch.Tensor | np.ndarray) -> dict[str, np.ndarray]:
-        """Network outputs (N, 4 or 3) -> x, z (1e6 km) and yaw_deg, the inverse of the ``target`` label."""
+        """Network outputs -> the pose, the inverse of the ``target`` label: x, z (1e6 km) and yaw_deg, or for
+        rot6d x, z, y, rot (N, 3, 3), quat (N, 4) and v (N, 3, km/s) when labelled."""
         out = outputs.detach().cpu().numpy() if isinstance(outputs, torch.Tensor) else np.asarray(outputs)
-        x, z, yaw = targets.decode(out, self.target, self.position_range)
-        return {"x": x, "z": z, "yaw_deg": yaw}
+        return self.codec.decode(out)
 
 
 __all__ = ["AUGMENTS", "EpochSampler", "InputSpec", "PairDataset", "StarnavDataset", "augment_pair", "detect_all",

@@ -11,11 +11,13 @@ from starnav.dataset import config_differences, write_text_atomic
 from trainer import checkpoint
 from trainer.distributed import resolve_device
 from trainer.errors import TrainerError
-from trainer.infer import predict_samples, spec_of, truth_of
-from trainer.metrics import baseline_metrics, finite_or_none, pose_metrics
+from trainer.codec import codec_from_meta, general_labels
+from trainer.data import spec_problem
+from trainer.infer import predict_samples, spec_of
+from trainer.metrics import finite_or_none
 from starnav.split import assign
 from starnav.validate import Sample
-from trainer.probe import load_checked
+from starnav.validate import load_checked
 
 EVAL_SPLITS = ("test", "val", "train", "all")
 
@@ -33,9 +35,9 @@ def select(samples: list[Sample], split: str, fractions: list[float]) -> list[Sa
 def compatible(ckpt: dict[str, Any], check_config: dict[str, Any], data_dir: Path, log: Callable[[str], None]) -> None:
     """TrainerError if the network cannot read this dataset's images; a note if its config differs."""
     spec = spec_of(ckpt)
-    res = int(check_config["resolution"])
-    if res != spec.resolution:
-        raise TrainerError(f"{data_dir}: images are {res} px, the run was trained on {spec.resolution} px images")
+    problem = spec_problem(spec, check_config, codec_from_meta(ckpt["meta"]).full)
+    if problem:
+        raise TrainerError(f"{data_dir}: {problem}")
     diffs = config_differences(ckpt["meta"]["data"]["config"], check_config)
     if diffs:
         log(f"note: {data_dir} differs from the training data ({'; '.join(diffs[:4])})")
@@ -59,10 +61,14 @@ def evaluate(run: Path, data_dir: Path, split: str = "test", which: str = "best"
     samples = select(check.samples, split, meta["split"])
     if not samples:
         raise TrainerError(f"--split {split}: no samples of {data_dir} fall in this split")
+    codec = codec_from_meta(meta)
+    if codec.full != general_labels(samples):
+        raise TrainerError(f"{data_dir}: its labels are {'general' if general_labels(samples) else 'the seed form'}; "
+                           f"the run was trained on {'general labels' if codec.full else 'the seed form'}")
     pred = predict_samples(ckpt, samples, resolve_device(device), batch_size, workers)
-    true = truth_of(samples)
-    report: dict[str, Any] = pose_metrics(pred, true)
-    report.update(baseline_metrics(meta["baseline"], true))
+    true = codec.truth(samples)
+    report: dict[str, Any] = codec.metrics(pred, true)
+    report.update(codec.baseline_metrics(meta["baseline"], true))
     dm = check.config.get("distance_model")
     report.update({
         "n": len(samples), "split": split, "distance_model": dm,
@@ -70,6 +76,11 @@ def evaluate(run: Path, data_dir: Path, split: str = "test", which: str = "best"
         "data_dir": str(data_dir.resolve()), "checkpoint": str(path), "epoch": ckpt["epoch"], "arch": meta["arch"],
         "target": meta["target"], "skipped_bad_rows": check.bad_rows,
     })
+    if codec.full:
+        report.update(rig=check.config.get("rig", "seed"), attitude=check.config.get("attitude", "yaw"),
+                      velocity=check.config.get("velocity", "none"), aberration=bool(check.config.get("aberration", False)))
+    if refine and codec.full:
+        raise TrainerError("--refine: the hybrid refines the seed's (x, z, yaw) poses; for general rigs run starnav solve")
     if refine:
         from trainer.refine import refine as refine_poses
 
@@ -77,22 +88,50 @@ def evaluate(run: Path, data_dir: Path, split: str = "test", which: str = "best"
         report.update(hybrid)
     report = finite_or_none(report)
     write_text_atomic(run / "report.json", json.dumps(report, indent=2) + "\n")
-    lines = ["index,x_true,z_true,yaw_true_deg,x_pred,z_pred,yaw_pred_deg"]
-    for k, s in enumerate(samples):
-        lines.append(f"{s.index},{s.x!r},{s.z!r},{s.yaw_deg!r},{pred['x'][k]!r},{pred['z'][k]!r},{pred['yaw_deg'][k]!r}")
-    write_text_atomic(run / f"predictions_{split}.csv", "\n".join(lines) + "\n")
-    from trainer.plots import scatter
+    write_text_atomic(run / f"predictions_{split}.csv", "\n".join(codec.prediction_lines(samples, pred)) + "\n")
+    from trainer.plots import full_pose_scatter, scatter
 
-    scatter(pred, true, run / f"scatter_{split}.png", f"{run.name}: {split} split, n={len(samples)}")
+    title = f"{run.name}: {split} split, n={len(samples)}"
+    (full_pose_scatter if codec.full else scatter)(pred, true, run / f"scatter_{split}.png", title)
     log(format_table(report))
     return report
 
 
+def _f(v: Any) -> str:
+    return "-" if v is None else f"{v:,.4g}"
+
+
+def _head(r: dict[str, Any]) -> str:
+    return f"{r['split']} split: n={r['n']}, stars: {r['distance_model']}" + (f" radius {r['radius']:g}e6 km" if r.get("radius") else "")
+
+
+def _table(head: str, rows: list[tuple[str, str, str]]) -> str:
+    w0 = max(len(a) for a, _, _ in rows)
+    w1 = max(len(b) for _, b, _ in rows)
+    return "\n".join([head] + [f"  {a:<{w0}}  {b:>{w1}}  {c}" for a, b, c in rows])
+
+
+def format_full_pose_table(r: dict[str, Any]) -> str:
+    """A short text table of a full-pose (rot6d) report."""
+    f = _f
+    rows = [
+        ("", "model", "mean baseline"),
+        ("position RMSE (km, 3-D)", f(r["position_rmse_km"]), f(r["baseline_position_rmse_km"])),
+        ("position median / p95 (km)", f"{f(r['position_median_km'])} / {f(r['position_p95_km'])}", ""),
+        ("x / z / y RMSE (km)", f"{f(r['x_rmse_km'])} / {f(r['z_rmse_km'])} / {f(r['y_rmse_km'])}", f(r["baseline_y_rmse_km"])),
+        ("attitude error median (deg)", f(r["attitude_error_median_deg"]), f(r["baseline_attitude_error_median_deg"])),
+        ("attitude error p95 (deg)", f(r["attitude_error_p95_deg"]), f(r["baseline_attitude_error_p95_deg"])),
+    ]
+    if "velocity_rmse_kms" in r:
+        rows.append(("velocity RMSE (km/s)", f(r["velocity_rmse_kms"]), f(r["baseline_velocity_rmse_kms"])))
+    return _table(_head(r), rows)
+
+
 def format_table(r: dict[str, Any]) -> str:
     """A short text table of the report."""
-    def f(v: Any) -> str:
-        return "-" if v is None else f"{v:,.4g}"
-
+    if "attitude_error_median_deg" in r:
+        return format_full_pose_table(r)
+    f = _f
     rows = [
         ("", "model", "mean baseline"),
         ("position RMSE (km)", f(r["position_rmse_km"]), f(r["baseline_position_rmse_km"])),
@@ -109,7 +148,4 @@ def format_table(r: dict[str, Any]) -> str:
             ("hybrid success rate", f(r["hybrid_success_rate"]), ""),
             ("bound x / z (km), yaw (arcsec)", f"{f(r.get('crb_x_km'))} / {f(r.get('crb_z_km'))}, {f(r.get('crb_yaw_arcsec'))}", ""),
         ]
-    w0 = max(len(a) for a, _, _ in rows)
-    w1 = max(len(b) for _, b, _ in rows)
-    head = f"{r['split']} split: n={r['n']}, stars: {r['distance_model']}" + (f" radius {r['radius']:g}e6 km" if r.get("radius") else "")
-    return "\n".join([head] + [f"  {a:<{w0}}  {b:>{w1}}  {c}" for a, b, c in rows])
+    return _table(_head(r), rows)

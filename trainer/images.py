@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import warnings
 from pathlib import Path
+from typing import Sequence
 
 import torch
 import torch.nn.functional as F
@@ -65,7 +66,20 @@ def stack_pair(top: torch.Tensor, bottom: torch.Tensor, channels: int) -> torch.
     raise TrainerError(f"--channels must be 3 or 6, got {channels}")
 
 
+def stack_cameras(images: list[torch.Tensor], channels: int) -> torch.Tensor:
+    """Cameras tiled top to bottom (channels 3: 3 x sum(H) x W) or stacked as channels (3 x cameras: 3C x H x W)."""
+    if channels == 3:
+        return torch.cat(images, dim=-2)
+    if channels == 3 * len(images):
+        return torch.cat(images, dim=-3)
+    raise TrainerError(f"--channels must be 3 or {3 * len(images)} for {len(images)} cameras, got {channels}")
+
+
+def load_cameras(paths: Sequence[Path], kind: str, factor: int, method: str, channels: int) -> torch.Tensor:
+    """One network input from one image file per camera (for the seed's two: :func:`stack_pair` of top, bottom)."""
+    return stack_cameras([downsample(read_image(p, kind), factor, method) for p in paths], channels)
+
+
 def load_pair(top: Path, bottom: Path, kind: str, factor: int, method: str, channels: int) -> torch.Tensor:
     """One network input from two image files."""
-    return stack_pair(downsample(read_image(top, kind), factor, method),
-                      downsample(read_image(bottom, kind), factor, method), channels)
+    return load_cameras([top, bottom], kind, factor, method, channels)

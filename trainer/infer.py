@@ -11,6 +11,7 @@ import torch
 from torch.utils.data import DataLoader
 
 from trainer import targets
+from trainer.codec import codec_from_meta
 from trainer.data import InputSpec, PairDataset
 from trainer.model import build_model
 from starnav.validate import Sample
@@ -39,22 +40,20 @@ def outputs_for(model: torch.nn.Module, dataset: PairDataset, device: torch.devi
         outs.append(out.float().cpu().numpy())
         idx.append(np.asarray(index))
     model.train(was_training)
-    n_out = targets.OUTPUTS[dataset_target(dataset)]
+    n_out = dataset.codec.outputs
     if not outs:
         return np.zeros(0, dtype=np.int64), np.zeros((0, n_out), dtype=np.float32)
     return np.concatenate(idx), np.concatenate(outs)
 
 
-def dataset_target(dataset: PairDataset) -> str:
-    return "yaw" if dataset.targets.shape[1] == 4 else "theta"
-
-
 def poses_from_outputs(outputs: np.ndarray, target: str, position_range: float) -> dict[str, np.ndarray]:
+    """The seed's (x, z, yaw_deg) of raw outputs (see :class:`trainer.codec.SeedCodec`)."""
     x, z, yaw = targets.decode(outputs, target, position_range)
     return {"x": x, "z": z, "yaw_deg": yaw}
 
 
 def truth_of(samples: Sequence[Sample]) -> dict[str, np.ndarray]:
+    """The seed's labels (x, z, yaw_deg) of samples as arrays."""
     return {"x": np.array([s.x for s in samples]), "z": np.array([s.z for s in samples]),
             "yaw_deg": np.array([s.yaw_deg for s in samples])}
 
@@ -62,23 +61,30 @@ def truth_of(samples: Sequence[Sample]) -> dict[str, np.ndarray]:
 def model_from_checkpoint(ckpt: dict[str, Any]) -> torch.nn.Module:
     """The network of a checkpoint, weights loaded, on CPU, in eval mode."""
     meta = ckpt["meta"]
-    model = build_model(meta["arch"], meta["input"]["channels"], targets.OUTPUTS[meta["target"]], "none", meta.get("norm", "batch"))
+    model = build_model(meta["arch"], meta["input"]["channels"], codec_from_meta(meta).outputs, "none", meta.get("norm", "batch"))
     model.load_state_dict(ckpt["model"])
     return model.eval()
 
 
 def spec_of(ckpt: dict[str, Any]) -> InputSpec:
-    return InputSpec(**ckpt["meta"]["input"])
+    """The input spec a checkpoint was trained with (tuples restored from JSON lists)."""
+    d = dict(ckpt["meta"]["input"])
+    if "cameras" in d:
+        d["cameras"] = tuple(d["cameras"])
+    if "sizes" in d:
+        d["sizes"] = tuple(tuple(v) for v in d["sizes"])
+    return InputSpec(**d)
 
 
 def predict_samples(ckpt: dict[str, Any], samples: Sequence[Sample], device: torch.device,
                     batch_size: int = 32, workers: int = 0, model: torch.nn.Module | None = None) -> dict[str, np.ndarray]:
-    """Predicted poses (x, z in 1e6 km, yaw deg) and 'index' for samples, in their order."""
+    """Predicted poses and 'index' for samples, in their order: the codec's keys (seed: x, z in 1e6 km, yaw deg)."""
     meta = ckpt["meta"]
+    codec = codec_from_meta(meta)
     model = (model or model_from_checkpoint(ckpt)).to(device)
-    ds = PairDataset(samples, spec_of(ckpt), meta["target"], meta["data"]["position_range"])
+    ds = PairDataset(samples, spec_of(ckpt), meta["target"], meta["data"]["position_range"], codec=codec)
     idx, out = outputs_for(model, ds, device, batch_size, workers, amp=False)
-    pred = poses_from_outputs(out, meta["target"], meta["data"]["position_range"])
+    pred = codec.decode(out)
     pred["index"] = idx
     return pred
 
@@ -88,8 +94,8 @@ def check_image_files(paths: Sequence[Path], spec: InputSpec) -> None:
     from trainer.errors import TrainerError
     from starnav.validate import check_image
 
-    for p in paths:
-        msg = check_image(Path(p), spec.kind, spec.resolution, 16 if _is16(p, spec) else 8)
+    for p, size in zip(paths, spec.camera_sizes()):
+        msg = check_image(Path(p), spec.kind, size, 16 if _is16(p, spec) else 8)
         if msg:
             raise TrainerError(f"{p}: {msg}")
 

@@ -36,7 +36,7 @@ class TrainConfig:
     image_size: int | None = None
     downsample: str = "sum"
     channels: int = 3
-    target: str = "yaw"
+    target: str = "auto"
     split: tuple[float, float, float] = (0.7, 0.15, 0.15)
     input: str = "png"
     device: str = "auto"
@@ -66,10 +66,10 @@ class TrainConfig:
             raise TrainerError(f"--lr-schedule: unknown schedule {self.lr_schedule!r}; choose none, cosine or step")
         if self.patience is not None and self.patience < 1:
             raise TrainerError(f"--patience must be >= 1 epoch, got {self.patience}")
-        if self.channels not in (3, 6):
-            raise TrainerError(f"--channels must be 3 or 6, got {self.channels}")
-        if self.target not in targets.TARGETS:
-            raise TrainerError(f"--target: unknown target {self.target!r}; choose yaw or theta")
+        if self.channels < 3 or self.channels % 3:
+            raise TrainerError(f"--channels must be 3 (cameras tiled) or 3 x cameras (stacked: 6 for the seed), got {self.channels}")
+        if self.target not in targets.ALL_TARGETS:
+            raise TrainerError(f"--target: unknown target {self.target!r}; choose {', '.join(targets.ALL_TARGETS)}")
         if self.downsample not in DOWNSAMPLE:
             raise TrainerError(f"--downsample: unknown method {self.downsample!r}; choose sum or max")
         if self.workers < 0:

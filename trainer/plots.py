@@ -57,3 +57,29 @@ def scatter(pred: dict[str, np.ndarray], true: dict[str, np.ndarray], path: Path
     with atomic_file(Path(path)) as tmp:
         fig.savefig(tmp, format="png")
     plt.close(fig)
+
+
+def full_pose_scatter(pred: dict[str, np.ndarray], true: dict[str, np.ndarray], path: Path, title: str) -> None:
+    """Predicted versus true x, z, y (1e6 km), and the attitude errors' histogram (deg)."""
+    from trainer.fullpose import attitude_error_deg
+
+    plt = _plt()
+    fig, axes = plt.subplots(1, 4, figsize=(16, 4), dpi=100)
+    for ax, key in zip(axes, ("x", "z", "y")):
+        t, p = np.asarray(true[key]), np.asarray(pred[key])
+        ax.scatter(t, p, s=6, alpha=0.6)
+        lo, hi = float(min(t.min(), p.min())), float(max(t.max(), p.max()))
+        ax.plot([lo, hi], [lo, hi], "k--", lw=0.8)
+        ax.set_xlabel(f"true {key} (1e6 km)")
+        ax.set_ylabel(f"predicted {key} (1e6 km)")
+        ax.grid(alpha=0.3)
+    err = attitude_error_deg(pred["rot"], true["rot"])
+    axes[3].hist(err, bins=36, range=(0.0, 180.0))
+    axes[3].set_xlabel("attitude error (deg)")
+    axes[3].set_ylabel("samples")
+    axes[3].grid(alpha=0.3)
+    fig.suptitle(title)
+    fig.tight_layout()
+    with atomic_file(Path(path)) as tmp:
+        fig.savefig(tmp, format="png")
+    plt.close(fig)

@@ -1,4 +1,4 @@
-"""`starnav predict RUN TOP.png BOTTOM.png` or `starnav predict RUN DATA_DIR`: poses from a trained run."""
+"""`starnav predict RUN TOP.png BOTTOM.png` (one image per camera of the run's rig) or `starnav predict RUN DATA_DIR`: poses."""
 
 from __future__ import annotations
 
@@ -13,22 +13,27 @@ from trainer.distributed import resolve_device
 from trainer.errors import TrainerError
 from trainer.evaluate import compatible, select
 from trainer.data import load_input
-from trainer.infer import check_image_files, model_from_checkpoint, poses_from_outputs, predict_samples, spec_of
+from trainer.codec import codec_from_meta
+from trainer.infer import check_image_files, model_from_checkpoint, predict_samples, spec_of
 from trainer.metrics import KM_PER_UNIT
-from trainer.probe import load_checked
+from starnav.validate import load_checked
 
 
-def predict_pair(ckpt: dict[str, Any], top: Path, bottom: Path, device: torch.device) -> dict[str, float]:
-    """The pose of one image pair."""
+def predict_images(ckpt: dict[str, Any], paths: Sequence[Path], device: torch.device) -> dict[str, float]:
+    """The pose of one sample from one image per camera, in the run's camera order."""
     spec = spec_of(ckpt)
-    check_image_files([top, bottom], spec)
-    x = load_input(spec, top, bottom)[None]
+    check_image_files(paths, spec)
+    x = load_input(spec, *paths)[None]
     model = model_from_checkpoint(ckpt).to(device)
     with torch.no_grad():
         out = model(x.to(device)).float().cpu().numpy()
-    meta = ckpt["meta"]
-    p = poses_from_outputs(out, meta["target"], meta["data"]["position_range"])
-    return {"x": float(p["x"][0]), "z": float(p["z"][0]), "yaw_deg": float(p["yaw_deg"][0])}
+    codec = codec_from_meta(ckpt["meta"])
+    return codec.pose_dicts(codec.decode(out))[0]
+
+
+def predict_pair(ckpt: dict[str, Any], top: Path, bottom: Path, device: torch.device) -> dict[str, float]:
+    """The pose of one image pair of the seed's two cameras."""
+    return predict_images(ckpt, [top, bottom], device)
 
 
 def run_predict(run: Path, inputs: Sequence[str], which: str = "best", device: str = "auto", split: str = "all",
@@ -42,31 +47,37 @@ def run_predict(run: Path, inputs: Sequence[str], which: str = "best", device: s
     ckpt = checkpoint.load(checkpoint.find(Path(run), which))
     dev = resolve_device(device)
     paths = [Path(p) for p in inputs]
-    if len(paths) == 2:
+    spec, codec = spec_of(ckpt), codec_from_meta(ckpt["meta"])
+    cameras = tuple(spec.cameras)
+    images = len(paths) == len(cameras) and not (len(paths) == 1 and paths[0].is_dir())
+    if images:
         for p in paths:
             if not p.is_file():
                 raise TrainerError(f"{p}: no such image file")
-        poses = [{"top": str(paths[0]), "bottom": str(paths[1]), **predict_pair(ckpt, paths[0], paths[1], dev)}]
+        poses = [{**{c: str(p) for c, p in zip(cameras, paths)}, **predict_images(ckpt, paths, dev)}]
     elif len(paths) == 1:
         data = paths[0]
         if data.is_file():
-            raise TrainerError(f"{data}: give TOP and BOTTOM images, or a dataset folder")
+            raise TrainerError(f"{data}: give {' '.join(c.upper() for c in cameras)} images, or a dataset folder")
         check = load_checked(data, spec_of(ckpt).kind, skip_bad, log=lambda m: log(m, err=True))
         compatible(ckpt, check.config, data, lambda m: log(m, err=True))
         samples = select(check.samples, split, ckpt["meta"]["split"])
         if not samples:
             raise TrainerError(f"--split {split}: no samples of {data} fall in this split")
+        if refine and codec.full:
+            raise TrainerError("--refine: the hybrid refines the seed's (x, z, yaw) poses; for general rigs run starnav solve")
         pred = predict_samples(ckpt, samples, dev)
-        poses = [{"index": int(s.index), "x": float(pred["x"][k]), "z": float(pred["z"][k]),
-                  "yaw_deg": float(pred["yaw_deg"][k])} for k, s in enumerate(samples)]
+        poses = [{"index": int(s.index), **p} for s, p in zip(samples, codec.pose_dicts(pred))]
         if refine:
             _refine_rows(poses, check.config, data, samples, pred)
     else:
-        raise TrainerError("give TOP.png BOTTOM.png or one DATA_DIR")
-    if refine and len(paths) != 1:
+        raise TrainerError(f"give {' '.join(c.upper() + '.png' for c in cameras)} (one image per camera) or one DATA_DIR")
+    if refine and images:
         raise TrainerError("--refine needs a DATA_DIR (the solver reads the dataset's configuration)")
     for p in poses:
         p["x_km"], p["z_km"] = p["x"] * KM_PER_UNIT, p["z"] * KM_PER_UNIT
+        if "y" in p:
+            p["y_km"] = p["y"] * KM_PER_UNIT
     if out is not None:
         out = Path(out)
         from starnav.dataset import write_text_atomic
@@ -78,11 +89,11 @@ def run_predict(run: Path, inputs: Sequence[str], which: str = "best", device: s
             write_text_atomic(out, "\n".join([",".join(keys)] + [",".join(str(p[k]) for k in keys) for p in poses]) + "\n")
         log(f"wrote {len(poses)} poses to {out}", err=True)
     elif as_json:
-        log(json.dumps(poses[0] if len(paths) == 2 else poses, indent=None))
+        log(json.dumps(poses[0] if images else poses, indent=None))
     else:
         for p in poses:
-            name = f"index {p['index']}" if "index" in p else Path(p["top"]).name
-            log(f"{name}: x {p['x']:.4f}  z {p['z']:.4f} (1e6 km)  yaw {p['yaw_deg']:.2f} deg")
+            name = f"index {p['index']}" if "index" in p else Path(p[cameras[0]]).name
+            log(f"{name}: {codec.pose_text(p)}")
     return poses
 
 

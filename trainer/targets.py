@@ -4,6 +4,7 @@
 continuous and unambiguous over 360 degrees.
 ``theta``: the seed's (x/R, z/R, theta = sin(yaw/2)); theta cannot tell yaw from
 360 - yaw, so decoded yaw lies in [0, 180].
+``rot6d``: the full pose of general labels (any rig, any attitude), in :mod:`trainer.fullpose`.
 """
 
 from __future__ import annotations
@@ -14,6 +15,10 @@ import numpy as np
 
 TARGETS = ("yaw", "theta")
 OUTPUTS = {"yaw": 4, "theta": 3}
+FULL_TARGET = "rot6d"
+"""The full pose of general labels (trainer/fullpose.py)."""
+ALL_TARGETS = ("auto",) + TARGETS + (FULL_TARGET,)
+"""``--target`` choices; ``auto`` is yaw for the seed's labels and rot6d for general labels."""
 
 
 def encode(x: np.ndarray, z: np.ndarray, yaw_deg: np.ndarray, mode: str, position_range: float) -> np.ndarray:

@@ -25,22 +25,22 @@ import torch.nn.functional as F
 from torch.utils.data import DataLoader, DistributedSampler
 
 from starnav.dataset import write_text_atomic
-from trainer import checkpoint, distributed, targets
-from trainer.data import EpochSampler, InputSpec, PairDataset, detect_all
+from trainer import checkpoint, distributed
+from trainer.codec import codec_for
+from trainer.data import EpochSampler, PairDataset, detect_all, input_spec
 from trainer.errors import TrainerError
-from trainer.images import downsample_factor
-from trainer.infer import autocast, outputs_for, poses_from_outputs, truth_of
-from trainer.metrics import baseline_of, pose_metrics
+from trainer.infer import autocast, outputs_for, spec_of
 from trainer.model import build_model
 from trainer.options import TrainConfig
 from starnav.split import assign, parse_fractions
 from starnav.config import ConfigError
 from starnav.dataset import DatasetError
 from starnav.validate import DatasetCheck, Sample
-from trainer.probe import load_checked
+from starnav.validate import load_checked
 
 METRIC_COLUMNS = ("epoch", "train_loss", "val_loss", "val_position_rmse_km", "val_yaw_mae_deg", "val_yaw_median_deg",
                   "lr", "seconds")
+"""metrics.csv of the seed's targets; full-pose runs have their codec's val_ columns in the middle."""
 RESUME_MAY_CHANGE = ("epochs", "patience", "workers", "device", "progress", "time_limit")
 """Options a --resume may set differently from the original run; any other must match."""
 
@@ -137,10 +137,16 @@ def make_scheduler(opt: torch.optim.Optimizer, cfg: TrainConfig) -> torch.optim.
     return torch.optim.lr_scheduler.LambdaLR(opt, lambda e: lr_factor(cfg.lr_schedule, e, cfg.epochs))
 
 
-def write_metrics(history: list[dict[str, Any]], run: Path) -> None:
-    lines = [",".join(METRIC_COLUMNS)]
+def metric_columns(codec: Any) -> tuple[str, ...]:
+    """metrics.csv's columns for a codec (the seed's: METRIC_COLUMNS)."""
+    return ("epoch", "train_loss", "val_loss") + tuple(codec.val_columns) + ("lr", "seconds")
+
+
+def write_metrics(history: list[dict[str, Any]], run: Path, columns: tuple[str, ...] = METRIC_COLUMNS) -> None:
+    """metrics.csv, one row per epoch, written atomically."""
+    lines = [",".join(columns)]
     for h in history:
-        lines.append(",".join(repr(h[c]) if isinstance(h[c], float) else str(h[c]) for c in METRIC_COLUMNS))
+        lines.append(",".join(repr(h[c]) if isinstance(h[c], float) else str(h[c]) for c in columns))
     write_text_atomic(run / "metrics.csv", "\n".join(lines) + "\n")
 
 
@@ -193,6 +199,20 @@ def _splits(cfg: TrainConfig, check: DatasetCheck) -> dict[str, list[Sample]]:
     return out
 
 
+def _check_full_pose_options(cfg: TrainConfig, config: dict[str, Any], online: bool) -> None:
+    """TrainerError for options that hold only for the seed's two cameras and yaw-only labels."""
+    from trainer.archs import STAR_ARCHS
+
+    probe = f"--rig {config.get('rig', 'seed')} --attitude {config.get('attitude', 'yaw')}"
+    if cfg.arch in STAR_ARCHS:
+        raise TrainerError(f"--arch {cfg.arch}: star-list models read the seed's two cameras; {cfg.data_dir} has {probe} "
+                           "(use an image model such as resnet18)")
+    if cfg.augment != "none":
+        raise TrainerError(f"--augment {cfg.augment}: exact only for the seed's two cameras and yaw; {cfg.data_dir} has {probe}")
+    if online:
+        raise TrainerError(f"--online renders the seed's label form; {cfg.data_dir} has general labels ({probe})")
+
+
 def train(cfg: TrainConfig, log: Callable[[str], None] = print, resume: bool = False) -> Path:
     """Train as configured; returns the run folder.  ``resume``: continue cfg.out from its last.pt."""
     dist = distributed.setup(cfg.device)
@@ -233,9 +253,11 @@ def _train(cfg: TrainConfig, dist: distributed.Dist, log: Callable[[str], None],
 
     stars = cfg.stars if cfg.arch in STAR_ARCHS else 0
     position_range = float(config["position_range"])
-    resolution = int(config["resolution"])
-    spec = InputSpec(kind=cfg.input, resolution=resolution, factor=downsample_factor(resolution, cfg.image_size),
-                     method=cfg.downsample, channels=cfg.channels, stars=stars)
+    codec = codec_for(cfg.target, config, check.samples, cfg.data_dir)
+    if codec.full:
+        _check_full_pose_options(cfg, config, online is not None)
+    spec = input_spec(config, cfg.input, cfg.image_size, cfg.downsample, cfg.channels, stars, codec.full)
+    resolution = spec.resolution
     parts = _splits(cfg, check)
     train_s, val_s = parts["train"], parts["val"]
 
@@ -255,7 +277,7 @@ def _train(cfg: TrainConfig, dist: distributed.Dist, log: Callable[[str], None],
     dist.barrier()
 
     seed_everything(cfg.seed)
-    outputs = targets.OUTPUTS[cfg.target]
+    outputs = codec.outputs
     net = build_model(cfg.arch, cfg.channels, outputs, cfg.weights, cfg.norm).to(device)
     model: torch.nn.Module = net
     if dist.active:
@@ -266,10 +288,10 @@ def _train(cfg: TrainConfig, dist: distributed.Dist, log: Callable[[str], None],
     use_scaler = amp and not torch.cuda.is_bf16_supported()
     scaler = torch.amp.GradScaler("cuda", enabled=use_scaler)
 
-    tr = truth_of(train_s)
-    baseline = baseline_of(tr["x"], tr["z"], tr["yaw_deg"])
+    baseline = codec.baseline(train_s)
     meta = {
-        "arch": cfg.arch, "norm": cfg.norm, "target": cfg.target, "input": dataclasses.asdict(spec), "split": list(cfg.split),
+        "arch": cfg.arch, "norm": cfg.norm, "target": codec.target, "codec": codec.meta(), "input": dataclasses.asdict(spec),
+        "split": list(cfg.split),
         "online": None if online is None else {"config": cfg.online, "samples_per_epoch": cfg.online_samples},
         "baseline": baseline,
         "data": {"dir": str(Path(cfg.data_dir).resolve()), "position_range": position_range, "resolution": resolution,
@@ -280,7 +302,7 @@ def _train(cfg: TrainConfig, dist: distributed.Dist, log: Callable[[str], None],
     start_epoch, best_loss, since_best = 0, float("inf"), 0
     if resume:
         state = checkpoint.load(run / checkpoint.LAST)
-        if state["meta"]["input"] != meta["input"] or state["meta"]["data"]["config"] != config:
+        if dataclasses.asdict(spec_of(state)) != meta["input"] or state["meta"]["data"]["config"] != config:
             raise TrainerError(f"--resume: {run / checkpoint.LAST} was trained on another dataset configuration or input")
         net.load_state_dict(state["model"])
         opt.load_state_dict(state["optimizer"])
@@ -312,12 +334,12 @@ def _train(cfg: TrainConfig, dist: distributed.Dist, log: Callable[[str], None],
 
     val_part = val_s[dist.rank::dist.world]
     cache = detect_all(list(train_s) + list(val_part), stars, max(1, cfg.workers), log) if stars else None
-    train_ds: Any = PairDataset(train_s, spec, cfg.target, position_range, cfg.augment, cfg.seed, cache)
-    val_ds = PairDataset(val_part, spec, cfg.target, position_range, cache=cache)
+    train_ds: Any = PairDataset(train_s, spec, codec.target, position_range, cfg.augment, cfg.seed, cache, codec=codec)
+    val_ds = PairDataset(val_part, spec, codec.target, position_range, cache=cache, codec=codec)
     if online is not None:
         from trainer.online import OnlineDataset
 
-        online_ds = OnlineDataset(online, cfg.online_samples, spec, cfg.target, cfg.seed, cfg.augment)
+        online_ds = OnlineDataset(online, cfg.online_samples, spec, codec.target, cfg.seed, cfg.augment)
         online_ds.renderer()  # built once here; forked workers inherit it
         train_ds = MixedDataset(train_ds, online_ds)
     sampler = DistributedSampler(train_ds, num_replicas=dist.world, rank=dist.rank, shuffle=True, seed=cfg.seed)
@@ -361,13 +383,11 @@ def _train(cfg: TrainConfig, dist: distributed.Dist, log: Callable[[str], None],
         order = np.argsort(idx, kind="stable")
         idx, out = idx[order], out[order]
         val_sorted = sorted(val_s, key=lambda s: s.index)
-        y_true = targets.encode(*(np.array([getattr(s, k) for s in val_sorted]) for k in ("x", "z", "yaw_deg")),
-                                cfg.target, position_range)
+        y_true = codec.encode(val_sorted)
         val_loss = float(np.mean((out.astype(np.float64) - y_true) ** 2))
-        m = pose_metrics(poses_from_outputs(out, cfg.target, position_range), truth_of(val_sorted))
-        row = {"epoch": epoch + 1, "train_loss": train_loss, "val_loss": val_loss,
-               "val_position_rmse_km": m["position_rmse_km"], "val_yaw_mae_deg": m["yaw_mae_deg"],
-               "val_yaw_median_deg": m["yaw_median_deg"], "lr": lr_now, "seconds": round(time.perf_counter() - t0, 3)}
+        m = codec.metrics(codec.decode(out), codec.truth(val_sorted))
+        row = {"epoch": epoch + 1, "train_loss": train_loss, "val_loss": val_loss, **codec.val_row(m),
+               "lr": lr_now, "seconds": round(time.perf_counter() - t0, 3)}
         history.append(row)
         improved = val_loss < best_loss
         if improved:
@@ -381,12 +401,12 @@ def _train(cfg: TrainConfig, dist: distributed.Dist, log: Callable[[str], None],
             checkpoint.save(state, run / checkpoint.LAST)
             if improved:
                 checkpoint.save(state, run / checkpoint.BEST)
-            write_metrics(history, run)
+            write_metrics(history, run, metric_columns(codec))
             from trainer.plots import loss_curve
 
             loss_curve(history, run / "loss.png")
             log(f"epoch {epoch + 1}/{cfg.epochs}: train {train_loss:.4g}  val {val_loss:.4g}  "
-                f"pos RMSE {m['position_rmse_km']:.4g} km  yaw MAE {m['yaw_mae_deg']:.3g} deg"
+                f"{codec.epoch_text(m)}"
                 f"{'  *best' if improved else ''}  ({row['seconds']:.1f} s)")
         dist.barrier()
         if cfg.time_limit and (time.perf_counter() - t_start) / 60.0 >= cfg.time_limit:
