@@ -279,21 +279,25 @@ def detect_stars(
     bg, sigma = background_level(lum)
     thr = max(DEFAULT_THRESHOLD, nsigma * sigma) if threshold is None else float(threshold)
     resid = lum if bg == 0.0 else lum - bg  # x - 0.0 == x exactly: no full-image pass on a black background
+    if connectivity not in (4, 8):
+        raise ValueError(f"connectivity must be 4 or 8, got {connectivity}")
+    h, w = lum.shape
     mask = resid > thr
-    labels, count = _label(mask, connectivity)
+    pix = np.flatnonzero(mask)  # the pixels above threshold, raster order
+    rows, cols = np.divmod(pix, w)
+    labelled = _label_sparse(pix, cols, w, connectivity)
+    if labelled is None:  # a maze of a frame: the dense labelling
+        labels, count = _label(mask, connectivity)
+        lab = labels.reshape(-1)[pix]
+    else:
+        lab, count = labelled
     empty = np.zeros(0)
     if count == 0:
         return Detections(empty, empty, empty, empty, np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool))
-    h, w = lum.shape
-    flat_lab = labels.reshape(-1)  # a view: the label edits below land in ``labels``
     flat_res = resid.reshape(-1)
-    pix = np.flatnonzero(mask)  # the pixels above threshold (all labelled), raster order
-    rows, cols = np.divmod(pix, w)
     inside = _inside(rows, cols, h, w)
-    lab = flat_lab[pix]
     if split:
         lab, count = _deblend_sparse(pix, rows, cols, inside, lab, count, flat_res, w)
-        flat_lab[pix] = lab
     npix = np.bincount(lab, minlength=count + 1)[1:]
     sat = np.zeros(count + 1, dtype=bool)
     if img.ndim == 3:
@@ -303,6 +307,8 @@ def detect_stars(
         chan_max = img.reshape(-1)[pix]
     sat[lab[chan_max >= SATURATION]] = True  # only labelled pixels count (label 0 is never flagged)
     if grow > 0:
+        flat_lab = np.zeros(h * w, dtype=np.int32 if h * w < 2 ** 31 else np.int64)  # small: fewer pages to touch
+        flat_lab[pix] = lab
         sel = _grow_sparse(flat_lab, pix, inside, h, w, int(grow))
         lab = flat_lab[sel]
         rr, cc = np.divmod(sel, w)
@@ -331,6 +337,61 @@ def _label(mask: np.ndarray, connectivity: int) -> tuple[np.ndarray, int]:
         raise ValueError(f"connectivity must be 4 or 8, got {connectivity}")
     labels, count = ndimage.label(mask, structure=np.ones((3, 3), dtype=bool) if connectivity == 8 else None)
     return labels, int(count)
+
+
+_MAX_LABEL_ROUNDS = 32
+"""Rounds of label propagation :func:`_label_sparse` allows before it leaves a frame to ``scipy.ndimage.label``."""
+
+
+def _label_sparse(pix: np.ndarray, cols: np.ndarray, w: int, connectivity: int) -> tuple[np.ndarray, int] | None:
+    """Connected components of a sparse mask: the labels of ``pix`` (1..K, as :func:`label_components` numbers them) and K.
+
+    ``pix``: the flat indices (raster order) of the mask's pixels, ``cols`` their columns, ``w``
+    the image width.  The pixels are cut into horizontal runs; runs in adjacent rows that touch
+    (their column ranges overlap, or meet diagonally with 8-connectivity) are joined, and each
+    run takes the smallest run index of its component by min-label propagation with pointer
+    jumping; components are then numbered by their first run, that is, in raster order of their
+    first pixel.  None where that takes more than ``_MAX_LABEL_ROUNDS`` rounds (a maze, not stars).
+    """
+    n = pix.size
+    if n == 0:
+        return np.zeros(0, dtype=np.int64), 0
+    start = np.empty(n, dtype=bool)
+    start[0] = True
+    np.not_equal(pix[1:], pix[:-1] + 1, out=start[1:])
+    start[1:] |= cols[1:] == 0
+    first = np.flatnonzero(start)  # each run's first pixel (index into pix)
+    last = np.empty_like(first)
+    last[:-1] = first[1:] - 1
+    last[-1] = n - 1
+    stride = w + 2  # keys row * stride + col, so that col - 1 and col + 1 stay within their row's range
+    row_key = (pix[first] // w) * stride
+    key0, key1 = row_key + cols[first], row_key + cols[last]
+    ext = 1 if connectivity == 8 else 0
+    # the runs of the next row that touch run a are a contiguous range [lo, hi) of the sorted runs
+    lo = np.searchsorted(key1, key0 + stride - ext, side="left")
+    hi = np.searchsorted(key0, key1 + stride + ext, side="right")
+    cnt = np.maximum(hi - lo, 0)
+    a = np.repeat(np.arange(first.size), cnt)
+    b = np.arange(a.size) - np.repeat(np.cumsum(cnt) - cnt - lo, cnt)
+    lab = np.arange(first.size)
+    for _ in range(_MAX_LABEL_ROUNDS):
+        m = np.minimum(lab[a], lab[b])
+        new = lab.copy()
+        np.minimum.at(new, a, m)
+        np.minimum.at(new, b, m)
+        while True:  # pointer jumping: every run points at its label's label until that is a root
+            nxt = new[new]
+            if np.array_equal(nxt, new):
+                break
+            new = nxt
+        if np.array_equal(new, lab):
+            break
+        lab = new
+    else:
+        return None
+    rank = np.cumsum(lab == np.arange(first.size))  # a component's number: how many roots up to its own
+    return np.repeat(rank[lab], np.diff(np.r_[first, n])), int(rank[-1])
 
 
 _SPLIT_VECTOR_SEEDS = 8
@@ -401,41 +462,44 @@ def _deblend_sparse(pix: np.ndarray, rows: np.ndarray, cols: np.ndarray, inside:
     return out, int(count + (nseeds - 1).sum())
 
 
+_OPPOSITE_8 = [_NEIGHBOURS_8.index((-dr, -dc)) for dr, dc in _NEIGHBOURS_8]
+"""For each offset in ``_NEIGHBOURS_8``, the index of its mirror image (-dr, -dc)."""
+
+
 def _grow_sparse(flat_lab: np.ndarray, pix: np.ndarray, inside: list[np.ndarray], h: int, w: int, steps: int) -> np.ndarray:
     """:func:`grow_labels` in place on a flat label image, visiting only the neighbours of labelled pixels.
 
-    ``pix``: the flat indices of every labelled pixel, ``inside`` theirs from :func:`_inside`.
-    A free pixel next to a label takes the label of its first labelled neighbour in
-    ``_NEIGHBOURS_8`` order, all at once per step, as in :func:`grow_labels`; a step's
-    candidates are the free neighbours of the pixels the previous step labelled (the
-    others were taken then).  Returns the flat indices of every labelled pixel afterwards,
-    raster order.
+    ``pix``: the flat indices (raster order) of every labelled pixel, ``inside`` theirs from
+    :func:`_inside`.  A free pixel next to a label takes the label of its first labelled
+    neighbour in ``_NEIGHBOURS_8`` order, all at once per step, as in :func:`grow_labels`:
+    offset by offset, each labelled pixel offers its label to the free pixel that sees it
+    at that offset, and a pixel keeps the first offer.  A step's candidates are the free
+    neighbours of the pixels the previous step labelled (the others were taken then).
+    Returns the flat indices of every labelled pixel afterwards, raster order.
     """
-    grown = np.zeros(flat_lab.size, dtype=bool)  # every labelled pixel
-    grown[pix] = True
-    mark = np.zeros(flat_lab.size, dtype=bool)
-    front = pix
+    offer = np.zeros(flat_lab.size, dtype=flat_lab.dtype)  # this step's label for each free pixel, 0: none yet
+    front, front_lab = pix, flat_lab[pix]
+    taken = [pix]
     for step in range(steps):
         if step:
-            mark[:] = False
             rr, cc = np.divmod(front, w)
             inside = _inside(rr, cc, h, w)
-        for (dr, dc), ok in zip(_NEIGHBOURS_8, inside):
-            mark[front[ok] + (dr * w + dc)] = True
-        mark &= ~grown
-        cand = np.flatnonzero(mark)
+        got = []
+        for (dr, dc), mirror in zip(_NEIGHBOURS_8, _OPPOSITE_8):
+            ok = inside[mirror]  # q = p - (dr, dc) inside the image; q sees p at (dr, dc)
+            q = front[ok] - (dr * w + dc)
+            free = (flat_lab[q] == 0) & (offer[q] == 0)
+            q = q[free]
+            offer[q] = front_lab[ok][free]
+            got.append(q)
+        cand = np.sort(np.concatenate(got), kind="stable")  # eight sorted runs: a merge
         if cand.size == 0:
             break
-        rr, cc = np.divmod(cand, w)
-        new = np.zeros(cand.size, dtype=flat_lab.dtype)
-        for (dr, dc), ok in zip(_NEIGHBOURS_8, _inside(rr, cc, h, w)):
-            nb = np.where(ok, flat_lab[np.where(ok, cand + (dr * w + dc), 0)], 0)
-            take = (new == 0) & (nb > 0)
-            new[take] = nb[take]
-        flat_lab[cand] = new
-        grown[cand] = True
-        front = cand
-    return np.flatnonzero(grown)
+        front, front_lab = cand, offer[cand]
+        flat_lab[cand] = front_lab
+        offer[cand] = 0
+        taken.append(cand)
+    return np.sort(np.concatenate(taken), kind="stable") if len(taken) > 1 else pix
 
 
 def project_catalogue(sky, pose, camera: str, resolution: int, fov_deg: float, margin: float = 0.0) -> Projected:

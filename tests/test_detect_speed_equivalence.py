@@ -23,6 +23,7 @@ from starnav.detect import (
     detect_stars,
     grow_labels,
     label_components,
+    _label_sparse,
     luminance,
 )
 from starnav.imaging import linear_from_png_pixels
@@ -139,6 +140,39 @@ def test_sparse_detector_equals_dense_on_many_peak_blends_and_edges() -> None:
         new, old = detect_stars(img, **kwargs), _detect_stars_dense(img, **kwargs)
         assert len(old) > len(dense_unsplit) + 20
         assert_identical(new, old)
+
+
+@pytest.mark.parametrize("connectivity", [8, 4])
+def test_run_labelling_numbers_components_as_scipy(connectivity) -> None:
+    """Labels of the sparse run labelling equal label_components' (same numbers) on masks from sparse to mazes."""
+    rng = np.random.default_rng(5)
+    snake = np.zeros((9, 9), dtype=bool)
+    snake[::2, :] = True
+    for r in range(1, 9, 2):
+        snake[r, 8 if r % 4 == 1 else 0] = True  # one component that winds through every row
+    masks = [rng.random((70, 90)) < p for p in (0.02, 0.1, 0.3, 0.45, 0.6)] + [snake, np.ones((5, 7), dtype=bool)]
+    masks.append(np.zeros((4, 4), dtype=bool))
+    solved = 0
+    for m in masks:
+        pix = np.flatnonzero(m)
+        out = _label_sparse(pix, pix % m.shape[1], m.shape[1], connectivity)
+        ref, count = label_components(m, connectivity)
+        if out is None:  # more rounds than allowed: detect_stars labels that frame densely
+            continue
+        solved += 1
+        assert out[1] == count and np.array_equal(out[0], ref.reshape(-1)[pix])
+    assert solved >= 6
+
+
+def test_frame_beyond_the_label_rounds_falls_back_to_dense_labelling(renders, monkeypatch) -> None:
+    import starnav.detect as detect
+
+    img = renders[3]
+    pix = np.flatnonzero(luminance(img) > DEFAULT_THRESHOLD)
+    assert _label_sparse(pix, pix % 512, 512, 8) is not None  # renders need only a few rounds
+    monkeypatch.setattr(detect, "_MAX_LABEL_ROUNDS", 1)
+    assert _label_sparse(pix, pix % 512, 512, 8) is None  # multi-run stars need more than one
+    assert_identical(detect_stars(img), _detect_stars_dense(img))
 
 
 def test_blank_frames() -> None:
