@@ -243,9 +243,17 @@ BACKGROUND_SUBSAMPLE_PX = 1 << 16
 
 
 def background_level(lum: np.ndarray) -> tuple[float, float]:
-    """Median and robust sigma (1.4826 MAD) of an image's luminance (a 1-in-4 subsample for large images)."""
+    """Median and robust sigma (1.4826 MAD) of an image's luminance (a 1-in-4 subsample for large images).
+
+    A black sky (more than half the values +0.0, none negative, -0.0 or NaN) is (0.0, 0.0),
+    exactly what the medians give, found by counting instead of partitioning.
+    """
     if lum.ndim == 2 and lum.size > BACKGROUND_SUBSAMPLE_PX:
         lum = lum[::2, ::2]
+    lum = np.asarray(lum)
+    if (lum.size and np.count_nonzero(lum == 0) > lum.size // 2 and not np.signbit(lum).any()
+            and not np.isnan(lum.max())):
+        return 0.0, 0.0
     med = float(np.median(lum))
     return med, float(1.4826 * np.median(np.abs(lum - med)))
 
@@ -421,10 +429,13 @@ def _deblend_sparse(pix: np.ndarray, rows: np.ndarray, cols: np.ndarray, inside:
     """
     scale = 1e-12 * max(float(flat_res.max()), 1e-30)
     key = flat_res[pix] + pix.astype(np.float64) * scale
-    peak = np.ones(pix.size, dtype=bool)
+    alive = np.arange(pix.size)  # pixels still beating every neighbour tried so far (few after two offsets)
     for (dr, dc), ok in zip(_NEIGHBOURS_8, inside):
-        q = np.where(ok, pix + (dr * w + dc), 0)
-        peak &= key > np.where(ok, flat_res[q] + q.astype(np.float64) * scale, -np.inf)
+        ok = ok[alive]
+        q = np.where(ok, pix[alive] + (dr * w + dc), 0)
+        alive = alive[key[alive] > np.where(ok, flat_res[q] + q.astype(np.float64) * scale, -np.inf)]
+    peak = np.zeros(pix.size, dtype=bool)
+    peak[alive] = True
     owner = lab[peak]  # peaks in raster order, as deblend's np.nonzero gives them
     per_label = np.bincount(owner, minlength=count + 1)
     split = np.flatnonzero(per_label > 1)

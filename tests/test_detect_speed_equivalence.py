@@ -70,6 +70,14 @@ def _detect_stars_dense(image, threshold=None, nsigma=5.0, min_pixels=1, grow=1,
                       npix=npix[keep].astype(np.int64), saturated=sat[1:][keep])
 
 
+def _background_level_ref(lum: np.ndarray) -> tuple[float, float]:
+    """The former ``background_level`` (always the medians), kept as the reference."""
+    if lum.ndim == 2 and lum.size > 1 << 16:
+        lum = lum[::2, ::2]
+    med = float(np.median(lum))
+    return med, float(1.4826 * np.median(np.abs(lum - med)))
+
+
 FIELDS = ("col", "row", "flux", "peak", "npix", "saturated")
 
 
@@ -140,6 +148,27 @@ def test_sparse_detector_equals_dense_on_many_peak_blends_and_edges() -> None:
         new, old = detect_stars(img, **kwargs), _detect_stars_dense(img, **kwargs)
         assert len(old) > len(dense_unsplit) + 20
         assert_identical(new, old)
+
+
+def test_black_sky_background_shortcut_equals_the_medians(renders) -> None:
+    rng = np.random.default_rng(4)
+    half = np.zeros((10, 10))
+    half.flat[:50] = 1.0  # exactly half zeros: the median is 0.5, no shortcut
+    one_more = half.copy()
+    one_more.flat[49] = 0.0  # 51 zeros: the median is 0
+    neg_zero = one_more.copy()
+    neg_zero.flat[60:] = -0.0
+    odd = np.zeros(101)
+    odd[:50] = 2.0
+    cases = [luminance(r) for r in renders] + [half, one_more, neg_zero, odd, odd[:-1], -one_more,
+                                               np.where(one_more > 0, np.nan, 0.0), rng.normal(0.0, 1e-3, (300, 300)),
+                                               np.zeros((600, 600)), np.zeros(0 + 1)]
+    shortcut = 0
+    for lum in cases:
+        got, ref = background_level(lum), _background_level_ref(lum)
+        assert np.array_equal(got, ref, equal_nan=True) and np.array_equal(np.signbit(got), np.signbit(ref)), (got, ref)
+        shortcut += got == (0.0, 0.0)
+    assert shortcut >= 8
 
 
 @pytest.mark.parametrize("connectivity", [8, 4])
