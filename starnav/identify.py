@@ -213,7 +213,7 @@ def lost_in_space(model: PoseModel, detections: Mapping[str, Detections], bounds
 BODY_CLEAR_PX = 1.5
 """A detection this close to a projected catalogue star bright enough to have made it is that star's, not a body's."""
 FRAGMENT_PX = 4.0
-"""Saturated detections closer than this are pieces of one saturated blob (the deblender can split a flat top)."""
+"""Detections closer than this to a saturated one are pieces of its blob (the deblender can split a flat top or a wing)."""
 HYPOTHESIS_MIN_SINE = math.sin(math.radians(0.5))
 """Two lines of sight closer than this in direction intersect too obliquely to seed a position."""
 
@@ -233,7 +233,7 @@ class BodyCandidates:
 
 
 def _merge_fragments(col, row, flux, sat, npix) -> tuple[np.ndarray, ...]:
-    """Saturated detections within FRAGMENT_PX of each other as one (flux-weighted centroid of the pieces)."""
+    """Detections within FRAGMENT_PX of a saturated one merged with it (flux-weighted centroid of the pieces)."""
     n = len(col)
     parent = np.arange(n)
 
@@ -243,10 +243,10 @@ def _merge_fragments(col, row, flux, sat, npix) -> tuple[np.ndarray, ...]:
             i = parent[i]
         return i
 
-    idx = np.flatnonzero(sat)
-    if len(idx) > 1:
-        for a, b in cKDTree(np.stack([col[idx], row[idx]], axis=1)).query_pairs(FRAGMENT_PX):
-            parent[root(int(idx[a]))] = root(int(idx[b]))
+    if sat.any() and n > 1:
+        for a, b in cKDTree(np.stack([col, row], axis=1)).query_pairs(FRAGMENT_PX):
+            if sat[a] or sat[b]:
+                parent[root(int(a))] = root(int(b))
     groups: dict[int, list[int]] = {}
     for i in range(n):
         groups.setdefault(root(i), []).append(i)
@@ -262,12 +262,14 @@ def _merge_fragments(col, row, flux, sat, npix) -> tuple[np.ndarray, ...]:
     return c, r, f, s.astype(bool), p.astype(np.int64)
 
 
-def body_candidates(model: PoseModel, theta: np.ndarray, camera: str, det: Detections, stars: np.ndarray) -> BodyCandidates:
+def body_candidates(model: PoseModel, theta: np.ndarray, camera: str, det: Detections, stars: np.ndarray,
+                    edge: float = 3.0) -> BodyCandidates:
     """The detections of ``camera`` that no catalogue star (of ``stars``, projected at ``theta``) explains.
 
     A detection is a star's when a projected catalogue star lies within BODY_CLEAR_PX and is
     at least 1/FLUX_FACTOR as bright as it (a body much brighter than a nearby faint star stays
-    a candidate).  Saturated pieces of one blob are merged.
+    a candidate).  Pieces of one saturated blob are merged; candidates within ``edge`` px of the
+    border (cut blobs) are dropped.
     """
     if len(det) == 0:
         z = np.zeros(0)
@@ -282,7 +284,9 @@ def body_candidates(model: PoseModel, theta: np.ndarray, camera: str, det: Detec
                 explained[i] = True
     keep = ~explained
     c, r, f, s, p = _merge_fragments(det.col[keep], det.row[keep], det.flux[keep], det.saturated[keep], det.npix[keep])
-    return BodyCandidates(c, r, f, s, p)
+    width, height = model.size(camera)
+    ok = (c > edge) & (c < width - edge) & (r > edge) & (r < height - edge)
+    return BodyCandidates(c[ok], r[ok], f[ok], s[ok], p[ok])
 
 
 def body_position_hypotheses(directions: np.ndarray, bodies: np.ndarray, bounds: Mapping[str, tuple[float, float]],

@@ -75,13 +75,14 @@ BODY_EDGE_PX = 3.0
 """Bodies predicted closer than this to the border are not used (their blobs are cut)."""
 BLEND_PX = 5.0
 """Bodies predicted closer than this to each other are one blob: only the brightest is used, its sigma widened."""
+CROWD_PX = 4.0
 CROWD_CONTRAST = 0.02
-"""A body with a catalogue star within BLEND_PX brighter than this share of its detected flux is not used."""
-BODY_SIGMA_SATURATED_PX = 0.05
-"""Centroid 1-sigma per axis of a saturated body whose blob still has unsaturated edges (measured on reference renders)."""
-BODY_SIGMA_BLOWN_PX = 0.15
-"""... and of one saturated across most of its stamp (BLOWN_NPIX pixels or more): its centroid is near-quantised."""
-BLOWN_NPIX = 45
+"""A body with a catalogue star within CROWD_PX brighter than this share of its detected flux is not used."""
+BODY_SIGMA_SATURATED_PX = ((45, 0.02), (50, 0.05), (None, 0.08))
+"""Centroid 1-sigma per axis of a saturated body by its blob's pixel count (below 45, below 50, more), at least the
+stars' sigma: measured on 512 px reference renders (0.018, 0.037 and 0.069 px RMS; unsaturated bodies: the stars'
+0.008).  The larger the blob, the more of the renderer's 7 x 7 px stamp is clipped flat and the less its centroid
+says (bench/bench_solve_bodies.py --calibrate)."""
 BODY_RESIDUAL_SIGMAS = 5.0
 """A fitted body's residual must stay within this many of its sigmas (per axis) plus 0.1 px."""
 MISSING_MAG = 4.0
@@ -352,6 +353,11 @@ class PoseSolver:
         helio = heliocentric_positions(self.config, epoch_tdb, self.body_names)
         attitude = self.model.attitude(theta)
         dirs = np.concatenate([self.rig.camera(c).unproject(k.col, k.row, attitude) for c, k in cands.items() if len(k)])
+        velocity = theta[4:7] if self.yaw_only else theta[6:9]
+        if self.fit_velocity:  # the lines of sight without the fitted aberration (to first order in v/c)
+            from starnav.frames import aberrate
+
+            dirs = aberrate(dirs, -np.asarray(velocity))
         hyps = body_position_hypotheses(dirs, helio, self.bounds, float(self.centre[2]))
         if prior is not None:
             hyps = np.concatenate([np.asarray(prior[:3], dtype=np.float64)[None, :], hyps])
@@ -361,6 +367,8 @@ class PoseSolver:
         saved_steps = self.model.steps.copy()
         try:
             for p in ranked[:HYPOTHESES_REFINED]:
+                if any(np.linalg.norm(p - a.theta[:3]) < max(1.0, 5.0 * float(np.max(a.std[:2]))) for a, _ in accepted):
+                    continue  # the same solution from another pair of lines of sight
                 got, why = self._fit_bodies(theta, p, cands, detections, usable, epoch_tdb, fit.sigma_px)
                 if got is not None:
                     accepted.append(got)
@@ -396,6 +404,7 @@ class PoseSolver:
         v = helio[None, :, :] - hyps[:, None, :]
         v /= np.linalg.norm(v, axis=2, keepdims=True)
         score = np.zeros(len(hyps))
+        miss = np.zeros(len(hyps))
         for c, k in cands.items():
             if not len(k):
                 continue
@@ -404,7 +413,8 @@ class PoseSolver:
             d = np.hypot(col[:, :, None] - k.col[None, None, :], row[:, :, None] - k.row[None, None, :])
             hit = (d < HYPOTHESIS_GATE_PX) & inside[:, :, None]
             score += np.minimum(hit.any(axis=2).sum(axis=1), hit.any(axis=1).sum(axis=1))
-        order = np.argsort(-score, kind="stable")
+            miss += np.where(hit, d, 0.0).sum(axis=(1, 2))
+        order = np.lexsort((miss, -score))  # most bodies on candidates, then the closest
         return [hyps[i] for i in order if score[i] >= MIN_BODIES]
 
     def _associate_bodies(self, theta: np.ndarray, view, cands, detections, gate: float,
@@ -439,19 +449,19 @@ class PoseSolver:
             fd, fp = k.flux[d], view.flux[sel[r]]
             ok = np.where(k.saturated[d], fd <= fp * FLUX_FACTOR, (fd <= fp * FLUX_FACTOR) & (fd * FLUX_FACTOR >= fp))
             d, r = d[ok], r[ok]
-            if len(d):  # a catalogue star within BLEND_PX pulls the blob's centroid: such bodies are left out, like stars
-                scol, srow, sin = self.model.pixels(theta, c, self.candidates[c], margin=BLEND_PX)
+            if len(d):  # a catalogue star within CROWD_PX pulls the blob's centroid: such bodies are left out, like stars
+                scol, srow, sin = self.model.pixels(theta, c, self.candidates[c], margin=CROWD_PX)
                 tree = cKDTree(np.stack([scol[sin], srow[sin]], axis=1)) if sin.any() else None
                 sflux = self.sky.flux[self.candidates[c][sin]]
                 clear = np.ones(len(d), dtype=bool)
                 for j in range(len(d)) if tree is not None else ():
-                    near = tree.query_ball_point([col[sel[r[j]]], row[sel[r[j]]]], BLEND_PX)
+                    near = tree.query_ball_point([col[sel[r[j]]], row[sel[r[j]]]], CROWD_PX)
                     clear[j] = not near or float(np.max(sflux[near])) < CROWD_CONTRAST * k.flux[d[j]]
                 d, r = d[clear], r[clear]
             if not len(d):
                 continue
-            base = np.where(k.saturated[d], np.where(k.npix[d] >= BLOWN_NPIX, BODY_SIGMA_BLOWN_PX, BODY_SIGMA_SATURATED_PX), 0.0)
-            sigma = np.sqrt(sigma_px**2 + base**2 + widen[r] ** 2)
+            sigma = np.hypot(np.maximum(sigma_px, [saturated_sigma(int(n)) if sat else 0.0
+                                                    for n, sat in zip(k.npix[d], k.saturated[d])]), widen[r])
             out[f"{c}:bodies"] = CameraMatches(col=k.col[d], row=k.row[d], star=sel[r], sigma=sigma, camera=c, bodies=True)
             seen += [f"{c}:{view.names[b]}" for b in sel[r]]
         return out, seen, None
@@ -466,7 +476,7 @@ class PoseSolver:
         if not self.free_with_position[2]:
             theta[2] = theta0[2]
         fit, seen = None, []
-        for gate in BODY_GATES:
+        for n_pass, gate in enumerate(BODY_GATES):
             view = body_view_at(self.config, epoch_tdb, theta[:3], self.body_names)
             self.model.beacons = Beacons(vectors=view.unit * view.distance[:, None], origin=theta[:3].copy())
             if not self.fit_velocity:  # the velocity not fitted: the orbital sampler's mean at the position
@@ -485,7 +495,8 @@ class PoseSolver:
             stars = {c: m for c, m in stars.items() if len(m)}
             if sum(len(m) for m in stars.values()) < MIN_STARS:
                 return None, "the stars no longer match"
-            fit = fit_pose(self.model, {**stars, **bodies}, theta, self.free_with_position, iterations=10)
+            last = n_pass == len(BODY_GATES) - 1
+            fit = fit_pose(self.model, {**stars, **bodies}, theta, self.free_with_position, iterations=10 if last else 5)
             theta = fit.theta
         (x0, x1), (z0, z1) = self.bounds["x"], self.bounds["z"]
         mx, mz = 0.05 * (x1 - x0), 0.05 * (z1 - z0)
@@ -519,6 +530,14 @@ class PoseSolver:
             matched={c: fit.matched.get(c, 0) for c in self.cameras}, detected=detected, rms_px=fit.rms_px, sigma_px=fit.sigma_px,
             mode=mode, position_observable=self.position_free if observable is None else observable, note="; ".join(notes),
         )
+
+
+def saturated_sigma(npix: int) -> float:
+    """A saturated body's centroid 1-sigma (px per axis) for a blob of ``npix`` pixels (BODY_SIGMA_SATURATED_PX)."""
+    for limit, sigma in BODY_SIGMA_SATURATED_PX:
+        if limit is None or npix < limit:
+            return sigma
+    return BODY_SIGMA_SATURATED_PX[-1][1]
 
 
 def load_linear(path: Path) -> np.ndarray:

@@ -173,8 +173,7 @@ def bound_for(config: GenConfig, solver: PoseSolver, samples: list[Sample], sigm
     from starnav.poses import Pose
 
     if not solver.yaw_only or solver.rig.name != "seed":
-        rows = [general_observability(solver.sky, Pose(s.index, s.x, s.z, s.y, s.yaw_deg, quat=s.quat, velocity=s.velocity),
-                                      config, sigma_px) for s in samples[:poses]]
+        rows = [general_observability(solver.sky, _pose(s), config, sigma_px) for s in samples[:poses]]
         rms = lambda k: float(np.sqrt(np.mean([r[k] ** 2 for r in rows])))  # noqa: E731
         att = [float(np.sqrt(np.mean([r["crb_attitude_arcsec"][k] ** 2 for r in rows]))) for k in range(3)]
         return {"crb_x_km": rms("crb_x_km"), "crb_z_km": rms("crb_z_km"), "crb_y_km": rms("crb_y_km"),
@@ -186,6 +185,43 @@ def bound_for(config: GenConfig, solver: PoseSolver, samples: list[Sample], sigm
     rms = lambda k: float(np.sqrt(np.mean([getattr(r, k) ** 2 for r in rows]))) if rows else math.nan  # noqa: E731
     return {"crb_x_km": rms("crb_x_km"), "crb_z_km": rms("crb_z_km"), "crb_yaw_arcsec": rms("crb_yaw_arcsec"),
             "crb_position_km": float(math.hypot(rms("crb_x_km"), rms("crb_z_km")))}
+
+
+def _pose(s: Sample):
+    """The label pose of a sample (with its epoch: the bound then has the bodies in view)."""
+    from starnav.poses import Pose
+
+    return Pose(s.index, s.x, s.z, s.y, s.yaw_deg, quat=s.quat, velocity=s.velocity, epoch_tdb=s.epoch_tdb)
+
+
+def body_position_figures(config: GenConfig, solver: PoseSolver, samples: list[Sample], results: dict[int, SolveResult],
+                          sigma_px: float, bound: bool = True) -> dict[str, Any]:
+    """Position from the bodies: over the samples whose position was fitted, errors against the labels and the bound.
+
+    The bound is `starnav observe`'s for each of those poses at ``sigma_px`` (bodies at the stars' centroid
+    noise); ``position_error_over_bound_median`` is the median of error / hypot(crb_x, crb_z) and
+    ``position_error_over_sigma_median`` of error / the fit's own hypot(sigma_x, sigma_z).
+    """
+    from starnav.observe import general_observability
+
+    fitted = [s for s in samples if results[s.index].solved and results[s.index].position_observable]
+    err = np.array([math.hypot(results[s.index].x - s.x, results[s.index].z - s.z) * UNITS_KM for s in fitted])
+    sig = np.array([math.hypot(results[s.index].sigma_x, results[s.index].sigma_z) * UNITS_KM for s in fitted])
+    q = lambda a, f: float(f(a)) if a.size else math.nan  # noqa: E731
+    out: dict[str, Any] = {
+        "position_fitted": len(fitted),
+        "position_fitted_rmse_km": q(err, lambda a: np.sqrt(np.mean(a**2))), "position_fitted_median_km": q(err, np.median),
+        "position_fitted_sigma_median_km": q(sig, np.median),
+        "position_error_over_sigma_median": q(err / np.maximum(sig, 1e-300), np.median) if err.size else math.nan,
+        "position_confident_wrong": int(np.sum(err > CONFIDENT_SIGMAS * sig)),
+    }
+    if bound and fitted and math.isfinite(sigma_px):
+        crb = np.array([math.hypot(g["crb_x_km"], g["crb_z_km"]) for g in
+                        (general_observability(solver.sky, _pose(s), config, sigma_px) for s in fitted)])
+        out.update(position_fitted_crb_rms_km=float(np.sqrt(np.mean(crb**2))), position_fitted_crb_median_km=float(np.median(crb)),
+                   position_error_over_bound_median=float(np.median(err / crb)),
+                   position_within_2x_bound=float(np.mean(err <= 2.0 * crb)))
+    return out
 
 
 def summarise(config: GenConfig, solver: PoseSolver, samples: list[Sample], results: dict[int, SolveResult],
@@ -213,6 +249,8 @@ def summarise(config: GenConfig, solver: PoseSolver, samples: list[Sample], resu
     }
     if solved and math.isfinite(sigma_px):
         summary.update(bound_for(config, solver, samples, sigma_px, bound_poses))
+    if solver.use_bodies:
+        summary.update(body_position_figures(config, solver, samples, results, sigma_px))
     return summary
 
 
@@ -240,6 +278,17 @@ def format_summary(s: dict[str, Any]) -> str:
                          f"z {s['crb_z_km']:.4g} km, " + (f"yaw {s['crb_yaw_arcsec']:.4g} arcsec" if s["attitude_model"] == "yaw" and
                                                            "crb_attitude_arcsec" not in s else
                                                            "attitude " + ", ".join(f"{a:.3g}" for a in s.get("crb_attitude_arcsec", [s.get("crb_yaw_arcsec")])) + " arcsec"))
+    if "position_fitted" in s and s["solved"]:
+        line = (f"  position from the bodies: fitted for {s['position_fitted']}/{s['solved']} "
+                f"(the rest held: fewer than 2 usable bodies in view)")
+        if s["position_fitted"]:
+            line += (f"; RMSE {s['position_fitted_rmse_km']:.4g} km, median {s['position_fitted_median_km']:.4g} km, "
+                     f"median error / own 1-sigma {s['position_error_over_sigma_median']:.2f}, "
+                     f"beyond {CONFIDENT_SIGMAS:g} sigma: {s['position_confident_wrong']}")
+            if "position_error_over_bound_median" in s:
+                line += (f"; bound median {s['position_fitted_crb_median_km']:.4g} km, median error / bound "
+                         f"{s['position_error_over_bound_median']:.2f}, within 2x the bound {100 * s['position_within_2x_bound']:.0f}%")
+        lines.append(line)
     if s.get("velocity_fitted") and s["solved"]:
         lines.append(f"  velocity (from aberration) RMSE {s['velocity_rmse_kms']:.3g} km/s")
     lines.append(f"  {s['seconds_per_pair'] * 1e3:.1f} ms per pair (one process)")

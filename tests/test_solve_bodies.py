@@ -1,0 +1,119 @@
+"""The pose solver with the Moon and planets as beacons (issue 12, item 7), on real `solar` reference renders.
+
+The renders are the generator's own (8-bit sRGB PNG pixels, 512 px, four ecliptic cameras, DE421 bodies
+at each sample's epoch); the bound is `starnav observe`'s for the same pose at the solver's measured
+centroid noise.  Poses are the solar preset's (seed 0): 4 sees Venus and Jupiter, 7 Jupiter (fore) and
+Mars (aft), 26 Mercury, Jupiter and Earth; 12 sees no body, 0 only Saturn.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from starnav.config import resolve
+from starnav.ephemeris import format_epoch, parse_epoch
+from starnav.generate import main as generate
+from starnav.identify import body_position_hypotheses
+from starnav.imaging import linear_from_png_pixels
+from starnav.observe import general_observability
+from starnav.poses import pose_of
+from starnav.reference import ReferenceRenderer
+from starnav.sky import load_sky
+from starnav.solve import PoseSolver
+
+
+@pytest.fixture(scope="module")
+def solar():
+    config = resolve({"preset": "solar", "resolution": 512, "n": 1, "out": "unused"})
+    sky = load_sky(config)
+    return config, sky, ReferenceRenderer(config, sky), PoseSolver(config, sky)
+
+
+def _images(renderer, pose) -> dict[str, np.ndarray]:
+    """Every camera's 8-bit sRGB PNG pixels decoded to linear light (what a dataset holds)."""
+    return {cam: linear_from_png_pixels(renderer.encode(renderer.render_planes(pose, cam))) for cam in renderer.cameras}
+
+
+def _error_km(r, pose) -> float:
+    return math.hypot(r.x - pose.x, r.z - pose.z) * 1e6
+
+
+@pytest.mark.parametrize("index", [4, 7, 26])
+def test_two_or_more_bodies_fix_the_position_within_a_few_times_its_bound(solar, index):
+    config, sky, renderer, solver = solar
+    pose = pose_of(config, index)
+    r = solver.solve(_images(renderer, pose), None, pose.epoch_tdb)
+    assert r.solved and r.position_observable, (r.status, r.note)
+    bound = general_observability(sky, pose, config, r.sigma_px)
+    crb = math.hypot(bound["crb_x_km"], bound["crb_z_km"])
+    assert len({b.split(":")[1] for b in bound["bodies_in_view"]}) >= 2
+    err, sigma = _error_km(r, pose), math.hypot(r.sigma_x, r.sigma_z) * 1e6
+    assert crb < 1e5  # the bound itself: tens of thousands of km, not the stars' 1e9
+    assert err < 3.0 * crb, (err, crb)
+    # its own 1-sigma is honest, and not vacuous (it is wider than the bound where Earth and Moon blend into one blob
+    # or a saturated disc is clipped flat: the bound has every body at the stars' centroid noise)
+    assert err < 4.0 * sigma and sigma < 3e5, (err, sigma, crb)
+    assert len([b for b in r.note.split("bodies: ")[-1].split() if ":" in b]) >= 2
+    # attitude and velocity (from aberration) stay at the stars' accuracy
+    assert abs((r.yaw_deg - pose.yaw_deg + 180.0) % 360.0 - 180.0) * 3600.0 < 1.0
+    assert np.linalg.norm(np.subtract(r.velocity, pose.velocity)) < 2.0
+
+
+@pytest.mark.parametrize("index, seen", [(12, 0), (0, 1)])
+def test_fewer_than_two_bodies_leave_the_position_held_and_unobservable(solar, index, seen):
+    config, sky, renderer, solver = solar
+    pose = pose_of(config, index)
+    bound = general_observability(sky, pose, config, 0.01)
+    assert len(bound["bodies_in_view"]) == seen
+    r = solver.solve(_images(renderer, pose), None, pose.epoch_tdb)
+    assert r.solved and not r.position_observable, (r.status, r.note)
+    assert (r.x, r.z, r.y) == tuple(solver.centre)  # held at the range centre
+    assert r.sigma_x * 1e6 > 1e8 and r.sigma_z * 1e6 > 1e8  # km: says it is unobservable
+    assert "position held" in r.note
+
+
+def test_a_blinded_camera_is_left_out_and_a_wrong_epoch_never_gives_a_confident_position(solar):
+    config, sky, renderer, solver = solar
+    pose = pose_of(config, 2)  # aft is blinded by the Sun (a saturated frame); fore sees Jupiter and Earth
+    images = _images(renderer, pose)
+    r = solver.solve(images, None, pose.epoch_tdb)
+    assert r.solved and r.position_observable and "camera aft: saturated frame" in r.note
+    assert _error_km(r, pose) < 4.0 * math.hypot(r.sigma_x, r.sigma_z) * 1e6
+    for days in (-200.0, 365.0):  # the bodies elsewhere: the images are not explained, position held
+        wrong = solver.solve(images, None, format_epoch(parse_epoch(pose.epoch_tdb) + days))
+        assert wrong.solved and not wrong.position_observable, wrong.note
+    assert not solver.solve(images).position_observable  # no epoch, no beacons
+
+
+def test_line_of_sight_crossings_recover_a_position():
+    probe = np.array([10.0, -20.0, 0.0])
+    bodies = np.array([[100.0, 50.0, 1.0], [-30.0, 80.0, -2.0], [0.0, -150.0, 0.5]])
+    dirs = (bodies - probe) / np.linalg.norm(bodies - probe, axis=1, keepdims=True)
+    hyps = body_position_hypotheses(dirs, bodies, {"x": (-100.0, 100.0), "z": (-100.0, 100.0)}, 0.0)
+    assert len(hyps) >= 3
+    assert np.sum(np.linalg.norm(hyps - probe, axis=1) < 1e-9) == 3  # each pair of true lines of sight
+    assert np.all(hyps[:, 2] == 0.0) and np.all(np.abs(hyps[:, :2]) <= 110.0)
+
+
+def test_solve_command_reports_the_position_from_the_bodies(tmp_path: Path):
+    data = tmp_path / "solar"
+    assert generate(["--preset", "solar", "--n", "8", "--resolution", "512", "--out", str(data), "--quiet"]) == 0
+    proc = subprocess.run([sys.executable, "-m", "starnav", "solve", str(data), "--quiet"],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    s = json.loads((data / "solve_all.json").read_text())
+    assert s["solved"] == 8 and s["position_fitted"] >= 3  # poses 2, 3, 4 and 7 see two bodies or more
+    assert s["position_confident_wrong"] == 0
+    assert s["position_error_over_bound_median"] < 2.0
+    assert "position from the bodies: fitted for" in proc.stdout
+    rows = (data / "solve_all.csv").read_text().splitlines()
+    header = rows[0].split(",")
+    observable = [int(row.split(",")[header.index("position_observable")]) for row in rows[1:]]
+    assert sum(observable) == s["position_fitted"]
