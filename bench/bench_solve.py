@@ -95,6 +95,19 @@ def _extract(rev: str, dest: Path, only: list[str]) -> str:
     return short
 
 
+def _same_rows(a: Path, b: Path) -> str:
+    """Whether two solve CSVs agree on every column but the timing: poses, sigmas, matches, statuses."""
+    rows = []
+    for path in (a, b):
+        lines = path.read_text().splitlines()
+        head = lines[0].split(",")
+        drop = head.index("seconds")
+        rows.append([tuple(v for j, v in enumerate(line.split(",")) if j != drop) for line in lines[1:]])
+    differ = sum(x != y for x, y in zip(*rows)) + abs(len(rows[0]) - len(rows[1]))
+    return (f"every pair's pose, 1-sigma, matched/detected stars, rms and status identical (first run of each, "
+            f"{len(rows[0])} pairs)" if differ == 0 else f"{differ} of {len(rows[0])} pairs differ between the two")
+
+
 def _side_by_side(rev: str, only: list[str], data: Path, priors: list[str], repeat: int, root: Path) -> None:
     """Baseline revision against the working tree on the same dataset, alternating runs; accuracy and pairs/s."""
     short = _extract(rev, root / "baseline", only)
@@ -107,14 +120,17 @@ def _side_by_side(rev: str, only: list[str], data: Path, priors: list[str], repe
     for prior in priors:
         runs: dict[str, list[dict]] = {name: [] for name, _ in codes}
         for i in range(repeat):
-            for name, code in codes:
-                runs[name].append(_solve_with(code, data, prior, root / f"side_{prior}_{i}"))
+            for k, (name, code) in enumerate(codes):
+                scratch = root / (f"side_{prior}_{k}" if i == 0 else "side_tmp")  # the first run's CSV is kept
+                runs[name].append(_solve_with(code, data, prior, scratch))
+        same = _same_rows(root / f"side_{prior}_0.csv", root / f"side_{prior}_1.csv")
         for name, _ in codes:
             rate = [1.0 / r["seconds_per_pair"] for r in runs[name]]
             r = runs[name][0]
             print(f"{name:<40} {prior:<7} {r['n']:>5} {100 * r['success_rate']:>8.2f} {r['position_rmse_km']:>12,.1f} "
                   f"{r['yaw_rmse_arcsec']:>10.4f} {max(rate):>12.2f} {statistics.median(rate):>7.2f}  "
                   + " ".join(f"{x:.2f}" for x in rate))
+        print(f"  {prior}: {same}")
     print(f"  load average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
 
 
@@ -130,10 +146,12 @@ def main() -> None:
     ap.add_argument("--baseline", default=None, help="git revision to compare speed with on the default-preset dataset")
     ap.add_argument("--baseline-only", default="", help="comma-separated paths (e.g. starnav/detect.py): the baseline "
                     "is the working tree with only these files from --baseline")
-    ap.add_argument("--repeat", type=int, default=3, help="runs per code and prior in the --baseline comparison")
+    ap.add_argument("--repeat", type=int, default=3, help="runs per code and prior in the --baseline comparison (>= 1)")
     ap.add_argument("--no-table", action="store_true", help="with --baseline: only the side-by-side comparison")
     a = ap.parse_args()
     priors = [p for p in a.priors.split(",") if p]
+    if a.repeat < 1:
+        ap.error("--repeat must be >= 1")
     if a.cpu is not None:
         os.sched_setaffinity(0, {a.cpu})
     extra = (f" --priors {a.priors}" + (f" --cpu {a.cpu}" if a.cpu is not None else "")
