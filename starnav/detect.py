@@ -2,7 +2,11 @@
 
 Pipeline: luminance of the linear image -> threshold -> connected components
 (8-connected) -> each component grown by ``grow`` px into unclaimed pixels ->
-intensity-weighted centroid and summed flux.  Pixel ``(c, r)`` has its centre at
+intensity-weighted centroid and summed flux.  After the luminance, the background
+level and the threshold, :func:`detect_stars` works on the pixels above threshold and
+their neighbours only (labelled as runs, deblended and grown sparsely); its detections
+are those of the whole-image pipeline (:func:`label_components`, :func:`deblend`,
+:func:`grow_labels`), bit for bit.  Pixel ``(c, r)`` has its centre at
 ``(c + 0.5, r + 0.5)``, the convention of :mod:`starnav.frames`, so centroids
 compare directly with ``frames.project``.
 
