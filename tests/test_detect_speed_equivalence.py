@@ -204,6 +204,15 @@ def test_frame_beyond_the_label_rounds_falls_back_to_dense_labelling(renders, mo
     assert_identical(detect_stars(img), _detect_stars_dense(img))
 
 
+def test_sparse_detector_equals_dense_on_views_float32_and_rgba(renders) -> None:
+    img = renders[4]
+    rgba = np.concatenate([img, np.ones(img.shape[:2] + (1,))], axis=2)
+    for frame in (img.astype(np.float32), img.transpose(1, 0, 2), img[::-1, 10:], rgba, luminance(img)[:, ::-1]):
+        new, old = detect_stars(frame), _detect_stars_dense(frame)
+        assert len(new) > 200
+        assert_identical(new, old)
+
+
 def test_blank_frames() -> None:
     for img in (np.zeros((32, 32, 3)), np.zeros((16, 24))):
         assert len(detect_stars(img)) == 0 and len(_detect_stars_dense(img)) == 0
