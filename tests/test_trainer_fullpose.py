@@ -207,3 +207,16 @@ def test_resnet18_beats_the_mean_baseline_on_attitude_with_four_cameras(yaw_rig_
     assert r["attitude_error_median_deg"] < 0.5 * r["baseline_attitude_error_median_deg"], r
     print(f"\ntiny resnet18, ecliptic4: attitude median {r['attitude_error_median_deg']:.1f} deg vs baseline "
           f"{r['baseline_attitude_error_median_deg']:.1f}")
+
+
+def test_cached_inputs_train_exactly_as_files(odd_run, odd_rig_data, tmp_path):
+    run = tmp_path / "cached"
+    res = _starnav("train", odd_rig_data, "--out", run, "--arch", "resnet18", "--epochs", "2", "--batch-size", "8",
+                   "--image-size", "32", "--workers", "0", "--device", "cpu", "--cache")
+    assert "cached 2" in res.output  # 32 samples less the test split
+
+    def rows(r: Path) -> list[dict[str, str]]:
+        with open(r / "metrics.csv", newline="") as fh:
+            return [{k: v for k, v in row.items() if k != "seconds"} for row in csv.DictReader(fh)]
+
+    assert rows(run) == rows(odd_run)

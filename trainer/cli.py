@@ -103,6 +103,9 @@ def _train_options(f: Callable[..., Any]) -> Callable[..., Any]:
                      help="yaw90: turn the probe by random multiples of 90 deg yaw (exact: images and label together)"),
         click.option("--time-limit", type=float, default=None, metavar="MIN",
                      help="stop after the epoch that passes MIN minutes of training"),
+        click.option("--cache/--no-cache", default=D.cache, show_default=True,
+                     help="decode and pool every image once before the first epoch and keep the inputs in memory "
+                          "(N x input size; for runs bound by PNG decoding, small --image-size)"),
         click.option("--stars", type=int, default=D.stars, show_default=True,
                      help="stars_ models: brightest detections per camera"),
         click.option("--weights", default=D.weights, show_default=True, help="none | imagenet (local torch hub cache only) | PATH to weights"),

@@ -231,6 +231,33 @@ def detect_all(samples: Sequence[Sample], k: int, workers: int = 1,
     return out
 
 
+def preload_inputs(samples: Sequence[Sample], spec: InputSpec, workers: int = 1,
+                   log: Callable[[str], None] = lambda _m: None) -> dict[int, torch.Tensor]:
+    """Every sample's network input, decoded and pooled once (``workers`` DataLoader processes): ``--cache``'s epochs
+    read memory instead of image files."""
+    import time
+
+    from torch.utils.data import DataLoader
+
+    t = time.perf_counter()
+    ds = PairDataset(samples, spec, "yaw", 1.0, codec=_NoTargets())
+    out: dict[int, torch.Tensor] = {}
+    for x, _, index in DataLoader(ds, batch_size=None, num_workers=workers if len(samples) > 8 else 0):
+        out[int(index)] = x
+    size = sum(a.numel() * a.element_size() for a in out.values())
+    log(f"cached {len(out)} inputs ({size / 2**20:.0f} MiB) in {time.perf_counter() - t:.1f} s")
+    return out
+
+
+class _NoTargets:
+    """A codec stand-in for :func:`preload_inputs`: inputs only."""
+
+    outputs = 1
+
+    def encode(self, samples: Sequence[Sample]) -> np.ndarray:
+        return np.zeros((len(samples), 1), dtype=np.float32)
+
+
 def read_labels(data_dir: Path | str, split: str = "all", fractions: Sequence[float] = (0.7, 0.15, 0.15)):
     """The label table of a dataset folder as a pandas DataFrame (checked first; TrainerError on problems).
 
@@ -345,4 +372,4 @@ class StarnavDataset(Dataset):
 
 
 __all__ = ["AUGMENTS", "EpochSampler", "InputSpec", "PairDataset", "StarnavDataset", "augment_pair", "detect_all",
-           "load_input", "read_image", "read_labels", "downsample"]
+           "load_input", "preload_inputs", "read_image", "read_labels", "downsample"]

@@ -53,6 +53,7 @@ class TrainConfig:
     augment: str = "none"
     stars: int = 512
     time_limit: float | None = None
+    cache: bool = False
 
     def check(self) -> None:
         """TrainerError naming the first impossible option."""

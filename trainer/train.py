@@ -27,7 +27,7 @@ from torch.utils.data import DataLoader, DistributedSampler
 from starnav.dataset import write_text_atomic
 from trainer import checkpoint, distributed
 from trainer.codec import codec_for
-from trainer.data import EpochSampler, PairDataset, detect_all, input_spec
+from trainer.data import EpochSampler, PairDataset, detect_all, input_spec, preload_inputs
 from trainer.errors import TrainerError
 from trainer.infer import autocast, outputs_for, spec_of
 from trainer.model import build_model
@@ -41,7 +41,7 @@ from starnav.validate import load_checked
 METRIC_COLUMNS = ("epoch", "train_loss", "val_loss", "val_position_rmse_km", "val_yaw_mae_deg", "val_yaw_median_deg",
                   "lr", "seconds")
 """metrics.csv of the seed's targets; full-pose runs have their codec's val_ columns in the middle."""
-RESUME_MAY_CHANGE = ("epochs", "patience", "workers", "device", "progress", "time_limit")
+RESUME_MAY_CHANGE = ("epochs", "patience", "workers", "device", "progress", "time_limit", "cache")
 """Options a --resume may set differently from the original run; any other must match."""
 
 
@@ -333,7 +333,12 @@ def _train(cfg: TrainConfig, dist: distributed.Dist, log: Callable[[str], None],
             f"{len(train_s)} train / {len(val_s)} val / {len(parts['test'])} test samples")
 
     val_part = val_s[dist.rank::dist.world]
-    cache = detect_all(list(train_s) + list(val_part), stars, max(1, cfg.workers), log) if stars else None
+    if stars:
+        cache = detect_all(list(train_s) + list(val_part), stars, max(1, cfg.workers), log)
+    elif cfg.cache:
+        cache = preload_inputs(list(train_s) + list(val_part), spec, max(1, cfg.workers), log)
+    else:
+        cache = None
     train_ds: Any = PairDataset(train_s, spec, codec.target, position_range, cfg.augment, cfg.seed, cache, codec=codec)
     val_ds = PairDataset(val_part, spec, codec.target, position_range, cache=cache, codec=codec)
     if online is not None:
