@@ -1,12 +1,15 @@
 """Bench for issue 12, item 7: the pose solver with the Moon and planets as beacons, on `solar` renders.
 
-    python bench/bench_solve_bodies.py [--n 150] [--resolution 512] [--priors none] [--keep DIR]
+    python bench/bench_solve_bodies.py [--n 150] [--resolution 512] [--priors none] [--keep DIR] [--poses] [--calibrate]
 
 Renders a `solar` dataset with the real generator (reference engine), solves it with
 `starnav solve`'s code in one process, and compares each pose whose position was fitted from
 the bodies with `starnav observe`'s Cramer-Rao bound for the same pose (bodies in view, blinded
 cameras left out) at the centroid noise the solver measured.  Prints the command, the machine,
 one summary row per prior, the breakdown by how many bodies the bound sees, and the poses.
+``--calibrate`` measures instead the bodies' centroid errors at the true poses by kind of blob
+(unsaturated, saturated by pixel count, blended with another body, crowded by a star), the
+figures behind ``starnav.solve.BODY_SIGMA_SATURATED_PX``.
 """
 
 from __future__ import annotations
@@ -53,13 +56,15 @@ def run(n: int, resolution: int, priors: list[str], root: Path, show_poses: bool
         print(f"\nprior {prior}: solved {s['solved']}/{s['n']}, centroid noise {sigma:.4f} px, yaw RMSE "
               f"{s['yaw_rmse_arcsec']:.3f}\" (confidently wrong {s['confident_wrong']}), velocity RMSE "
               f"{s['velocity_rmse_kms']:.3f} km/s, {s['seconds_per_pair'] * 1e3:.0f} ms per pair")
-        print("| prior | pairs | position fitted | RMSE km | median km | bound median km | median error / bound | "
-              "within 2x bound | median error / own sigma | beyond 5 own sigma |")
-        print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+        print("| prior | pairs | position fitted | RMSE km | bound RMS km | median km | bound median km | median error / bound | "
+              "within 2x bound | own sigma median km | median error / own sigma | beyond 5 own sigma |")
+        print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
         print(f"| {prior} | {s['n']} | {s['position_fitted']} | {s['position_fitted_rmse_km']:.3g} | "
+              f"{s.get('position_fitted_crb_rms_km', math.nan):.3g} | "
               f"{s['position_fitted_median_km']:.3g} | {s.get('position_fitted_crb_median_km', math.nan):.3g} | "
               f"{s.get('position_error_over_bound_median', math.nan):.2f} | "
-              f"{100 * s.get('position_within_2x_bound', math.nan):.0f}% | {s['position_error_over_sigma_median']:.2f} | "
+              f"{100 * s.get('position_within_2x_bound', math.nan):.0f}% | {s['position_fitted_sigma_median_km']:.3g} | "
+              f"{s['position_error_over_sigma_median']:.2f} | "
               f"{s['position_confident_wrong']} |")
         # every pose: the bound's bodies, whether the solver fitted the position, error, own sigma, bound
         rows = []
@@ -84,6 +89,62 @@ def run(n: int, resolution: int, priors: list[str], root: Path, show_poses: bool
                 print(f"{row[0]:5d} {row[1]:2d} {int(row[2])} {row[3]:11.4g} {row[4]:11.4g} {row[5]:11.4g}  {row[6][:100]}")
 
 
+def calibrate(n: int, resolution: int, root: Path) -> None:
+    """Per-axis centroid errors of the bodies' candidate detections at the true poses, by kind of blob."""
+    from starnav.bodies import body_view
+    from starnav.identify import body_candidates
+    from starnav.posefit import Beacons
+    from starnav.solve import BLEND_PX, CROWD_CONTRAST, CROWD_PX, load_linear
+
+    data = root / f"solar_{resolution}"
+    if not (data / "labels").exists():
+        generate(resolve({"preset": "solar", "n": n, "out": str(data), "resolution": resolution, "quiet": True}),
+                 log=lambda *_: None)
+    check = check_dataset(data, decode=False)
+    config, solver = solver_for(check.config, data)
+    rows = []
+    for smp in check.samples[:n]:
+        pose = _pose(smp)
+        view = body_view(config, pose, solver.body_names, aberration=False)
+        solver.model.beacons = Beacons(view.unit * view.distance[:, None], pose.position.copy())
+        theta = np.r_[smp.x, smp.z, smp.y, smp.yaw_deg, smp.velocity]
+        for cam in solver.rig.cameras:
+            col, row, inside = solver.model.pixels(theta, cam.name, np.arange(len(view.names)), bodies=True)
+            inside &= (view.mag <= config.mag_limit) & (col > 3) & (col < cam.width - 3) & (row > 3) & (row < cam.height - 3)
+            if not inside.any():
+                continue
+            image = load_linear(smp.image_paths[cam.name])
+            if np.mean(image.max(axis=-1) >= 0.999) > 0.5:
+                continue  # blinded
+            cands = body_candidates(solver.model, theta, cam.name, solver.detect(image), solver.candidates[cam.name])
+            if not len(cands):
+                continue
+            scol, srow, sin = solver.model.pixels(theta, cam.name, solver.candidates[cam.name])
+            for b in np.flatnonzero(inside):
+                j = int(np.argmin(np.hypot(cands.col - col[b], cands.row - row[b])))
+                others = np.hypot(col[inside] - col[b], row[inside] - row[b])
+                others = others[others > 0]
+                near = sin & (np.hypot(scol - col[b], srow - row[b]) < CROWD_PX)
+                crowd = float(solver.sky.flux[solver.candidates[cam.name][near]].max() / cands.flux[j]) if near.any() else 0.0
+                kind = ("blend" if others.size and others.min() < BLEND_PX else "crowded" if crowd >= CROWD_CONTRAST
+                        else "unsaturated" if not cands.saturated[j] else
+                        "saturated, < 45 px" if cands.npix[j] < 45 else "saturated, 45-49 px" if cands.npix[j] < 50 else
+                        "saturated, >= 50 px")
+                rows.append((kind, cands.col[j] - col[b], cands.row[j] - row[b]))
+    print(f"\nbody centroid errors at the true poses ({n} pairs, {resolution} px): per-axis RMS and robust sigma (px)")
+    print("| blob | bodies | beyond 3 px | RMS | robust sigma | 90th percentile |")
+    print("| --- | --- | --- | --- | --- | --- |")
+    for kind in ("unsaturated", "saturated, < 45 px", "saturated, 45-49 px", "saturated, >= 50 px", "blend", "crowded"):
+        e = np.array([(r[1], r[2]) for r in rows if r[0] == kind]).reshape(-1, 2)
+        far = np.hypot(e[:, 0], e[:, 1]) >= 3.0
+        e = e[~far]
+        if not e.size:
+            print(f"| {kind} | 0 | | | | |")
+            continue
+        print(f"| {kind} | {len(far)} | {int(far.sum())} | {np.sqrt(np.mean(e**2)):.4f} | {np.median(np.abs(e)) / 0.6745:.4f} | "
+              f"{np.percentile(np.abs(e), 90):.4f} |")
+
+
 def main() -> None:
     """Command line."""
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -92,18 +153,21 @@ def main() -> None:
     p.add_argument("--priors", default="none", help="comma-separated: none, labels")
     p.add_argument("--keep", type=Path, default=None, help="render into (and reuse) this folder")
     p.add_argument("--poses", action="store_true", help="print every pose")
+    p.add_argument("--calibrate", action="store_true", help="measure the bodies' centroid errors instead")
     a = p.parse_args()
     print(f"command: python bench/bench_solve_bodies.py --n {a.n} --resolution {a.resolution} --priors {a.priors}"
-          + (" --poses" if a.poses else ""))
+          + (" --poses" if a.poses else "") + (" --calibrate" if a.calibrate else ""))
     print(f"machine: {describe_machine()}")
     print(f"load average: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     priors = [q.strip() for q in a.priors.split(",") if q.strip()]
+    job = (lambda root: calibrate(a.n, a.resolution, root)) if a.calibrate else \
+        (lambda root: run(a.n, a.resolution, priors, root, a.poses))
     if a.keep is not None:
         a.keep.mkdir(parents=True, exist_ok=True)
-        run(a.n, a.resolution, priors, a.keep, a.poses)
+        job(a.keep)
     else:
         with tempfile.TemporaryDirectory() as tmp:
-            run(a.n, a.resolution, priors, Path(tmp), a.poses)
+            job(Path(tmp))
     print(f"load average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
 
 

@@ -75,16 +75,18 @@ BODY_EDGE_PX = 3.0
 """Bodies predicted closer than this to the border are not used (their blobs are cut)."""
 BLEND_PX = 5.0
 """Bodies predicted closer than this to each other are one blob: only the brightest is used, its sigma widened."""
-CROWD_PX = 4.0
+CROWD_PX = 6.0
 CROWD_CONTRAST = 0.02
 """A body with a catalogue star within CROWD_PX brighter than this share of its detected flux is not used."""
 BODY_SIGMA_SATURATED_PX = ((45, 0.02), (50, 0.05), (None, 0.08))
 """Centroid 1-sigma per axis of a saturated body by its blob's pixel count (below 45, below 50, more), at least the
 stars' sigma: measured on 512 px reference renders (0.018, 0.037 and 0.069 px RMS; unsaturated bodies: the stars'
 0.008).  The larger the blob, the more of the renderer's 7 x 7 px stamp is clipped flat and the less its centroid
-says (bench/bench_solve_bodies.py --calibrate)."""
+says (python bench/bench_solve_bodies.py --n 120 --calibrate)."""
 BODY_RESIDUAL_SIGMAS = 5.0
-"""A fitted body's residual must stay within this many of its sigmas (per axis) plus 0.1 px."""
+BODY_RESIDUAL_FLOOR_PX = 0.01
+"""A fitted body's residual must stay within BODY_RESIDUAL_SIGMAS times (its sigma + this floor), per axis; the worst
+beyond it is left out and the fit redone while MIN_BODIES remain."""
 MISSING_MAG = 4.0
 """A body at least this bright predicted inside a used camera must be detected, else the position is wrong."""
 POSITION_SIGMA_MAX = 0.2
@@ -431,7 +433,9 @@ class PoseSolver:
             inside &= (row > BODY_EDGE_PX) & (row < cam.height - BODY_EDGE_PX)
             det = detections[c]
             for b in np.flatnonzero(inside & (view.mag <= MISSING_MAG)):
-                if not len(det) or np.min(np.hypot(det.col - col[b], det.row - row[b])) > max(gate, 2.0):
+                blended = np.sum(np.hypot(col[inside] - col[b], row[inside] - row[b]) < BLEND_PX) > 1
+                reach = BLEND_PX if blended else max(gate, 2.0)  # a blend's blob is centred between its bodies
+                if not len(det) or np.min(np.hypot(det.col - col[b], det.row - row[b])) > reach:
                     return {}, [], f"{view.names[b]} (mag {view.mag[b]:.1f}) predicted in camera {c} is not there"
             sel = np.flatnonzero(inside)
             if not len(sel) or not len(k):
@@ -478,6 +482,7 @@ class PoseSolver:
         fit, seen = None, []
         for n_pass, gate in enumerate(BODY_GATES):
             view = body_view_at(self.config, epoch_tdb, theta[:3], self.body_names)
+            self.model_names = view.names
             self.model.beacons = Beacons(vectors=view.unit * view.distance[:, None], origin=theta[:3].copy())
             if not self.fit_velocity:  # the velocity not fitted: the orbital sampler's mean at the position
                 orbital = self.config.aberration and self.config.velocity == "orbital"
@@ -504,11 +509,26 @@ class PoseSolver:
             return None, "the fitted position is outside the sampled range"
         if not fit.rms_px < MAX_RMS_PX:
             return None, f"star residual {fit.rms_px:.2f} px RMS with the bodies"
-        for key, m in bodies.items():
-            worst = np.abs(fit.residuals[key]) / (BODY_RESIDUAL_SIGMAS * m.sigma[:, None] + 0.1)
-            if np.any(worst > 1.0):
-                return None, f"a body's residual {np.max(np.abs(fit.residuals[key])):.2f} px is beyond {BODY_RESIDUAL_SIGMAS:g} sigma"
-        return (fit, seen), None
+        while True:  # a body whose residual is beyond BODY_RESIDUAL_SIGMAS is left out (a biased blob) while two remain
+            worst = max(((float(np.max(np.abs(fit.residuals[key]) / (m.sigma[:, None] + BODY_RESIDUAL_FLOOR_PX))), key, j)
+                         for key, m in bodies.items() for j in range(len(m))), default=(0.0, None, 0))
+            if worst[0] <= BODY_RESIDUAL_SIGMAS:
+                return (fit, seen), None
+            key, j = worst[1], worst[2]
+            m = bodies[key]
+            name = f"{m.camera}:{self.model_names[int(m.star[j])]}"
+            rest = [b for b in seen if b != name]
+            if len({b.split(":", 1)[1] for b in rest}) < MIN_BODIES:
+                return None, f"{name}'s residual is {worst[0]:.1f} sigma, and {MIN_BODIES} bodies are needed without it"
+            keep = np.arange(len(m)) != j
+            bodies = dict(bodies)
+            if keep.any():
+                bodies[key] = CameraMatches(col=m.col[keep], row=m.row[keep], star=m.star[keep], sigma=m.sigma[keep],
+                                            camera=m.camera, bodies=True)
+            else:
+                del bodies[key]
+            seen = rest
+            fit = fit_pose(self.model, {**stars, **bodies}, fit.theta, self.free_with_position, iterations=10)
 
     def _result(self, fit: PoseFit, detected: dict[str, int], usable, mode: str, notes: list[str],
                 observable: bool | None = None) -> SolveResult:

@@ -80,7 +80,7 @@ def test_fewer_than_two_bodies_leave_the_position_held_and_unobservable(solar, i
 
 
 def test_a_blinded_camera_is_left_out_and_a_wrong_epoch_never_gives_a_confident_position(solar):
-    config, sky, renderer, solver = solar
+    config, _, renderer, solver = solar
     pose = pose_of(config, 2)  # aft is blinded by the Sun (a saturated frame); fore sees Jupiter and Earth
     images = _images(renderer, pose)
     r = solver.solve(images, None, pose.epoch_tdb)
@@ -105,7 +105,7 @@ def test_line_of_sight_crossings_recover_a_position():
 def test_solve_command_reports_the_position_from_the_bodies(tmp_path: Path):
     data = tmp_path / "solar"
     assert generate(["--preset", "solar", "--n", "8", "--resolution", "512", "--out", str(data), "--quiet"]) == 0
-    proc = subprocess.run([sys.executable, "-m", "starnav", "solve", str(data), "--quiet"],
+    proc = subprocess.run([sys.executable, "-m", "starnav", "solve", str(data), "--quiet"], check=False,
                           capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr
     s = json.loads((data / "solve_all.json").read_text())
