@@ -169,6 +169,8 @@ class PoseSolver:
         self.body_names = tuple(n for n in body_names(config.bodies) if n != "sun")
         """The bodies used as beacons (the Sun never: it is a saturated disc and blinds its camera)."""
         self.use_bodies = bool(self.body_names)
+        self.model_names: tuple[str, ...] = self.body_names
+        """The names of the model's Beacons, in their order (set with them)."""
         moving = bool(config.aberration and config.velocity != "none")
         # with bodies the velocity is fitted for yaw-only attitudes too: an unmodelled aberration (30-70 km/s,
         # 20-50 arcsec) biases yaw when a blinded camera breaks the rig's symmetry, and the bodies' lines of sight

@@ -269,6 +269,8 @@ def format_summary(s: dict[str, Any]) -> str:
     if s["solved"]:
         pos = "unobservable (held at the range centre)" if not s["position_observable"] else \
             f"RMSE {s['position_rmse_km']:,.0f} km, median {s['position_median_km']:,.0f} km"
+        if "position_fitted" in s and not s["position_observable"]:
+            pos = "from the stars alone unobservable (held where fewer than two bodies are usable)"
         lines.append(f"  position {pos}; fit 1-sigma median {s['position_sigma_median_km']:.4g} km")
         lines.append(f"  {'yaw' if s['attitude_model'] == 'yaw' else 'attitude'} RMSE {s['attitude_rmse_arcsec']:.3f} arcsec, "
                      f"median {s['attitude_median_arcsec']:.3f} arcsec; "
