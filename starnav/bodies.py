@@ -491,19 +491,3 @@ def heliocentric_positions(config: Any, epoch_tdb: str, names: tuple[str, ...]) 
     view = body_view_at(config, epoch_tdb, np.zeros(3), names)
     return view.unit * view.distance[:, None]
 
-
-def circular_velocity(position: np.ndarray, frame: str = "ecliptic") -> np.ndarray | None:
-    """The circular heliocentric velocity (km/s, world) at ``position``, prograde in the ecliptic plane.
-
-    The mean of ``--velocity orbital``'s draws (their random part is N(0, 1 km/s) per axis);
-    None at the Sun or on the ecliptic's axis.
-    """
-    from starnav.poses import GM_SUN_KM3_S2, ecliptic_pole
-
-    p = np.asarray(position, dtype=np.float64)
-    r_km = float(np.linalg.norm(p)) * UNITS_KM
-    along = np.cross(ecliptic_pole(frame), p)
-    norm = float(np.linalg.norm(along))
-    if r_km <= 0 or norm <= 1e-12 * max(r_km / UNITS_KM, 1e-300):
-        return None
-    return along / norm * math.sqrt(GM_SUN_KM3_S2 / r_km)

@@ -475,7 +475,7 @@ class PoseSolver:
     def _fit_bodies(self, theta0: np.ndarray, p: np.ndarray, cands, detections, usable, epoch_tdb: str,
                     sigma_px: float) -> tuple[tuple[PoseFit, list[str]] | None, str | None]:
         """Stars and bodies fitted together from position ``p``: ((fit, bodies seen), None) when accepted, else (None, why)."""
-        from starnav.bodies import body_view_at, circular_velocity
+        from starnav.bodies import body_view_at
 
         theta = np.asarray(theta0, dtype=np.float64).copy()
         theta[:3] = p
@@ -486,9 +486,6 @@ class PoseSolver:
             view = body_view_at(self.config, epoch_tdb, theta[:3], self.body_names)
             self.model_names = view.names
             self.model.beacons = Beacons(vectors=view.unit * view.distance[:, None], origin=theta[:3].copy())
-            if not self.fit_velocity:  # the velocity not fitted: the orbital sampler's mean at the position
-                orbital = self.config.aberration and self.config.velocity == "orbital"
-                self.model.velocity = circular_velocity(theta[:3], self.config.frame) if orbital else None
             bodies, seen, wrong = self._associate_bodies(theta, view, cands, detections, gate, sigma_px)
             if wrong:
                 return None, wrong
