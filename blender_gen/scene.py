@@ -85,6 +85,19 @@ EEVEE_FILTER_SIZE = 1.0
 TRANSPARENT_BOUNCES = 16
 """Star quads a camera ray may pass through: overlapping stars add up."""
 
+POINT_RADIUS = 0.8 * RENDER_RADIUS
+"""Distance (Blender units) of unresolved bodies' quads: in front of the star shell (they add up all the same)."""
+
+DISC_DISTANCE = 0.5 * RENDER_RADIUS
+"""Distance (Blender units) of resolved bodies' emissive spheres."""
+
+DISC_PROFILE_SAMPLES = 1024
+"""Samples of a resolved body's radial profile table (starnav.bodies.disc_profile)."""
+
+EMISSION_CAP = 1.0e4
+"""Largest linear level a disc's surface brightness or the glare is given (the Sun's disc is ~1e9): the images
+clip at 1.0, so PNGs are unchanged; EXRs hold at most this much there instead of the unclipped value."""
+
 GPU_BACKENDS = ("OPTIX", "CUDA", "HIP", "ONEAPI", "METAL")
 ATTRIBUTE = "star_emit"
 RADIUS = "star_radius"
@@ -208,6 +221,12 @@ class BlenderRenderer:
         self._dirs: np.ndarray | None = None
         self._geometry_key: tuple[Any, ...] | None = None
         self._emit_sigma: float | None = None
+        self.has_bodies = config.bodies != "none"
+        self._body_key: tuple[Any, ...] | None = None
+        self._body_view: Any = None
+        self._discs: dict[str, dict[str, Any]] = {}
+        self._glare_images: dict[str, Any] = {}
+        self._pixel_dirs: dict[str, Any] = {}
         self._build()
 
     def sigma(self, camera: str) -> float:
@@ -259,6 +278,8 @@ class BlenderRenderer:
         material = self._material()
         self.star_object = self._star_object(material)
         self.cameras = {cam.name: self._camera(cam) for cam in self.rig.cameras}
+        if self.has_bodies:
+            self._bodies_setup(scene)
         if c.engine == "cycles":
             self._cycles(scene)
         else:
@@ -515,6 +536,225 @@ class BlenderRenderer:
             s.exr_codec = "ZIP"
         self._format = ext
 
+    # ---------------------------------------------------------------- bodies
+    # The Sun, Moon and planets (--bodies): every number from starnav.bodies (directions with light time and
+    # aberration, magnitudes, angular radii, the disc profile, the glare); here they are only placed.
+
+    def _bodies_setup(self, scene: Any) -> None:
+        """Body point sources (a second mesh through the stars' node group and material) and the glare world."""
+        from starnav.bodies import body_names
+
+        bpy = self.bpy
+        n = len(body_names(self.config.bodies))
+        mesh = bpy.data.meshes.new(f"{PREFIX}_body_points")
+        mesh.vertices.add(n)
+        mesh.attributes.new(ATTRIBUTE, "FLOAT_COLOR", "POINT")
+        mesh.attributes.new(RADIUS, "FLOAT", "POINT")
+        mesh.attributes.new(SHOW, "BOOLEAN", "POINT")
+        self.body_mesh = mesh
+        obj = bpy.data.objects.new(f"{PREFIX}_body_points", mesh)
+        scene.collection.objects.link(obj)
+        mod = obj.modifiers.new("points", "NODES")
+        mod.node_group = self.star_object.modifiers["points"].node_group
+        self.body_points = obj
+        # The glare: the core's per-pixel image (starnav.bodies.camera_glare) shown by the world in window
+        # coordinates, so each pixel's background is exactly that pixel's value; stars and bodies add over it.
+        world = scene.world
+        if world.node_tree is None and hasattr(world, "use_nodes"):
+            world.use_nodes = True
+        tree = world.node_tree
+        tree.nodes.clear()
+        coords = tree.nodes.new("ShaderNodeTexCoord")
+        tex = tree.nodes.new("ShaderNodeTexImage")
+        tex.interpolation = "Closest"
+        tex.extension = "EXTEND"
+        bg = tree.nodes.new("ShaderNodeBackground")
+        bg.inputs["Strength"].default_value = 0.0
+        bg.inputs["Color"].default_value = (0.0, 0.0, 0.0, 1.0)
+        out = tree.nodes.new("ShaderNodeOutputWorld")
+        tree.links.new(coords.outputs["Window"], tex.inputs["Vector"])
+        tree.links.new(tex.outputs["Color"], bg.inputs["Color"])
+        tree.links.new(bg.outputs["Background"], out.inputs["Surface"])
+        self._glare_tex, self._glare_bg = tex, bg
+        if hasattr(world, "cycles") and hasattr(world.cycles, "sampling_method"):
+            world.cycles.sampling_method = "NONE"  # the world lights nothing: no importance map of the glare
+
+    def _float_image(self, name: str, width: int, height: int) -> Any:
+        img = self.bpy.data.images.new(name, width=width, height=height, alpha=True, float_buffer=True)
+        img.colorspace_settings.name = "Non-Color"
+        if hasattr(img, "use_half_precision"):
+            img.use_half_precision = False
+        return img
+
+    def _disc(self, name: str) -> dict[str, Any]:
+        """A body's emissive sphere (created once): transparent, front faces emitting the core's blurred-disc profile.
+
+        The shader takes the ray direction ``n`` (the camera sits at the origin), the chord
+        ``|n - u|`` to the body's direction ``u`` (2 sin(theta / 2), theta the angle from its
+        centre), and looks the profile up in a float table over [0, chord_max]; the sphere is
+        larger than the table's reach, so its tessellated outline never shows.
+        """
+        if name in self._discs:
+            return self._discs[name]
+        import bmesh
+
+        bpy = self.bpy
+        mesh = bpy.data.meshes.new(f"{PREFIX}_disc_{name}")
+        bm = bmesh.new()
+        bmesh.ops.create_uvsphere(bm, u_segments=32, v_segments=16, radius=1.0)
+        bm.to_mesh(mesh)
+        bm.free()
+        mat = bpy.data.materials.new(f"{PREFIX}_disc_{name}")
+        if mat.node_tree is None:
+            mat.use_nodes = True
+        nodes, links = mat.node_tree.nodes, mat.node_tree.links
+        nodes.clear()
+        geo = nodes.new("ShaderNodeNewGeometry")
+        norm = nodes.new("ShaderNodeVectorMath")
+        norm.operation = "NORMALIZE"
+        links.new(geo.outputs["Position"], norm.inputs[0])
+        chord = nodes.new("ShaderNodeVectorMath")
+        chord.operation = "DISTANCE"
+        links.new(norm.outputs["Vector"], chord.inputs[0])
+        x = nodes.new("ShaderNodeMath")
+        x.operation = "MULTIPLY"
+        links.new(chord.outputs["Value"], x.inputs[0])
+        uv = nodes.new("ShaderNodeCombineXYZ")
+        links.new(x.outputs[0], uv.inputs["X"])
+        uv.inputs["Y"].default_value = 0.5
+        tex = nodes.new("ShaderNodeTexImage")
+        # EEVEE samples a linearly interpolated texture through its mipmaps, which blur a table this
+        # fine (many texels per pixel): it looks the nearest sample up instead (1024 over the reach).
+        tex.interpolation = "Linear" if self.config.engine == "cycles" else "Closest"
+        tex.extension = "EXTEND"
+        tex.image = self._float_image(f"{PREFIX}_profile_{name}", DISC_PROFILE_SAMPLES, 1)
+        links.new(uv.outputs["Vector"], tex.inputs["Vector"])
+        tint = nodes.new("ShaderNodeVectorMath")
+        tint.operation = "MULTIPLY"
+        links.new(tex.outputs["Color"], tint.inputs[0])
+        front = nodes.new("ShaderNodeMath")
+        front.operation = "SUBTRACT"
+        front.inputs[0].default_value = 1.0
+        links.new(geo.outputs["Backfacing"], front.inputs[1])
+        only_front = nodes.new("ShaderNodeVectorMath")
+        only_front.operation = "SCALE"
+        links.new(tint.outputs["Vector"], only_front.inputs[0])
+        links.new(front.outputs[0], only_front.inputs["Scale"])
+        emit = nodes.new("ShaderNodeEmission")
+        emit.inputs["Strength"].default_value = 1.0
+        links.new(only_front.outputs["Vector"], emit.inputs["Color"])
+        clear = nodes.new("ShaderNodeBsdfTransparent")
+        clear.inputs["Color"].default_value = (1.0, 1.0, 1.0, 1.0)
+        add = nodes.new("ShaderNodeAddShader")
+        links.new(clear.outputs[0], add.inputs[0])
+        links.new(emit.outputs[0], add.inputs[1])
+        out = nodes.new("ShaderNodeOutputMaterial")
+        links.new(add.outputs[0], out.inputs["Surface"])
+        if hasattr(mat, "cycles") and hasattr(mat.cycles, "emission_sampling"):
+            mat.cycles.emission_sampling = "NONE"
+        if hasattr(mat, "surface_render_method"):
+            mat.surface_render_method = "BLENDED"
+        if hasattr(mat, "use_backface_culling"):
+            mat.use_backface_culling = True
+        mesh.materials.append(mat)
+        obj = bpy.data.objects.new(f"{PREFIX}_disc_{name}", mesh)
+        self.scene.collection.objects.link(obj)
+        obj.hide_render = True
+        self._discs[name] = {"object": obj, "u": chord.inputs[1], "scale": x.inputs[1], "colour": tint.inputs[1],
+                             "image": tex.image, "table": None}
+        return self._discs[name]
+
+    def body_view(self, pose: Pose) -> Any:
+        """starnav.bodies.body_view of the pose (cached per pose)."""
+        from starnav.bodies import body_view
+
+        key = (pose.index, pose.epoch_tdb, pose.x, pose.z, pose.y, pose.velocity)
+        if key != self._body_key:
+            self._body_view = body_view(self.config, pose)
+            self._body_key = key
+        return self._body_view
+
+    def _set_bodies(self, pose: Pose, camera: str, axes: np.ndarray) -> None:
+        """Place the bodies one camera draws (starnav.bodies.camera_bodies) and its glare image."""
+        from starnav.bodies import PixelDirections, camera_bodies, camera_glare, disc_profile
+
+        cam = self.rig.camera(camera)
+        sigma = self.sigma(camera)
+        view = self.body_view(pose)
+        drawn = camera_bodies(view, cam, pose.attitude, sigma)
+        names = list(view.names)
+        n = len(names)
+        co = np.zeros((n, 3), dtype=np.float32)
+        radius = np.zeros(n, dtype=np.float32)
+        show = np.zeros(n, dtype=bool)
+        emit = np.zeros((n, 4), dtype=np.float32)
+        used: set[str] = set()
+        rho, f = self.rho_axis(camera), cam.fx
+        for body in drawn:
+            if needs_remap(cam):
+                placed, valid = pinhole_directions(cam, axes, body.unit[None, :])
+                if not valid[0]:
+                    continue
+                u = placed[0]
+            else:
+                u = body.unit
+            cos = float(np.clip(u @ axes[2], 0.0, 1.0))
+            if not body.resolved:
+                k = names.index(body.name)
+                co[k] = u * POINT_RADIUS
+                radius[k] = POINT_RADIUS * math.tan(rho * cos ** 1.5)
+                show[k] = True
+                emit[k, :3] = body.rgb * body.flux * star_radiance_scale(sigma)
+                emit[k, 3] = 1.0
+                continue
+            disc = self._disc(body.name)
+            r_max, table, integral = disc_profile(body.angular_radius * f, sigma, DISC_PROFILE_SAMPLES)
+            key = (r_max, table.size, float(table[0]), float(table[table.size // 2]))
+            if disc["table"] != key:
+                rgba = np.repeat(table.astype(np.float32)[:, None], 4, axis=1)
+                rgba[:, 3] = 1.0
+                disc["image"].pixels.foreach_set(rgba.ravel())
+                disc["image"].update()
+                disc["table"] = key
+            theta_max = r_max / f
+            chord_max = 2.0 * math.sin(theta_max / 2.0)
+            # A pinhole shows a solid angle cos^3 times larger off axis: the surface brightness that records
+            # the body's total flux is flux cos^3 / integral (px^2), capped (the image clips at 1.0 anyway).
+            level = min(body.flux * cos ** 3 / integral, EMISSION_CAP)
+            disc["u"].default_value = tuple(float(v) for v in u)
+            disc["scale"].default_value = 1.0 / chord_max
+            disc["colour"].default_value = tuple(float(v) for v in body.rgb * level)
+            obj = disc["object"]
+            obj.location = tuple(float(v) for v in u * DISC_DISTANCE)
+            size = DISC_DISTANCE * math.sin(min(1.1 * theta_max + 1e-6, 1.2))
+            obj.scale = (size, size, size)
+            obj.hide_render = False
+            used.add(body.name)
+        for name, disc in self._discs.items():
+            if name not in used and not disc["object"].hide_render:
+                disc["object"].hide_render = True
+        mesh = self.body_mesh
+        mesh.vertices.foreach_set("co", co.ravel())
+        mesh.attributes[RADIUS].data.foreach_set("value", radius)
+        mesh.attributes[SHOW].data.foreach_set("value", show)
+        mesh.attributes[ATTRIBUTE].data.foreach_set("color", emit.ravel())
+        mesh.update()
+        if camera not in self._pixel_dirs:
+            self._pixel_dirs[camera] = PixelDirections(cam)
+        halo = camera_glare(view, cam, pose.attitude, self.config.sun_exclusion_deg, self._pixel_dirs[camera])
+        if halo is None:
+            self._glare_bg.inputs["Strength"].default_value = 0.0
+            return
+        img = self._glare_images.get(camera)
+        if img is None:
+            img = self._glare_images[camera] = self._float_image(f"{PREFIX}_glare_{camera}", cam.width, cam.height)
+        rgba = np.ones((cam.height, cam.width, 4), dtype=np.float32)
+        rgba[:, :, :3] = np.minimum(halo, EMISSION_CAP)[::-1]  # Blender images start at the bottom row
+        img.pixels.foreach_set(rgba.ravel())
+        img.update()
+        self._glare_tex.image = img
+        self._glare_bg.inputs["Strength"].default_value = 1.0
+
     # ---------------------------------------------------------------- render
     def directions(self, pose: Pose) -> np.ndarray:
         """Apparent star directions from the pose: parallax, and aberration by its velocity with --aberration."""
@@ -559,6 +799,8 @@ class BlenderRenderer:
         self._set_emission(sigma)
         if changed:
             self.mesh.update()
+        if self.has_bodies:
+            self._set_bodies(pose, camera, axes)
         render = self.scene.render
         render.resolution_x, render.resolution_y = cam.width, cam.height
         obj = self.cameras[camera]

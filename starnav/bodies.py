@@ -491,3 +491,104 @@ def heliocentric_positions(config: Any, epoch_tdb: str, names: tuple[str, ...]) 
     view = body_view_at(config, epoch_tdb, np.zeros(3), names)
     return view.unit * view.distance[:, None]
 
+
+
+# ---------------------------------------------------------------------------------------------------
+# For the Blender engines (blender_gen/scene.py): which bodies a camera draws and how, computed here so
+# that the Blender side only places objects.  The classification is render_bodies' own.
+
+
+@dataclass(frozen=True)
+class CameraBody:
+    """One body as one camera draws it: a point source like a star (``resolved`` False) or a blurred disc."""
+
+    name: str
+    unit: np.ndarray
+    """Apparent unit direction, world frame (light time, and aberration when on)."""
+    angular_radius: float
+    """Radians."""
+    flux: float
+    """Total linear signal."""
+    rgb: np.ndarray
+    """Linear colour at unit luminance."""
+    resolved: bool
+
+
+def camera_bodies(view: BodyView, cam: CameraModel, attitude: np.ndarray, sigma: float) -> list[CameraBody]:
+    """The bodies of ``view`` that :func:`render_bodies` draws in camera ``cam``, with its classification.
+
+    Unresolved (radius below ``RESOLVED_RADIUS_PX`` px): drawn when it projects within the
+    PSF stamp's margin of the image.  Resolved: drawn unless the disc is nowhere near the
+    image.  A probe inside a body draws nothing of it.  (The Sun's glare: :func:`camera_glare`.)
+    """
+    from starnav.reference import stamp_radius
+
+    margin = stamp_radius(sigma) + 1.0
+    inside = cam.project(view.unit, attitude, margin)[2]
+    radius_px = view.angular_radius * max(cam.fx, cam.fy)
+    fwd = cam.axes(attitude)[2]
+    out = []
+    for k, name in enumerate(view.names):
+        if view.distance[k] * UNITS_KM <= RADIUS_KM[name]:
+            continue
+        resolved = bool(radius_px[k] >= RESOLVED_RADIUS_PX)
+        if not resolved and not inside[k]:
+            continue
+        if resolved:
+            off = math.acos(max(-1.0, min(1.0, float(fwd @ view.unit[k]))))
+            if off - view.angular_radius[k] > math.atan(cam.half_diagonal_tan) + margin / cam.fx + 0.05:
+                continue
+        out.append(CameraBody(name=name, unit=np.array(view.unit[k], dtype=np.float64),
+                              angular_radius=float(view.angular_radius[k]), flux=float(view.flux[k]),
+                              rgb=np.array(view.rgb[k], dtype=np.float64), resolved=resolved))
+    return out
+
+
+DISC_PROFILE_SAMPLES = 256
+"""Radial samples of :func:`disc_profile`'s table."""
+
+
+def disc_profile(radius_px: float, sigma_px: float, samples: int = DISC_PROFILE_SAMPLES) -> tuple[float, np.ndarray, float]:
+    """The radial profile of a disc of unit surface brightness and radius ``radius_px`` blurred by a Gaussian of ``sigma_px``.
+
+    Returns ``(r_max, values, integral)``: ``values[i]`` at ``r = (i + 0.5) r_max / samples`` px
+    from the centre, ``r_max = radius_px + stamp_radius(sigma_px) + 1`` (the reference's reach: its
+    disc points are splatted over stamps of that half-width), the last value 0, and ``integral`` the
+    table's image integral ``sum 2 pi r P(r) dr`` in px^2 (about ``pi radius_px^2``), by which a
+    total flux is divided to give the surface brightness.  Exact up to quadrature: ``P(r)`` is the
+    Gaussian's mass over the disc, ``int g(x - r) erf(sqrt(R^2 - x^2) / (sigma sqrt 2)) dx`` over
+    ``x = R sin t``.
+    """
+    from starnav.reference import erf, stamp_radius
+
+    R, s = float(radius_px), float(sigma_px)
+    r_max = R + stamp_radius(s) + 1.0
+    dr = r_max / samples
+    r = (np.arange(samples) + 0.5) * dr
+    m = 512
+    t = (np.arange(m) + 0.5) / m * math.pi - math.pi / 2.0
+    x = R * np.sin(t)
+    chord = R * np.cos(t)
+    dx = R * np.cos(t) * (math.pi / m)
+    g = np.exp(-((x[None, :] - r[:, None]) ** 2) / (2.0 * s * s)) / (math.sqrt(2.0 * math.pi) * s)
+    values = (g * erf(chord / (math.sqrt(2.0) * s))[None, :] * dx[None, :]).sum(axis=1)
+    values[-1] = 0.0
+    integral = float((values * 2.0 * math.pi * r).sum() * dr)
+    return r_max, values, integral
+
+
+def camera_glare(view: BodyView, cam: CameraModel, attitude: np.ndarray, exclusion_deg: float,
+                 pixels: PixelDirections | None = None) -> np.ndarray | None:
+    """The Sun's glare in one camera as :func:`render_bodies` adds it: linear (H, W, 3) (row 0 at the top), or None.
+
+    :func:`glare` itself, kept where it reaches 1e-6 (the reference's rule) and tinted by the Sun's colour.
+    """
+    if "sun" not in view.names:
+        return None
+    k = view.index("sun")
+    pixels = PixelDirections(cam) if pixels is None else pixels
+    halo = glare(cam, pixels, attitude, view.unit[k], float(view.angular_radius[k]), float(view.flux[k]), exclusion_deg)
+    if halo is None:
+        return None
+    halo = np.where(halo >= 1e-6, halo, 0.0)
+    return (halo[:, None] * view.rgb[k][None, :]).reshape(cam.height, cam.width, 3)
