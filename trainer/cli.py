@@ -106,6 +106,9 @@ def _train_options(f: Callable[..., Any]) -> Callable[..., Any]:
         click.option("--cache/--no-cache", default=D.cache, show_default=True,
                      help="decode and pool every image once before the first epoch and keep the inputs in memory "
                           "(N x input size; for runs bound by PNG decoding, small --image-size)"),
+        click.option("--time-input/--no-time-input", default=D.time_input, show_default=True,
+                     help="feed each sample's epoch (epoch_tdb) to the model beside the image features: for datasets "
+                          "made with --epoch-range (e.g. --preset solar)"),
         click.option("--stars", type=int, default=D.stars, show_default=True,
                      help="stars_ models: brightest detections per camera"),
         click.option("--weights", default=D.weights, show_default=True, help="none | imagenet (local torch hub cache only) | PATH to weights"),
@@ -209,16 +212,19 @@ def eval_cmd(run: str, data_dir: str, split: str, which: str, device: str, batch
 @click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto", show_default=True)
 @click.option("--skip-bad", is_flag=True, help="for a DATA_DIR: drop bad rows")
 @click.option("--refine", is_flag=True, help="for a DATA_DIR: refine each pose with the pose solver (adds status, sigma columns)")
+@click.option("--epoch", default=None, metavar="ISO",
+              help="for images: their time (ISO 8601, TDB); required when RUN was trained with --time-input")
 @_guard
 def predict_cmd(run: str, inputs: tuple[str, ...], as_json: bool, out: str | None, which: str, split: str, device: str,
-                skip_bad: bool, refine: bool) -> None:
+                skip_bad: bool, refine: bool, epoch: str | None) -> None:
     """Print the pose for RUN TOP.png BOTTOM.png (one image per camera of the run's rig), or for every sample of RUN DATA_DIR.
 
     Seed runs give x, z (1e6 km) and yaw (deg); full-pose runs x, z, y, the quaternion qw..qz and the velocity.
+    A run trained with --time-input needs the images' --epoch (a DATA_DIR's samples carry theirs).
     """
     from trainer.predict import run_predict
 
-    run_predict(run, inputs, which, device, split, as_json, out, skip_bad, log=click.echo, refine=refine)
+    run_predict(run, inputs, which, device, split, as_json, out, skip_bad, log=click.echo, refine=refine, epoch=epoch)
 
 
 def predictions_csv(run: Path | str, data_dir: Path | str, split: str, out: Path) -> None:

@@ -172,11 +172,14 @@ class PairDataset(Dataset):
     """Image pairs (or star lists) of the given samples with encoded targets.
 
     Item ``j`` is sample ``j % len`` in epoch ``j // len`` (see :class:`EpochSampler`); with
-    ``augment='yaw90'`` the epoch and index pick its quarter turns.
+    ``augment='yaw90'`` the epoch and index pick its quarter turns.  Items are ``(input, target, index)``;
+    with ``times`` (``--time-input``: one row of time features per sample, :mod:`trainer.timeinput`) the
+    input is the pair ``(image, time features)``.
     """
 
     def __init__(self, samples: Sequence[Sample], spec: InputSpec, target: str, position_range: float,
-                 augment: str = "none", seed: int = 0, cache: dict[int, torch.Tensor] | None = None, codec: Any = None):
+                 augment: str = "none", seed: int = 0, cache: dict[int, torch.Tensor] | None = None, codec: Any = None,
+                 times: torch.Tensor | None = None):
         from trainer.codec import SeedCodec
 
         self.samples = list(samples)
@@ -187,23 +190,29 @@ class PairDataset(Dataset):
         self.cache = cache if cache is not None else {}
         self.targets = (torch.from_numpy(self.codec.encode(self.samples)) if self.samples
                         else torch.zeros(0, self.codec.outputs))
+        if times is not None and len(times) != len(self.samples):
+            raise ValueError(f"times: {len(times)} rows for {len(self.samples)} samples")
+        self.times = times
 
     def __len__(self) -> int:
         return len(self.samples)
 
-    def __getitem__(self, j: int) -> tuple[torch.Tensor, torch.Tensor, int]:
+    def __getitem__(self, j: int) -> tuple[Any, torch.Tensor, int]:
         epoch, i = divmod(int(j), len(self.samples))
         s = self.samples[i]
         x = self.cache.get(s.index)
         if x is None:
             x = load_input(self.spec, *sample_paths(self.spec, s))
+        y = self.targets[i]
         if self.augment == "yaw90":
             q = quarter_turns(self.seed, epoch, s.index)
             if q:
                 y = torch.from_numpy(targets.encode(np.array([s.x]), np.array([s.z]), np.array([s.yaw_deg + 90.0 * q]),
                                                     self.target, self.position_range)[0])
-                return augment_pair(x, self.spec, q), y, s.index
-        return x, self.targets[i], s.index
+                x = augment_pair(x, self.spec, q)
+        if self.times is not None:
+            return (x, self.times[i]), y, s.index
+        return x, y, s.index
 
 
 def _star_item(args: tuple[int, str, str, int]) -> tuple[int, torch.Tensor]:

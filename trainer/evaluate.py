@@ -15,6 +15,7 @@ from trainer.codec import codec_from_meta, general_labels
 from trainer.data import spec_problem
 from trainer.infer import predict_samples, spec_of
 from trainer.metrics import finite_or_none
+from trainer.timeinput import check_samples as check_time_samples
 from starnav.split import assign
 from starnav.validate import Sample
 from starnav.validate import load_checked
@@ -61,6 +62,7 @@ def evaluate(run: Path, data_dir: Path, split: str = "test", which: str = "best"
     samples = select(check.samples, split, meta["split"])
     if not samples:
         raise TrainerError(f"--split {split}: no samples of {data_dir} fall in this split")
+    check_time_samples(meta, samples, str(data_dir), log)
     codec = codec_from_meta(meta)
     if codec.full != general_labels(samples):
         raise TrainerError(f"{data_dir}: its labels are {'general' if general_labels(samples) else 'the seed form'}; "
@@ -76,6 +78,8 @@ def evaluate(run: Path, data_dir: Path, split: str = "test", which: str = "best"
         "data_dir": str(data_dir.resolve()), "checkpoint": str(path), "epoch": ckpt["epoch"], "arch": meta["arch"],
         "target": meta["target"], "skipped_bad_rows": check.bad_rows,
     })
+    if meta.get("time"):
+        report["time_input"] = list(meta["time"]["features"])
     if codec.full:
         report.update(rig=check.config.get("rig", "seed"), attitude=check.config.get("attitude", "yaw"),
                       velocity=check.config.get("velocity", "none"), aberration=bool(check.config.get("aberration", False)))

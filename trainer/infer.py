@@ -14,6 +14,7 @@ from trainer import targets
 from trainer.codec import codec_from_meta
 from trainer.data import InputSpec, PairDataset
 from trainer.model import build_model
+from trainer.timeinput import build_time_model, model_inputs, sample_times, scaling_from_meta
 from starnav.validate import Sample
 
 
@@ -36,7 +37,7 @@ def outputs_for(model: torch.nn.Module, dataset: PairDataset, device: torch.devi
     idx, outs = [], []
     for x, _, index in loader:
         with autocast(device, amp):
-            out = model(x.to(device, non_blocking=True))
+            out = model(*model_inputs(x, device))
         outs.append(out.float().cpu().numpy())
         idx.append(np.asarray(index))
     model.train(was_training)
@@ -61,7 +62,8 @@ def truth_of(samples: Sequence[Sample]) -> dict[str, np.ndarray]:
 def model_from_checkpoint(ckpt: dict[str, Any]) -> torch.nn.Module:
     """The network of a checkpoint, weights loaded, on CPU, in eval mode."""
     meta = ckpt["meta"]
-    model = build_model(meta["arch"], meta["input"]["channels"], codec_from_meta(meta).outputs, "none", meta.get("norm", "batch"))
+    build = build_time_model if scaling_from_meta(meta) is not None else build_model
+    model = build(meta["arch"], meta["input"]["channels"], codec_from_meta(meta).outputs, "none", meta.get("norm", "batch"))
     model.load_state_dict(ckpt["model"])
     return model.eval()
 
@@ -78,11 +80,16 @@ def spec_of(ckpt: dict[str, Any]) -> InputSpec:
 
 def predict_samples(ckpt: dict[str, Any], samples: Sequence[Sample], device: torch.device,
                     batch_size: int = 32, workers: int = 0, model: torch.nn.Module | None = None) -> dict[str, np.ndarray]:
-    """Predicted poses and 'index' for samples, in their order: the codec's keys (seed: x, z in 1e6 km, yaw deg)."""
+    """Predicted poses and 'index' for samples, in their order: the codec's keys (seed: x, z in 1e6 km, yaw deg).
+
+    A run trained with ``--time-input`` reads each sample's ``epoch_tdb`` with the run's own time scaling.
+    """
     meta = ckpt["meta"]
     codec = codec_from_meta(meta)
     model = (model or model_from_checkpoint(ckpt)).to(device)
-    ds = PairDataset(samples, spec_of(ckpt), meta["target"], meta["data"]["position_range"], codec=codec)
+    scaling = scaling_from_meta(meta)
+    times = None if scaling is None else sample_times(scaling, samples, "the dataset")
+    ds = PairDataset(samples, spec_of(ckpt), meta["target"], meta["data"]["position_range"], codec=codec, times=times)
     idx, out = outputs_for(model, ds, device, batch_size, workers, amp=False)
     pred = codec.decode(out)
     pred["index"] = idx

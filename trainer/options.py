@@ -18,6 +18,11 @@ NORMS = ("batch", "group")
 AUGMENTS = ("none", "yaw90")
 DOWNSAMPLE = ("sum", "max")
 """Pooling methods that keep point sources: area sum (a star's signal) or max (its peak)."""
+TIME_FEATURES = ("t", "sin_year", "cos_year")
+"""``--time-input``'s features of a sample's epoch (trainer.timeinput): years since J2000 scaled by the training
+range, and the Earth's orbital phase."""
+TIME_HIDDEN = 256
+"""Width of the hidden layer of the head that reads image and time features together (``--time-input``)."""
 
 
 @dataclass
@@ -54,6 +59,7 @@ class TrainConfig:
     stars: int = 512
     time_limit: float | None = None
     cache: bool = False
+    time_input: bool = False
 
     def check(self) -> None:
         """TrainerError naming the first impossible option."""
@@ -89,6 +95,9 @@ class TrainConfig:
             raise TrainerError(f"--time-limit must be a positive number of minutes, got {self.time_limit}")
         if self.online_samples < 1:
             raise TrainerError(f"--online-samples must be >= 1, got {self.online_samples}")
+        if self.time_input and self.online:
+            raise TrainerError("--time-input: --online renders samples without epochs; train on a DATA_DIR made with "
+                               "--epoch-range (without --online)")
         if not self.data_dir and not self.online:
             raise TrainerError("give a DATA_DIR, --online CONFIG, or both")
         self.split = parse_fractions(self.split)

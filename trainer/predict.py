@@ -16,19 +16,37 @@ from trainer.data import load_input
 from trainer.codec import codec_from_meta
 from trainer.infer import check_image_files, model_from_checkpoint, predict_samples, spec_of
 from trainer.metrics import KM_PER_UNIT
+from trainer.timeinput import check_samples as check_time_samples
+from trainer.timeinput import julian_years, scaling_from_meta
 from starnav.validate import load_checked
 
 
-def predict_images(ckpt: dict[str, Any], paths: Sequence[Path], device: torch.device) -> dict[str, float]:
-    """The pose of one sample from one image per camera, in the run's camera order."""
+def predict_images(ckpt: dict[str, Any], paths: Sequence[Path], device: torch.device,
+                   epoch: str | None = None) -> dict[str, float]:
+    """The pose of one sample from one image per camera, in the run's camera order.
+
+    ``epoch`` (ISO 8601, TDB): the images' time, required for a run trained with ``--time-input`` and refused otherwise.
+    """
     spec = spec_of(ckpt)
+    scaling = scaling_from_meta(ckpt["meta"])
+    if scaling is not None and epoch is None:
+        raise TrainerError("--epoch: the run was trained with --time-input; give the images' time, --epoch ISO8601 (TDB)")
+    if scaling is None and epoch is not None:
+        raise TrainerError("--epoch: the run was trained without --time-input; drop --epoch")
+    inputs = [] if scaling is None else [torch.from_numpy(scaling.features([_epoch_text(epoch)]))]
     check_image_files(paths, spec)
     x = load_input(spec, *paths)[None]
     model = model_from_checkpoint(ckpt).to(device)
     with torch.no_grad():
-        out = model(x.to(device)).float().cpu().numpy()
+        out = model(x.to(device), *(t.to(device) for t in inputs)).float().cpu().numpy()
     codec = codec_from_meta(ckpt["meta"])
     return codec.pose_dicts(codec.decode(out))[0]
+
+
+def _epoch_text(epoch: str | None) -> str:
+    """``--epoch`` checked (TrainerError naming the option when it is not an ISO 8601 date)."""
+    julian_years(str(epoch), "--epoch")
+    return str(epoch)
 
 
 def predict_pair(ckpt: dict[str, Any], top: Path, bottom: Path, device: torch.device) -> dict[str, float]:
@@ -38,8 +56,11 @@ def predict_pair(ckpt: dict[str, Any], top: Path, bottom: Path, device: torch.de
 
 def run_predict(run: Path, inputs: Sequence[str], which: str = "best", device: str = "auto", split: str = "all",
                 as_json: bool = False, out: Path | None = None, skip_bad: bool = False, log=print,
-                refine: bool = False) -> list[dict[str, Any]]:
+                refine: bool = False, epoch: str | None = None) -> list[dict[str, Any]]:
     """Predict and print (or write to ``out``: .json or .csv) the poses; returns them.
+
+    ``epoch`` (ISO 8601, TDB): the images' time for a run trained with ``--time-input`` (a DATA_DIR's samples carry
+    their own ``epoch_tdb``; ``epoch`` is refused there).
 
     With ``refine`` (a DATA_DIR only) each pose seeds the pose solver; solved samples take the
     solver's pose and every row gains ``status``, ``sigma_x_km``, ``sigma_z_km`` and ``sigma_yaw_arcsec``.
@@ -54,16 +75,21 @@ def run_predict(run: Path, inputs: Sequence[str], which: str = "best", device: s
         for p in paths:
             if not p.is_file():
                 raise TrainerError(f"{p}: no such image file")
-        poses = [{**{c: str(p) for c, p in zip(cameras, paths)}, **predict_images(ckpt, paths, dev)}]
+        poses = [{**{c: str(p) for c, p in zip(cameras, paths)}, **predict_images(ckpt, paths, dev, epoch)}]
+        if epoch is not None:
+            poses[0]["epoch_tdb"] = str(epoch)
     elif len(paths) == 1:
         data = paths[0]
         if data.is_file():
             raise TrainerError(f"{data}: give {' '.join(c.upper() for c in cameras)} images, or a dataset folder")
+        if epoch is not None:
+            raise TrainerError(f"--epoch is for images; the samples of {data} carry their own epoch_tdb")
         check = load_checked(data, spec_of(ckpt).kind, skip_bad, log=lambda m: log(m, err=True))
         compatible(ckpt, check.config, data, lambda m: log(m, err=True))
         samples = select(check.samples, split, ckpt["meta"]["split"])
         if not samples:
             raise TrainerError(f"--split {split}: no samples of {data} fall in this split")
+        check_time_samples(ckpt["meta"], samples, str(data), lambda m: log(m, err=True))
         if refine and codec.full:
             raise TrainerError("--refine: the hybrid refines the seed's (x, z, yaw) poses; for general rigs run starnav solve")
         pred = predict_samples(ckpt, samples, dev)

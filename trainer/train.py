@@ -32,6 +32,7 @@ from trainer.errors import TrainerError
 from trainer.infer import autocast, outputs_for, spec_of
 from trainer.model import build_model
 from trainer.options import TrainConfig
+from trainer.timeinput import build_time_model, model_inputs, sample_times, scaling_for
 from starnav.split import assign, parse_fractions
 from starnav.config import ConfigError
 from starnav.dataset import DatasetError
@@ -213,6 +214,15 @@ def _check_full_pose_options(cfg: TrainConfig, config: dict[str, Any], online: b
         raise TrainerError(f"--online renders the seed's label form; {cfg.data_dir} has general labels ({probe})")
 
 
+def _check_time_options(cfg: TrainConfig) -> None:
+    """TrainerError for options ``--time-input`` cannot go with (``--online`` is refused by TrainConfig.check)."""
+    from trainer.archs import STAR_ARCHS
+
+    if cfg.arch in STAR_ARCHS:
+        raise TrainerError(f"--time-input: --arch {cfg.arch} reads star lists of the seed's two cameras; "
+                           "use an image model such as resnet18")
+
+
 def train(cfg: TrainConfig, log: Callable[[str], None] = print, resume: bool = False) -> Path:
     """Train as configured; returns the run folder.  ``resume``: continue cfg.out from its last.pt."""
     dist = distributed.setup(cfg.device)
@@ -228,6 +238,8 @@ def _train(cfg: TrainConfig, dist: distributed.Dist, log: Callable[[str], None],
         torch.use_deterministic_algorithms(True, warn_only=True)
     else:
         torch.backends.cudnn.benchmark = True
+    if cfg.time_input:
+        _check_time_options(cfg)
     online = None
     if cfg.online:
         from trainer.online import parse_online
@@ -256,6 +268,7 @@ def _train(cfg: TrainConfig, dist: distributed.Dist, log: Callable[[str], None],
     codec = codec_for(cfg.target, config, check.samples, cfg.data_dir)
     if codec.full:
         _check_full_pose_options(cfg, config, online is not None)
+    scaling = scaling_for(config, check.samples, cfg.data_dir) if cfg.time_input else None
     spec = input_spec(config, cfg.input, cfg.image_size, cfg.downsample, cfg.channels, stars, codec.full)
     resolution = spec.resolution
     parts = _splits(cfg, check)
@@ -278,7 +291,8 @@ def _train(cfg: TrainConfig, dist: distributed.Dist, log: Callable[[str], None],
 
     seed_everything(cfg.seed)
     outputs = codec.outputs
-    net = build_model(cfg.arch, cfg.channels, outputs, cfg.weights, cfg.norm).to(device)
+    net = (build_time_model if scaling is not None else build_model)(cfg.arch, cfg.channels, outputs, cfg.weights,
+                                                                        cfg.norm).to(device)
     model: torch.nn.Module = net
     if dist.active:
         model = torch.nn.parallel.DistributedDataParallel(net, device_ids=[device.index] if device.type == "cuda" else None)
@@ -298,12 +312,17 @@ def _train(cfg: TrainConfig, dist: distributed.Dist, log: Callable[[str], None],
                  "distance_model": config.get("distance_model"), "radius": config.get("radius"),
                  "sampler": config.get("sampler"), "config": config},
     }
+    if scaling is not None:
+        meta["time"] = scaling.meta()
     history: list[dict[str, Any]] = []
     start_epoch, best_loss, since_best = 0, float("inf"), 0
     if resume:
         state = checkpoint.load(run / checkpoint.LAST)
         if dataclasses.asdict(spec_of(state)) != meta["input"] or state["meta"]["data"]["config"] != config:
             raise TrainerError(f"--resume: {run / checkpoint.LAST} was trained on another dataset configuration or input")
+        if state["meta"].get("time") != meta.get("time"):
+            raise TrainerError(f"--resume: {run / checkpoint.LAST} was trained "
+                               f"{'with' if state['meta'].get('time') else 'without'} --time-input; resume it as it was")
         net.load_state_dict(state["model"])
         opt.load_state_dict(state["optimizer"])
         sched.load_state_dict(state["scheduler"])
@@ -329,7 +348,8 @@ def _train(cfg: TrainConfig, dist: distributed.Dist, log: Callable[[str], None],
             "machine": platform.platform(), "command": " ".join(sys.argv), "resumed_at_epoch": start_epoch if resume else None,
         }
         write_text_atomic(run / "config.json", json.dumps(info, indent=2, default=str) + "\n")
-        log(f"{run}: {cfg.arch} on {device} x{dist.world}, input {'x'.join(map(str, spec.shape()))}, "
+        log(f"{run}: {cfg.arch} on {device} x{dist.world}, input {'x'.join(map(str, spec.shape()))}"
+            f"{' + time (' + ', '.join(meta['time']['features']) + ')' if scaling is not None else ''}, "
             f"{len(train_s)} train / {len(val_s)} val / {len(parts['test'])} test samples")
 
     val_part = val_s[dist.rank::dist.world]
@@ -339,8 +359,11 @@ def _train(cfg: TrainConfig, dist: distributed.Dist, log: Callable[[str], None],
         cache = preload_inputs(list(train_s) + list(val_part), spec, max(1, cfg.workers), log)
     else:
         cache = None
-    train_ds: Any = PairDataset(train_s, spec, codec.target, position_range, cfg.augment, cfg.seed, cache, codec=codec)
-    val_ds = PairDataset(val_part, spec, codec.target, position_range, cache=cache, codec=codec)
+    train_t = None if scaling is None else sample_times(scaling, train_s, cfg.data_dir)
+    val_t = None if scaling is None else sample_times(scaling, val_part, cfg.data_dir)
+    train_ds: Any = PairDataset(train_s, spec, codec.target, position_range, cfg.augment, cfg.seed, cache, codec=codec,
+                                times=train_t)
+    val_ds = PairDataset(val_part, spec, codec.target, position_range, cache=cache, codec=codec, times=val_t)
     if online is not None:
         from trainer.online import OnlineDataset
 
@@ -365,16 +388,16 @@ def _train(cfg: TrainConfig, dist: distributed.Dist, log: Callable[[str], None],
         total, count = 0.0, 0
         bar = tqdm(loader, desc=f"epoch {epoch + 1}/{cfg.epochs}", disable=not show, leave=False, dynamic_ncols=True)
         for x, y, _ in bar:
-            x, y = x.to(device, non_blocking=True), y.to(device, non_blocking=True)
+            inputs, y = model_inputs(x, device), y.to(device, non_blocking=True)
             opt.zero_grad(set_to_none=True)
             with autocast(device, amp):
-                out = model(x)
+                out = model(*inputs)
             loss = F.mse_loss(out.float(), y)
             scaler.scale(loss).backward()
             scaler.step(opt)
             scaler.update()
-            total += float(loss.detach()) * len(x)
-            count += len(x)
+            total += float(loss.detach()) * len(y)
+            count += len(y)
             bar.set_postfix(loss=f"{total / count:.4g}")
         total, count = dist.sum([total, count])
         train_loss = total / max(count, 1)
