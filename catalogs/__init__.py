@@ -12,6 +12,8 @@ Public API::
     load_catalog(path=None, mag_limit=DEFAULT_MAG_LIMIT) -> StarTable
     detect_format(path) -> str
     expected_star_count(mag_limit) -> float   # whole-sky count, for the "too few stars" warning
+    at_epoch(table, year) -> StarTable        # positions moved from J2000.0 by proper motion
+    proper_motions(table) -> (pmra, pmdec)    # mas/yr, from the table's <stem>_pm.csv
 
 Every reader takes units and columns from its format's specification and checks
 every record; a bad record raises ``CatalogError("<file>: line N: field <name>: ...")``.
@@ -21,7 +23,8 @@ from __future__ import annotations
 
 from .errors import CatalogError
 from .loader import DEFAULT_MAG_LIMIT, DEFAULT_TABLE, detect_format, expected_star_count, load_catalog
+from .propermotion import at_epoch, proper_motions
 from .table import DEFAULT_BV, FAR_DISTANCE_PC, StarTable
 
 __all__ = ["CatalogError", "DEFAULT_BV", "DEFAULT_MAG_LIMIT", "DEFAULT_TABLE", "FAR_DISTANCE_PC",
-           "StarTable", "detect_format", "expected_star_count", "load_catalog"]
+           "StarTable", "at_epoch", "detect_format", "expected_star_count", "load_catalog", "proper_motions"]
