@@ -6,7 +6,10 @@ detects stars with :func:`starnav.detect.detect_stars_robust`; solves with
 :mod:`starnav.tracker`.  Prints one line; ``--json`` writes the keys ``status``,
 ``ra_deg``, ``dec_deg``, ``roll_deg``, ``fov_deg``, ``matched``, ``rmse_arcsec``,
 ``rotation`` (3x3, camera to ICRS; camera x right, y down, z boresight),
-``seconds`` (centroiding + solving) and also ``detected``, ``k1``, ``image``.
+``seconds`` (centroiding + solving) and also ``detected``, ``k1``, ``epoch``, ``image``.
+``--epoch YEAR`` moves the catalogue's stars from J2000.0 to the frame's date by
+their proper motions (``catalogs.at_epoch``) before verifying and fitting; the
+boresight stays in ICRS axes.
 Exit status: 0 solved, 1 the solve failed (the status says why), 2 a usage error
 or an unreadable file (one line on stderr).
 
@@ -28,7 +31,7 @@ from typing import Sequence
 import numpy as np
 
 from starnav.detect import detect_stars_robust
-from starnav.tracker import FOV_MAX, FOV_MIN, MIN_STARS, Solution, load_database, solve
+from starnav.tracker import FOV_MAX, FOV_MIN, MIN_STARS, PatternDatabase, Solution, at_positions, load_database, solve
 
 SATURATED_FRACTION = 0.5
 """A frame with this fraction of its pixels at the top code is called saturated."""
@@ -143,18 +146,45 @@ def saturated_fraction(pixels: np.ndarray, max_code: float) -> float:
     return float(np.count_nonzero(top >= hi)) / top.size
 
 
+_EPOCH_DBS: dict[tuple[int, float], tuple[PatternDatabase, PatternDatabase]] = {}
+
+
+def epoch_database(stars, fov_deg: float, epoch: float | None = None) -> PatternDatabase:
+    """The database for ``fov_deg`` with its stars at the Julian ``epoch`` (None: the table's own, J2000.0).
+
+    The patterns come from :func:`starnav.tracker.load_database` (cached on
+    disk); the positions are the table moved by :func:`catalogs.at_epoch`,
+    kept in memory per database and epoch.  ``CatalogError`` when the table has
+    no proper motions, ``ValueError`` for an epoch outside 1800..2200.
+    """
+    db = load_database(stars, fov_deg)
+    if epoch is None:
+        return db
+    key = (id(db), float(epoch))
+    hit = _EPOCH_DBS.get(key)
+    if hit is None or hit[0] is not db:
+        from catalogs import at_epoch
+
+        hit = (db, at_positions(db, at_epoch(stars, float(epoch))))
+        _EPOCH_DBS[key] = hit
+    return hit[1]
+
+
 def solve_pixels(pixels: np.ndarray, fov_deg: float, max_code: float | None = None, stars=None,
-                 distortion: bool = True, max_stars: int = 60, psf_sigma: float = 1.2) -> tuple[Solution, int]:
+                 distortion: bool = True, max_stars: int = 60, psf_sigma: float = 1.2,
+                 epoch: float | None = None) -> tuple[Solution, int]:
     """Detect and solve one frame; returns the :class:`Solution` (``seconds`` covers both) and the detection count.
 
-    Never raises on bad pixels: blank, saturated or starless frames give a
-    failed status with the reason.
+    ``epoch`` (a Julian year, e.g. 2024.5) moves the catalogue stars to the
+    frame's date by proper motion (see :func:`epoch_database`); None uses the
+    table's J2000.0 positions.  Never raises on bad pixels: blank, saturated or
+    starless frames give a failed status with the reason.
     """
     if stars is None:
         from catalogs import load_catalog
 
         stars = load_catalog()
-    db = load_database(stars, fov_deg)  # outside the timing: built once, then cached
+    db = epoch_database(stars, fov_deg, epoch)  # outside the timing: built once, then cached
     arr = np.asarray(pixels)
     code = _int_max(arr) if max_code is None else float(max_code)
     t0 = time.perf_counter()
@@ -177,8 +207,8 @@ def _finite(x: float) -> float | None:
     return float(x) if math.isfinite(x) else None
 
 
-def solution_dict(sol: Solution, image: str = "") -> dict:
-    """The JSON record of a solve (NaN becomes null)."""
+def solution_dict(sol: Solution, image: str = "", epoch: float | None = None) -> dict:
+    """The JSON record of a solve (NaN becomes null); ``epoch`` is the catalogue epoch used (None: J2000.0)."""
     rot = sol.rotation if sol.solved else None
     return {
         "status": sol.status,
@@ -186,7 +216,8 @@ def solution_dict(sol: Solution, image: str = "") -> dict:
         "fov_deg": _finite(sol.fov_deg), "matched": int(sol.matched), "rmse_arcsec": _finite(sol.rmse_arcsec),
         "rotation": None if rot is None else [[float(v) for v in r] for r in rot],
         "seconds": round(float(sol.seconds), 6),
-        "detected": int(sol.detected), "k1": _finite(sol.k1) if sol.solved else None, "image": image,
+        "detected": int(sol.detected), "k1": _finite(sol.k1) if sol.solved else None,
+        "epoch": 2000.0 if epoch is None else float(epoch), "image": image,
     }
 
 
@@ -211,6 +242,9 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
     p.add_argument("--json", dest="json_path", default=None, metavar="PATH", help="also write the result as JSON")
     p.add_argument("--max-stars", type=int, default=60, help="brightest detections used (default 60)")
     p.add_argument("--psf-sigma", type=float, default=1.2, help="matched-filter width in px (default 1.2)")
+    p.add_argument("--epoch", type=float, default=None, metavar="YEAR",
+                   help="the frame's date as a Julian year (e.g. 2024.5): stars are moved there from J2000.0 "
+                        "by their proper motions (default: J2000.0 positions)")
     p.add_argument("--distortion", action=argparse.BooleanOptionalAction, default=True,
                    help="fit radial distortion k1 (default on)")
     return p
@@ -230,16 +264,21 @@ def main(argv: Sequence[str] | None = None, prog: str = "starnav solve-image") -
             raise UsageError(f"--psf-sigma must be between 0.3 and 10 px, got {args.psf_sigma:g}")
         if not math.isfinite(args.mag_limit):
             raise UsageError(f"--mag-limit must be a number, got {args.mag_limit}")
+        if args.epoch is not None and not (math.isfinite(args.epoch) and 1800.0 <= args.epoch <= 2200.0):
+            raise UsageError(f"--epoch must be a year between 1800 and 2200, got {args.epoch:g}")
         stars = load_catalog(args.catalog, args.mag_limit)
         if len(stars) < 50:
             raise UsageError(f"the catalogue has {len(stars)} stars at mag <= {args.mag_limit:g}; at least 50 needed")
+        if args.epoch is not None:
+            epoch_database(stars, args.fov, args.epoch)  # a catalogue without proper motions: exit 2 before reading
         pixels, code = read_image(args.image)
         sol, _ = solve_pixels(pixels, args.fov, code, stars, distortion=args.distortion, max_stars=args.max_stars,
-                              psf_sigma=args.psf_sigma)
+                              psf_sigma=args.psf_sigma, epoch=args.epoch)
         print(format_line(sol))
         if args.json_path:
             try:
-                Path(args.json_path).write_text(json.dumps(solution_dict(sol, str(args.image)), indent=2) + "\n")
+                Path(args.json_path).write_text(
+                    json.dumps(solution_dict(sol, str(args.image), args.epoch), indent=2) + "\n")
             except OSError as exc:
                 raise UsageError(f"--json {args.json_path}: cannot write ({exc.strerror})") from None
     except (UsageError, ImageError, CatalogError, ValueError) as exc:

@@ -39,6 +39,7 @@ from image up.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import itertools
 import math
@@ -252,6 +253,24 @@ def load_database(stars, fov_deg: float, use_cache: bool = True) -> PatternDatab
                 pass  # a read-only cache is not an error; the database lives in memory
     _MEMORY[key] = db
     return db
+
+
+def at_positions(db: PatternDatabase, stars) -> PatternDatabase:
+    """The same patterns, verified and fitted against ``stars``' positions (e.g. the table moved to a frame's epoch).
+
+    ``stars`` must hold the rows and magnitudes of the table ``db`` was built
+    from (``catalogs.at_epoch`` keeps both), only the positions differ.  The
+    pattern keys stay those of J2000.0: proper motions change a quad's edge
+    ratios by well under the ratio tolerance, while the fitted attitude uses
+    the moved positions.  ``ValueError`` if the magnitudes do not match.
+    """
+    order = np.argsort(np.asarray(stars.mag), kind="stable")
+    mag = np.asarray(stars.mag, dtype=np.float64)[order]
+    if mag.shape != db.mag.shape or not np.array_equal(mag, db.mag):
+        raise ValueError("at_positions: the stars are not the rows the database was built from")
+    unit = radec_to_equatorial(np.asarray(stars.ra_rad, dtype=np.float64)[order],
+                               np.asarray(stars.dec_rad, dtype=np.float64)[order])
+    return dataclasses.replace(db, unit=unit, source=f"{db.source} (positions moved)")
 
 
 @dataclass

@@ -18,7 +18,7 @@ import pytest
 from astropy.coordinates import SkyCoord
 from click.testing import CliRunner
 
-from catalogs import load_catalog
+from catalogs import DEFAULT_TABLE, at_epoch, load_catalog
 from starnav.cli import cli
 from starnav.frames import radec_to_equatorial
 from starnav.pngio import write_png
@@ -242,13 +242,45 @@ def test_cli_failed_solve_exit_1_with_json(tmp_path) -> None:
     (["{img}", "--fov", "20", "--max-stars", "3"], "--max-stars"),
     (["{img}", "--fov", "20", "--catalog", "{tmp}/nocat.csv"], "nocat.csv"),
     (["{img}", "--fov", "20", "--bogus"], "--bogus"),
+    (["{img}", "--fov", "20", "--epoch", "3000"], "--epoch must be a year between 1800 and 2200"),
+    (["{img}", "--fov", "20", "--epoch", "2024", "--catalog", "{tmp}/nopm.csv"], "nopm_pm.csv not found"),
 ])
 def test_usage_errors_one_line_exit_2(tmp_path, capsys, args, needle) -> None:
     img = tmp_path / "ok.png"
     write_png(img, np.zeros((32, 32), dtype=np.uint8))
     (tmp_path / "corrupt.png").write_bytes(b"\x89PNG\r\n\x1a\n" + b"garbage")
     (tmp_path / "text.tif").write_bytes(b"II*\x00 this is not a tiff")
+    (tmp_path / "nopm.csv").write_bytes(DEFAULT_TABLE.read_bytes())  # a star table without proper motions
     argv = [a.format(img=img, tmp=tmp_path) for a in args]
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert len(err.strip().splitlines()) == 1 and needle in err and "Traceback" not in err
+
+
+# ---------------------------------------------------------------- the frame's epoch
+
+def test_epoch_moves_the_catalogue_to_the_frame_date(stars) -> None:
+    # The Hyades in 2200: the cluster's common motion (about 0.1"/yr) and the field's other stars
+    # have moved 200 years' worth; solved at the frame's epoch the boresight is right, at J2000 it is not.
+    spec = FrameSpec(ra_deg=66.75, dec_deg=15.87, roll_deg=30.0, fov_deg=12.0, bits=16, seed=3)
+    frame = render_frame(spec, at_epoch(stars, 2200.0))
+    now, _ = solve_pixels(frame.pixels, 12.2, frame.max_code, stars, epoch=2200.0)
+    old, _ = solve_pixels(frame.pixels, 12.2, frame.max_code, stars)
+    assert now.solved and old.solved
+    err_now = boresight_error_arcsec(now.ra_deg, now.dec_deg, spec.ra_deg, spec.dec_deg)
+    err_old = boresight_error_arcsec(old.ra_deg, old.dec_deg, spec.ra_deg, spec.dec_deg)
+    assert err_now < 2.0 and err_old > 8.0, (err_now, err_old)
+    assert now.rmse_arcsec < 0.6 * old.rmse_arcsec
+
+
+def test_cli_epoch_in_json(tmp_path, stars) -> None:
+    spec = FrameSpec(ra_deg=213.9, dec_deg=19.2, roll_deg=-40.0, fov_deg=12.0, bits=16, seed=5)  # Arcturus
+    frame = render_frame(spec, at_epoch(stars, 2024.0))
+    img, js = tmp_path / "arcturus.png", tmp_path / "a.json"
+    write_png(img, frame.pixels)
+    assert main([str(img), "--fov", "12", "--epoch", "2024", "--json", str(js)]) == 0
+    rec = _check_json(js, spec)
+    assert rec["epoch"] == 2024.0
+    assert boresight_error_arcsec(rec["ra_deg"], rec["dec_deg"], spec.ra_deg, spec.dec_deg) < 2.0
+    assert main([str(img), "--fov", "12", "--json", str(js)]) == 0
+    assert json.loads(js.read_text())["epoch"] == 2000.0
