@@ -280,3 +280,21 @@ def test_two_process_gloo_run_with_time_input(solar, tmp_path):
     assert not any(k.startswith("module.") for k in ckpt["model"])
     shutil.rmtree(tmp_path / "ddp")
     assert math.isfinite(ckpt["best_val_loss"])
+
+
+def test_own_loop_dataset_gives_the_time_features(solar, seed_data):
+    from trainer.data import StarnavDataset
+    from trainer.errors import TrainerError
+
+    ds = StarnavDataset(solar, split="all", time_input=True)
+    labels = _labels(solar)
+    _, first = ds[0]
+    index = int(first["index"])
+    assert first["time"].shape == (3,)
+    a, b = _years("2025-01-01T00:00:00"), _years("2035-01-01T00:00:00")
+    t = _years(labels[index]["epoch_tdb"])
+    assert float(first["time"][0]) == pytest.approx((t - 0.5 * (a + b)) / (0.5 * (b - a)), abs=1e-5)
+    assert float(first["time"][1]) == pytest.approx(math.sin(2 * math.pi * t), abs=1e-5)
+    assert "time" not in StarnavDataset(solar, split="all")[0][1]
+    with pytest.raises(TrainerError, match="no epochs"):
+        StarnavDataset(seed_data, time_input=True)

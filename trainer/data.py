@@ -331,11 +331,14 @@ class StarnavDataset(Dataset):
     (qw, qx, qy, qz, body to world) and ``velocity`` (km/s) when labelled, and ``target``
     (the trainer's encoded target: ``target`` auto, yaw, theta or rot6d, see
     :mod:`trainer.targets`).  The split is the trainer's (hash of the index, ``fractions``).
+    With ``time_input=True`` (a dataset made with ``--epoch-range``) ``labels`` also has ``time``, the
+    sample's (t, sin_year, cos_year) features of :mod:`trainer.timeinput` under this dataset's scaling
+    (``ds.time_scaling``), what ``--time-input`` feeds the network.
     """
 
     def __init__(self, data_dir: Path | str, split: str = "train", image_size: int | None = None, channels: int = 3,
                  downsample: str = "sum", stars: int = 0, target: str = "auto",
-                 fractions: Sequence[float] = (0.7, 0.15, 0.15), input: str = "png"):
+                 fractions: Sequence[float] = (0.7, 0.15, 0.15), input: str = "png", time_input: bool = False):
         from starnav.config import ConfigError
         from starnav.dataset import DatasetError
         from starnav.split import parse_fractions, split_of
@@ -359,6 +362,13 @@ class StarnavDataset(Dataset):
         self.samples = [s for s in check.samples if split == "all" or split_of(s.index, fr) == split]
         self.target = self.codec.target
         self._targets = PairDataset(self.samples, self.spec, self.target, self.position_range, codec=self.codec).targets
+        self.time_scaling = None
+        self._times = None
+        if time_input:
+            from trainer.timeinput import sample_times, scaling_for
+
+            self.time_scaling = scaling_for(check.config, check.samples, str(data_dir))
+            self._times = sample_times(self.time_scaling, self.samples, str(data_dir))
 
     def __len__(self) -> int:
         return len(self.samples)
@@ -371,6 +381,8 @@ class StarnavDataset(Dataset):
             labels["quat"] = torch.tensor(s.quat, dtype=torch.float64)
         if s.velocity is not None:
             labels["velocity"] = torch.tensor(s.velocity, dtype=torch.float64)
+        if self._times is not None:
+            labels["time"] = self._times[i]
         return load_input(self.spec, *sample_paths(self.spec, s)), labels
 
     def decode(self, outputs: torch.Tensor | np.ndarray) -> dict[str, np.ndarray]:
