@@ -94,6 +94,10 @@ DISC_DISTANCE = 0.5 * RENDER_RADIUS
 DISC_PROFILE_SAMPLES = 1024
 """Samples of a resolved body's radial profile table (starnav.bodies.disc_profile)."""
 
+GLARE_DISTANCE = 0.3 * RENDER_RADIUS
+"""Distance (Blender units) of the glare screen: in front of the bodies and stars, which add over it.  (Behind the
+star shell, or as the world, the glare does not show through the stars' quads in Cycles 5.0: measured.)"""
+
 EMISSION_CAP = 1.0e4
 """Largest linear level a disc's surface brightness or the glare is given (the Sun's disc is ~1e9): the images
 clip at 1.0, so PNGs are unchanged; EXRs hold at most this much there instead of the unclipped value."""
@@ -557,27 +561,40 @@ class BlenderRenderer:
         mod = obj.modifiers.new("points", "NODES")
         mod.node_group = self.star_object.modifiers["points"].node_group
         self.body_points = obj
-        # The glare: the core's per-pixel image (starnav.bodies.camera_glare) shown by the world in window
-        # coordinates, so each pixel's background is exactly that pixel's value; stars and bodies add over it.
-        world = scene.world
-        if world.node_tree is None and hasattr(world, "use_nodes"):
-            world.use_nodes = True
-        tree = world.node_tree
-        tree.nodes.clear()
-        coords = tree.nodes.new("ShaderNodeTexCoord")
-        tex = tree.nodes.new("ShaderNodeTexImage")
+        # The glare: the core's per-pixel image (starnav.bodies.camera_glare) on a transparent screen that fills
+        # the camera's view, looked up in window coordinates, so each pixel gets exactly its own value; stars and
+        # bodies add over it.  (Not the world: Cycles 5.0 shows no world through the stars' transparent quads.)
+        mesh = bpy.data.meshes.new(f"{PREFIX}_glare")
+        mesh.from_pydata([(-1.0, -1.0, 0.0), (1.0, -1.0, 0.0), (1.0, 1.0, 0.0), (-1.0, 1.0, 0.0)], [], [(0, 1, 2, 3)])
+        mat = bpy.data.materials.new(f"{PREFIX}_glare")
+        if mat.node_tree is None:
+            mat.use_nodes = True
+        nodes, links = mat.node_tree.nodes, mat.node_tree.links
+        nodes.clear()
+        coords = nodes.new("ShaderNodeTexCoord")
+        tex = nodes.new("ShaderNodeTexImage")
         tex.interpolation = "Closest"
         tex.extension = "EXTEND"
-        bg = tree.nodes.new("ShaderNodeBackground")
-        bg.inputs["Strength"].default_value = 0.0
-        bg.inputs["Color"].default_value = (0.0, 0.0, 0.0, 1.0)
-        out = tree.nodes.new("ShaderNodeOutputWorld")
-        tree.links.new(coords.outputs["Window"], tex.inputs["Vector"])
-        tree.links.new(tex.outputs["Color"], bg.inputs["Color"])
-        tree.links.new(bg.outputs["Background"], out.inputs["Surface"])
-        self._glare_tex, self._glare_bg = tex, bg
-        if hasattr(world, "cycles") and hasattr(world.cycles, "sampling_method"):
-            world.cycles.sampling_method = "NONE"  # the world lights nothing: no importance map of the glare
+        links.new(coords.outputs["Window"], tex.inputs["Vector"])
+        emit = nodes.new("ShaderNodeEmission")
+        emit.inputs["Strength"].default_value = 1.0
+        links.new(tex.outputs["Color"], emit.inputs["Color"])
+        clear = nodes.new("ShaderNodeBsdfTransparent")
+        clear.inputs["Color"].default_value = (1.0, 1.0, 1.0, 1.0)
+        add = nodes.new("ShaderNodeAddShader")
+        links.new(clear.outputs[0], add.inputs[0])
+        links.new(emit.outputs[0], add.inputs[1])
+        out = nodes.new("ShaderNodeOutputMaterial")
+        links.new(add.outputs[0], out.inputs["Surface"])
+        if hasattr(mat, "cycles") and hasattr(mat.cycles, "emission_sampling"):
+            mat.cycles.emission_sampling = "NONE"
+        if hasattr(mat, "surface_render_method"):
+            mat.surface_render_method = "BLENDED"
+        mesh.materials.append(mat)
+        screen = bpy.data.objects.new(f"{PREFIX}_glare", mesh)
+        scene.collection.objects.link(screen)
+        screen.hide_render = True
+        self._glare_tex, self._glare_screen = tex, screen
 
     def _float_image(self, name: str, width: int, height: int) -> Any:
         img = self.bpy.data.images.new(name, width=width, height=height, alpha=True, float_buffer=True)
@@ -743,7 +760,7 @@ class BlenderRenderer:
             self._pixel_dirs[camera] = PixelDirections(cam)
         halo = camera_glare(view, cam, pose.attitude, self.config.sun_exclusion_deg, self._pixel_dirs[camera])
         if halo is None:
-            self._glare_bg.inputs["Strength"].default_value = 0.0
+            self._glare_screen.hide_render = True
             return
         img = self._glare_images.get(camera)
         if img is None:
@@ -753,7 +770,17 @@ class BlenderRenderer:
         img.pixels.foreach_set(rgba.ravel())
         img.update()
         self._glare_tex.image = img
-        self._glare_bg.inputs["Strength"].default_value = 1.0
+        from mathutils import Matrix
+
+        # The screen: a square at GLARE_DISTANCE on the boresight, larger than the view (window coordinates
+        # beyond [0, 1] fall outside the image).
+        half = GLARE_DISTANCE * min(1.5 * cam.half_diagonal_tan, 1e3)
+        m = camera_matrix(axes)
+        m[:3, 3] = axes[2] * GLARE_DISTANCE
+        m[:3, 0] *= half
+        m[:3, 1] *= half
+        self._glare_screen.matrix_world = Matrix(m.tolist())
+        self._glare_screen.hide_render = False
 
     # ---------------------------------------------------------------- render
     def directions(self, pose: Pose) -> np.ndarray:

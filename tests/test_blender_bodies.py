@@ -1,0 +1,224 @@
+"""Cycles and EEVEE render the Sun, the Moon and the planets as the reference renderer does (issue 12, item 3).
+
+Real pip-bpy renders of a 48 x 40, 6 degree camera (fx = 458 px), 8 samples, at 2030-01-01 TDB, with the
+attitude chosen from the core's own body directions (``starnav.bodies.body_view``, light time included):
+
+* Jupiter from 3.6e6 km beyond the Earth: an unresolved point (0.036 px radius) about 6 px right and 4 px
+  down of the centre: the centroid of each engine's EXR must lie within 0.25 px of the reference's;
+* the Moon from 161,000 km: a resolved disc of 4.96 px radius near the centre: its radius, measured from
+  the image's second moment (``<r^2> = R^2 / 2 + 2 sigma^2`` for a uniform disc blurred by a Gaussian),
+  within 0.5 px of the reference's, and the centroid within 0.25 px;
+* the Sun, 5 px off the boresight: a saturated disc in a camera flagged ``sun_in_view`` and so blinded by
+  the glare: the glare (the core's ``glare``) within 3 % of the reference's pixel by pixel, and the
+  saturated region's radius within 0.5 px.
+
+The zero point is lowered to -9 mag so that the Moon's disc is unsaturated (its radius is then a
+property of the disc, not of saturation) and the stars (mag > -1.5) fall to 1e-4 and less of full scale,
+a few percent of the faint Jupiter at most: the measurements are of the bodies.  Last, a small ``solar`` dataset generated with Cycles has byte-identical labels (epochs,
+attitudes, ``sun_in_view_<camera>`` flags) to the reference engine's, with both flag values present.
+
+(``starnav/config.py`` still refuses ``--bodies`` for the Blender engines; the configs here are resolved
+for the reference engine and then given the Blender engine, which is what the generator would run.)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import bpy  # noqa: F401  (the render extra: missing bpy is a failure, not a skip)
+
+from starnav.bodies import body_view, camera_bodies, heliocentric_positions
+from starnav.config import resolve
+from starnav.frames import matrix_to_quaternion
+from starnav.generate import run
+from starnav.imaging import linear_from_png_pixels, read_exr
+from starnav.pngio import read_png
+from starnav.poses import Pose
+from starnav.reference import ReferenceRenderer
+from starnav.sky import load_sky
+
+EPOCH = "2030-01-01T00:00:00.000000"
+RIG = """name = "narrow"
+[[camera]]
+name = "nav"
+forward = [0, 0, 1]
+up = [1, 0, 0]
+width = 48
+height = 40
+hfov_deg = 6.0
+"""
+ZERO_POINT = -9.0
+SAMPLES = 8
+CASES = {"jupiter": (1, "earth", (3.0, -2.0, 0.5), (0.013, -0.009)),
+         "moon": (2, "moon", (0.12, 0.09, 0.06), (0.004, 0.003)),
+         "sun": (3, "earth", (3.0, -2.0, 0.5), (0.010, 0.005))}
+"""body: (index, near which body the probe is, its offset from there in 1e6 km, the boresight's tilt off the body in rad)."""
+
+
+def body_config(tmp: Path, engine: str):
+    """The narrow camera with all bodies at EPOCH; resolved for the reference engine, then given ``engine``."""
+    path = tmp / "narrow.toml"
+    path.write_text(RIG)
+    config = resolve({"rig": str(path), "attitude": "uniform", "bodies": "all", "epoch": EPOCH, "samples": SAMPLES,
+                      "exr": True, "zero_point_mag": ZERO_POINT, "mag_limit": 5.0})
+    return dataclasses.replace(config, engine=engine)
+
+
+def pose_towards(config, index: int, position: np.ndarray, body: str, tilt: tuple[float, float]) -> Pose:
+    """A pose at world ``position`` whose camera (body +Z) looks at ``body`` (its apparent direction) tilted by ``tilt``."""
+    probe = Pose(index=index, x=float(position[0]), z=float(position[1]), y=float(position[2]), yaw_deg=0.0, epoch_tdb=EPOCH)
+    view = body_view(config, probe)
+    b3 = view.unit[view.index(body)]
+    e1 = np.cross(np.array([0.0, 0.0, 1.0]), b3)
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(b3, e1)
+    b3 = b3 + tilt[0] * e1 + tilt[1] * e2
+    b3 /= np.linalg.norm(b3)
+    b1 = np.cross(np.array([0.0, 0.0, 1.0]), b3)
+    b1 /= np.linalg.norm(b1)
+    q = matrix_to_quaternion(np.stack([b1, np.cross(b3, b1), b3], axis=1))
+    return dataclasses.replace(probe, yaw_deg=float("nan"), quat=tuple(float(v) for v in q))
+
+
+@pytest.fixture(scope="module", params=["cycles", "eevee"])
+def renders(request, tmp_path_factory):
+    """Per engine: {case: (pose, Blender EXR (H, W, 3), reference unclipped planes (H, W, 3))}, plus the config."""
+    from blender_gen.scene import BlenderRenderer
+
+    engine = request.param
+    out = tmp_path_factory.mktemp(f"bodies_{engine}")
+    config = body_config(out, engine)
+    sky = load_sky(config)
+    ref = ReferenceRenderer(dataclasses.replace(config, engine="reference"), sky)
+    blender = BlenderRenderer(config, sky)
+    centres = dict(zip(("earth", "moon"), heliocentric_positions(config, EPOCH, ("earth", "moon"))))
+    cam = ref.rig.camera("nav")
+    result = {}
+    for body, (index, near, offset, tilt) in CASES.items():
+        pose = pose_towards(config, index, centres[near] + np.array(offset), body, tilt)
+        exr = out / f"{body}.exr"
+        blender.render_pair(pose, {("nav", "exr"): exr, ("nav", "png"): out / f"{body}.png"})
+        theirs = ref.render_planes(pose, "nav").T.reshape(cam.height, cam.width, 3)
+        result[body] = (pose, read_exr(exr).astype(np.float64), theirs, read_png(out / f"{body}.png"))
+    return engine, config, ref, result
+
+
+def moments(image: np.ndarray, centre: tuple[float, float], half: float) -> tuple[float, float, float, float]:
+    """(total, col, row, <r^2>) of the luminance within ``half`` px of ``centre`` (pixel centres at +0.5)."""
+    lum = image.sum(axis=2)
+    rows, cols = np.mgrid[: lum.shape[0], : lum.shape[1]] + 0.5
+    near = (np.abs(cols - centre[0]) <= half) & (np.abs(rows - centre[1]) <= half)
+    w = np.where(near, lum, 0.0)
+    total = w.sum()
+    col, row = (w * cols).sum() / total, (w * rows).sum() / total
+    return total, col, row, (w * ((cols - col) ** 2 + (rows - row) ** 2)).sum() / total
+
+
+def projected(ref: ReferenceRenderer, config, pose: Pose, body: str) -> tuple[float, float, float]:
+    """(col, row, radius px) of a body in the camera, from the core."""
+    view = body_view(config, pose)
+    k = view.index(body)
+    cam = ref.rig.camera("nav")
+    col, row, _ = cam.project(view.unit[k:k + 1], pose.attitude)
+    return float(col[0]), float(row[0]), float(view.angular_radius[k]) * cam.fx
+
+
+def test_unresolved_planet_centroid_within_a_quarter_pixel(renders) -> None:
+    engine, config, ref, result = renders
+    pose, mine, theirs, _ = result["jupiter"]
+    cam = ref.rig.camera("nav")
+    drawn = camera_bodies(body_view(config, pose), cam, pose.attitude, config.psf_sigma)
+    assert [(b.name, b.resolved) for b in drawn] == [("jupiter", False)]
+    col, row, radius = projected(ref, config, pose, "jupiter")
+    assert radius < 0.1 and math.hypot(col - cam.width / 2, row - cam.height / 2) > 5  # a point, well off axis
+    t_mine, c_mine, r_mine, _ = moments(mine, (col, row), 4.0)
+    t_ref, c_ref, r_ref, _ = moments(theirs, (col, row), 4.0)
+    offset = math.hypot(c_mine - c_ref, r_mine - r_ref)
+    print(f"{engine} jupiter: centroid offset to the reference {offset:.4f} px, flux ratio {t_mine / t_ref:.4f}")
+    assert offset <= 0.25, (engine, offset)
+    assert math.hypot(c_ref - col, r_ref - row) < 0.05  # the reference is on the projection (a check of the measure)
+    assert abs(t_mine / t_ref - 1) < 0.05, (engine, t_mine, t_ref)  # drawn at its flux, not just somewhere
+
+
+def test_resolved_disc_radius_within_half_a_pixel(renders) -> None:
+    engine, config, ref, result = renders
+    pose, mine, theirs, _ = result["moon"]
+    cam = ref.rig.camera("nav")
+    drawn = camera_bodies(body_view(config, pose), cam, pose.attitude, config.psf_sigma)
+    assert ("moon", True) in [(b.name, b.resolved) for b in drawn]
+    col, row, radius = projected(ref, config, pose, "moon")
+    assert radius > 4.0
+    assert theirs.sum(axis=2).max() < 1.0  # unsaturated: the radius is the disc's own
+    s2 = 2.0 * config.psf_sigma ** 2
+    half = radius + 6.0
+    t_mine, c_mine, r_mine, m_mine = moments(mine, (col, row), half)
+    t_ref, c_ref, r_ref, m_ref = moments(theirs, (col, row), half)
+    radius_mine, radius_ref = math.sqrt(2 * (m_mine - s2)), math.sqrt(2 * (m_ref - s2))
+    offset = math.hypot(c_mine - c_ref, r_mine - r_ref)
+    print(f"{engine} moon: disc radius {radius_mine:.3f} px against the reference's {radius_ref:.3f} "
+          f"(core {radius:.3f}), centroid offset {offset:.4f} px, flux ratio {t_mine / t_ref:.4f}")
+    assert abs(radius_ref - radius) < 0.2  # the measure recovers the core's radius on the reference image
+    assert abs(radius_mine - radius_ref) <= 0.5, (engine, radius_mine, radius_ref)
+    assert offset <= 0.25, (engine, offset)
+    assert abs(t_mine / t_ref - 1) < 0.03, (engine, t_mine, t_ref)
+    # Half-maximum radius as a second, independent measure.
+    lum_m, lum_r = mine.sum(axis=2), theirs.sum(axis=2)
+    r_half_m = math.sqrt((lum_m >= 0.5 * lum_r.max()).sum() / math.pi)
+    r_half_r = math.sqrt((lum_r >= 0.5 * lum_r.max()).sum() / math.pi)
+    assert abs(r_half_m - r_half_r) <= 0.5, (engine, r_half_m, r_half_r)
+
+
+def test_the_sun_is_a_saturated_disc_with_the_reference_glare(renders) -> None:
+    engine, config, ref, result = renders
+    pose, mine, theirs, png = result["sun"]
+    cam = ref.rig.camera("nav")
+    from starnav.bodies import sun_in_view
+
+    assert sun_in_view(config, pose, (cam,)) == [True]
+    col, row, radius = projected(ref, config, pose, "sun")
+    lum_m, lum_r = np.minimum(mine, 1.0).sum(axis=2), np.minimum(theirs, 1.0).sum(axis=2)
+    sat_m, sat_r = lum_m >= 2.999, lum_r >= 2.999
+    assert sat_r.any() and not sat_r.all()  # the disc and the glare near it saturate; the rest of the image does not
+    rows, cols = np.mgrid[: lum_r.shape[0], : lum_r.shape[1]] + 0.5
+    assert sat_r[np.hypot(cols - col, rows - row) <= radius].all()  # the whole disc
+    r_sat_m, r_sat_r = math.sqrt(sat_m.sum() / math.pi), math.sqrt(sat_r.sum() / math.pi)
+    faint = theirs.sum(axis=2) < 0.5
+    ratio = mine.sum(axis=2)[faint] / theirs.sum(axis=2)[faint]
+    print(f"{engine} sun: saturated radius {r_sat_m:.3f} px against {r_sat_r:.3f}, glare ratio median "
+          f"{np.median(ratio):.4f}, range {ratio.min():.4f}..{ratio.max():.4f} over {faint.sum()} px")
+    assert abs(r_sat_m - r_sat_r) <= 0.5, (engine, r_sat_m, r_sat_r)
+    assert faint.sum() > 500 and np.abs(ratio - 1).max() < 0.03, (engine, ratio.min(), ratio.max())
+    assert np.abs(linear_from_png_pixels(png) - np.minimum(mine, 1.0)).max() < 0.01  # the PNG is the EXR, clipped
+
+
+def test_solar_dataset_labels_identical_to_the_reference(tmp_path) -> None:
+    """`solar` at 32 px, 1 sample: the Cycles dataset's labels (with sun_in_view_<camera>) equal the reference's byte for byte."""
+    base = resolve({"preset": "solar", "resolution": 32, "samples": 1, "n": 4, "quiet": True, "out": str(tmp_path / "ref")})
+    run(base, log=lambda *a: None)
+    run(dataclasses.replace(base, engine="cycles", out=str(tmp_path / "cycles")), log=lambda *a: None)
+    ref_csv = (tmp_path / "ref" / "labels" / "0000000.csv").read_text()
+    cyc_csv = (tmp_path / "cycles" / "labels" / "0000000.csv").read_text()
+    assert cyc_csv == ref_csv
+    header = ref_csv.splitlines()[0].split(",")
+    flags = [header.index(c) for c in header if c.startswith("sun_in_view_")]
+    values = {line.split(",")[k] for line in ref_csv.splitlines()[1:] for k in flags}
+    assert len(flags) == 4 and values == {"0", "1"}, (flags, values)
+    # The images are the same sky: every lit camera correlates with the reference's.
+    lit = 0
+    for line in ref_csv.splitlines()[1:]:
+        row = dict(zip(header, line.split(",")))
+        for cam in ("top", "bottom", "fore", "aft"):
+            a = linear_from_png_pixels(read_png(tmp_path / "ref" / row[cam]))
+            b = linear_from_png_pixels(read_png(tmp_path / "cycles" / row[cam]))
+            if a.sum() > 0.5:
+                if a.std() > 1e-3:
+                    assert np.corrcoef(a.ravel(), b.ravel())[0, 1] > 0.9, (row["index"], cam)
+                else:  # blinded: uniformly saturated by the glare
+                    assert a.min() == 1.0 and b.min() == 1.0, (row["index"], cam, b.min())
+                lit += 1
+    assert lit >= 4
