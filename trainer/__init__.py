@@ -2,7 +2,7 @@
 
 Modules, one job each: cli (Click commands, one-line errors),
 images (decode, point-source-keeping pooling, stacking), data (torch Dataset), targets (pose <-> network outputs), model (torchvision
-adaptation), distributed (torchrun/DDP), checkpoint (atomic save/load), train (the
+adaptation), timeinput (--time-input: the epoch as features beside the image's), distributed (torchrun/DDP), checkpoint (atomic save/load), train (the
 run), infer (running a checkpoint), metrics (physical errors), evaluate, predict, plots.
 The dataset checks and the hash split are the core's (:mod:`starnav.validate`,
 :mod:`starnav.split`).  Importing this package
