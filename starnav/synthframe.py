@@ -96,7 +96,9 @@ class FrameSpec:
     seed: int = 0
     mag_limit: float = 6.5
     faint_per_deg2: float = 0.6
-    """Random field stars of mag ``mag_limit``..8 added per square degree: real stars the catalogue lacks."""
+    """Random field stars of mag ``mag_limit``..``faint_mag_max`` per square degree: real stars the catalogue lacks."""
+    faint_mag_max: float = 8.0
+    """Faintest magnitude of the random field stars."""
 
 
 @dataclass
@@ -146,9 +148,9 @@ def render_frame(spec: FrameSpec, stars=None) -> Frame:
     if spec.faint_per_deg2 > 0:
         area = math.degrees(2 * math.atan(w / 2 / f)) * math.degrees(2 * math.atan(h / 2 / f))
         n = rng.poisson(spec.faint_per_deg2 * area)
-        # magnitudes with N(<m) ~ 10^(0.45 m) between mag_limit and 8
+        # magnitudes with N(<m) ~ 10^(0.45 m) between mag_limit and faint_mag_max
         u = rng.uniform(size=n)
-        lo, hi = 10 ** (0.45 * spec.mag_limit), 10 ** (0.45 * 8.0)
+        lo, hi = 10 ** (0.45 * spec.mag_limit), 10 ** (0.45 * spec.faint_mag_max)
         faint = np.log10(lo + u * (hi - lo)) / 0.45
         col = np.concatenate([col, rng.uniform(0, w, n)])
         row = np.concatenate([row, rng.uniform(0, h, n)])
