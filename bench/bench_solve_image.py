@@ -90,7 +90,8 @@ class Tally:
         def q(v, p):
             return float(np.percentile(v, p)) if v else float("nan")
 
-        return (f"| {self.name} | {self.ok}/{n} | {self.wrong} | {q(self.err, 50):.1f} / {q(self.err, 95):.1f} | "
+        return (f"| {self.name} | {self.ok}/{n} | {self.wrong} | {q(self.err, 50):.1f} / {q(self.err, 95):.1f} / "
+                f"{q(self.err, 100):.1f} | "
                 f"{q(self.roll, 50):.0f} / {q(self.roll, 95):.0f} | {q(self.fov_err, 50) * 100:.3f} | "
                 f"{q(self.t_cent, 50):.1f} | {q(self.t_solve, 50):.1f} / {q(self.t_solve, 95):.1f} | "
                 f"{q(self.t_cent, 50) + q(self.t_solve, 50):.1f} |")
@@ -170,6 +171,7 @@ def main() -> None:
                 (Tally("tetra3, own centroids, binary_open=False"), {"binary_open": False}),
                 (Tally("tetra3, starnav centroids"), None)]
     diffs: list[list[float]] = [[] for _ in variants]
+    beyond: dict[int, list[tuple[float, float]]] = {id(dl): [] for dl in diffs}  # (starnav err, tetra3 err)
     for i in range(a.n):
         spec = FrameSpec(ra_deg=float(rng.uniform(0, 360)), dec_deg=math.degrees(math.asin(rng.uniform(-1, 1))),
                          roll_deg=float(rng.uniform(0, 360)), fov_deg=a.fov, width=a.size, height=a.size,
@@ -203,6 +205,8 @@ def main() -> None:
             theirs = tally.add(spec, r.get("RA"), r.get("Dec"), r.get("Roll"), r.get("FOV"), t_cent, t2 - t1)
             if mine and theirs:
                 dl.append(sep_arcsec(mine[0], mine[1], theirs[0], theirs[1]))
+                if dl[-1] > 10.0:
+                    beyond[id(dl)].append((ours.err[-1], tally.err[-1]))
             got.append((theirs, len(cent), r.get("Matches")))
         if a.per_frame:
             def err(x):
@@ -211,7 +215,7 @@ def main() -> None:
                   f"{err(mine)}\" ({sol.matched} of {len(det)} stars); tetra3 errors "
                   + ", ".join(f"{err(x)}\" ({m} of {nc})" for x, nc, m in got))
     print()
-    print("| solver | solved | wrong | boresight err median / p95 (arcsec) | roll err median / p95 (arcsec) | "
+    print("| solver | solved | wrong | boresight err median / p95 / max (arcsec) | roll err median / p95 (arcsec) | "
           "FOV err median (%) | centroiding ms | solve ms median / p95 | total ms |")
     print("|---|---|---|---|---|---|---|---|---|")
     for t in (ours, ours_j2000, *(v[0] for v in variants)):
@@ -222,8 +226,14 @@ def main() -> None:
         if not tally.t_solve:
             continue
         theirs_ms = float(np.median(tally.t_cent) + np.median(tally.t_solve))
-        line = (f"vs {tally.name}: boresight difference median {np.median(dl):.1f}\", max {np.max(dl):.1f}\" "
-                f"over {len(dl)} frames both solved" if dl else f"vs {tally.name}: no frame both solved")
+        line = (f"vs {tally.name}: boresight difference median {np.median(dl):.1f}\", p95 "
+                f"{np.percentile(dl, 95):.1f}\", max {np.max(dl):.1f}\", within 10\" in "
+                f"{sum(d <= 10.0 for d in dl)} of {len(dl)} frames both solved"
+                if dl else f"vs {tally.name}: no frame both solved")
+        far = beyond[id(dl)]
+        if far:
+            line += (f" (beyond 10\": starnav within {max(e for e, _ in far):.1f}\" of the truth, tetra3 "
+                     f"{min(e for _, e in far):.1f}-{max(e for _, e in far):.1f}\")")
         print(f"{line}; total ms medians starnav {mine_ms:.1f}, tetra3 {theirs_ms:.1f} "
               f"({'starnav no slower' if mine_ms <= theirs_ms else 'starnav SLOWER'}, {theirs_ms / mine_ms:.2f}x)")
     print(f"(pixel scale {3600 * a.fov / a.size:.1f}\"/px; 'wrong' = solved more than 60\" from the truth)")
