@@ -236,5 +236,6 @@ def _validate_probe(c: GenConfig) -> None:
         from starnav.bodies import check_config as check_bodies  # --bodies, --epoch, --epoch-range
 
         check_bodies(c)
-    if (c.sensor != "ideal" or c.randomize is not None or c.raw) and c.rig != "seed":
-        raise ConfigError(f"--sensor {c.sensor}: the sensor model takes the seed rig's square cameras for now, not --rig {c.rig}")
+    if (c.sensor != "ideal" or c.randomize is not None or c.raw) and c.rig != "seed" and c.engine != "reference":
+        raise ConfigError(f"--sensor {c.sensor}: the sensor model takes --rig {c.rig} with --engine reference only for now "
+                          f"(the Blender engines' sensor path is wired for the seed rig)")

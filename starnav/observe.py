@@ -94,13 +94,16 @@ ANGLE_STEP_RAD = 1e-5
 VELOCITY_STEP_KMS = 0.5
 
 
-def general_observability(sky: Sky, pose: Pose, config: GenConfig, sigma_px: float) -> dict[str, Any]:
+def general_observability(sky: Sky, pose: Pose, config: GenConfig, sigma_px: float,
+                          star_sigma: np.ndarray | None = None) -> dict[str, Any]:
     """The bound for the full pose of any rig: position (x, z, y), attitude (rotations about b1, b2, b3) and velocity.
 
     Velocity enters through stellar aberration, so it is part of the model only when the
     configuration has aberration on and the pose a velocity.  Attitude perturbations are
     ``R = R0 exp([d]x)`` with ``d`` in the body frame; the bounds come back in km, arcsec
-    and km/s.
+    and km/s.  ``star_sigma``: optional per-catalogue-star centroid sigma in px (a sensor's,
+    :func:`starnav.sensor_render.star_sigma_for`: each camera's own PSF and vignetting at the
+    star's pixel); it replaces ``sigma_px`` for the stars (inf: not detected, no information).
     """
     from starnav.frames import aberrate, apparent_directions, rotation_vector_matrix
     from starnav.rigs import load_rig
@@ -155,6 +158,14 @@ def general_observability(sky: Sky, pose: Pose, config: GenConfig, sigma_px: flo
                                              for pl, mi, m in zip(plus, minus, bodies.masks)]))
     jac = np.stack(cols, axis=1)
     n = int(sum(m.sum() for m in masks))
+    if star_sigma is not None:  # per-star sigma: rows weighted sigma_px / sigma_i, so cov = inv(sum J^T J / sigma_i^2)
+        at = getattr(star_sigma, "at", None)
+        per = []
+        for cam, px, m in zip(rig.cameras, pixels(), masks):
+            per.append(at(px[m], m, cam.name) if at is not None else np.asarray(star_sigma)[m])
+        per = np.concatenate(per) if per else np.zeros(0)
+        jac = jac * (sigma_px / np.repeat(per, 2))[:, None]
+        n = int(np.isfinite(per).sum())
 
     def bound(jac: np.ndarray, n: int) -> np.ndarray:
         std = np.full(len(steps), math.inf)
@@ -193,7 +204,7 @@ def observability(sky: Sky, config: GenConfig, sigma_px: float = 0.05, poses: in
                   star_sigma: np.ndarray | None = None) -> dict[str, Any]:
     """Means over ``poses`` sampled poses of every figure in FIGURES, with the configuration."""
     drawn = [pose_of(config, i) for i in range(poses)]
-    general = [general_observability(sky, pose, config, sigma_px) for pose in drawn]
+    general = [general_observability(sky, pose, config, sigma_px, star_sigma) for pose in drawn]
     seed_like = config.rig == "seed" and config.attitude == "yaw"
     result: dict[str, Any] = {}
     if seed_like:  # the seed's (x, z, yaw) figures, as before

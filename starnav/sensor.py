@@ -437,6 +437,52 @@ def vignetting_map(sensor: Sensor, width: int, fov_deg: float) -> np.ndarray | N
     return _VIGNETTE[key]
 
 
+def simple_camera(camera: Any) -> bool:
+    """True for a camera the square-image functions describe exactly: square, undistorted, hfov = vfov (or no camera)."""
+    return camera is None or (camera.width == camera.height and camera.hfov_deg == camera.vfov_deg and not camera.distorted)
+
+
+def camera_grid(camera: Any) -> tuple[np.ndarray, np.ndarray]:
+    """Undistorted normalised coordinates (x right, y down), each (H, W), of every pixel centre of a CameraModel."""
+    xd = (np.arange(camera.width, dtype=np.float64) + 0.5 - camera.width / 2.0) / camera.fx
+    yd = (np.arange(camera.height, dtype=np.float64) + 0.5 - camera.height / 2.0) / camera.fy
+    gx, gy = np.meshgrid(xd, yd)
+    return camera.undistort(gx, gy)
+
+
+def vignetting_for(sensor: Sensor, camera: Any) -> np.ndarray | None:
+    """Relative illumination (H, W) float32 of one rig camera (a :class:`starnav.frames.CameraModel`).
+
+    cos^4 of each pixel's true off-axis angle (through the lens model: undistorted
+    normalised coordinates x, y, cos^2 = 1 / (1 + x^2 + y^2)), or 1 + sum a_k rho^(2k) with
+    rho the distance from the image centre over the half-diagonal.  A square, undistorted
+    camera is :func:`vignetting_map` of its width and field of view, value for value.
+    """
+    if sensor.vignetting == "none":
+        return None
+    if simple_camera(camera):
+        return vignetting_map(sensor, camera.width, camera.hfov_deg)
+    key = ("camera", sensor.vignetting, sensor.vignetting_poly, camera.width, camera.height, camera.fx, camera.fy,
+           camera.k1, camera.k2, camera.p1, camera.p2)
+    if key not in _VIGNETTE:
+        if sensor.vignetting == "cos4":
+            x, y = camera_grid(camera)
+            v = (1.0 / (1.0 + x * x + y * y)) ** 2
+        else:
+            c = np.arange(camera.width, dtype=np.float64) + 0.5 - camera.width / 2.0
+            r = np.arange(camera.height, dtype=np.float64) + 0.5 - camera.height / 2.0
+            gx, gy = np.meshgrid(c, r)
+            rho2 = (gx * gx + gy * gy) / ((camera.width / 2.0) ** 2 + (camera.height / 2.0) ** 2)
+            v = np.ones_like(rho2)
+            for k, a in enumerate(sensor.vignetting_poly, start=1):
+                v += a * rho2 ** k
+            v = np.clip(v, 0.0, None)
+        if len(_VIGNETTE) > 16:
+            _VIGNETTE.clear()
+        _VIGNETTE[key] = v.astype(np.float32)
+    return _VIGNETTE[key]
+
+
 def _bessel_j1(x: np.ndarray) -> np.ndarray:
     """J1(x) by Bessel's integral (1/pi) int_0^pi cos(t - x sin t) dt, 96-point midpoint rule (|error| < 1e-9 for x < 40)."""
     t = (np.arange(96) + 0.5) * (math.pi / 96)
@@ -519,24 +565,57 @@ def smear_displacements(rate_deg_s: tuple[float, float, float], exposure_s: floa
     return f * (rot[..., 0] / z - x), f * (rot[..., 1] / z - y)
 
 
-def motion_smear(img: np.ndarray, rate_deg_s: tuple[float, float, float], exposure_s: float, fov_deg: float) -> np.ndarray:
+def camera_smear_displacements(rate_deg_s: tuple[float, float, float], exposure_s: float, camera: Any,
+                               fraction: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`smear_displacements` through a rig camera's own model (H, W each): fx, fy and its Brown-Conrady lens.
+
+    Each pixel centre is taken back to its undistorted camera-frame direction (x right,
+    y down, z boresight), turned as in :func:`smear_displacements` and projected again
+    through the distortion; a square, undistorted camera gives :func:`smear_displacements`.
+    """
+    if simple_camera(camera):
+        return smear_displacements(rate_deg_s, exposure_s, camera.width, camera.hfov_deg, fraction)
+    theta = np.radians(np.asarray(rate_deg_s, dtype=np.float64)) * exposure_s * fraction
+    x, y = camera_grid(camera)
+    angle = float(np.linalg.norm(theta))
+    if angle == 0.0:
+        return np.zeros_like(x), np.zeros_like(x)
+    d = np.stack([x, y, np.ones_like(x)], axis=-1)
+    k = -theta / angle  # a fixed star turns the other way in the camera frame
+    cos, sin = math.cos(angle), math.sin(angle)
+    rot = d * cos + np.cross(k, d) * sin + k * (d @ k)[..., None] * (1.0 - cos)
+    z = np.where(rot[..., 2] > 1e-9, rot[..., 2], np.nan)
+    xd1, yd1 = camera.distort(rot[..., 0] / z, rot[..., 1] / z)
+    xd0, yd0 = camera.distort(x, y)
+    return camera.fx * (xd1 - xd0), camera.fy * (yd1 - yd0)
+
+
+def motion_smear(img: np.ndarray, rate_deg_s: tuple[float, float, float], exposure_s: float, fov_deg: float,
+                 camera: Any = None) -> np.ndarray:
     """The image integrated over the exposure while the camera turns at ``rate_deg_s``: streaks along the stars' motion.
 
     The exposure is split into K equal steps (K = twice the largest motion in px, 2..128);
-    each step samples the image where a star now at p was at that instant.
+    each step samples the image where a star now at p was at that instant.  ``camera``: a
+    rig camera (:class:`starnav.frames.CameraModel`) whose own size, focal lengths and lens
+    give the motion (default: a square pinhole image of ``fov_deg``).
     """
-    w = img.shape[0]
-    end_c, end_r = smear_displacements(rate_deg_s, exposure_s, w, fov_deg, 0.5)
+    h, w = img.shape
+    if simple_camera(camera):
+        def disp(frac: float) -> tuple[np.ndarray, np.ndarray]:
+            return smear_displacements(rate_deg_s, exposure_s, w, fov_deg if camera is None else camera.hfov_deg, frac)
+    else:
+        def disp(frac: float) -> tuple[np.ndarray, np.ndarray]:
+            return camera_smear_displacements(rate_deg_s, exposure_s, camera, frac)
+    end_c, end_r = disp(0.5)
     longest = float(np.nanmax(np.hypot(end_c, end_r))) * 2.0 if np.isfinite(end_c).any() else 0.0
     if longest < 0.05:
         return img
     steps = int(min(128, max(2, math.ceil(2.0 * longest))))
-    grid = np.arange(w, dtype=np.float64)
-    gx, gy = np.meshgrid(grid, grid)
+    gx, gy = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
     out = np.zeros_like(img, dtype=np.float32)
     for s in range(steps):
         frac = (s + 0.5) / steps - 0.5
-        dc, dr = smear_displacements(rate_deg_s, exposure_s, w, fov_deg, frac)
+        dc, dr = disp(frac)
         out += _bilinear(img, np.nan_to_num(gx - dc, nan=-10.0), np.nan_to_num(gy - dr, nan=-10.0))
     return out / steps
 
@@ -562,30 +641,65 @@ def stray_light(sensor: Sensor, width: int, sun_image_dir: tuple[float, float] |
     return (out * sensor.exposure_s).astype(np.float32)
 
 
-def cosmic_rays(rng: np.random.Generator, sensor: Sensor, width: int) -> np.ndarray | None:
+def stray_light_for(sensor: Sensor, camera: Any, sun_image_dir: tuple[float, float] | None,
+                    sun_offaxis_deg: float) -> np.ndarray | None:
+    """:func:`stray_light` (H, W) of one rig camera: image coordinates in units of its width, the field's edge toward the Sun.
+
+    ``t`` = (pixel offset from the centre . Sun direction) / W, so the glow's e-folding
+    length stays ``stray_glow_scale`` image widths; the field's half-angle toward the Sun is
+    atan(hypot(u_x tan(hfov/2), u_y tan(vfov/2))).  A square camera with hfov = vfov is
+    :func:`stray_light` of its width and field of view, value for value.
+    """
+    if camera.width == camera.height and camera.hfov_deg == camera.vfov_deg:
+        return stray_light(sensor, camera.width, sun_image_dir, sun_offaxis_deg, camera.hfov_deg)
+    if (sensor.stray_gradient_e_s <= 0 and sensor.stray_glow_e_s <= 0) or sun_image_dir is None:
+        return None
+    ux, uy = sun_image_dir
+    w, h = camera.width, camera.height
+    c = ((np.arange(w, dtype=np.float32) + 0.5) - w / 2.0) / w
+    r = ((np.arange(h, dtype=np.float32) + 0.5) - h / 2.0) / w
+    t = c[None, :] * np.float32(ux) + r[:, None] * np.float32(uy)
+    half = math.degrees(math.atan(math.hypot(ux * math.tan(math.radians(camera.hfov_deg) / 2.0),
+                                             uy * math.tan(math.radians(camera.vfov_deg) / 2.0))))
+    falloff = min(1.0, (half / max(sun_offaxis_deg, 1e-6)) ** 2)
+    out = sensor.stray_gradient_e_s * (t + 0.5)
+    out = out + sensor.stray_glow_e_s * falloff * np.exp((t - 0.5) / sensor.stray_glow_scale)
+    return (out * sensor.exposure_s).astype(np.float32)
+
+
+def cosmic_rays(rng: np.random.Generator, sensor: Sensor, width: int, height: int | None = None) -> np.ndarray | None:
     """Electrons (W, W) of the cosmic-ray hits of one exposure, or None.
 
     Hits ~ Poisson(rate x sensor area x t); each a straight track from a random point in
     a random direction, length exponential with mean ``cosmic_length_px`` (at least
-    one pixel), depositing ``cosmic_e`` electrons per pixel of path.
+    one pixel), depositing ``cosmic_e`` electrons per pixel of path.  ``height``: rows of a
+    non-square sensor (H, W); default square.
     """
     if sensor.cosmic_rate_cm2_s <= 0 or sensor.cosmic_e <= 0:
         return None
-    area_cm2 = (width * sensor.pixel_um * 1e-4) ** 2
+    square = height is None or height == width
+    height = width if height is None else int(height)
+    if square:
+        area_cm2 = (width * sensor.pixel_um * 1e-4) ** 2
+    else:
+        area_cm2 = (width * sensor.pixel_um * 1e-4) * (height * sensor.pixel_um * 1e-4)
     n = int(rng.poisson(sensor.cosmic_rate_cm2_s * area_cm2 * sensor.exposure_s))
     if n == 0:
         return None
-    img = np.zeros(width * width, dtype=np.float32)
+    img = np.zeros(height * width, dtype=np.float32)
     for _ in range(n):
-        x0, y0 = rng.uniform(0, width, size=2)
+        if square:
+            x0, y0 = rng.uniform(0, width, size=2)
+        else:
+            x0, y0 = rng.uniform(0, 1, size=2) * np.array([width, height])
         ang = rng.uniform(0, 2 * math.pi)
         length = max(1.0, float(rng.exponential(sensor.cosmic_length_px)))
         k = max(2, int(math.ceil(length * 4)))
         s = (np.arange(k) + 0.5) / k * length
         xs, ys = x0 + s * math.cos(ang), y0 + s * math.sin(ang)
-        ok = (xs >= 0) & (xs < width) & (ys >= 0) & (ys < width)
+        ok = (xs >= 0) & (xs < width) & (ys >= 0) & (ys < height)
         np.add.at(img, ys[ok].astype(np.int64) * width + xs[ok].astype(np.int64), sensor.cosmic_e * length / k)
-    return img.reshape(width, width)
+    return img.reshape(height, width)
 
 
 def bloom(e: np.ndarray, full_well: float) -> np.ndarray:
@@ -619,8 +733,12 @@ POISSON_MIN_E = 1.0
 
 def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_deg: float, rng: np.random.Generator,
                  patterns: dict[str, np.ndarray] | None = None, stray: np.ndarray | None = None,
-                 cosmic: np.ndarray | None = None) -> np.ndarray:
-    """ADU frame (W, W) uint16 of a linear luminance image (W, W) in the renderers' unit (zero-point star = 1.0 total).
+                 cosmic: np.ndarray | None = None, camera: Any = None) -> np.ndarray:
+    """ADU frame (H, W) uint16 of a linear luminance image (H, W) in the renderers' unit (zero-point star = 1.0 total).
+
+    ``camera``: the rig camera (:class:`starnav.frames.CameraModel`) the image is from; its
+    size, focal lengths and lens give the vignetting and the motion smear (default: a
+    square pinhole image of ``fov_deg``, as the seed's cameras).
 
     Order: optics PSF, motion smear, vignetting, stray light, PRNU, dark current
     (DSNU, hot pixels), Poisson shot noise, cosmic rays, full well and blooming, dead
@@ -630,15 +748,17 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
     noise as one Gaussian of the same mean and variance, after the full well (a
     background pixel is far below it): the same first two moments, a fraction of the cost.
     """
-    w = signal.shape[0]
+    h, w = signal.shape
+    if camera is not None and (camera.width, camera.height) != (w, h):
+        raise ValueError(f"camera {camera.name} is {camera.width}x{camera.height} px, the image {w}x{h}")
     img = np.asarray(signal, dtype=np.float32)
     kernel = psf_kernel(sensor)
     if kernel is not None:
         img = convolve(img, kernel)
     if any(sensor.rate_deg_s):
-        img = motion_smear(img, sensor.rate_deg_s, sensor.exposure_s, fov_deg)
+        img = motion_smear(img, sensor.rate_deg_s, sensor.exposure_s, fov_deg, camera)
     lam = img * np.float32(sensor.electrons_per_unit(zero_point_mag))  # expected photo-electrons of the scene
-    vig = vignetting_map(sensor, w, fov_deg)
+    vig = vignetting_map(sensor, w, fov_deg) if camera is None else vignetting_for(sensor, camera)
     if vig is not None:
         lam *= vig
     gain_map = None
@@ -650,7 +770,7 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
     if patterns is not None and sensor.dsnu > 0:
         bg = np.maximum(dark * (1.0 + np.float32(sensor.dsnu) * patterns["dsnu"]), 0.0)
     else:
-        bg = np.full((w, w), dark, dtype=np.float32)
+        bg = np.full((h, w), dark, dtype=np.float32)
     if stray is not None:
         bg += stray * gain_map if gain_map is not None else stray
     if patterns is not None and sensor.hot_fraction > 0:
@@ -666,7 +786,7 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
     bg += faint
     e = bg.copy()
     e.flat[lit] += rng.poisson(lam.flat[lit]).astype(np.float32)
-    cr = cosmic_rays(rng, sensor, w) if cosmic is None else cosmic  # ``cosmic``: a given hit map (e-) instead of a draw
+    cr = cosmic_rays(rng, sensor, w, h) if cosmic is None else cosmic  # ``cosmic``: a given hit map (e-) instead of a draw
     if cr is not None:
         e += cr
     if sensor.blooming:
@@ -677,7 +797,7 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
     if sensor.read_noise_e > 0:
         var += np.float32(sensor.read_noise_e) ** 2
     if patterns is not None and (sensor.dead_pixel_fraction > 0 or sensor.dead_columns > 0):
-        dead = np.zeros((w, w), dtype=bool)
+        dead = np.zeros((h, w), dtype=bool)
         if sensor.dead_pixel_fraction > 0:
             dead |= patterns["dead"] < sensor.dead_pixel_fraction
         if sensor.dead_columns > 0:
@@ -685,7 +805,7 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
         e[dead] = 0.0
         var[dead] = np.float32(sensor.read_noise_e) ** 2  # a dead pixel collects nothing: read noise only
     if sensor.read_noise_e > 0 or np.any(var > 0):
-        e += rng.standard_normal((w, w), dtype=np.float32) * np.sqrt(var)
+        e += rng.standard_normal((h, w), dtype=np.float32) * np.sqrt(var)
     adu = e * np.float32(1.0 / sensor.gain_e_per_adu)
     adu += np.float32(sensor.bias_adu)
     if patterns is not None and sensor.column_offset_adu > 0:
@@ -695,11 +815,14 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
     return adu.astype(np.uint16)
 
 
-def calibrated_linear(adu: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_deg: float) -> np.ndarray:
-    """ADU back to the renderers' linear unit: bias off, times gain, over electrons per unit, flat-fielded by the vignetting."""
+def calibrated_linear(adu: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_deg: float, camera: Any = None) -> np.ndarray:
+    """ADU back to the renderers' linear unit: bias off, times gain, over electrons per unit, flat-fielded by the vignetting.
+
+    ``camera``: the rig camera of the frame (its own vignetting); default a square image of ``fov_deg``.
+    """
     lin = (np.asarray(adu, dtype=np.float32) - np.float32(sensor.bias_adu)) * np.float32(
         sensor.gain_e_per_adu / sensor.electrons_per_unit(zero_point_mag))
-    vig = vignetting_map(sensor, lin.shape[0], fov_deg)
+    vig = vignetting_map(sensor, lin.shape[0], fov_deg) if camera is None else vignetting_for(sensor, camera)
     if vig is not None:
         lin /= np.maximum(vig, 1e-3)
     return lin

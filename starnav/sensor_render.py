@@ -30,7 +30,7 @@ import numpy as np
 from starnav.config import ConfigError, GenConfig
 from starnav.sensor import (BUILTIN, Randomization, Sensor, apply_sensor, calibrated_linear, draw_sensor, effective_psf_sigma,
                             fixed_patterns, frame_rng, list_sensors, load_randomization, load_sensor, stray_light, centroid_crb_px,
-                            vignetting_map,
+                            stray_light_for, vignetting_for, vignetting_map,
                             MISSING_STREAM)
 
 LUMA = np.array([0.2126, 0.7152, 0.0722])
@@ -58,6 +58,36 @@ def randomization_for(config: GenConfig) -> Randomization | None:
     if key not in _RAND:
         _RAND[key] = load_randomization(path, base_sensor(config))
     return _RAND[key]
+
+
+_RIGS: dict[tuple[str, int, float], Any] = {}
+
+
+def rig_of(config: GenConfig) -> Any:
+    """The configuration's rig (:class:`starnav.rigs.Rig`), cached."""
+    from starnav.rigs import load_rig
+
+    key = (str(getattr(config, "rig", "seed")), int(config.resolution), float(config.fov_deg))
+    if key not in _RIGS:
+        if len(_RIGS) > 16:
+            _RIGS.clear()
+        _RIGS[key] = load_rig(key[0], config.resolution, config.fov_deg)
+    return _RIGS[key]
+
+
+def camera_model(config: GenConfig, camera: str) -> Any:
+    """The rig camera called ``camera`` (:class:`starnav.frames.CameraModel`)."""
+    return rig_of(config).camera(camera)
+
+
+def camera_psf_sigma(config: GenConfig, model: Any) -> float:
+    """The renderer's PSF sigma (px) of one rig camera: its own, or --psf-sigma."""
+    return float(config.psf_sigma if model.psf_sigma is None else model.psf_sigma)
+
+
+def seed_geometry(config: GenConfig) -> bool:
+    """The seed rig under a yaw attitude: the sensor's sky-side geometry goes through starnav.frames' seed functions (as before)."""
+    return getattr(config, "rig", "seed") == "seed" and getattr(config, "attitude", "yaw") == "yaw"
 
 
 def check_config(config: GenConfig) -> None:
@@ -138,11 +168,28 @@ def missing_stars(sky: Any, seed: int, fraction: float) -> np.ndarray:
     return _MISSING[key]
 
 
+def _splat_lum(col: np.ndarray, row: np.ndarray, flux: np.ndarray, rgb: np.ndarray, w: int, h: int, sigma: float) -> np.ndarray:
+    """Linear planes (3, H * W) of point sources on an H x W image (the reference renderer's splat)."""
+    from starnav.reference import splat_sparse
+
+    lit, values = splat_sparse(col, row, flux, rgb, w, sigma, height=h)
+    planes = np.zeros((3, w * h))
+    planes[:, lit] = values
+    return planes
+
+
 def sky_effects(lum: np.ndarray, sensor: Sensor, config: GenConfig, sky: Any, pose: Any, camera: str,
                 rng: np.random.Generator) -> np.ndarray:
-    """Remove the missing stars' light and add false stars (debris glints) to a linear luminance image (W, W)."""
+    """Remove the missing stars' light and add false stars (debris glints) to a linear luminance image (H, W).
+
+    The seed rig under a yaw attitude projects the missing stars with starnav.frames' seed
+    functions (as before); any other rig or attitude through the rig camera's own model
+    (attitude, size, lens, PSF sigma and, when on, aberration: the reference renderer's projection).
+    """
     from starnav.reference import splat
 
+    if not seed_geometry(config):
+        return _rig_sky_effects(lum, sensor, config, sky, pose, camera_model(config, camera), rng)
     w = lum.shape[0]
     if sensor.missing_star_fraction > 0 and sky is not None:
         from starnav.frames import apparent_directions, project
@@ -169,8 +216,42 @@ def sky_effects(lum: np.ndarray, sensor: Sensor, config: GenConfig, sky: Any, po
     return lum
 
 
-def sun_in_image(pose: Any, camera: str) -> tuple[tuple[float, float] | None, float]:
-    """Unit image direction (d col, d row) toward the Sun and the Sun's angle from the boresight in degrees."""
+def _rig_sky_effects(lum: np.ndarray, sensor: Sensor, config: GenConfig, sky: Any, pose: Any, model: Any,
+                     rng: np.random.Generator) -> np.ndarray:
+    """:func:`sky_effects` for any rig camera (H, W): its attitude, size, lens and PSF sigma."""
+    from starnav.frames import aberrate, apparent_directions
+    from starnav.reference import stamp_radius
+
+    h, w = lum.shape
+    sigma = camera_psf_sigma(config, model)
+    if sensor.missing_star_fraction > 0 and sky is not None:
+        idx = missing_stars(sky, config.seed, sensor.missing_star_fraction)
+        if idx.size:
+            dirs = apparent_directions(sky.unit[idx], sky.distance[idx], pose.position)
+            if getattr(config, "aberration", False) and pose.velocity is not None:
+                dirs = aberrate(dirs, pose.velocity_kms)
+            col, row, inside = model.project(dirs, pose.attitude, margin=stamp_radius(sigma) + 1.0)
+            if inside.any():
+                sel = idx[inside]
+                planes = _splat_lum(col[inside], row[inside], sky.flux[sel], sky.rgb[sel], w, h, sigma)
+                lum = np.clip(lum - (LUMA @ planes).reshape(h, w).astype(np.float32), 0.0, None)
+    if sensor.false_stars > 0:
+        n = int(rng.poisson(sensor.false_stars))
+        if n:
+            col, row = rng.uniform(0, w, n), rng.uniform(0, h, n)
+            mag = rng.uniform(sensor.false_star_mag[0], sensor.false_star_mag[1], n)
+            flux = 10.0 ** (-0.4 * (mag - config.zero_point_mag))
+            planes = _splat_lum(col, row, flux, np.ones((n, 3)), w, h, sigma)
+            lum = lum + planes[0].reshape(h, w).astype(np.float32)
+    return lum
+
+
+def sun_in_image(pose: Any, camera: str, model: Any = None) -> tuple[tuple[float, float] | None, float]:
+    """Unit image direction (d col, d row) toward the Sun and the Sun's angle from the boresight in degrees.
+
+    ``model``: the rig camera (:class:`starnav.frames.CameraModel`), whose axes under the
+    pose's attitude are used; default the seed camera ``camera`` under the pose's yaw.
+    """
     from starnav.frames import camera_axes
 
     p = np.asarray(pose.position, dtype=np.float64)
@@ -178,10 +259,13 @@ def sun_in_image(pose: Any, camera: str) -> tuple[tuple[float, float] | None, fl
     if r == 0.0:
         return None, 0.0
     s = -p / r
-    try:
-        right, up, fwd = camera_axes(pose.yaw_deg, camera)
-    except (ValueError, KeyError, TypeError):
-        return None, 90.0
+    if model is not None:
+        right, up, fwd = model.axes(pose.attitude)
+    else:
+        try:
+            right, up, fwd = camera_axes(pose.yaw_deg, camera)
+        except (ValueError, KeyError, TypeError):
+            return None, 90.0
     dc, dr = float(s @ right), float(-(s @ up))
     norm = math.hypot(dc, dr)
     off = math.degrees(math.acos(max(-1.0, min(1.0, float(s @ fwd)))))
@@ -189,13 +273,26 @@ def sun_in_image(pose: Any, camera: str) -> tuple[tuple[float, float] | None, fl
 
 
 def sensor_frame(lum: np.ndarray, config: GenConfig, sensor: Sensor, pose: Any, camera: str, sky: Any = None) -> np.ndarray:
-    """The ADU frame (W, W) uint16 of one camera's linear luminance image, seeded by (seed, index, camera)."""
+    """The ADU frame (H, W) uint16 of one rig camera's linear luminance image, seeded by (seed, index, camera).
+
+    The seed rig under a yaw attitude: as before (square images of --resolution and --fov,
+    the seed's camera axes).  Any other rig or attitude: the rig camera's own size, field
+    of view, lens and PSF sigma (vignetting, smear, stray light, missing and false stars),
+    its axes under the pose's attitude (the Sun's side), fixed patterns of its own size.
+    """
     rng = frame_rng(config.seed, pose.index, camera)
-    w = lum.shape[0]
     lum = sky_effects(np.asarray(lum, dtype=np.float32), sensor, config, sky, pose, camera, rng)
-    direction, off = sun_in_image(pose, camera)
-    stray = stray_light(sensor, w, direction, off, config.fov_deg)
-    return apply_sensor(lum, sensor, config.zero_point_mag, config.fov_deg, rng, fixed_patterns(config.seed, camera, w), stray)
+    if seed_geometry(config):
+        w = lum.shape[0]
+        direction, off = sun_in_image(pose, camera)
+        stray = stray_light(sensor, w, direction, off, config.fov_deg)
+        return apply_sensor(lum, sensor, config.zero_point_mag, config.fov_deg, rng, fixed_patterns(config.seed, camera, w), stray)
+    model = camera_model(config, camera)
+    h, w = lum.shape
+    direction, off = sun_in_image(pose, camera, model)
+    stray = stray_light_for(sensor, model, direction, off)
+    return apply_sensor(lum, sensor, config.zero_point_mag, model.hfov_deg, rng, fixed_patterns(config.seed, camera, w, h), stray,
+                        camera=model)
 
 
 _TABLES: dict[tuple[int, int], np.ndarray] = {}
@@ -234,16 +331,20 @@ def encode_frame(adu: np.ndarray, sensor: Sensor, config: GenConfig) -> tuple[by
 
 
 def linear_luminance(renderer: Any, pose: Any, camera: str, config: GenConfig, tmpdir: Path | None) -> np.ndarray:
-    """One camera's unclipped linear luminance (W, W): the reference renderer's planes, or a Blender engine's EXR."""
-    w = config.resolution
+    """One camera's unclipped linear luminance (H, W): the reference renderer's planes, or a Blender engine's EXR."""
+    if hasattr(renderer, "size"):
+        w, h = renderer.size(camera)
+    else:
+        model = camera_model(config, camera)
+        w, h = model.width, model.height
     if hasattr(renderer, "render_lit"):  # the sparse pixels the stars reach, straight to luminance
         lit, values = renderer.render_lit(pose, camera)
-        lum = np.zeros(w * w, dtype=np.float32)
+        lum = np.zeros(w * h, dtype=np.float32)
         lum[lit] = LUMA @ values
-        return lum.reshape(w, w)
+        return lum.reshape(h, w)
     if hasattr(renderer, "render_planes"):
         planes = renderer.render_planes(pose, camera)
-        return (LUMA @ planes.reshape(3, -1)).reshape(w, w).astype(np.float32)
+        return (LUMA @ planes.reshape(3, -1)).reshape(h, w).astype(np.float32)
     raise RuntimeError("engine without render_planes")  # Blender engines: see render_pair_with_sensor
 
 
@@ -277,14 +378,44 @@ def render_pair_with_sensor(renderer: Any, config: GenConfig, pose: Any, paths: 
 
 # ---------------------------------------------------------------- solver and observability
 
-def detect_for_config(config: GenConfig, image: np.ndarray):
+def frame_camera(config: GenConfig, shape: tuple[int, ...], camera: str | None = None) -> Any:
+    """The rig camera a frame of ``shape`` (H, W[, 3]) comes from, for the sensor's per-camera calibration.
+
+    ``camera`` names it; without a name it is found by the image size among the rig's
+    cameras: every camera of that size must share the calibration (field of view, lens and
+    PSF), else ConfigError in one line.  None: no rig camera has that size (a square frame is
+    then taken as a pinhole image of --fov, as before).
+    """
+    rig = rig_of(config)
+    if camera is not None:
+        try:
+            return rig.camera(camera)
+        except KeyError:
+            raise ConfigError(f"camera {camera!r} is not in rig {rig.name} ({', '.join(rig.names)})") from None
+    h, w = int(shape[0]), int(shape[1])
+    same = [c for c in rig.cameras if (c.width, c.height) == (w, h)]
+    if not same:
+        return None
+
+    def calibration(c: Any) -> tuple:
+        return (c.hfov_deg, c.vfov_deg, c.k1, c.k2, c.p1, c.p2, camera_psf_sigma(config, c))
+
+    if len({calibration(c) for c in same}) > 1:
+        raise ConfigError(f"--sensor: rig {rig.name} has {w}x{h} px cameras with different fields of view, lenses or PSFs "
+                          f"({', '.join(c.name for c in same)}); the frame's camera must be named to calibrate it")
+    return same[0]
+
+
+def detect_for_config(config: GenConfig, image: np.ndarray, camera: str | None = None):
     """Stars in one camera's image as :func:`starnav.solve.load_linear` returns it, for the dataset's sensor.
 
     Ideal sensor: the plain detector (today's).  A sensor: the image is taken back to ADU
     (``--raw`` frames by inverting the sRGB decode of their uint16 codes), calibrated to the
     renderers' linear unit with the nominal sensor (bias, gain, electrons per unit,
-    vignetting flat field) and searched by :func:`starnav.detect.detect_stars_robust`
-    (background mesh, matched filter, hot-pixel and cosmic-ray rejection by shape).
+    vignetting flat field of the frame's own rig camera) and searched by
+    :func:`starnav.detect.detect_stars_robust` (background mesh, matched filter with the
+    camera's PSF, hot-pixel and cosmic-ray rejection by shape).  ``camera``: the rig camera's
+    name (default: found by the image size, :func:`frame_camera`).
     """
     from starnav.detect import detect_stars, detect_stars_robust
 
@@ -293,26 +424,43 @@ def detect_for_config(config: GenConfig, image: np.ndarray):
     sensor = base_sensor(config)
     img = np.asarray(image, dtype=np.float64)
     grey = img[..., 0] if img.ndim == 3 else img
+    model = frame_camera(config, grey.shape, camera)
+    if model is None and grey.shape[0] != grey.shape[1]:
+        raise ConfigError(f"--sensor: a {grey.shape[1]}x{grey.shape[0]} px frame matches no camera of rig {rig_of(config).name}")
+    if model is not None and simple_pinhole(model) and model.hfov_deg == config.fov_deg:
+        model = None  # the seed's square cameras: the calibration as before, value for value
     if getattr(config, "raw", False):
         from starnav.imaging import srgb_encode
 
         adu = np.rint(srgb_encode(grey) * 65535.0)
     else:
         adu = grey * sensor.adc_max
-    lin = calibrated_linear(adu, sensor, config.zero_point_mag, config.fov_deg)
+    lin = calibrated_linear(adu, sensor, config.zero_point_mag, config.fov_deg, model)
     saturation = float((sensor.adc_max - 0.5 - sensor.bias_adu) * sensor.gain_e_per_adu / sensor.electrons_per_unit(config.zero_point_mag))
     saturation = min(saturation, sensor.full_well_e / sensor.electrons_per_unit(config.zero_point_mag))
-    psf = effective_psf_sigma(sensor, config.psf_sigma)
-    gain = electrons_per_unit_map(sensor, config.zero_point_mag, config.fov_deg, lin.shape[0])
+    psf = effective_psf_sigma(sensor, config.psf_sigma if model is None else camera_psf_sigma(config, model))
+    gain = electrons_per_unit_map(sensor, config.zero_point_mag, config.fov_deg, lin.shape[0], model)
     det = detect_stars_robust(lin, nsigma=5.0, psf_sigma=psf, max_code=1.0, saturation=saturation * 0.98,
                               psf_fit=True, gain=gain, columns=sensor.column_offset_adu > 0)
     return reject_non_stellar(det, lin, psf, smeared=any(sensor.rate_deg_s))
 
 
-def electrons_per_unit_map(sensor: Sensor, zero_point_mag: float, fov_deg: float, width: int) -> float | np.ndarray:
-    """Signal electrons per unit of the calibrated linear image at each pixel (vignetting lowers it off axis)."""
+def simple_pinhole(model: Any) -> bool:
+    """A square, undistorted rig camera with hfov = vfov (the seed's kind)."""
+    return model.width == model.height and model.hfov_deg == model.vfov_deg and not model.distorted
+
+
+def electrons_per_unit_map(sensor: Sensor, zero_point_mag: float, fov_deg: float, width: int,
+                           camera: Any = None) -> float | np.ndarray:
+    """Signal electrons per unit of the calibrated linear image at each pixel (vignetting lowers it off axis).
+
+    The electrons per unit follow from the sensor's aperture, transmission, QE and exposure
+    alone (the same for every camera the sensor sits behind); the camera (a rig
+    :class:`starnav.frames.CameraModel`; default a square image of ``width`` and ``fov_deg``)
+    gives the vignetting map.
+    """
     epu = sensor.electrons_per_unit(zero_point_mag)
-    vig = vignetting_map(sensor, width, fov_deg)
+    vig = vignetting_map(sensor, width, fov_deg) if camera is None else vignetting_for(sensor, camera)
     return epu if vig is None else epu * np.maximum(vig, 1e-3)
 
 
@@ -372,22 +520,50 @@ class StarSigma(np.ndarray):
     its signal.
     """
 
-    def __new__(cls, values: np.ndarray, electrons: np.ndarray, sensor: Sensor, psf_sigma: float, width: int, fov_deg: float):
+    _KEYS = ("electrons", "sensor", "psf_sigma", "width", "fov_deg", "model", "config", "cameras")
+
+    def __new__(cls, values: np.ndarray, electrons: np.ndarray, sensor: Sensor, psf_sigma: float, width: int, fov_deg: float,
+                model: Any = None, config: GenConfig | None = None):
         obj = np.asarray(values, dtype=np.float64).view(cls)
         obj.electrons, obj.sensor, obj.psf_sigma, obj.width, obj.fov_deg = electrons, sensor, psf_sigma, width, fov_deg
+        obj.model, obj.config, obj.cameras = model, config, {}
         return obj
 
     def __array_finalize__(self, obj):
-        for k in ("electrons", "sensor", "psf_sigma", "width", "fov_deg"):
+        for k in self._KEYS:
             setattr(self, k, getattr(obj, k, None))
 
-    def at(self, pixels: np.ndarray, stars: np.ndarray) -> np.ndarray:
-        """Bounds (px) of the catalogue stars ``stars`` (a mask or indices) at pixels (n, 2) of (col, row)."""
+    def for_camera(self, name: str) -> "StarSigma":
+        """The bounds of the catalogue stars in one rig camera: its own PSF sigma, size, field of view and vignetting."""
+        if self.config is None:
+            return self
+        if self.cameras is None:
+            self.cameras = {}
+        if name not in self.cameras:
+            model = camera_model(self.config, name)
+            psf = effective_psf_sigma(self.sensor, camera_psf_sigma(self.config, model))
+            values = centroid_crb_px(self.sensor, self.electrons, psf)
+            self.cameras[name] = StarSigma(values, self.electrons, self.sensor, psf, model.width, model.hfov_deg, model, None)
+        return self.cameras[name]
+
+    def at(self, pixels: np.ndarray, stars: np.ndarray, camera: str | None = None) -> np.ndarray:
+        """Bounds (px) of the catalogue stars ``stars`` (a mask or indices) at pixels (n, 2) of (col, row).
+
+        ``camera``: the rig camera the pixels are in (its PSF and vignetting); default the
+        square image of --resolution and --fov (the seed's cameras).
+        """
+        if camera is not None and self.config is not None:
+            return self.for_camera(camera).at(pixels, stars)
         e = np.asarray(self.electrons)[stars]
-        vig = vignetting_map(self.sensor, self.width, self.fov_deg)
+        if self.model is not None:
+            vig = vignetting_for(self.sensor, self.model)
+            w, h = self.model.width, self.model.height
+        else:
+            vig = vignetting_map(self.sensor, self.width, self.fov_deg)
+            w = h = self.width
         if vig is not None and len(e):
-            c = np.clip(np.asarray(pixels[:, 0]).astype(np.int64), 0, self.width - 1)
-            r = np.clip(np.asarray(pixels[:, 1]).astype(np.int64), 0, self.width - 1)
+            c = np.clip(np.asarray(pixels[:, 0]).astype(np.int64), 0, w - 1)
+            r = np.clip(np.asarray(pixels[:, 1]).astype(np.int64), 0, h - 1)
             e = e * vig[r, c]
         return centroid_crb_px(self.sensor, e, self.psf_sigma)
 
@@ -397,14 +573,18 @@ def star_sigma_for(config: GenConfig, sky: Any) -> np.ndarray | None:
 
     The Cramer-Rao bound of a fitted star (:func:`starnav.sensor.centroid_crb_px`: shot,
     dark, read, ADC and DSNU noise, saturation), a :class:`StarSigma` whose ``at`` method
-    also applies the vignetting at each star's place in the image.
+    also applies the vignetting at each star's place in the image; its values are those of a
+    square image of --resolution and --fov with --psf-sigma (the seed's cameras), and
+    ``for_camera(name)`` / ``at(pixels, stars, camera)`` give any rig camera's (its own PSF
+    sigma, size, field of view and lens).
     """
     if not sensor_active(config):
         return None
     sensor = base_sensor(config)
     psf = effective_psf_sigma(sensor, config.psf_sigma)
     electrons = np.asarray(sensor.star_electrons(np.asarray(sky.mag, dtype=np.float64)), dtype=np.float64)
-    return StarSigma(centroid_crb_px(sensor, electrons, psf), electrons, sensor, psf, config.resolution, config.fov_deg)
+    return StarSigma(centroid_crb_px(sensor, electrons, psf), electrons, sensor, psf, config.resolution, config.fov_deg,
+                     None, config)
 
 
 __all__ = ["BUILTIN", "check_config", "detect_for_config", "maybe_list_sensors", "render_pair_with_sensor",
