@@ -99,8 +99,9 @@ GLARE_DISTANCE = 0.3 * RENDER_RADIUS
 star shell, or as the world, the glare does not show through the stars' quads in Cycles 5.0: measured.)"""
 
 EMISSION_CAP = 1.0e4
-"""Largest linear level a disc's surface brightness or the glare is given (the Sun's disc is ~1e9): the images
-clip at 1.0, so PNGs are unchanged; EXRs hold at most this much there instead of the unclipped value."""
+"""Largest linear level a body's peak emission, a disc's surface brightness or the glare is given (the Sun's disc
+is ~1e9; EEVEE renders in half floats, which end at 65504): the images clip at 1.0, so PNGs are unchanged, and
+EXRs hold at most this much there instead of the unclipped value."""
 
 GPU_BACKENDS = ("OPTIX", "CUDA", "HIP", "ONEAPI", "METAL")
 ATTRIBUTE = "star_emit"
@@ -229,7 +230,6 @@ class BlenderRenderer:
         self._body_key: tuple[Any, ...] | None = None
         self._body_view: Any = None
         self._discs: dict[str, dict[str, Any]] = {}
-        self._glare_images: dict[str, Any] = {}
         self._pixel_dirs: dict[str, Any] = {}
         self._build()
 
@@ -596,12 +596,21 @@ class BlenderRenderer:
         screen.hide_render = True
         self._glare_tex, self._glare_screen = tex, screen
 
-    def _float_image(self, name: str, width: int, height: int) -> Any:
-        img = self.bpy.data.images.new(name, width=width, height=height, alpha=True, float_buffer=True)
+    def _replace_image(self, tex: Any, name: str, rgba: np.ndarray) -> None:
+        """Give an image-texture node a new float image holding ``rgba`` (rows from the bottom), removing the old one.
+
+        A new image, not new pixels in the old one: Cycles with persistent data keeps rendering an
+        image's first pixels (measured with bpy 5.0.1), while a node's new image is always seen.
+        """
+        bpy = self.bpy
+        height, width = (rgba.shape[0], rgba.shape[1]) if rgba.ndim == 3 else (1, rgba.shape[0])
+        img = bpy.data.images.new(name, width=width, height=height, alpha=True, float_buffer=True)
         img.colorspace_settings.name = "Non-Color"
-        if hasattr(img, "use_half_precision"):
-            img.use_half_precision = False
-        return img
+        img.pixels.foreach_set(np.ascontiguousarray(rgba, dtype=np.float32).ravel())
+        img.update()
+        old, tex.image = tex.image, img
+        if old is not None:
+            bpy.data.images.remove(old)
 
     def _disc(self, name: str) -> dict[str, Any]:
         """A body's emissive sphere (created once): transparent, front faces emitting the core's blurred-disc profile.
@@ -644,7 +653,6 @@ class BlenderRenderer:
         # fine (many texels per pixel): it looks the nearest sample up instead (1024 over the reach).
         tex.interpolation = "Linear" if self.config.engine == "cycles" else "Closest"
         tex.extension = "EXTEND"
-        tex.image = self._float_image(f"{PREFIX}_profile_{name}", DISC_PROFILE_SAMPLES, 1)
         links.new(uv.outputs["Vector"], tex.inputs["Vector"])
         tint = nodes.new("ShaderNodeVectorMath")
         tint.operation = "MULTIPLY"
@@ -678,7 +686,7 @@ class BlenderRenderer:
         self.scene.collection.objects.link(obj)
         obj.hide_render = True
         self._discs[name] = {"object": obj, "u": chord.inputs[1], "scale": x.inputs[1], "colour": tint.inputs[1],
-                             "image": tex.image, "table": None}
+                             "tex": tex, "table": None}
         return self._discs[name]
 
     def body_view(self, pose: Pose) -> Any:
@@ -721,7 +729,7 @@ class BlenderRenderer:
                 co[k] = u * POINT_RADIUS
                 radius[k] = POINT_RADIUS * math.tan(rho * cos ** 1.5)
                 show[k] = True
-                emit[k, :3] = body.rgb * body.flux * star_radiance_scale(sigma)
+                emit[k, :3] = body.rgb * min(body.flux * star_radiance_scale(sigma), EMISSION_CAP)
                 emit[k, 3] = 1.0
                 continue
             disc = self._disc(body.name)
@@ -730,8 +738,7 @@ class BlenderRenderer:
             if disc["table"] != key:
                 rgba = np.repeat(table.astype(np.float32)[:, None], 4, axis=1)
                 rgba[:, 3] = 1.0
-                disc["image"].pixels.foreach_set(rgba.ravel())
-                disc["image"].update()
+                self._replace_image(disc["tex"], f"{PREFIX}_profile_{body.name}", rgba)
                 disc["table"] = key
             theta_max = r_max / f
             chord_max = 2.0 * math.sin(theta_max / 2.0)
@@ -762,14 +769,9 @@ class BlenderRenderer:
         if halo is None:
             self._glare_screen.hide_render = True
             return
-        img = self._glare_images.get(camera)
-        if img is None:
-            img = self._glare_images[camera] = self._float_image(f"{PREFIX}_glare_{camera}", cam.width, cam.height)
         rgba = np.ones((cam.height, cam.width, 4), dtype=np.float32)
         rgba[:, :, :3] = np.minimum(halo, EMISSION_CAP)[::-1]  # Blender images start at the bottom row
-        img.pixels.foreach_set(rgba.ravel())
-        img.update()
-        self._glare_tex.image = img
+        self._replace_image(self._glare_tex, f"{PREFIX}_glare", rgba)
         from mathutils import Matrix
 
         # The screen: a square at GLARE_DISTANCE on the boresight, larger than the view (window coordinates

@@ -13,8 +13,8 @@ attitude chosen from the core's own body directions (``starnav.bodies.body_view`
   saturated region's radius within 0.5 px.
 
 The zero point is lowered to -9 mag so that the Moon's disc is unsaturated (its radius is then a
-property of the disc, not of saturation) and the stars (mag > -1.5) fall to 1e-4 and less of full scale,
-a few percent of the faint Jupiter at most: the measurements are of the bodies.  Last, a small ``solar`` dataset generated with Cycles has byte-identical labels (epochs,
+property of the disc, not of saturation) and only the stars brighter than mag 1 are kept (at 1e-4 of full scale and less:
+at most 5 % of Jupiter, the faintest body, and rarely near it): the measurements are of the bodies.  Last, a small ``solar`` dataset generated with Cycles has byte-identical labels (epochs,
 attitudes, ``sun_in_view_<camera>`` flags) to the reference engine's, with both flag values present.
 
 (``starnav/config.py`` still refuses ``--bodies`` for the Blender engines; the configs here are resolved
@@ -32,7 +32,7 @@ import pytest
 
 import bpy  # noqa: F401  (the render extra: missing bpy is a failure, not a skip)
 
-from starnav.bodies import body_view, camera_bodies, heliocentric_positions
+from starnav.bodies import body_view, camera_bodies, camera_glare, heliocentric_positions, sun_in_view
 from starnav.config import resolve
 from starnav.frames import matrix_to_quaternion
 from starnav.generate import run
@@ -51,6 +51,14 @@ up = [1, 0, 0]
 width = 48
 height = 40
 hfov_deg = 6.0
+[[camera]]
+name = "wide"
+forward = [0.1736, 0, 0.9848]
+up = [0.9848, 0, -0.1736]
+width = 64
+height = 48
+hfov_deg = 40.0
+k1 = -0.05
 """
 ZERO_POINT = -9.0
 SAMPLES = 8
@@ -65,7 +73,7 @@ def body_config(tmp: Path, engine: str):
     path = tmp / "narrow.toml"
     path.write_text(RIG)
     config = resolve({"rig": str(path), "attitude": "uniform", "bodies": "all", "epoch": EPOCH, "samples": SAMPLES,
-                      "exr": True, "zero_point_mag": ZERO_POINT, "mag_limit": 5.0})
+                      "exr": True, "zero_point_mag": ZERO_POINT, "mag_limit": 1.0})
     return dataclasses.replace(config, engine=engine)
 
 
@@ -87,7 +95,7 @@ def pose_towards(config, index: int, position: np.ndarray, body: str, tilt: tupl
 
 @pytest.fixture(scope="module", params=["cycles", "eevee"])
 def renders(request, tmp_path_factory):
-    """Per engine: {case: (pose, Blender EXR (H, W, 3), reference unclipped planes (H, W, 3))}, plus the config."""
+    """Per engine: {(case, camera): (pose, Blender EXR (H, W, 3), reference unclipped planes (H, W, 3), PNG)}, plus the config."""
     from blender_gen.scene import BlenderRenderer
 
     engine = request.param
@@ -97,14 +105,16 @@ def renders(request, tmp_path_factory):
     ref = ReferenceRenderer(dataclasses.replace(config, engine="reference"), sky)
     blender = BlenderRenderer(config, sky)
     centres = dict(zip(("earth", "moon"), heliocentric_positions(config, EPOCH, ("earth", "moon"))))
-    cam = ref.rig.camera("nav")
     result = {}
     for body, (index, near, offset, tilt) in CASES.items():
         pose = pose_towards(config, index, centres[near] + np.array(offset), body, tilt)
-        exr = out / f"{body}.exr"
-        blender.render_pair(pose, {("nav", "exr"): exr, ("nav", "png"): out / f"{body}.png"})
-        theirs = ref.render_planes(pose, "nav").T.reshape(cam.height, cam.width, 3)
-        result[body] = (pose, read_exr(exr).astype(np.float64), theirs, read_png(out / f"{body}.png"))
+        cameras = ("nav",) if body == "sun" else ("nav", "wide")
+        blender.render_pair(pose, {(c, ext): out / f"{body}_{c}.{ext}" for c in cameras for ext in ("exr", "png")})
+        for c in cameras:
+            cam = ref.rig.camera(c)
+            theirs = ref.render_planes(pose, c).T.reshape(cam.height, cam.width, 3)
+            result[(body, c)] = (pose, read_exr(out / f"{body}_{c}.exr").astype(np.float64), theirs,
+                                 read_png(out / f"{body}_{c}.png"))
     return engine, config, ref, result
 
 
@@ -119,50 +129,63 @@ def moments(image: np.ndarray, centre: tuple[float, float], half: float) -> tupl
     return total, col, row, (w * ((cols - col) ** 2 + (rows - row) ** 2)).sum() / total
 
 
-def projected(ref: ReferenceRenderer, config, pose: Pose, body: str) -> tuple[float, float, float]:
-    """(col, row, radius px) of a body in the camera, from the core."""
+def without_glare(image: np.ndarray, config, pose: Pose, cam) -> np.ndarray:
+    """The image less the core's glare (a camera flagged sun_in_view has it everywhere: a gradient under the bodies)."""
+    halo = camera_glare(body_view(config, pose), cam, pose.attitude, config.sun_exclusion_deg)
+    return image if halo is None else image - halo
+
+
+def projected(ref: ReferenceRenderer, config, pose: Pose, body: str, camera: str = "nav") -> tuple[float, float, float]:
+    """(col, row, radius px) of a body in a camera, from the core."""
     view = body_view(config, pose)
     k = view.index(body)
-    cam = ref.rig.camera("nav")
+    cam = ref.rig.camera(camera)
     col, row, _ = cam.project(view.unit[k:k + 1], pose.attitude)
     return float(col[0]), float(row[0]), float(view.angular_radius[k]) * cam.fx
 
 
-def test_unresolved_planet_centroid_within_a_quarter_pixel(renders) -> None:
+@pytest.mark.parametrize("camera", ["nav", "wide"])
+def test_unresolved_planet_centroid_within_a_quarter_pixel(renders, camera) -> None:
     engine, config, ref, result = renders
-    pose, mine, theirs, _ = result["jupiter"]
-    cam = ref.rig.camera("nav")
+    pose, mine, theirs, _ = result[("jupiter", camera)]
+    cam = ref.rig.camera(camera)
+    mine, theirs = without_glare(mine, config, pose, cam), without_glare(theirs, config, pose, cam)
     drawn = camera_bodies(body_view(config, pose), cam, pose.attitude, config.psf_sigma)
-    assert [(b.name, b.resolved) for b in drawn] == [("jupiter", False)]
-    col, row, radius = projected(ref, config, pose, "jupiter")
+    assert ("jupiter", False) in [(b.name, b.resolved) for b in drawn]
+    col, row, radius = projected(ref, config, pose, "jupiter", camera)
     assert radius < 0.1 and math.hypot(col - cam.width / 2, row - cam.height / 2) > 5  # a point, well off axis
     t_mine, c_mine, r_mine, _ = moments(mine, (col, row), 4.0)
     t_ref, c_ref, r_ref, _ = moments(theirs, (col, row), 4.0)
     offset = math.hypot(c_mine - c_ref, r_mine - r_ref)
-    print(f"{engine} jupiter: centroid offset to the reference {offset:.4f} px, flux ratio {t_mine / t_ref:.4f}")
+    print(f"{engine} {camera} jupiter: centroid offset to the reference {offset:.4f} px, flux ratio {t_mine / t_ref:.4f}")
     assert offset <= 0.25, (engine, offset)
     assert math.hypot(c_ref - col, r_ref - row) < 0.05  # the reference is on the projection (a check of the measure)
     assert abs(t_mine / t_ref - 1) < 0.05, (engine, t_mine, t_ref)  # drawn at its flux, not just somewhere
 
 
-def test_resolved_disc_radius_within_half_a_pixel(renders) -> None:
+@pytest.mark.parametrize("camera", ["nav", "wide"])
+def test_resolved_disc_radius_within_half_a_pixel(renders, camera) -> None:
+    """nav: a 4.6 px disc near the centre; wide: a 0.95 px disc 10 degrees off axis through a distorted lens."""
     engine, config, ref, result = renders
-    pose, mine, theirs, _ = result["moon"]
-    cam = ref.rig.camera("nav")
+    pose, mine, theirs, _ = result[("moon", camera)]
+    cam = ref.rig.camera(camera)
+    mine, theirs = without_glare(mine, config, pose, cam), without_glare(theirs, config, pose, cam)
     drawn = camera_bodies(body_view(config, pose), cam, pose.attitude, config.psf_sigma)
     assert ("moon", True) in [(b.name, b.resolved) for b in drawn]
-    col, row, radius = projected(ref, config, pose, "moon")
-    assert radius > 4.0
-    assert theirs.sum(axis=2).max() < 1.0  # unsaturated: the radius is the disc's own
+    col, row, radius = projected(ref, config, pose, "moon", camera)
+    assert radius > (4.0 if camera == "nav" else 0.5)
+    if camera == "nav":
+        assert theirs.sum(axis=2).max() < 1.0  # unsaturated even in the PNG (the measures use the unclipped EXR)
     s2 = 2.0 * config.psf_sigma ** 2
     half = radius + 6.0
     t_mine, c_mine, r_mine, m_mine = moments(mine, (col, row), half)
     t_ref, c_ref, r_ref, m_ref = moments(theirs, (col, row), half)
     radius_mine, radius_ref = math.sqrt(2 * (m_mine - s2)), math.sqrt(2 * (m_ref - s2))
     offset = math.hypot(c_mine - c_ref, r_mine - r_ref)
-    print(f"{engine} moon: disc radius {radius_mine:.3f} px against the reference's {radius_ref:.3f} "
+    print(f"{engine} {camera} moon: disc radius {radius_mine:.3f} px against the reference's {radius_ref:.3f} "
           f"(core {radius:.3f}), centroid offset {offset:.4f} px, flux ratio {t_mine / t_ref:.4f}")
-    assert abs(radius_ref - radius) < 0.2  # the measure recovers the core's radius on the reference image
+    if camera == "nav":  # on axis, the measure recovers the core's radius on the reference image
+        assert abs(radius_ref - radius) < 0.2
     assert abs(radius_mine - radius_ref) <= 0.5, (engine, radius_mine, radius_ref)
     assert offset <= 0.25, (engine, offset)
     assert abs(t_mine / t_ref - 1) < 0.03, (engine, t_mine, t_ref)
@@ -175,10 +198,8 @@ def test_resolved_disc_radius_within_half_a_pixel(renders) -> None:
 
 def test_the_sun_is_a_saturated_disc_with_the_reference_glare(renders) -> None:
     engine, config, ref, result = renders
-    pose, mine, theirs, png = result["sun"]
+    pose, mine, theirs, png = result[("sun", "nav")]
     cam = ref.rig.camera("nav")
-    from starnav.bodies import sun_in_view
-
     assert sun_in_view(config, pose, (cam,)) == [True]
     col, row, radius = projected(ref, config, pose, "sun")
     lum_m, lum_r = np.minimum(mine, 1.0).sum(axis=2), np.minimum(theirs, 1.0).sum(axis=2)
