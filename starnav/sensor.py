@@ -643,15 +643,17 @@ def stray_light(sensor: Sensor, width: int, sun_image_dir: tuple[float, float] |
 
 def stray_light_for(sensor: Sensor, camera: Any, sun_image_dir: tuple[float, float] | None,
                     sun_offaxis_deg: float) -> np.ndarray | None:
-    """:func:`stray_light` (H, W) of one rig camera: image coordinates in units of its width, the field's edge toward the Sun.
+    """Stray light (H, W) in e- per pixel over the exposure of one rig camera: a gradient and a glow toward the Sun's side.
 
-    ``t`` = (pixel offset from the centre . Sun direction) / W, so the glow's e-folding
-    length stays ``stray_glow_scale`` image widths; the field's half-angle toward the Sun is
-    atan(hypot(u_x tan(hfov/2), u_y tan(vfov/2))).  A square camera with hfov = vfov is
-    :func:`stray_light` of its width and field of view, value for value.
+    ``t`` = (pixel centre's offset from the image centre . Sun direction) / W.  The gradient
+    rises linearly from 0 at the far edge to ``stray_gradient_e_s`` at the Sun-side edge (the
+    extreme values of t over the image, so a diagonal Sun never drives it negative); the glow
+    is ``stray_glow_e_s`` x falloff x exp((t - t_max) / ``stray_glow_scale``), the scale in
+    image widths, the falloff (half-field toward the Sun / off-axis angle)^2 capped at 1 with
+    the half-field atan(hypot(u_x tan(hfov/2), u_y tan(vfov/2))).  (The seed rig's
+    :func:`stray_light` is kept as it was: its gradient ``t + 0.5`` agrees for a Sun along an
+    image axis.)
     """
-    if camera.width == camera.height and camera.hfov_deg == camera.vfov_deg:
-        return stray_light(sensor, camera.width, sun_image_dir, sun_offaxis_deg, camera.hfov_deg)
     if (sensor.stray_gradient_e_s <= 0 and sensor.stray_glow_e_s <= 0) or sun_image_dir is None:
         return None
     ux, uy = sun_image_dir
@@ -659,11 +661,12 @@ def stray_light_for(sensor: Sensor, camera: Any, sun_image_dir: tuple[float, flo
     c = ((np.arange(w, dtype=np.float32) + 0.5) - w / 2.0) / w
     r = ((np.arange(h, dtype=np.float32) + 0.5) - h / 2.0) / w
     t = c[None, :] * np.float32(ux) + r[:, None] * np.float32(uy)
+    lo, hi = float(t.min()), float(t.max())
     half = math.degrees(math.atan(math.hypot(ux * math.tan(math.radians(camera.hfov_deg) / 2.0),
                                              uy * math.tan(math.radians(camera.vfov_deg) / 2.0))))
     falloff = min(1.0, (half / max(sun_offaxis_deg, 1e-6)) ** 2)
-    out = sensor.stray_gradient_e_s * (t + 0.5)
-    out = out + sensor.stray_glow_e_s * falloff * np.exp((t - 0.5) / sensor.stray_glow_scale)
+    out = sensor.stray_gradient_e_s * (t - lo) / max(hi - lo, 1e-12)
+    out = out + sensor.stray_glow_e_s * falloff * np.exp((t - hi) / sensor.stray_glow_scale)
     return (out * sensor.exposure_s).astype(np.float32)
 
 
