@@ -21,7 +21,9 @@ Hp 6.5..8).  starnav matches against its bundled Hp <= 6.5 table.
 Solves each frame with starnav (robust detection + tracker) and, if importable,
 with tetra3 (``pip install cedar-solve``, never a starnav dependency; its default
 database and settings, ``fov_max_error`` 5%): on its own centroids
-(``get_centroids_from_image``) and on starnav's.  Reports success (boresight
+(``get_centroids_from_image``, defaults and ``binary_open=False``), on
+starnav's, and on the exact rendered positions of the catalogued stars (no
+centroiding: what is left is the catalogue, its epoch and tetra3's fit).  Reports success (boresight
 within 60" of the truth), boresight and roll errors against the truth
 (median / p95), the two solvers' boresight difference (median / max) and ms per
 frame for centroiding and solving separately, timed in the same run.  Databases
@@ -169,7 +171,8 @@ def main() -> None:
     # tetra3 variants: (tally, get_centroids_from_image keywords or None for starnav's centroids)
     variants = [(Tally("tetra3, own centroids (defaults)"), {}),
                 (Tally("tetra3, own centroids, binary_open=False"), {"binary_open": False}),
-                (Tally("tetra3, starnav centroids"), None)]
+                (Tally("tetra3, starnav centroids"), None),
+                (Tally("tetra3, exact positions of the catalogued stars (no centroiding)"), "exact")]
     diffs: list[list[float]] = [[] for _ in variants]
     beyond: dict[int, list[tuple[float, float]]] = {id(dl): [] for dl in diffs}  # (starnav err, tetra3 err)
     for i in range(a.n):
@@ -196,12 +199,19 @@ def main() -> None:
         got = []
         for (tally, kw), dl in zip(variants, diffs):
             t0 = time.perf_counter()
-            cent = np.stack([det.row, det.col], axis=1) if kw is None else tetra3.get_centroids_from_image(
-                frame.pixels, **kw)
+            if kw == "exact":  # the rendered positions (after distortion) of the real stars, brightest first
+                o = np.argsort(frame.star_mag, kind="stable")
+                inside = (frame.star_col[o] >= 0) & (frame.star_col[o] < a.size) & (frame.star_row[o] >= 0) & (
+                    frame.star_row[o] < a.size)
+                cent = np.stack([frame.star_row[o][inside], frame.star_col[o][inside]], axis=1)
+            elif kw is None:
+                cent = np.stack([det.row, det.col], axis=1)
+            else:
+                cent = tetra3.get_centroids_from_image(frame.pixels, **kw)
             t1 = time.perf_counter()
             r = t3.solve_from_centroids(cent, (a.size, a.size), fov_estimate=given, fov_max_error=0.05 * a.fov)
             t2 = time.perf_counter()
-            t_cent = ours.t_cent[-1] / 1e3 if kw is None else t1 - t0
+            t_cent = ours.t_cent[-1] / 1e3 if kw is None else (0.0 if kw == "exact" else t1 - t0)
             theirs = tally.add(spec, r.get("RA"), r.get("Dec"), r.get("Roll"), r.get("FOV"), t_cent, t2 - t1)
             if mine and theirs:
                 dl.append(sep_arcsec(mine[0], mine[1], theirs[0], theirs[1]))
@@ -226,6 +236,10 @@ def main() -> None:
         if not tally.t_solve:
             continue
         theirs_ms = float(np.median(tally.t_cent) + np.median(tally.t_solve))
+        if tally is variants[-1][0]:
+            print(f"vs {tally.name}: boresight difference median {np.median(dl):.1f}\", max {np.max(dl):.1f}\" "
+                  f"over {len(dl)} frames (a check of the catalogue and its epoch, not of speed)" if dl else "")
+            continue
         line = (f"vs {tally.name}: boresight difference median {np.median(dl):.1f}\", p95 "
                 f"{np.percentile(dl, 95):.1f}\", max {np.max(dl):.1f}\", within 10\" in "
                 f"{sum(d <= 10.0 for d in dl)} of {len(dl)} frames both solved"
