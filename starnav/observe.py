@@ -321,7 +321,7 @@ def main(argv: Sequence[str] | None = None, prog: str = "starnav observe") -> in
             seen = star_sigma[np.isfinite(star_sigma)]
             result["sensor_sigma_px_median"] = float(np.median(seen)) if seen.size else math.inf
             print(f"  (sensor {config.sensor}: per-star centroid noise from SNR, median {result['sensor_sigma_px_median']:.4g} px "
-                  f"over {seen.size} detectable catalogue stars; --sigma unused for the seed figures)")
+                  f"over {seen.size} detectable catalogue stars, each camera's own PSF and vignetting; --sigma unused for the stars)")
         if json_path:
             try:
                 Path(json_path).write_text(json.dumps(result, indent=2) + "\n")

@@ -257,7 +257,7 @@ def test_solve_a_rig_sensor_dataset_near_its_bound(tmp_path, rig_file):
     from starnav.sky import load_sky
     from starnav.solve_dataset import run as solve_run
 
-    config = _gen(tmp_path / "s", rig_file, n=4)
+    config = _gen(tmp_path / "s", rig_file, n=4, png16=True)  # 8-bit development steps ~7 ADU on the dark sky: not the bound's
     summary = solve_run({"data_dir": tmp_path / "s", "split": "all", "fractions": "0.7,0.15,0.15", "prior": "none",
                          "out": None, "json_path": None, "workers": 1, "limit": None, "bound_poses": 4, "quiet": True},
                         log=QUIET)
@@ -266,7 +266,7 @@ def test_solve_a_rig_sensor_dataset_near_its_bound(tmp_path, rig_file):
     sig = star_sigma_for(config, sky)
     rows = [general_observability(sky, pose_of(config, i), config, 0.05, sig) for i in range(4)]
     bound = math.sqrt(sum(np.mean([r["crb_attitude_arcsec"][k] ** 2 for r in rows]) for k in range(3)))
-    assert 0 < summary["attitude_rmse_arcsec"] < 3.0 * bound, (summary["attitude_rmse_arcsec"], bound)
+    assert 0 < summary["attitude_rmse_arcsec"] < 3.0 * bound, (summary["attitude_rmse_arcsec"], bound)  # measured 2.1x (crowded 0.25 deg px)
 
 
 def test_raw_frames_of_a_rig_solve_too(tmp_path, rig_file):
