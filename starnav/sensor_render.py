@@ -13,6 +13,15 @@
 * :func:`detect_for_config`: the solver's detector for a dataset's sensor.
 * :func:`star_sigma_for`: per-star centroid noise for ``starnav observe --sensor``.
 
+Any rig (reference engine): each camera of the rig (:class:`starnav.frames.CameraModel`)
+has its own size, field of view, lens and PSF sigma, which set its vignetting (cos^4 of the
+true off-axis angle through the lens), motion smear, stray light, the Sun's side (its axes
+under the pose's attitude), missing and false stars, fixed-pattern maps (keyed by seed and
+camera name, in its size) and, on the solver's side, its flat field, matched filter and
+centroid bound.  The seed rig under a yaw attitude keeps the square-image code path, so
+its frames are byte for byte those of before.  The electrons per unit of signal are the
+sensor's (aperture, transmission, QE, band, exposure) behind every camera alike.
+
 Pure numpy (OpenEXR only when an EXR is touched).
 """
 

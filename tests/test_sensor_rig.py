@@ -285,3 +285,20 @@ def test_blender_engines_with_a_sensor_on_a_rig_are_refused(tmp_path, capsys, ri
     code = gen_main(["--n", "1", "--out", str(tmp_path / "b"), "--rig", "tracker3", "--engine", "cycles", "--sensor", "startracker"])
     err = capsys.readouterr().err.strip()
     assert code == 2 and len(err.splitlines()) == 1 and "--engine reference" in err
+
+
+def test_seed_rig_under_any_attitude_takes_the_camera_model():
+    """The seed rig with a uniform attitude: the Sun's side comes from the camera's axes under the attitude (a yaw of NaN gave none)."""
+    config = resolve({"n": 1, "attitude": "uniform", "sensor": "cheap", "resolution": 64})
+    s = dataclasses.replace(BUILTIN["cheap"], stray_gradient_e_s=5000.0, stray_glow_e_s=0.0, hot_fraction=0.0, dsnu=0.0,
+                            cosmic_rate_cm2_s=0.0, false_stars=0.0)
+    pose = pose_of(config, 1)
+    from starnav.sensor_render import camera_model
+
+    direction, _ = sun_in_image(pose, "top", camera_model(config, "top"))
+    assert direction is not None
+    frame = sensor_frame(np.zeros((64, 64), np.float32), config, s, pose, "top").astype(np.float64)
+    rows, cols = np.mgrid[0:64, 0:64] + 0.5
+    toward = (cols - 32) * direction[0] + (rows - 32) * direction[1]
+    # 5000 e-/s x 0.2 s across the image = 1000 e- = 470 ADU from the far edge to the Sun's
+    assert frame[toward > 20].mean() - frame[toward < -20].mean() > 200
