@@ -217,14 +217,17 @@ def test_the_sun_is_a_saturated_disc_with_the_reference_glare(renders) -> None:
     assert np.abs(linear_from_png_pixels(png) - np.minimum(mine, 1.0)).max() < 0.01  # the PNG is the EXR, clipped
 
 
-def test_solar_dataset_labels_identical_to_the_reference(tmp_path) -> None:
-    """`solar` at 32 px, 1 sample: the Cycles dataset's labels (with sun_in_view_<camera>) equal the reference's byte for byte."""
+def test_solar_dataset_labels_identical_to_the_reference(tmp_path, engine: str = "cycles") -> None:
+    """`solar` at 32 px, 1 sample: the Cycles dataset's labels (with sun_in_view_<camera>) equal the reference's byte for byte.
+
+    (The labels come from the generator's shard writer, whichever engine renders; EEVEE, at ~3 s a
+    32 px image on two shared cores, would add a minute for the same check.)
+    """
     base = resolve({"preset": "solar", "resolution": 32, "samples": 1, "n": 4, "quiet": True, "out": str(tmp_path / "ref")})
     run(base, log=lambda *a: None)
-    run(dataclasses.replace(base, engine="cycles", out=str(tmp_path / "cycles")), log=lambda *a: None)
+    run(dataclasses.replace(base, engine=engine, out=str(tmp_path / "blender")), log=lambda *a: None)
     ref_csv = (tmp_path / "ref" / "labels" / "0000000.csv").read_text()
-    cyc_csv = (tmp_path / "cycles" / "labels" / "0000000.csv").read_text()
-    assert cyc_csv == ref_csv
+    assert (tmp_path / "blender" / "labels" / "0000000.csv").read_text() == ref_csv
     header = ref_csv.splitlines()[0].split(",")
     flags = [header.index(c) for c in header if c.startswith("sun_in_view_")]
     values = {line.split(",")[k] for line in ref_csv.splitlines()[1:] for k in flags}
@@ -235,7 +238,7 @@ def test_solar_dataset_labels_identical_to_the_reference(tmp_path) -> None:
         row = dict(zip(header, line.split(",")))
         for cam in ("top", "bottom", "fore", "aft"):
             a = linear_from_png_pixels(read_png(tmp_path / "ref" / row[cam]))
-            b = linear_from_png_pixels(read_png(tmp_path / "cycles" / row[cam]))
+            b = linear_from_png_pixels(read_png(tmp_path / "blender" / row[cam]))
             if a.sum() > 0.5:
                 if a.std() > 1e-3:
                     assert np.corrcoef(a.ravel(), b.ravel())[0, 1] > 0.9, (row["index"], cam)
@@ -243,3 +246,15 @@ def test_solar_dataset_labels_identical_to_the_reference(tmp_path) -> None:
                     assert a.min() == 1.0 and b.min() == 1.0, (row["index"], cam, b.min())
                 lit += 1
     assert lit >= 4
+
+
+def test_without_bodies_the_scene_has_no_body_objects() -> None:
+    """Datasets without bodies build the scene they always did: no body points, discs or glare screen."""
+    from blender_gen.scene import BlenderRenderer
+
+    config = resolve({"engine": "cycles", "rig": "ecliptic4", "resolution": 16, "samples": 1})
+    renderer = BlenderRenderer(config, load_sky(config))
+    assert not renderer.has_bodies
+    names = sorted(o.name for o in bpy.data.objects)
+    assert names == sorted(["starnav_stars"] + [f"starnav_{c}" for c in renderer.camera_names]), names
+    assert not bpy.data.images.get("starnav_glare") and len(bpy.data.materials) == 1
