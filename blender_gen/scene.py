@@ -38,6 +38,17 @@ image).  For a moved (distorted) star the cosine is that of its moved direction,
 its image is a round Gaussian of ``s`` px at its distorted pixel, as the
 reference's.
 
+Bodies (``--bodies``; docs/blender_bodies.md): every number comes from :mod:`starnav.bodies`
+(``body_view``: directions with light time and aberration, magnitudes, angular radii;
+``camera_bodies``: which bodies a camera draws, resolved or not, by the reference renderer's rule;
+``disc_profile``; ``camera_glare``).  Unresolved bodies are vertices of a second mesh through the
+stars' node group and material: Gaussian quads like the stars.  A resolved body is an emissive,
+transparent UV sphere (front faces only) whose shader looks the core's PSF-blurred uniform-disc
+profile up by the chord from the body's direction, at a surface brightness ``flux cos^3 / integral``
+so that its total signal is the body's flux.  The Sun's glare is the core's per-pixel image on a
+transparent screen in front of the camera, read in window coordinates.  Without bodies none of
+these objects exist and the scene is the one above.
+
 Cycles: black world, no bounces but transparent ones, denoising / adaptive
 sampling / clamping off, box pixel filter 1 px, sampler seed fixed from (dataset
 seed, index, camera's place in the rig).  View transform Standard, dither off: a
