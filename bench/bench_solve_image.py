@@ -189,7 +189,7 @@ def main() -> None:
         sol = solve(det.col, det.row, a.size, a.size, given, stars, det.saturated, db=db_epoch)
         t2 = time.perf_counter()
         mine = ours.add(spec, sol.ra_deg if sol.solved else None, sol.dec_deg, sol.roll_deg, sol.fov_deg, t1 - t0, t2 - t1)
-        t2b = time.perf_counter()
+        t2b = time.perf_counter()  # second solve of the same detections, on warm caches: its time reads low
         sol0 = solve(det.col, det.row, a.size, a.size, given, stars, det.saturated, db=db_j2000)
         t3b = time.perf_counter()
         ours_j2000.add(spec, sol0.ra_deg if sol0.solved else None, sol0.dec_deg, sol0.roll_deg, sol0.fov_deg,
