@@ -107,7 +107,7 @@ DISC_PROFILE_SAMPLES = 1024
 
 GLARE_DISTANCE = 0.3 * RENDER_RADIUS
 """Distance (Blender units) of the glare screen: in front of the bodies and stars, which add over it.  (Behind the
-star shell, or as the world, the glare does not show through the stars' quads in Cycles 5.0: measured.)"""
+star shell, or as the world, the glare did not show through the stars' quads in Cycles 5.0: measured.)"""
 
 EMISSION_CAP = 1.0e4
 """Largest linear level a body's peak emission, a disc's surface brightness or the glare is given (the Sun's disc
@@ -574,7 +574,7 @@ class BlenderRenderer:
         self.body_points = obj
         # The glare: the core's per-pixel image (starnav.bodies.camera_glare) on a transparent screen that fills
         # the camera's view, looked up in window coordinates, so each pixel gets exactly its own value; stars and
-        # bodies add over it.  (Not the world: Cycles 5.0 shows no world through the stars' transparent quads.)
+        # bodies add over it.  (Not the world: Cycles 5.0 showed no world through the stars' transparent quads.)
         mesh = bpy.data.meshes.new(f"{PREFIX}_glare")
         mesh.from_pydata([(-1.0, -1.0, 0.0), (1.0, -1.0, 0.0), (1.0, 1.0, 0.0), (-1.0, 1.0, 0.0)], [], [(0, 1, 2, 3)])
         mat = bpy.data.materials.new(f"{PREFIX}_glare")
