@@ -230,8 +230,6 @@ def _validate_probe(c: GenConfig) -> None:
     if c.aberration and c.velocity == "none" and c.preset not in ("physical", "solar"):
         raise ConfigError("--aberration needs a velocity (--velocity orbital or uniform:KMS)")
     load_rig(c.rig, c.resolution, c.fov_deg)  # raises ConfigError naming the rig file and field
-    if c.bodies != "none" and c.engine != "reference":
-        raise ConfigError(f"--bodies {c.bodies}: the Blender engines do not render solar-system bodies yet; use --engine reference")
     if c.bodies != "none" or c.epoch is not None or c.epoch_range is not None:
         from starnav.bodies import check_config as check_bodies  # --bodies, --epoch, --epoch-range
 

@@ -17,8 +17,8 @@ property of the disc, not of saturation) and only the stars brighter than mag 1 
 at most 5 % of Jupiter, the faintest body, and rarely near it): the measurements are of the bodies.  Last, a small ``solar`` dataset generated with Cycles has byte-identical labels (epochs,
 attitudes, ``sun_in_view_<camera>`` flags) to the reference engine's, with both flag values present.
 
-(``starnav/config.py`` still refuses ``--bodies`` for the Blender engines; the configs here are resolved
-for the reference engine and then given the Blender engine, which is what the generator would run.)
+(The single-camera measurements resolve a config for the reference engine and give it the Blender engine;
+the ``solar`` dataset check runs ``starnav gen --engine cycles`` as a user would.)
 """
 
 from __future__ import annotations
@@ -225,7 +225,10 @@ def test_solar_dataset_labels_identical_to_the_reference(tmp_path, engine: str =
     """
     base = resolve({"preset": "solar", "resolution": 32, "samples": 1, "n": 4, "quiet": True, "out": str(tmp_path / "ref")})
     run(base, log=lambda *a: None)
-    run(dataclasses.replace(base, engine=engine, out=str(tmp_path / "blender")), log=lambda *a: None)
+    from starnav.generate import main as generate  # the command line, as a user runs it
+
+    assert generate(["--engine", engine, "--preset", "solar", "--resolution", "32", "--samples", "1", "--n", "4",
+                     "--quiet", "--out", str(tmp_path / "blender")]) == 0
     ref_csv = (tmp_path / "ref" / "labels" / "0000000.csv").read_text()
     assert (tmp_path / "blender" / "labels" / "0000000.csv").read_text() == ref_csv
     header = ref_csv.splitlines()[0].split(",")

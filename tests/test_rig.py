@@ -173,7 +173,6 @@ def test_bad_rig_files_are_one_line_naming_the_field(tmp_path, text, field):
     (["--attitude", "tumble"], "--attitude"), (["--attitude", "cone:1,2"], "--attitude"),
     (["--velocity", "uniform:-3"], "--velocity"), (["--rig", "nine"], "--rig"), (["--y-range", "-1"], "--y-range"),
     (["--sensor", "startracker", "--rig", "tracker3", "--engine", "cycles"], "--sensor"),
-    (["--engine", "cycles", "--preset", "solar"], "--bodies"),
     (["--aberration"], "--aberration"),
 ])
 def test_bad_probe_options_are_one_line(tmp_path, args, names):
