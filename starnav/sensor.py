@@ -670,16 +670,16 @@ def stray_light_for(sensor: Sensor, camera: Any, sun_image_dir: tuple[float, flo
     return (out * sensor.exposure_s).astype(np.float32)
 
 
-def cosmic_rays(rng: np.random.Generator, sensor: Sensor, width: int, height: int | None = None) -> np.ndarray | None:
-    """Electrons (W, W) of the cosmic-ray hits of one exposure, or None.
+def cosmic_tracks(rng: np.random.Generator, sensor: Sensor, width: int, height: int | None = None) -> list[tuple[np.ndarray, float]]:
+    """The cosmic-ray hits of one exposure as (flat pixel indices of the track's samples, e- per sample), one per track.
 
     Hits ~ Poisson(rate x sensor area x t); each a straight track from a random point in
     a random direction, length exponential with mean ``cosmic_length_px`` (at least
     one pixel), depositing ``cosmic_e`` electrons per pixel of path.  ``height``: rows of a
-    non-square sensor (H, W); default square.
+    non-square sensor (H, W); default square.  The draws are those of :func:`cosmic_rays`.
     """
     if sensor.cosmic_rate_cm2_s <= 0 or sensor.cosmic_e <= 0:
-        return None
+        return []
     square = height is None or height == width
     height = width if height is None else int(height)
     if square:
@@ -687,9 +687,7 @@ def cosmic_rays(rng: np.random.Generator, sensor: Sensor, width: int, height: in
     else:
         area_cm2 = (width * sensor.pixel_um * 1e-4) * (height * sensor.pixel_um * 1e-4)
     n = int(rng.poisson(sensor.cosmic_rate_cm2_s * area_cm2 * sensor.exposure_s))
-    if n == 0:
-        return None
-    img = np.zeros(height * width, dtype=np.float32)
+    tracks = []
     for _ in range(n):
         if square:
             x0, y0 = rng.uniform(0, width, size=2)
@@ -701,7 +699,25 @@ def cosmic_rays(rng: np.random.Generator, sensor: Sensor, width: int, height: in
         s = (np.arange(k) + 0.5) / k * length
         xs, ys = x0 + s * math.cos(ang), y0 + s * math.sin(ang)
         ok = (xs >= 0) & (xs < width) & (ys >= 0) & (ys < height)
-        np.add.at(img, ys[ok].astype(np.int64) * width + xs[ok].astype(np.int64), sensor.cosmic_e * length / k)
+        tracks.append((ys[ok].astype(np.int64) * width + xs[ok].astype(np.int64), sensor.cosmic_e * length / k))
+    return tracks
+
+
+def cosmic_rays(rng: np.random.Generator, sensor: Sensor, width: int, height: int | None = None) -> np.ndarray | None:
+    """Electrons (W, W) of the cosmic-ray hits of one exposure, or None (:func:`cosmic_tracks` on an image).
+
+    Hits ~ Poisson(rate x sensor area x t); each a straight track from a random point in
+    a random direction, length exponential with mean ``cosmic_length_px`` (at least
+    one pixel), depositing ``cosmic_e`` electrons per pixel of path.  ``height``: rows of a
+    non-square sensor (H, W); default square.
+    """
+    tracks = cosmic_tracks(rng, sensor, width, height)
+    if not tracks:
+        return None
+    height = width if height is None else int(height)
+    img = np.zeros(height * width, dtype=np.float32)
+    for idx, value in tracks:
+        np.add.at(img, idx, value)
     return img.reshape(height, width)
 
 
@@ -733,24 +749,298 @@ def bloom(e: np.ndarray, full_well: float) -> np.ndarray:
 POISSON_MIN_E = 1.0
 """Scene electrons per pixel from which shot noise is drawn as an exact Poisson count (below: Gaussian, same mean and variance)."""
 
+NORMAL_BINS = 65536
+"""Equal-probability bins of the table-driven standard normal draw (:func:`normal_field`): 16 random bits per pixel."""
+NORMAL_TABLE_MIN = 1 << 16
+"""Frames of at least this many pixels draw their read noise through the table (:func:`normal_field`); smaller ones exactly."""
+_NORMAL: dict[str, np.ndarray] = {}
+
+
+def normal_table() -> np.ndarray:
+    """float32 (NORMAL_BINS,): the mean of a standard normal within each of NORMAL_BINS equal-probability bins.
+
+    Bin k spans the quantiles k / NORMAL_BINS .. (k + 1) / NORMAL_BINS; its mean is
+    NORMAL_BINS (phi(a_k) - phi(a_k+1)) for the edges a_k.  Symmetric (z_k = -z_(N-1-k)).
+    """
+    if "table" not in _NORMAL:
+        from scipy.special import ndtri
+
+        a = ndtri(np.arange(NORMAL_BINS + 1, dtype=np.float64) / NORMAL_BINS)  # -inf .. inf
+        with np.errstate(over="ignore", invalid="ignore"):
+            phi = np.where(np.isfinite(a), np.exp(-0.5 * a * a), 0.0) / math.sqrt(2.0 * math.pi)
+        m = NORMAL_BINS * (phi[:-1] - phi[1:])
+        _NORMAL["table"] = (0.5 * (m - m[::-1])).astype(np.float32)
+        _NORMAL["body_max"] = np.float32(np.abs(_NORMAL["table"][1:-1]).max())
+    return _NORMAL["table"]
+
+
+def normal_field(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """n standard normal draws (float32) and the indices of those from the two outermost bins.
+
+    16 random bits per value (the generator's raw 64-bit words, little-endian) pick one of
+    NORMAL_BINS equal-probability bins, whose mean (:func:`normal_table`) is the value:
+    every bin has its exact probability and mean, and within the inner bins (|z| < 4.17)
+    the value is within a bin's width of the exact draw (3e-5 sigma at the centre, 0.0034
+    sigma at 3 sigma).  The two outermost bins (|z| > 4.17, 1 in 32768) are drawn exactly
+    by inverse transform from one more uniform each.  About 5x faster than
+    ``Generator.standard_normal`` at 512 x 512.  Below NORMAL_TABLE_MIN values (where the
+    draw costs little) it is ``Generator.standard_normal`` itself, exact, as before.
+    """
+    if n < NORMAL_TABLE_MIN:
+        return rng.standard_normal(n, dtype=np.float32), np.zeros(0, dtype=np.int64)
+    from scipy.special import ndtri
+
+    table = normal_table()
+    words = rng.bit_generator.random_raw((n + 3) // 4).astype("<u8", copy=False)
+    raw = words.view("<u2")[:n]
+    z = np.take(table, raw, mode="clip")
+    tail = np.flatnonzero((raw + np.uint16(1)) <= np.uint16(1))  # raw in {0, N - 1}: uint16 wraps
+    if tail.size:
+        zt = ndtri((1.0 - rng.random(tail.size)) / NORMAL_BINS)  # the lowest bin's exact draw (u in (0, 1/N])
+        z[tail] = np.where(raw[tail] == 0, zt, -zt)
+    return z, tail
+
+
+_PLANS: dict[tuple, dict[str, Any]] = {}
+
+
+def _background_plan(sensor: Sensor, patterns: dict[str, np.ndarray] | None, h: int, w: int) -> dict[str, Any]:
+    """The frame-independent part of :func:`apply_sensor` of one sensor and camera (cached): maps in e- and in ADU.
+
+    ``bg``: the dark signal (DSNU, hot pixels; 0 at dead pixels), flat; ``mean``: the ADU of
+    a pixel with no scene light before read noise, plus 0.5 (rounding by truncation);
+    ``sd``: its noise in ADU (dark shot noise and read noise); ``safe``: no such pixel can
+    leave 0..adc_max within the normal table's inner bins.
+    """
+    key = (sensor, None if patterns is None else id(patterns), h, w)
+    plan = _PLANS.get(key)
+    if plan is not None and plan["patterns"] is patterns:
+        return plan
+    gain_map = None
+    if sensor.prnu > 0 and patterns is not None:
+        gain_map = np.maximum(1.0 + np.float32(sensor.prnu) * patterns["prnu"], 0.0).ravel()
+    dark = np.float32(sensor.dark_e_s * sensor.exposure_s)
+    if patterns is not None and sensor.dsnu > 0:
+        bg = np.maximum(dark * (1.0 + np.float32(sensor.dsnu) * patterns["dsnu"]), 0.0).ravel()
+    else:
+        bg = np.full(h * w, dark, dtype=np.float32)
+    if patterns is not None and sensor.hot_fraction > 0:
+        bg[np.flatnonzero(patterns["hot"] < sensor.hot_fraction)] += np.float32(sensor.hot_dark_e_s * sensor.exposure_s)
+    bg_max = float(bg.max()) if bg.size else 0.0
+    dead = None
+    if patterns is not None and (sensor.dead_pixel_fraction > 0 or sensor.dead_columns > 0):
+        mask = np.zeros((h, w), dtype=bool)
+        if sensor.dead_pixel_fraction > 0:
+            mask |= patterns["dead"] < sensor.dead_pixel_fraction
+        if sensor.dead_columns > 0:
+            mask[:, patterns["dead_order"][:sensor.dead_columns]] = True
+        dead = np.flatnonzero(mask)
+        bg[dead] = 0.0  # a dead pixel collects nothing: read noise only
+    read2 = np.float32(sensor.read_noise_e) ** 2
+    inv_gain = np.float32(1.0 / sensor.gain_e_per_adu)
+    offset = np.full(w, np.float32(sensor.bias_adu) + np.float32(0.5), dtype=np.float32)
+    if patterns is not None and sensor.column_offset_adu > 0:
+        offset += np.float32(sensor.column_offset_adu) * patterns["column"]
+    mean = (bg.reshape(h, w) * inv_gain + offset[None, :]).ravel()
+    sd = np.sqrt(bg + read2) * inv_gain
+    zb = normal_table() is not None and _NORMAL["body_max"]
+    safe = bool(mean.size == 0 or (float((mean - sd * zb).min()) >= 0.0 and float((mean + sd * zb).max()) < sensor.adc_max + 1.0))
+    dead_mask = None
+    if dead is not None:
+        dead_mask = np.zeros(h * w, dtype=bool)
+        dead_mask[dead] = True
+    plan = {"patterns": patterns, "gain_map": gain_map, "bg": bg, "bg_max": bg_max, "dead": dead, "dead_mask": dead_mask,
+            "read2": read2, "inv_gain": inv_gain, "offset": offset, "offset_map": np.tile(offset, h), "mean": mean, "sd": sd,
+            "safe": safe, "noisy": bool(sd.max() > 0)}
+    if len(_PLANS) > 8:
+        _PLANS.clear()
+    _PLANS[key] = plan
+    return plan
+
 
 def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_deg: float, rng: np.random.Generator,
                  patterns: dict[str, np.ndarray] | None = None, stray: np.ndarray | None = None,
-                 cosmic: np.ndarray | None = None, camera: Any = None) -> np.ndarray:
+                 cosmic: np.ndarray | None = None, camera: Any = None, support: np.ndarray | None = None) -> np.ndarray:
     """ADU frame (H, W) uint16 of a linear luminance image (H, W) in the renderers' unit (zero-point star = 1.0 total).
 
     ``camera``: the rig camera (:class:`starnav.frames.CameraModel`) the image is from; its
     size, focal lengths and lens give the vignetting and the motion smear (default: a
-    square pinhole image of ``fov_deg``, as the seed's cameras).
+    square pinhole image of ``fov_deg``, as the seed's cameras).  ``support``: flat indices
+    outside which ``signal`` is zero (a hint; default found from the image).
 
     Order: optics PSF, motion smear, vignetting, stray light, PRNU, dark current
     (DSNU, hot pixels), Poisson shot noise, cosmic rays, full well and blooming, dead
     pixels/columns, read noise, gain, bias and column offsets, rounding and clipping.
     Shot noise is an exact Poisson draw where the scene gives at least POISSON_MIN_E
     electrons; the background's (dark, stray light) is drawn together with the read
-    noise as one Gaussian of the same mean and variance, after the full well (a
-    background pixel is far below it): the same first two moments, a fraction of the cost.
+    noise as one Gaussian of the same mean and variance (:func:`normal_field`), after the
+    full well (a background pixel is far below it): the same first two moments, a
+    fraction of the cost.
+
+    The model is computed where it differs from pixel to pixel within a frame: the
+    background's mean and noise in ADU are fixed maps of the sensor and camera (cached,
+    or one pass with stray light), so a frame is one dense pass (mean + sd x normal
+    draw, truncated) plus the exact model on the few pixels the scene, cosmic rays,
+    blooming and the normal draw's outer bins reach.  A scene lit on more than an eighth
+    of the pixels (an optics PSF, smear) or a background above the full well takes
+    :func:`apply_sensor_dense`, the same model pass by pass.
     """
+    h, w = signal.shape
+    if camera is not None and (camera.width, camera.height) != (w, h):
+        raise ValueError(f"camera {camera.name} is {camera.width}x{camera.height} px, the image {w}x{h}")
+    img = np.asarray(signal, dtype=np.float32)
+    kernel = psf_kernel(sensor)
+    dense_scene = kernel is not None or any(sensor.rate_deg_s)
+    n = h * w
+    if not dense_scene:
+        flat = img.ravel()
+        q = np.flatnonzero(flat != 0) if support is None else np.asarray(support, dtype=np.int64)
+        dense_scene = q.size > n // 8
+    plan = _background_plan(sensor, patterns, h, w)
+    stray_max = 0.0 if stray is None else float(stray.max()) * (1.0 if plan["gain_map"] is None else float(plan["gain_map"].max()))
+    if dense_scene or plan["bg_max"] + stray_max > sensor.full_well_e:
+        return apply_sensor_dense(img, sensor, zero_point_mag, fov_deg, rng, patterns, stray, cosmic, camera)
+    gain_map, inv_gain, read2, offset, dead = plan["gain_map"], plan["inv_gain"], plan["read2"], plan["offset"], plan["dead"]
+    if stray is None:
+        bg, mean, sd, safe = plan["bg"], plan["mean"], plan["sd"], plan["safe"]
+    else:  # the stray light (through the PRNU) joins the background: its mean and noise maps for this frame
+        bg = stray.astype(np.float32).ravel()
+        if gain_map is not None:
+            bg = bg * gain_map
+        bg = bg + plan["bg"]
+        if dead is not None:
+            bg[dead] = 0.0
+        mean = (bg.reshape(h, w) * inv_gain + offset[None, :]).ravel()
+        sd = np.sqrt(bg + read2)
+        sd *= inv_gain
+        safe = False
+    # the scene, on its support: expected photo-electrons (through the vignetting and the PRNU)
+    lam = flat[q] * _response(plan, sensor, zero_point_mag, fov_deg, camera, h, w)[q]
+    np.maximum(lam, 0.0, out=lam)
+    bright = np.flatnonzero(lam >= POISSON_MIN_E)
+    counts = rng.poisson(lam[bright]).astype(np.float32)
+    bgq = bg[q]
+    e = bgq + lam
+    e[bright] = bgq[bright] + counts
+    lam[bright] = 0.0  # below POISSON_MIN_E the shot noise goes with the Gaussian: same mean and variance
+    var = bgq + lam
+    var += read2
+    # more pixels for the exact model: the cosmic-ray samples and the normal draw's outer bins
+    ex_idx, ex_e = [], []
+    if cosmic is None:  # ``cosmic``: a given hit map (e-) instead of a draw
+        for cidx, value in cosmic_tracks(rng, sensor, w, h):
+            ex_idx.append(cidx)
+            ex_e.append(np.full(cidx.size, value))
+    else:
+        cidx = np.flatnonzero(np.asarray(cosmic).ravel())
+        ex_idx.append(cidx)
+        ex_e.append(np.asarray(cosmic, dtype=np.float64).ravel()[cidx])
+    if plan["noisy"] or stray is not None or bool(np.any(var > read2)):
+        z, tail = normal_field(rng, n)
+        ex_idx.append(tail)
+        ex_e.append(np.zeros(tail.size))
+    else:
+        z = np.zeros(n, dtype=np.float32)
+    uq = q
+    if ex_idx:
+        uq, e, var = _merge_pixels(q, e, var, np.concatenate(ex_idx).astype(np.int64, copy=False),
+                                   np.concatenate(ex_e), bg, read2)
+    full = np.float32(sensor.full_well_e)
+    over = e > full
+    if sensor.blooming and over.any():  # whole columns of over-full pixels, bloomed, join the exact pixels
+        cols = np.unique(uq[over] % w)
+        block = bg.reshape(h, w)[:, cols].copy()
+        vblock = block + read2
+        in_col = np.zeros(w, dtype=bool)
+        in_col[cols] = True
+        inside = in_col[uq % w]
+        r, c = uq[inside] // w, np.searchsorted(cols, uq[inside] % w)
+        block[r, c] = e[inside]
+        vblock[r, c] = var[inside]
+        block = bloom(block, sensor.full_well_e)
+        col_idx = (np.arange(h, dtype=np.int64)[:, None] * w + cols[None, :]).ravel()
+        uq = np.concatenate([uq[~inside], col_idx])
+        e = np.concatenate([e[~inside], block.ravel()])
+        var = np.concatenate([var[~inside], vblock.ravel()])
+    else:
+        np.minimum(e, full, out=e)
+    if dead is not None:
+        is_dead = plan["dead_mask"][uq]
+        e[is_dead] = 0.0
+        var[is_dead] = read2
+    exact = np.sqrt(var)
+    exact *= z[uq]
+    exact += e
+    exact *= inv_gain
+    exact += plan["offset_map"][uq]
+    np.clip(exact, 0.0, np.float32(sensor.adc_max), out=exact)
+    # every pixel: its background's mean + sd x the normal draw, + 0.5, truncated (= rounded); then the exact ones
+    np.multiply(z, sd, out=z)
+    z += mean
+    if not safe:
+        np.maximum(z, 0.0, out=z)
+        np.minimum(z, np.float32(sensor.adc_max), out=z)
+    adu = z.astype(np.uint16)
+    adu[uq] = exact.astype(np.uint16)
+    return adu.reshape(h, w)
+
+
+_SLOT: dict[str, np.ndarray] = {}
+
+
+def _merge_pixels(q: np.ndarray, e: np.ndarray, var: np.ndarray, extra: np.ndarray, extra_e: np.ndarray, bg: np.ndarray,
+                  read2: np.float32) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The exact pixels ``q`` (distinct, with their e- and variance) joined by ``extra`` pixels adding ``extra_e`` e- each.
+
+    An extra pixel already in ``q`` adds to it; the others join as background pixels
+    (``bg`` e-, variance bg + read^2) plus their charge.  A scratch slot array finds them
+    without sorting ``q`` (a stale slot is caught by checking ``q`` at it).
+    """
+    if extra.size == 0:
+        return q, e, var
+    n = bg.size
+    slot = _SLOT.get("slot")
+    if slot is None or slot.size < n:
+        slot = _SLOT["slot"] = np.zeros(n, dtype=np.int64)
+    found = np.zeros(extra.size, dtype=bool)
+    if q.size:
+        slot[q] = np.arange(q.size)
+        s = np.clip(slot[extra], 0, q.size - 1)
+        found = q[s] == extra
+        if found.any():
+            np.add.at(e, s[found], extra_e[found].astype(np.float32))
+    rest = ~found
+    if not rest.any():
+        return q, e, var
+    u, inv = np.unique(extra[rest], return_inverse=True)
+    eu = bg[u] + np.bincount(inv, weights=extra_e[rest], minlength=u.size).astype(np.float32)
+    return np.concatenate([q, u]), np.concatenate([e, eu]), np.concatenate([var, bg[u] + read2])
+
+
+def _response(plan: dict[str, Any], sensor: Sensor, zero_point_mag: float, fov_deg: float, camera: Any, h: int,
+              w: int) -> np.ndarray:
+    """Flat float32 map of photo-electrons per unit of signal: electrons per unit x vignetting x PRNU (cached in the plan)."""
+    key = (float(zero_point_mag), float(fov_deg), None if camera is None else id(camera))
+    cache = plan.setdefault("response", {})
+    hit = cache.get(key)
+    if hit is not None and hit[0] is camera:
+        return hit[1]
+    resp = np.full(h * w, np.float32(sensor.electrons_per_unit(zero_point_mag)), dtype=np.float32)
+    vig = vignetting_map(sensor, w, fov_deg) if camera is None else vignetting_for(sensor, camera)
+    if vig is not None:
+        resp *= vig.ravel()
+    if plan["gain_map"] is not None:
+        resp *= plan["gain_map"]
+    if len(cache) > 8:
+        cache.clear()
+    cache[key] = (camera, resp)
+    return resp
+
+
+def apply_sensor_dense(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_deg: float, rng: np.random.Generator,
+                       patterns: dict[str, np.ndarray] | None = None, stray: np.ndarray | None = None,
+                       cosmic: np.ndarray | None = None, camera: Any = None) -> np.ndarray:
+    """:func:`apply_sensor` pass by pass over the whole image (for dense scenes and backgrounds above the full well)."""
     h, w = signal.shape
     if camera is not None and (camera.width, camera.height) != (w, h):
         raise ValueError(f"camera {camera.name} is {camera.width}x{camera.height} px, the image {w}x{h}")
@@ -808,7 +1098,7 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
         e[dead] = 0.0
         var[dead] = np.float32(sensor.read_noise_e) ** 2  # a dead pixel collects nothing: read noise only
     if sensor.read_noise_e > 0 or np.any(var > 0):
-        e += rng.standard_normal((h, w), dtype=np.float32) * np.sqrt(var)
+        e += normal_field(rng, h * w)[0].reshape(h, w) * np.sqrt(var)
     adu = e * np.float32(1.0 / sensor.gain_e_per_adu)
     adu += np.float32(sensor.bias_adu)
     if patterns is not None and sensor.column_offset_adu > 0:

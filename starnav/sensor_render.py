@@ -281,8 +281,13 @@ def sun_in_image(pose: Any, camera: str, model: Any = None) -> tuple[tuple[float
     return ((dc / norm, dr / norm) if norm > 0 else None), off
 
 
-def sensor_frame(lum: np.ndarray, config: GenConfig, sensor: Sensor, pose: Any, camera: str, sky: Any = None) -> np.ndarray:
+def sensor_frame(lum: np.ndarray, config: GenConfig, sensor: Sensor, pose: Any, camera: str, sky: Any = None,
+                 support: np.ndarray | None = None) -> np.ndarray:
     """The ADU frame (H, W) uint16 of one rig camera's linear luminance image, seeded by (seed, index, camera).
+
+    ``support``: flat indices outside which ``lum`` is zero (the renderer's lit pixels), a
+    hint that spares :func:`starnav.sensor.apply_sensor` a search; dropped when missing or
+    false stars change the image.
 
     The seed rig under a yaw attitude: as before (square images of --resolution and --fov,
     the seed's camera axes).  Any other rig or attitude: the rig camera's own size, field
@@ -290,18 +295,22 @@ def sensor_frame(lum: np.ndarray, config: GenConfig, sensor: Sensor, pose: Any, 
     its axes under the pose's attitude (the Sun's side), fixed patterns of its own size.
     """
     rng = frame_rng(config.seed, pose.index, camera)
-    lum = sky_effects(np.asarray(lum, dtype=np.float32), sensor, config, sky, pose, camera, rng)
+    given = np.asarray(lum, dtype=np.float32)
+    lum = sky_effects(given, sensor, config, sky, pose, camera, rng)
+    if lum is not given:
+        support = None
     if seed_geometry(config):
         w = lum.shape[0]
         direction, off = sun_in_image(pose, camera)
         stray = stray_light(sensor, w, direction, off, config.fov_deg)
-        return apply_sensor(lum, sensor, config.zero_point_mag, config.fov_deg, rng, fixed_patterns(config.seed, camera, w), stray)
+        return apply_sensor(lum, sensor, config.zero_point_mag, config.fov_deg, rng, fixed_patterns(config.seed, camera, w), stray,
+                            support=support)
     model = camera_model(config, camera)
     h, w = lum.shape
     direction, off = sun_in_image(pose, camera, model)
     stray = stray_light_for(sensor, model, direction, off)
     return apply_sensor(lum, sensor, config.zero_point_mag, model.hfov_deg, rng, fixed_patterns(config.seed, camera, w, h), stray,
-                        camera=model)
+                        camera=model, support=support)
 
 
 _TABLES: dict[tuple[int, int], np.ndarray] = {}
@@ -328,19 +337,27 @@ def encode_frame(adu: np.ndarray, sensor: Sensor, config: GenConfig) -> tuple[by
         exr = np.repeat(adu.astype(np.float32)[..., None], 3, axis=2) if config.exr else None
     else:
         depth = 16 if config.png16 else 8
-        pixels = _encode_table(sensor.adc_max, depth)[adu]  # sRGB codes of ADU / full scale, by table
         exr = np.repeat((adu.astype(np.float32) / np.float32(sensor.adc_max))[..., None], 3, axis=2) if config.exr else None
-    if depth == 16:
-        body = pixels.astype(">u2").view(np.uint8).reshape(h, 2 * w)
-    else:
-        body = pixels.reshape(h, w)
-    scan = np.zeros((h, 1 + body.shape[1]), dtype=np.uint8)
+        if depth == 8:  # sRGB codes of ADU / full scale, by table, straight into the scanlines
+            scan = np.empty((h, 1 + w), dtype=np.uint8)
+            scan[:, 0] = 0
+            np.take(_encode_table(sensor.adc_max, 8), adu, out=scan[:, 1:], mode="clip")
+            return png_from_scanlines(scan, w, depth, colour_type=0), exr
+        pixels = np.take(_encode_table(sensor.adc_max, depth), adu, mode="clip")
+    body = pixels.astype(">u2").view(np.uint8).reshape(h, 2 * w)
+    scan = np.empty((h, 1 + body.shape[1]), dtype=np.uint8)
+    scan[:, 0] = 0
     scan[:, 1:] = body
     return png_from_scanlines(scan, w, depth, colour_type=0), exr
 
 
 def linear_luminance(renderer: Any, pose: Any, camera: str, config: GenConfig, tmpdir: Path | None) -> np.ndarray:
     """One camera's unclipped linear luminance (H, W): the reference renderer's planes, or a Blender engine's EXR."""
+    return _luminance_and_support(renderer, pose, camera, config)[0]
+
+
+def _luminance_and_support(renderer: Any, pose: Any, camera: str, config: GenConfig) -> tuple[np.ndarray, np.ndarray | None]:
+    """:func:`linear_luminance` and the flat indices of its lit pixels (None when the renderer gives planes)."""
     if hasattr(renderer, "size"):
         w, h = renderer.size(camera)
     else:
@@ -350,10 +367,10 @@ def linear_luminance(renderer: Any, pose: Any, camera: str, config: GenConfig, t
         lit, values = renderer.render_lit(pose, camera)
         lum = np.zeros(w * h, dtype=np.float32)
         lum[lit] = LUMA @ values
-        return lum.reshape(h, w)
+        return lum.reshape(h, w), np.asarray(lit)
     if hasattr(renderer, "render_planes"):
         planes = renderer.render_planes(pose, camera)
-        return (LUMA @ planes.reshape(3, -1)).reshape(h, w).astype(np.float32)
+        return (LUMA @ planes.reshape(3, -1)).reshape(h, w).astype(np.float32), None
     raise RuntimeError("engine without render_planes")  # Blender engines: see render_pair_with_sensor
 
 
@@ -366,9 +383,10 @@ def render_pair_with_sensor(renderer: Any, config: GenConfig, pose: Any, paths: 
     cameras = list(dict.fromkeys(cam for cam, _ in paths))
     sky = getattr(renderer, "sky", None)
     lums: dict[str, np.ndarray] = {}
+    supports: dict[str, np.ndarray | None] = {}
     if hasattr(renderer, "render_planes"):
         for camera in cameras:
-            lums[camera] = linear_luminance(renderer, pose, camera, config, None)
+            lums[camera], supports[camera] = _luminance_and_support(renderer, pose, camera, config)
     else:  # a Blender engine: its linear output via temporary EXRs (Blender clips nothing in EXR)
         with tempfile.TemporaryDirectory(prefix="starnav-sensor-") as tmp:
             tmp_paths = {(camera, "exr"): Path(tmp) / f"{camera}.exr" for camera in cameras}
@@ -376,7 +394,7 @@ def render_pair_with_sensor(renderer: Any, config: GenConfig, pose: Any, paths: 
             for camera in cameras:
                 lums[camera] = (read_exr(tmp_paths[(camera, "exr")]).astype(np.float64) @ LUMA).astype(np.float32)
     for camera in cameras:
-        adu = sensor_frame(lums[camera], config, sensor, pose, camera, sky)
+        adu = sensor_frame(lums[camera], config, sensor, pose, camera, sky, supports.get(camera))
         png, exr = encode_frame(adu, sensor, config)
         with atomic_file(paths[(camera, "png")]) as tmp_file:
             tmp_file.write_bytes(png)
