@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import statistics
 import tomllib
 import zlib
 from dataclasses import dataclass, field
@@ -754,6 +755,7 @@ NORMAL_BINS = 65536
 NORMAL_TABLE_MIN = 1 << 16
 """Frames of at least this many pixels draw their read noise through the table (:func:`normal_field`); smaller ones exactly."""
 _NORMAL: dict[str, np.ndarray] = {}
+_STD_NORMAL = statistics.NormalDist()
 
 
 def normal_table() -> np.ndarray:
@@ -763,11 +765,9 @@ def normal_table() -> np.ndarray:
     NORMAL_BINS (phi(a_k) - phi(a_k+1)) for the edges a_k.  Symmetric (z_k = -z_(N-1-k)).
     """
     if "table" not in _NORMAL:
-        from scipy.special import ndtri
-
-        a = ndtri(np.arange(NORMAL_BINS + 1, dtype=np.float64) / NORMAL_BINS)  # -inf .. inf
-        with np.errstate(over="ignore", invalid="ignore"):
-            phi = np.where(np.isfinite(a), np.exp(-0.5 * a * a), 0.0) / math.sqrt(2.0 * math.pi)
+        inv = _STD_NORMAL.inv_cdf  # Wichura's AS241, double precision (the stdlib's; no scipy import on the generator's path)
+        a = np.array([inv(k / NORMAL_BINS) for k in range(1, NORMAL_BINS)], dtype=np.float64)
+        phi = np.concatenate([[0.0], np.exp(-0.5 * a * a) / math.sqrt(2.0 * math.pi), [0.0]])  # at the edges -inf .. inf
         m = NORMAL_BINS * (phi[:-1] - phi[1:])
         _NORMAL["table"] = (0.5 * (m - m[::-1])).astype(np.float32)
         _NORMAL["body_max"] = np.float32(np.abs(_NORMAL["table"][1:-1]).max())
@@ -788,15 +788,14 @@ def normal_field(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarr
     """
     if n < NORMAL_TABLE_MIN:
         return rng.standard_normal(n, dtype=np.float32), np.zeros(0, dtype=np.int64)
-    from scipy.special import ndtri
-
     table = normal_table()
     words = rng.bit_generator.random_raw((n + 3) // 4).astype("<u8", copy=False)
     raw = words.view("<u2")[:n]
     z = np.take(table, raw, mode="clip")
     tail = np.flatnonzero((raw + np.uint16(1)) <= np.uint16(1))  # raw in {0, N - 1}: uint16 wraps
     if tail.size:
-        zt = ndtri((1.0 - rng.random(tail.size)) / NORMAL_BINS)  # the lowest bin's exact draw (u in (0, 1/N])
+        u = (1.0 - rng.random(tail.size)) / NORMAL_BINS  # the lowest bin's exact draw: u in (0, 1/N]
+        zt = np.array([_STD_NORMAL.inv_cdf(float(v)) for v in u], dtype=np.float64)
         z[tail] = np.where(raw[tail] == 0, zt, -zt)
     return z, tail
 
