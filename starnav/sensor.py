@@ -517,10 +517,31 @@ def psf_kernel(sensor: Sensor) -> np.ndarray | None:
     return k / k.sum()
 
 
+DIRECT_CONVOLVE_TAPS = 49
+"""Kernels with at most this many non-zero taps are convolved directly (shifted adds), larger ones by FFT."""
+
+
 def convolve(img: np.ndarray, kernel: np.ndarray) -> np.ndarray:
-    """Linear (zero-padded) 2-D convolution by FFT, same size as ``img``; flux leaving the image is lost."""
+    """Linear (zero-padded) 2-D convolution, same size as ``img``; flux leaving the image is lost.
+
+    A small kernel (at most DIRECT_CONVOLVE_TAPS non-zero taps) by shifted float32 adds,
+    which keep a sparse star field's zeros exact; a larger one by FFT.
+    """
     h, w = img.shape
     kh, kw = kernel.shape
+    if np.count_nonzero(kernel) <= DIRECT_CONVOLVE_TAPS:
+        src = np.asarray(img, dtype=np.float32)
+        out = np.zeros((h, w), dtype=np.float32)
+        tmp = np.empty((h, w), dtype=np.float32)
+        for i, j in zip(*np.nonzero(kernel)):
+            dy, dx = kh // 2 - int(i), kw // 2 - int(j)  # out[y, x] += k[i, j] img[y + dy, x + dx]
+            ys, ye, xs, xe = max(0, -dy), min(h, h - dy), max(0, -dx), min(w, w - dx)
+            if ys >= ye or xs >= xe:
+                continue
+            t = tmp[ys:ye, xs:xe]
+            np.multiply(src[ys + dy:ye + dy, xs + dx:xe + dx], np.float32(kernel[i, j]), out=t)
+            out[ys:ye, xs:xe] += t
+        return out
     sh, sw = h + kh - 1, w + kw - 1
     f = np.fft.rfft2(img, s=(sh, sw)) * np.fft.rfft2(kernel, s=(sh, sw))
     out = np.fft.irfft2(f, s=(sh, sw))
@@ -880,25 +901,30 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
     background's mean and noise in ADU are fixed maps of the sensor and camera (cached,
     or one pass with stray light), so a frame is one dense pass (mean + sd x normal
     draw, truncated) plus the exact model on the few pixels the scene, cosmic rays,
-    blooming and the normal draw's outer bins reach.  A scene lit on more than an eighth
-    of the pixels (an optics PSF, smear) or a background above the full well takes
-    :func:`apply_sensor_dense`, the same model pass by pass.
+    blooming and the normal draw's outer bins reach.  A scene lit on more than half
+    of the pixels, motion smear, an optics PSF of more than DIRECT_CONVOLVE_TAPS taps
+    (FFT) or a background above the full well takes :func:`apply_sensor_dense`, the
+    same model pass by pass.
     """
     h, w = signal.shape
     if camera is not None and (camera.width, camera.height) != (w, h):
         raise ValueError(f"camera {camera.name} is {camera.width}x{camera.height} px, the image {w}x{h}")
     img = np.asarray(signal, dtype=np.float32)
     kernel = psf_kernel(sensor)
-    dense_scene = kernel is not None or any(sensor.rate_deg_s)
+    dense_scene = any(sensor.rate_deg_s) or (kernel is not None and np.count_nonzero(kernel) > DIRECT_CONVOLVE_TAPS)
     n = h * w
     if not dense_scene:
+        if kernel is not None:  # a small optics PSF keeps the zeros: the support is found again after it
+            img = convolve(img, kernel)
+            support = None
         flat = img.ravel()
         q = np.flatnonzero(flat != 0) if support is None else np.asarray(support, dtype=np.int64)
-        dense_scene = q.size > n // 8
+        dense_scene = q.size > n // 2
     plan = _background_plan(sensor, patterns, h, w)
     stray_max = 0.0 if stray is None else float(stray.max()) * (1.0 if plan["gain_map"] is None else float(plan["gain_map"].max()))
     if dense_scene or plan["bg_max"] + stray_max > sensor.full_well_e:
-        return apply_sensor_dense(img, sensor, zero_point_mag, fov_deg, rng, patterns, stray, cosmic, camera)
+        return apply_sensor_dense(np.asarray(signal, dtype=np.float32), sensor, zero_point_mag, fov_deg, rng, patterns, stray,
+                                  cosmic, camera)
     gain_map, inv_gain, read2, offset, dead = plan["gain_map"], plan["inv_gain"], plan["read2"], plan["offset"], plan["dead"]
     if stray is None:
         bg, mean, sd, safe = plan["bg"], plan["mean"], plan["sd"], plan["safe"]
@@ -950,10 +976,11 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
         cols = np.unique(uq[over] % w)
         block = bg.reshape(h, w)[:, cols].copy()
         vblock = block + read2
-        in_col = np.zeros(w, dtype=bool)
-        in_col[cols] = True
-        inside = in_col[uq % w]
-        r, c = uq[inside] // w, np.searchsorted(cols, uq[inside] % w)
+        in_col = np.zeros((h, w), dtype=bool)
+        in_col[:, cols] = True
+        inside = in_col.ravel()[uq]
+        r, cw = np.divmod(uq[inside], w)
+        c = np.searchsorted(cols, cw)
         block[r, c] = e[inside]
         vblock[r, c] = var[inside]
         block = bloom(block, sensor.full_well_e)
