@@ -195,7 +195,7 @@ def sky_effects(lum: np.ndarray, sensor: Sensor, config: GenConfig, sky: Any, po
     functions (as before); any other rig or attitude through the rig camera's own model
     (attitude, size, lens, PSF sigma and, when on, aberration: the reference renderer's projection).
     """
-    from starnav.reference import splat
+    from starnav.reference import splat_sparse
 
     if not seed_geometry(config):
         return _rig_sky_effects(lum, sensor, config, sky, pose, camera_model(config, camera), rng)
@@ -210,18 +210,21 @@ def sky_effects(lum: np.ndarray, sensor: Sensor, config: GenConfig, sky: Any, po
                 col, row, inside = project(dirs, pose.yaw_deg, camera, w, config.fov_deg, margin=4 * config.psf_sigma + 2)
             except (ValueError, KeyError, TypeError):  # a rig camera the seed projection does not know
                 inside = np.zeros(0, dtype=bool)
-            if inside.any():
+            if inside.any():  # on the stars' own pixels only (splat_sparse: splat's values there)
                 sel = idx[inside]
-                planes = splat(col[inside], row[inside], sky.flux[sel], sky.rgb[sel], w, config.psf_sigma)
-                lum = np.clip(lum - (LUMA @ planes).reshape(w, w).astype(np.float32), 0.0, None)
+                lit, values = splat_sparse(col[inside], row[inside], sky.flux[sel], sky.rgb[sel], w, config.psf_sigma)
+                lum = lum.copy()
+                flat = lum.reshape(-1)
+                flat[lit] = np.maximum(flat[lit] - (LUMA @ values).astype(np.float32), 0.0)
     if sensor.false_stars > 0:
         n = int(rng.poisson(sensor.false_stars))
         if n:
             col, row = rng.uniform(0, w, n), rng.uniform(0, w, n)
             mag = rng.uniform(sensor.false_star_mag[0], sensor.false_star_mag[1], n)
             flux = 10.0 ** (-0.4 * (mag - config.zero_point_mag))
-            planes = splat(col, row, flux, np.ones((n, 3)), w, config.psf_sigma)
-            lum = lum + planes[0].reshape(w, w).astype(np.float32)
+            lit, values = splat_sparse(col, row, flux, np.ones((n, 3)), w, config.psf_sigma)
+            lum = lum.copy()
+            lum.reshape(-1)[lit] += values[0].astype(np.float32)
     return lum
 
 
