@@ -4,13 +4,19 @@
 
 Runs the real generator (`starnav.generate.run`, one process, into a temporary folder,
 PNG encoding and atomic writes included) for ``--sensor ideal`` (today's sparse path),
-``startracker`` and ``cheap``, interleaved, median of the repeats, and prints pairs/s and
-the overhead over ideal, with the command and the machine.
+``startracker`` and ``cheap``, interleaved, and prints the best and the median of the
+repeats (ms/pair, pairs/s, overhead over ideal), with the command, the machine and the
+load average before and after (the machine may be shared: read the best as the cost, the
+median as what a busy machine gives).  "The reference renderer's time" is the ideal run's:
+the same command with ``--sensor ideal`` (setup, rendering, PNG encoding and writes).
+Every run() includes its own setup (catalogue, renderer); the sensor's per-process caches
+(fixed patterns, background maps, the normal table) are warm after the first repeat.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import shutil
 import statistics
 import sys
@@ -86,18 +92,31 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     sensors = a.sensors.split(",")
     times: dict[str, list[float]] = {s: [] for s in sensors}
+    load_before = _load()
     for _ in range(a.repeats):
         for s in sensors:
             times[s].append(time_sensor(s, a.n, a.resolution))
-    print(f"command: python bench/bench_sensor.py --n {a.n} --resolution {a.resolution} --repeats {a.repeats}")
+    load_after = _load()
+    print(f"command: python bench/bench_sensor.py --n {a.n} --resolution {a.resolution} --repeats {a.repeats}"
+          + ("" if a.sensors == "ideal,startracker,cheap" else f" --sensors {a.sensors}"))
     print(f"machine: {describe_machine()}")
-    base = statistics.median(times[sensors[0]]) / a.n
-    print("| sensor | ms/pair (median) | pairs/s | overhead over ideal |")
-    print("| --- | --- | --- | --- |")
+    print(f"load average (1, 5, 15 min): before {load_before}, after {load_after}")
+    best0, med0 = min(times[sensors[0]]) / a.n, statistics.median(times[sensors[0]]) / a.n
+    print(f"| sensor | ms/pair best | ms/pair median | pairs/s (best) | overhead over {sensors[0]}: best | median |")
+    print("| --- | --- | --- | --- | --- | --- |")
     for s in sensors:
-        per = statistics.median(times[s]) / a.n
-        print(f"| {s} | {1000 * per:.1f} | {1 / per:.1f} | {100 * (per / base - 1):+.0f}% |")
+        best, med = min(times[s]) / a.n, statistics.median(times[s]) / a.n
+        print(f"| {s} | {1000 * best:.1f} | {1000 * med:.1f} | {1 / best:.1f} | {100 * (best / best0 - 1):+.0f}% "
+              f"| {100 * (med / med0 - 1):+.0f}% |")
     return 0
+
+
+def _load() -> str:
+    """The load average as "1.23 1.45 1.67" (or "n/a")."""
+    try:
+        return " ".join(f"{v:.2f}" for v in os.getloadavg())
+    except (AttributeError, OSError):
+        return "n/a"
 
 
 if __name__ == "__main__":

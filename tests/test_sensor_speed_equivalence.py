@@ -1,0 +1,95 @@
+"""The fast sensor path (cached background maps, exact model on the scene's pixels, table-driven normal draw)
+against the pass-by-pass model (:func:`starnav.sensor.apply_sensor_dense`) and against the normal distribution."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from starnav.reference import splat
+from starnav.sensor import (BUILTIN, NORMAL_BINS, NORMAL_TABLE_MIN, apply_sensor, apply_sensor_dense, convolve, fixed_patterns,
+                            normal_field, normal_table, psf_kernel, stray_light)
+
+
+def test_normal_field_is_a_standard_normal():
+    z, tail = normal_field(np.random.default_rng(11), 1 << 21)
+    z = z.astype(np.float64)
+    assert abs(z.mean()) < 0.003  # sd of the mean: 0.0007
+    assert abs(z.var() - 1.0) < 0.004  # sd: 0.001
+    assert abs((z ** 4).mean() - 3.0) < 0.03  # kurtosis, sd ~0.006
+    # the empirical CDF against Phi at a grid of points, body and tails
+    for x in (-4.5, -3.0, -1.0, 0.0, 0.5, 2.0, 3.5, 4.5):
+        phi = 0.5 * (1.0 + math.erf(x / math.sqrt(2.0)))
+        sd = math.sqrt(phi * (1 - phi) / z.size)
+        assert abs(float((z <= x).mean()) - phi) < 5 * sd + 1.0 / NORMAL_BINS, x
+    # the outer bins are drawn exactly: beyond the innermost edge of the last bin, about 2 / N of the draws
+    edge = float(np.abs(normal_table()[1:-1]).max())
+    assert tail.size == pytest.approx(2 * z.size / NORMAL_BINS, rel=0.25)
+    assert np.all(np.abs(z[tail]) > edge)
+    assert np.abs(z).max() > 4.6  # not cut at the table's last value (4.39)
+
+
+def test_small_frames_draw_exactly_as_before():
+    rng_a, rng_b = np.random.default_rng(5), np.random.default_rng(5)
+    z, tail = normal_field(rng_a, NORMAL_TABLE_MIN - 1)
+    assert tail.size == 0
+    assert np.array_equal(z, rng_b.standard_normal(NORMAL_TABLE_MIN - 1, dtype=np.float32))
+
+
+def _scene(w: int, zp: float) -> np.ndarray:
+    """A 512-px star field: faint to saturating stars (blooming), float32 linear luminance."""
+    rng = np.random.default_rng(2)
+    n = 400
+    col, row = rng.uniform(5, w - 5, n), rng.uniform(5, w - 5, n)
+    mag = rng.uniform(-1.0, 9.0, n)
+    flux = 10 ** (-0.4 * (mag - zp))
+    return splat(col, row, flux, np.ones((n, 3)), w, 0.8)[0].reshape(w, w).astype(np.float32)
+
+
+@pytest.mark.parametrize("name", ["startracker", "cheap"])
+def test_fast_path_equals_the_dense_model(name):
+    """Same random stream consumed in the same order: the two paths agree pixel for pixel up to float rounding."""
+    w, zp = 512, 3.0
+    s = dataclasses.replace(BUILTIN[name], vignetting="none", prnu=0.0, dead_columns=2, dead_pixel_fraction=1e-3,
+                            cosmic_rate_cm2_s=200.0, missing_star_fraction=0.0, false_stars=0.0)
+    lum = _scene(w, zp)
+    patterns = fixed_patterns(0, "top", w)
+    stray = stray_light(s, w, (0.6, 0.8), 30.0, 60.0)
+    for seed in range(3):
+        fast = apply_sensor(lum, s, zp, 60.0, np.random.default_rng(seed), patterns, stray)
+        dense = apply_sensor_dense(lum, s, zp, 60.0, np.random.default_rng(seed), patterns, stray)
+        diff = np.abs(fast.astype(np.int64) - dense.astype(np.int64))
+        assert diff.max() <= 1
+        assert (diff > 0).mean() < 1e-3
+        full = min(s.adc_max, s.full_well_e / s.gain_e_per_adu + s.bias_adu) - 5  # a full well's ADU (or the top code)
+        assert (fast >= full).sum() > 20  # saturated, blooming stars were in the test
+        assert (fast >= full).sum() == pytest.approx((dense >= full).sum(), abs=3)
+
+
+def test_small_psf_is_convolved_as_by_fft():
+    k = psf_kernel(BUILTIN["cheap"])
+    img = _scene(128, 3.0)
+    direct = convolve(img, k)
+    kh, kw = k.shape
+    sh, sw = img.shape[0] + kh - 1, img.shape[1] + kw - 1
+    fft = np.fft.irfft2(np.fft.rfft2(img, s=(sh, sw)) * np.fft.rfft2(k, s=(sh, sw)), s=(sh, sw))
+    fft = fft[kh // 2:kh // 2 + img.shape[0], kw // 2:kw // 2 + img.shape[1]]
+    assert np.allclose(direct, fft, atol=1e-6 * img.max())
+    assert direct.sum() == pytest.approx(img.sum(), rel=1e-5)  # stars well inside: no flux lost
+    assert (direct == 0).mean() > 0.2  # the dark sky stays exactly dark
+
+
+def test_fast_dark_frame_matches_theory_at_512px():
+    """The 3% dark-frame goal on a frame large enough for the table draw (the cached maps and one dense pass)."""
+    s = dataclasses.replace(BUILTIN["startracker"], prnu=0.0, dsnu=0.0, hot_fraction=0.0, column_offset_adu=0.0,
+                            vignetting="none", cosmic_rate_cm2_s=0.0, bits=16, gain_e_per_adu=2.0, read_noise_e=5.0,
+                            dark_e_s=50.0, exposure_s=1.0, bias_adu=500.0)
+    adu = apply_sensor(np.zeros((512, 512), np.float32), s, 3.0, 60.0, np.random.default_rng(1))
+    mean = float(adu.mean())
+    assert abs(mean - (500.0 + 25.0)) / 525.0 < 0.03
+    assert abs((mean - 500.0) * 2.0 - 50.0) / 50.0 < 0.03
+    var_e = (float(adu.astype(np.float64).var()) - 1.0 / 12.0) * 4.0
+    assert abs(var_e - 75.0) / 75.0 < 0.03
