@@ -200,6 +200,25 @@ def pinhole_directions(cam: CameraModel, axes: np.ndarray, directions: np.ndarra
     return v / np.linalg.norm(v, axis=1, keepdims=True), valid
 
 
+def transparent_emission(mat: Any, color_socket: Any) -> None:
+    """Finish a node material as emission of ``color_socket`` added to a clear transparent BSDF (blended, unsampled)."""
+    nodes, links = mat.node_tree.nodes, mat.node_tree.links
+    emit = nodes.new("ShaderNodeEmission")
+    emit.inputs["Strength"].default_value = 1.0
+    links.new(color_socket, emit.inputs["Color"])
+    clear = nodes.new("ShaderNodeBsdfTransparent")
+    clear.inputs["Color"].default_value = (1.0, 1.0, 1.0, 1.0)
+    add = nodes.new("ShaderNodeAddShader")
+    links.new(clear.outputs[0], add.inputs[0])
+    links.new(emit.outputs[0], add.inputs[1])
+    out = nodes.new("ShaderNodeOutputMaterial")
+    links.new(add.outputs[0], out.inputs["Surface"])
+    if hasattr(mat, "cycles") and hasattr(mat.cycles, "emission_sampling"):
+        mat.cycles.emission_sampling = "NONE"
+    if hasattr(mat, "surface_render_method"):
+        mat.surface_render_method = "BLENDED"
+
+
 @contextlib.contextmanager
 def _quiet_stdout():
     """Send Blender's per-render progress lines (C-level stdout) to /dev/null; stderr is kept."""
@@ -587,20 +606,7 @@ class BlenderRenderer:
         tex.interpolation = "Closest"
         tex.extension = "EXTEND"
         links.new(coords.outputs["Window"], tex.inputs["Vector"])
-        emit = nodes.new("ShaderNodeEmission")
-        emit.inputs["Strength"].default_value = 1.0
-        links.new(tex.outputs["Color"], emit.inputs["Color"])
-        clear = nodes.new("ShaderNodeBsdfTransparent")
-        clear.inputs["Color"].default_value = (1.0, 1.0, 1.0, 1.0)
-        add = nodes.new("ShaderNodeAddShader")
-        links.new(clear.outputs[0], add.inputs[0])
-        links.new(emit.outputs[0], add.inputs[1])
-        out = nodes.new("ShaderNodeOutputMaterial")
-        links.new(add.outputs[0], out.inputs["Surface"])
-        if hasattr(mat, "cycles") and hasattr(mat.cycles, "emission_sampling"):
-            mat.cycles.emission_sampling = "NONE"
-        if hasattr(mat, "surface_render_method"):
-            mat.surface_render_method = "BLENDED"
+        transparent_emission(mat, tex.outputs["Color"])
         mesh.materials.append(mat)
         screen = bpy.data.objects.new(f"{PREFIX}_glare", mesh)
         scene.collection.objects.link(screen)
@@ -676,20 +682,7 @@ class BlenderRenderer:
         only_front.operation = "SCALE"
         links.new(tint.outputs["Vector"], only_front.inputs[0])
         links.new(front.outputs[0], only_front.inputs["Scale"])
-        emit = nodes.new("ShaderNodeEmission")
-        emit.inputs["Strength"].default_value = 1.0
-        links.new(only_front.outputs["Vector"], emit.inputs["Color"])
-        clear = nodes.new("ShaderNodeBsdfTransparent")
-        clear.inputs["Color"].default_value = (1.0, 1.0, 1.0, 1.0)
-        add = nodes.new("ShaderNodeAddShader")
-        links.new(clear.outputs[0], add.inputs[0])
-        links.new(emit.outputs[0], add.inputs[1])
-        out = nodes.new("ShaderNodeOutputMaterial")
-        links.new(add.outputs[0], out.inputs["Surface"])
-        if hasattr(mat, "cycles") and hasattr(mat.cycles, "emission_sampling"):
-            mat.cycles.emission_sampling = "NONE"
-        if hasattr(mat, "surface_render_method"):
-            mat.surface_render_method = "BLENDED"
+        transparent_emission(mat, only_front.outputs["Vector"])
         if hasattr(mat, "use_backface_culling"):
             mat.use_backface_culling = True
         mesh.materials.append(mat)
