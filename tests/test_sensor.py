@@ -48,21 +48,27 @@ def test_dark_frame_mean_and_variance_match_theory():
     assert abs(dark_e - 50.0) / 50.0 < 0.03
 
 
-def test_star_total_counts_match_the_photometric_zero_point():
+@pytest.mark.parametrize("w", [64, 256])  # 256 x 256 frames draw their read noise through the table (sensor.normal_field)
+def test_star_total_counts_match_the_photometric_zero_point(w):
     s = _plain(exposure_s=0.1, aperture_mm=25.0, transmission=0.8, qe=0.6, read_noise_e=2.0, dark_e_s=0.0,
                gain_e_per_adu=1.5, bias_adu=100.0)
-    mag, zp, w = 4.0, 3.0, 64
+    mag, zp = 4.0, 3.0
     # by hand: 1000 photons s^-1 cm^-2 A^-1 x 880 A (V = 0), x 10^(-0.4 m), x pi (1.25 cm)^2, x 0.8 x 0.6 x 0.1 s
     expected = 1000.0 * 880.0 * 10 ** (-0.4 * mag) * math.pi * 1.25 ** 2 * 0.8 * 0.6 * 0.1
     assert s.star_electrons(mag) == pytest.approx(expected, rel=1e-12)
     flux = 10 ** (-0.4 * (mag - zp))
-    lum = splat(np.array([32.3]), np.array([31.7]), np.array([flux]), np.ones((1, 3)), w, 0.8)[0].reshape(w, w)
+    col, row = w / 2 + 0.3, w / 2 - 0.3
+    lum = splat(np.array([col]), np.array([row]), np.array([flux]), np.ones((1, 3)), w, 0.8)[0].reshape(w, w)
+    yy, xx = np.mgrid[0:w, 0:w]
+    aperture = np.hypot(xx + 0.5 - col, yy + 0.5 - row) < 6.0  # 7.5 PSF sigmas: all of the star, 113 px of read noise
     totals = []
-    for k in range(5):
+    for k in range(40):
         adu = apply_sensor(lum, s, zp, 60.0, np.random.default_rng(k))
-        totals.append(float(((adu.astype(np.float64) - s.bias_adu) * s.gain_e_per_adu).sum()))
+        totals.append(float(((adu.astype(np.float64) - s.bias_adu) * s.gain_e_per_adu)[aperture].sum()))
+    # the mean of 40 sums has a 1-sigma of about 0.25% (shot ~72 e-, read ~21 e- per sum): 2% is 8 sigma
     assert abs(np.mean(totals) - expected) / expected < 0.02
-    assert expected > 5000  # a real test: shot noise of the sum is ~1%, not the whole tolerance
+    assert np.std(totals) / expected < 0.03  # the sums scatter by their shot and read noise, not more
+    assert expected > 5000
 
 
 def test_cosmic_ray_hit_is_not_detected_as_a_star():
