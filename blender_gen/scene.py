@@ -214,9 +214,9 @@ def transparent_emission(mat: Any, color_socket: Any) -> None:
     out = nodes.new("ShaderNodeOutputMaterial")
     links.new(add.outputs[0], out.inputs["Surface"])
     if hasattr(mat, "cycles") and hasattr(mat.cycles, "emission_sampling"):
-        mat.cycles.emission_sampling = "NONE"
+        mat.cycles.emission_sampling = "NONE"  # nothing is lit by stars or bodies: no light tree over 8,000 emitters
     if hasattr(mat, "surface_render_method"):
-        mat.surface_render_method = "BLENDED"
+        mat.surface_render_method = "BLENDED"  # EEVEE: true transparency, so overlapping stars add
 
 
 @contextlib.contextmanager
@@ -389,20 +389,7 @@ class BlenderRenderer:
         tint.operation = "SCALE"
         links.new(attr.outputs["Color"], tint.inputs[0])
         links.new(weight, tint.inputs["Scale"])
-        emit = nodes.new("ShaderNodeEmission")
-        emit.inputs["Strength"].default_value = 1.0
-        links.new(tint.outputs["Vector"], emit.inputs["Color"])
-        clear = nodes.new("ShaderNodeBsdfTransparent")
-        clear.inputs["Color"].default_value = (1.0, 1.0, 1.0, 1.0)
-        add = nodes.new("ShaderNodeAddShader")
-        links.new(clear.outputs[0], add.inputs[0])
-        links.new(emit.outputs[0], add.inputs[1])
-        out = nodes.new("ShaderNodeOutputMaterial")
-        links.new(add.outputs[0], out.inputs["Surface"])
-        if hasattr(mat, "cycles") and hasattr(mat.cycles, "emission_sampling"):
-            mat.cycles.emission_sampling = "NONE"  # nothing is lit by stars: no light tree over 8,000 emitters
-        if hasattr(mat, "surface_render_method"):
-            mat.surface_render_method = "BLENDED"  # EEVEE: true transparency, so overlapping stars add
+        transparent_emission(mat, tint.outputs["Vector"])
         return mat
 
     def _points_node_group(self, material: Any) -> Any:
