@@ -427,15 +427,24 @@ def vignetting_map(sensor: Sensor, width: int, fov_deg: float) -> np.ndarray | N
             f = focal_px(width, fov_deg)
             v = (1.0 / (1.0 + r2 / (f * f))) ** 2  # cos^2 = f^2 / (f^2 + r^2)
         else:
-            rho2 = r2 / (2.0 * (width / 2.0) ** 2)
-            v = np.ones_like(r2)
-            for k, a in enumerate(sensor.vignetting_poly, start=1):
-                v += a * rho2 ** k
-            v = np.clip(v, 0.0, None)
-        if len(_VIGNETTE) > 16:
-            _VIGNETTE.clear()
-        _VIGNETTE[key] = v.astype(np.float32)
+            v = _poly_vignetting(sensor, r2 / (2.0 * (width / 2.0) ** 2))
+        _remember_vignetting(key, v)
     return _VIGNETTE[key]
+
+
+def _poly_vignetting(sensor: Sensor, rho2: np.ndarray) -> np.ndarray:
+    """1 + sum a_k rho^(2k), clipped at 0, for squared distances over the half-diagonal ``rho2``."""
+    v = np.ones_like(rho2)
+    for k, a in enumerate(sensor.vignetting_poly, start=1):
+        v += a * rho2 ** k
+    return np.clip(v, 0.0, None)
+
+
+def _remember_vignetting(key: tuple, v: np.ndarray) -> None:
+    """Cache a vignetting map as float32 (at most 17 kept)."""
+    if len(_VIGNETTE) > 16:
+        _VIGNETTE.clear()
+    _VIGNETTE[key] = v.astype(np.float32)
 
 
 def simple_camera(camera: Any) -> bool:
@@ -473,14 +482,8 @@ def vignetting_for(sensor: Sensor, camera: Any) -> np.ndarray | None:
             c = np.arange(camera.width, dtype=np.float64) + 0.5 - camera.width / 2.0
             r = np.arange(camera.height, dtype=np.float64) + 0.5 - camera.height / 2.0
             gx, gy = np.meshgrid(c, r)
-            rho2 = (gx * gx + gy * gy) / ((camera.width / 2.0) ** 2 + (camera.height / 2.0) ** 2)
-            v = np.ones_like(rho2)
-            for k, a in enumerate(sensor.vignetting_poly, start=1):
-                v += a * rho2 ** k
-            v = np.clip(v, 0.0, None)
-        if len(_VIGNETTE) > 16:
-            _VIGNETTE.clear()
-        _VIGNETTE[key] = v.astype(np.float32)
+            v = _poly_vignetting(sensor, (gx * gx + gy * gy) / ((camera.width / 2.0) ** 2 + (camera.height / 2.0) ** 2))
+        _remember_vignetting(key, v)
     return _VIGNETTE[key]
 
 
