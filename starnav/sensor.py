@@ -493,8 +493,27 @@ def _bessel_j1(x: np.ndarray) -> np.ndarray:
     return np.cos(t[None, :] - np.asarray(x).reshape(-1, 1) * np.sin(t)[None, :]).mean(axis=1).reshape(np.shape(x))
 
 
+_KERNELS: dict[tuple, np.ndarray | None] = {}
+
+
 def psf_kernel(sensor: Sensor) -> np.ndarray | None:
-    """The optics' extra PSF as a normalised 2-D kernel (odd size), supersampled 5x over each pixel; None for 'none'."""
+    """The optics' extra PSF as a normalised 2-D kernel (odd size), supersampled 5x over each pixel; None for 'none'.
+
+    Cached per PSF (read-only).
+    """
+    key = (sensor.psf, sensor.psf_sigma_px, sensor.airy_radius_px, sensor.defocus_radius_px)
+    if key not in _KERNELS:
+        k = _psf_kernel(sensor)
+        if k is not None:
+            k.setflags(write=False)
+        if len(_KERNELS) > 64:
+            _KERNELS.clear()
+        _KERNELS[key] = k
+    return _KERNELS[key]
+
+
+def _psf_kernel(sensor: Sensor) -> np.ndarray | None:
+    """:func:`psf_kernel`, computed."""
     if sensor.psf == "none" or (sensor.psf == "gaussian" and sensor.psf_sigma_px <= 0):
         return None
     if sensor.psf == "gaussian":
@@ -549,6 +568,34 @@ def convolve(img: np.ndarray, kernel: np.ndarray) -> np.ndarray:
     f = np.fft.rfft2(img, s=(sh, sw)) * np.fft.rfft2(kernel, s=(sh, sw))
     out = np.fft.irfft2(f, s=(sh, sw))
     return out[kh // 2:kh // 2 + h, kw // 2:kw // 2 + w].astype(np.float32)
+
+
+def convolve_sparse(flat: np.ndarray, q: np.ndarray, kernel: np.ndarray, h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`convolve` (direct) of an (H, W) image ``flat`` (flattened) that is zero outside the flat indices ``q``.
+
+    Returns (the sorted flat indices the kernel spreads ``q`` to, the convolved values there):
+    the same float32 products, added in the same tap order from 0, as :func:`convolve`'s
+    shifted adds, value for value; flux leaving the image is lost likewise.
+    """
+    kh, kw = kernel.shape
+    ry, rx = kh // 2, kw // 2
+    pw = w + 2 * rx
+    taps = [(ry - int(i), rx - int(j), np.float32(kernel[i, j])) for i, j in zip(*np.nonzero(kernel))]
+    q = np.asarray(q, dtype=np.int64)
+    r, c = np.divmod(q, w)
+    qp = (r + ry) * pw + (c + rx)  # the image inside a zero border of the kernel's radius
+    padded = np.zeros((h + 2 * ry) * pw, dtype=np.float32)
+    padded[qp] = flat[q]
+    mark = np.zeros(padded.size, dtype=bool)
+    for dy, dx, _ in taps:  # out[y, x] += k img[y + dy, x + dx]: the pixels q reach
+        mark[qp - (dy * pw + dx)] = True
+    out_q = np.flatnonzero(mark.reshape(h + 2 * ry, pw)[ry:ry + h, rx:rx + w])
+    r, c = np.divmod(out_q, w)
+    at = (r + ry) * pw + (c + rx)
+    values = np.zeros(out_q.size, dtype=np.float32)
+    for dy, dx, k in taps:
+        values += padded[at + (dy * pw + dx)] * k
+    return out_q, values
 
 
 def _bilinear(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -771,8 +818,36 @@ def bloom(e: np.ndarray, full_well: float) -> np.ndarray:
     return e
 
 
-POISSON_MIN_E = 1.0
-"""Scene electrons per pixel from which shot noise is drawn as an exact Poisson count (below: Gaussian, same mean and variance)."""
+SKEW_MAX = 1.0 / math.sqrt(50.0)
+"""A pixel's scene shot noise is drawn as one Gaussian with its other noise where that drops a skewness of at most this.
+
+The exact pixel is Poisson(lam) + N(bg, bg + read^2) (the background's shot noise and the
+read noise are a Gaussian already); its skewness is lam / (lam + bg + read^2)^1.5.  Where
+that is at most SKEW_MAX = 1/sqrt(50) = 0.141, the skewness of a Poisson of mean 50, the
+pixel is drawn as N(bg + lam, bg + lam + read^2): the same mean and variance, the third
+cumulant dropped.  With no other noise this is exact Poisson below 50 e- and the Gaussian
+from 50 e- on; with read^2 + bg >= 7.41 e^2 (the built-in sensors: 900 and 9) no pixel is
+skewed more than SKEW_MAX (the maximum of lam / (lam + c)^1.5, at lam = 2c, is 0.385 / sqrt(c))
+and no Poisson draw is made.  Error: at the threshold the rounded Gaussian's CDF is within
+0.0094 of the exact pixel's (Poisson(50) alone; 0.0094 too at read noise 1 or 2 e-, on
+either side of its exact range), 0.0066 at lam = 100, less as the skewness falls (about
+gamma phi(0) / 6); mean and variance exact (tests/test_sensor_speed_equivalence.py).
+"""
+SHOT_EXACT_MIN_VAR = (2.0 / (3.0 * math.sqrt(3.0)) / SKEW_MAX) ** 2
+"""read^2 (e^2) from which no pixel's shot noise can be skewed by more than SKEW_MAX (7.41 e^2): no Poisson draw at all."""
+
+
+def shot_exact(lam: np.ndarray, gauss_var: np.ndarray, read2: float) -> np.ndarray:
+    """Indices of the pixels whose scene shot noise (``lam`` e-) is drawn as an exact Poisson count (:data:`SKEW_MAX`).
+
+    ``gauss_var``: each pixel's other noise variance (background shot noise + read^2, e^2).
+    Skewness lam / (lam + c)^1.5 > SKEW_MAX, as lam^2 > SKEW_MAX^2 (lam + c)^3.  Empty
+    when ``read2`` >= SHOT_EXACT_MIN_VAR (no pixel can be that skewed).
+    """
+    if read2 >= SHOT_EXACT_MIN_VAR or lam.size == 0:
+        return np.zeros(0, dtype=np.int64)
+    t = lam + gauss_var
+    return np.flatnonzero(lam * lam > np.float32(SKEW_MAX ** 2) * (t * t * t))
 
 NORMAL_BINS = 65536
 """Equal-probability bins of the table-driven standard normal draw (:func:`normal_field`): 16 random bits per pixel."""
@@ -894,11 +969,12 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
     Order: optics PSF, motion smear, vignetting, stray light, PRNU, dark current
     (DSNU, hot pixels), Poisson shot noise, cosmic rays, full well and blooming, dead
     pixels/columns, read noise, gain, bias and column offsets, rounding and clipping.
-    Shot noise is an exact Poisson draw where the scene gives at least POISSON_MIN_E
-    electrons; the background's (dark, stray light) is drawn together with the read
+    The background's shot noise (dark, stray light) is drawn together with the read
     noise as one Gaussian of the same mean and variance (:func:`normal_field`), after the
     full well (a background pixel is far below it): the same first two moments, a
-    fraction of the cost.
+    fraction of the cost.  The scene's shot noise joins that Gaussian where it would
+    skew the pixel by at most SKEW_MAX (0.141, a Poisson of mean 50's; every pixel of
+    a sensor with read^2 >= 7.41 e^2) and is an exact Poisson count elsewhere.
 
     The model is computed where it differs from pixel to pixel within a frame: the
     background's mean and noise in ADU are fixed maps of the sensor and camera (cached,
@@ -917,11 +993,12 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
     dense_scene = any(sensor.rate_deg_s) or (kernel is not None and np.count_nonzero(kernel) > DIRECT_CONVOLVE_TAPS)
     n = h * w
     if not dense_scene:
-        if kernel is not None:  # a small optics PSF keeps the zeros: the support is found again after it
-            img = convolve(img, kernel)
-            support = None
         flat = img.ravel()
         q = np.flatnonzero(flat != 0) if support is None else np.asarray(support, dtype=np.int64)
+        if kernel is not None:  # a small optics PSF, on the scene's support: the same sums as convolve()'s
+            q, sig = convolve_sparse(flat, q, kernel, h, w)
+        else:
+            sig = flat[q]
         dense_scene = q.size > n // 2
     plan = _background_plan(sensor, patterns, h, w)
     stray_max = 0.0 if stray is None else float(stray.max()) * (1.0 if plan["gain_map"] is None else float(plan["gain_map"].max()))
@@ -943,14 +1020,14 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
         sd *= inv_gain
         safe = False
     # the scene, on its support: expected photo-electrons (through the vignetting and the PRNU)
-    lam = flat[q] * _response(plan, sensor, zero_point_mag, fov_deg, camera, h, w)[q]
+    lam = sig * _response(plan, sensor, zero_point_mag, fov_deg, camera, h, w)[q]
     np.maximum(lam, 0.0, out=lam)
-    bright = np.flatnonzero(lam >= POISSON_MIN_E)
-    counts = rng.poisson(lam[bright]).astype(np.float32)
     bgq = bg[q]
+    bright = shot_exact(lam, bgq + read2, float(read2))
     e = bgq + lam
-    e[bright] = bgq[bright] + counts
-    lam[bright] = 0.0  # below POISSON_MIN_E the shot noise goes with the Gaussian: same mean and variance
+    if bright.size:  # exact Poisson counts where the Gaussian would drop a skewness above SKEW_MAX
+        e[bright] = bgq[bright] + rng.poisson(lam[bright]).astype(np.float32)
+        lam[bright] = 0.0  # elsewhere the shot noise goes with the Gaussian: same mean and variance
     var = bgq + lam
     var += read2
     # more pixels for the exact model: the cosmic-ray samples and the normal draw's outer bins
@@ -1099,15 +1176,25 @@ def apply_sensor_dense(signal: np.ndarray, sensor: Sensor, zero_point_mag: float
         hot = patterns["hot"] < sensor.hot_fraction
         bg[hot] += np.float32(sensor.hot_dark_e_s * sensor.exposure_s)
     np.clip(lam, 0.0, None, out=lam)
-    # shot noise: exact Poisson where the scene gives at least POISSON_MIN_E (the stars: few pixels); the
-    # background's shot noise (and the scene's below POISSON_MIN_E) is drawn with the read noise as one
-    # Gaussian of the same mean and variance (Poisson(a + b) = Poisson(a) + Poisson(b))
-    lit = np.flatnonzero(lam >= POISSON_MIN_E)
+    dead = None
+    if patterns is not None and (sensor.dead_pixel_fraction > 0 or sensor.dead_columns > 0):
+        dead = np.zeros((h, w), dtype=bool)
+        if sensor.dead_pixel_fraction > 0:
+            dead |= patterns["dead"] < sensor.dead_pixel_fraction
+        if sensor.dead_columns > 0:
+            dead[:, patterns["dead_order"][:sensor.dead_columns]] = True
+    read2 = np.float32(sensor.read_noise_e) ** 2
+    # shot noise: exact Poisson where a Gaussian would drop a skewness above SKEW_MAX (:func:`shot_exact`; the
+    # other noise a dead pixel has is its read noise); elsewhere the scene's shot noise is drawn with the
+    # background's and the read noise as one Gaussian of the same mean and variance (Poisson(a + b) = Poisson(a) + Poisson(b))
+    other = bg + read2 if dead is None else np.where(dead, np.float32(0.0), bg) + read2
+    lit = shot_exact(lam.ravel(), other.ravel(), float(read2))
     faint = lam.copy()
     faint.flat[lit] = 0.0
     bg += faint
     e = bg.copy()
-    e.flat[lit] += rng.poisson(lam.flat[lit]).astype(np.float32)
+    if lit.size:
+        e.flat[lit] += rng.poisson(lam.flat[lit]).astype(np.float32)
     cr = cosmic_rays(rng, sensor, w, h) if cosmic is None else cosmic  # ``cosmic``: a given hit map (e-) instead of a draw
     if cr is not None:
         e += cr
@@ -1117,15 +1204,10 @@ def apply_sensor_dense(signal: np.ndarray, sensor: Sensor, zero_point_mag: float
         np.minimum(e, np.float32(sensor.full_well_e), out=e)
     var = bg
     if sensor.read_noise_e > 0:
-        var += np.float32(sensor.read_noise_e) ** 2
-    if patterns is not None and (sensor.dead_pixel_fraction > 0 or sensor.dead_columns > 0):
-        dead = np.zeros((h, w), dtype=bool)
-        if sensor.dead_pixel_fraction > 0:
-            dead |= patterns["dead"] < sensor.dead_pixel_fraction
-        if sensor.dead_columns > 0:
-            dead[:, patterns["dead_order"][:sensor.dead_columns]] = True
+        var += read2
+    if dead is not None:
         e[dead] = 0.0
-        var[dead] = np.float32(sensor.read_noise_e) ** 2  # a dead pixel collects nothing: read noise only
+        var[dead] = read2  # a dead pixel collects nothing: read noise only
     if sensor.read_noise_e > 0 or np.any(var > 0):
         e += normal_field(rng, h * w)[0].reshape(h, w) * np.sqrt(var)
     adu = e * np.float32(1.0 / sensor.gain_e_per_adu)

@@ -93,3 +93,59 @@ def test_fast_dark_frame_matches_theory_at_512px():
     assert abs((mean - 500.0) * 2.0 - 50.0) / 50.0 < 0.03
     var_e = (float(adu.astype(np.float64).var()) - 1.0 / 12.0) * 4.0
     assert abs(var_e - 75.0) / 75.0 < 0.03
+
+
+def test_shot_noise_is_poisson_where_skewed_and_gaussian_from_the_threshold():
+    """SKEW_MAX: with no other noise, 5 e- pixels are exact Poisson counts and 50.5 e- pixels (just past the threshold, 50 e-)
+    the Gaussian of the same mean and variance, within the documented CDF distance of Poisson(50.5); both paths alike."""
+    from scipy import stats
+
+    from starnav.sensor import SHOT_EXACT_MIN_VAR, SKEW_MAX, shot_exact
+
+    assert SKEW_MAX == pytest.approx(1 / math.sqrt(50)) and SHOT_EXACT_MIN_VAR == pytest.approx(7.407, abs=1e-3)
+    lam = np.array([0.5, 5.0, 49.5, 50.5, 500.0], np.float32)
+    assert shot_exact(lam, np.zeros(5, np.float32), 0.0).tolist() == [0, 1, 2]
+    assert shot_exact(lam, np.full(5, 8.0, np.float32), 8.0).size == 0  # read^2 >= 7.41 e^2: never skewed past SKEW_MAX
+    s = dataclasses.replace(BUILTIN["startracker"], read_noise_e=0.0, dark_e_s=0.0, dsnu=0.0, prnu=0.0, hot_fraction=0.0,
+                            column_offset_adu=0.0, vignetting="none", cosmic_rate_cm2_s=0.0, bits=16, full_well_e=1e9,
+                            blooming=False, gain_e_per_adu=1.0, bias_adu=100.0)
+    epu = s.electrons_per_unit(3.0)
+    w = 64
+    img = np.zeros((w, w), np.float32)
+    img[:16] = 5.0 / epu
+    img[16:32] = 50.5 / epu  # half the frame lit: still the sparse path
+    low, high = [], []
+    for seed in range(40):
+        fast = apply_sensor(img, s, 3.0, 60.0, np.random.default_rng(seed)).astype(np.int64) - 100
+        dense = apply_sensor_dense(img, s, 3.0, 60.0, np.random.default_rng(seed)).astype(np.int64) - 100
+        assert np.array_equal(fast, dense)
+        assert np.all(fast[32:] == 0)
+        low.append(fast[:16].ravel())
+        high.append(fast[16:32].ravel())
+    low, high = np.concatenate(low), np.concatenate(high)
+    # exact Poisson(5): never below 0 (the Gaussian would go below 0.5 for 0.7% of pixels), P(0) = e^-5 (Gaussian: 2.2%)
+    assert low.min() >= 0
+    assert abs(float((low == 0).mean()) - math.exp(-5.0)) < 5 * math.sqrt(math.exp(-5.0) / low.size)
+    assert abs(low.mean() - 5.0) < 5 * math.sqrt(5.0 / low.size)
+    # the Gaussian branch: Poisson(50.5)'s mean and variance (+1/12 of rounding), its CDF within 0.0094 (+ sampling, DKW)
+    assert abs(high.mean() - 50.5) < 5 * math.sqrt(50.5 / high.size)
+    assert abs(high.var() - 50.5 - 1 / 12) < 5 * 50.5 * math.sqrt(2.0 / high.size)
+    k = np.arange(0, 120)
+    ecdf = np.searchsorted(np.sort(high), k, side="right") / high.size
+    assert np.abs(ecdf - stats.poisson.cdf(k, 50.5)).max() < 0.0094 + 0.012
+
+
+@pytest.mark.parametrize("psf", [{}, {"psf": "gaussian", "psf_sigma_px": 0.8}])
+def test_sparse_convolution_is_convolve_value_for_value(psf):
+    """The sparse path's optics PSF (convolve_sparse, on the scene's support in any order) equals convolve(), edges included."""
+    from starnav.sensor import convolve_sparse
+
+    k = psf_kernel(dataclasses.replace(BUILTIN["cheap"], **psf))
+    img = _scene(128, 3.0)[:100]  # not square
+    img[0, :5] = 1.0  # flux over the edges is lost alike
+    img[:, -1] += 0.5
+    q = np.flatnonzero(img)
+    out_q, values = convolve_sparse(img.ravel(), np.random.default_rng(0).permutation(q), k, *img.shape)
+    direct = convolve(img, k).ravel()
+    assert np.array_equal(out_q, np.flatnonzero(direct))
+    assert np.array_equal(values, direct[out_q])
