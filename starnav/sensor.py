@@ -570,31 +570,57 @@ def convolve(img: np.ndarray, kernel: np.ndarray) -> np.ndarray:
     return out[kh // 2:kh // 2 + h, kw // 2:kw // 2 + w].astype(np.float32)
 
 
-def convolve_sparse(flat: np.ndarray, q: np.ndarray, kernel: np.ndarray, h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`convolve` (direct) of an (H, W) image ``flat`` (flattened) that is zero outside the flat indices ``q``.
+def convolve_sparse(img: np.ndarray, kernel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`convolve` (direct) of a sparse (H, W) image, on its support only.
 
-    Returns (the sorted flat indices the kernel spreads ``q`` to, the convolved values there):
-    the same float32 products, added in the same tap order from 0, as :func:`convolve`'s
-    shifted adds, value for value; flux leaving the image is lost likewise.
+    Returns (the sorted flat indices the kernel spreads the image's non-zero pixels to,
+    the convolved values there): the same float32 products, added in the same tap order
+    from 0, as :func:`convolve`'s shifted adds, value for value; flux leaving the image is
+    lost likewise.  The support is the non-zero mask dilated by the taps (bool shifted ORs),
+    the values gathered from a zero-bordered copy of the image.
     """
-    kh, kw = kernel.shape
+    h, w = img.shape
+    nz_r, nz_c = np.nonzero(kernel)
+    r0, c0 = int(nz_r.min()), int(nz_c.min())
+    k = kernel[r0:int(nz_r.max()) + 1, c0:int(nz_c.max()) + 1]  # without its zero border: the same taps in the same order
+    kh, kw = k.shape
     ry, rx = kh // 2, kw // 2
+    taps = [(ry - int(i), rx - int(j), np.float32(k[i, j])) for i, j in zip(*np.nonzero(k))]
+    src = img != 0
+    if len(taps) == kh * kw:  # a full rectangle of taps: the dilation row-wise, then column-wise
+        mark = src.copy()
+        for dx in range(-rx, kw - rx):
+            if dx > 0:
+                mark[:, :w - dx] |= src[:, dx:]
+            elif dx < 0:
+                mark[:, -dx:] |= src[:, :w + dx]
+        rows_mark = mark
+        mark = rows_mark.copy()
+        for dy in range(-ry, kh - ry):
+            if dy > 0:
+                mark[:h - dy] |= rows_mark[dy:]
+            elif dy < 0:
+                mark[-dy:] |= rows_mark[:h + dy]
+    else:
+        mark = np.zeros((h, w), dtype=bool)
+        for dy, dx, _ in taps:  # out[y, x] += k img[y + dy, x + dx]: where any tap reaches a lit pixel
+            ys, ye, xs, xe = max(0, -dy), min(h, h - dy), max(0, -dx), min(w, w - dx)
+            if ys < ye and xs < xe:
+                mark[ys:ye, xs:xe] |= src[ys + dy:ye + dy, xs + dx:xe + dx]
+    out_q = np.flatnonzero(mark)
+    starts = np.searchsorted(out_q, np.arange(h + 1, dtype=np.int64) * w)
     pw = w + 2 * rx
-    taps = [(ry - int(i), rx - int(j), np.float32(kernel[i, j])) for i, j in zip(*np.nonzero(kernel))]
-    q = np.asarray(q, dtype=np.int64)
-    r, c = np.divmod(q, w)
-    qp = (r + ry) * pw + (c + rx)  # the image inside a zero border of the kernel's radius
-    padded = np.zeros((h + 2 * ry) * pw, dtype=np.float32)
-    padded[qp] = flat[q]
-    mark = np.zeros(padded.size, dtype=bool)
-    for dy, dx, _ in taps:  # out[y, x] += k img[y + dy, x + dx]: the pixels q reach
-        mark[qp - (dy * pw + dx)] = True
-    out_q = np.flatnonzero(mark.reshape(h + 2 * ry, pw)[ry:ry + h, rx:rx + w])
-    r, c = np.divmod(out_q, w)
-    at = (r + ry) * pw + (c + rx)
+    padded = np.zeros((h + 2 * ry, pw), dtype=np.float32)
+    padded[ry:ry + h, rx:rx + w] = img
+    padded = padded.ravel()
+    # each output pixel's place in the bordered copy, less the most negative tap offset (every tap is then a view's start)
+    lowest = min(dy * pw + dx for dy, dx, _ in taps)
+    at = out_q + np.repeat(np.arange(h, dtype=np.int64) * (2 * rx) + (ry * pw + rx + lowest), np.diff(starts))
     values = np.zeros(out_q.size, dtype=np.float32)
-    for dy, dx, k in taps:
-        values += padded[at + (dy * pw + dx)] * k
+    for dy, dx, kv in taps:
+        buf = np.take(padded[dy * pw + dx - lowest:], at)
+        buf *= kv
+        values += buf
     return out_q, values
 
 
@@ -704,13 +730,21 @@ def stray_light(sensor: Sensor, width: int, sun_image_dir: tuple[float, float] |
     if (sensor.stray_gradient_e_s <= 0 and sensor.stray_glow_e_s <= 0) or sun_image_dir is None:
         return None
     ux, uy = sun_image_dir
-    c = (np.arange(width, dtype=np.float32) + 0.5) / width - 0.5
-    t = c[None, :] * np.float32(ux) + c[:, None] * np.float32(uy)  # -0.5..0.5 across the image toward the Sun (edge at 0.5)
+    c = (np.arange(width, dtype=np.float64) + 0.5) / width - 0.5
+    # t = c_x ux + c_y uy: -0.5..0.5 across the image toward the Sun (edge at 0.5); both terms separate in x and y
     half = fov_deg / 2.0
     falloff = min(1.0, (half / max(sun_offaxis_deg, 1e-6)) ** 2)
-    out = sensor.stray_gradient_e_s * (t + 0.5)
-    out = out + sensor.stray_glow_e_s * falloff * np.exp((t - 0.5) / sensor.stray_glow_scale)
-    return (out * sensor.exposure_s).astype(np.float32)
+    g, b = sensor.stray_gradient_e_s * sensor.exposure_s, sensor.stray_glow_e_s * falloff * sensor.exposure_s
+    return _separable_stray(g * c * ux, g * (c * uy + 0.5), b * np.exp((c * ux - 0.5) / sensor.stray_glow_scale),
+                            np.exp(c * uy / sensor.stray_glow_scale))
+
+
+def _separable_stray(grad_x: np.ndarray, grad_y: np.ndarray, glow_x: np.ndarray, glow_y: np.ndarray) -> np.ndarray:
+    """float32 (H, W) map grad_y[y] + grad_x[x] + glow_y[y] glow_x[x] (stray light: a linear gradient plus an exponential glow)."""
+    out = np.multiply.outer(glow_y.astype(np.float32), glow_x.astype(np.float32))
+    out += grad_x.astype(np.float32)[None, :]
+    out += grad_y.astype(np.float32)[:, None]
+    return out
 
 
 def stray_light_for(sensor: Sensor, camera: Any, sun_image_dir: tuple[float, float] | None,
@@ -730,16 +764,16 @@ def stray_light_for(sensor: Sensor, camera: Any, sun_image_dir: tuple[float, flo
         return None
     ux, uy = sun_image_dir
     w, h = camera.width, camera.height
-    c = ((np.arange(w, dtype=np.float32) + 0.5) - w / 2.0) / w
-    r = ((np.arange(h, dtype=np.float32) + 0.5) - h / 2.0) / w
-    t = c[None, :] * np.float32(ux) + r[:, None] * np.float32(uy)
-    lo, hi = float(t.min()), float(t.max())
+    tx = ((np.arange(w, dtype=np.float64) + 0.5) - w / 2.0) / w * ux  # t = tx[x] + ty[y]
+    ty = ((np.arange(h, dtype=np.float64) + 0.5) - h / 2.0) / w * uy
+    lo_x, lo_y, hi_x, hi_y = float(tx.min()), float(ty.min()), float(tx.max()), float(ty.max())
+    span = max((hi_x + hi_y) - (lo_x + lo_y), 1e-12)
     half = math.degrees(math.atan(math.hypot(ux * math.tan(math.radians(camera.hfov_deg) / 2.0),
                                              uy * math.tan(math.radians(camera.vfov_deg) / 2.0))))
     falloff = min(1.0, (half / max(sun_offaxis_deg, 1e-6)) ** 2)
-    out = sensor.stray_gradient_e_s * (t - lo) / max(hi - lo, 1e-12)
-    out = out + sensor.stray_glow_e_s * falloff * np.exp((t - hi) / sensor.stray_glow_scale)
-    return (out * sensor.exposure_s).astype(np.float32)
+    g, b = sensor.stray_gradient_e_s * sensor.exposure_s, sensor.stray_glow_e_s * falloff * sensor.exposure_s
+    return _separable_stray(g * (tx - lo_x) / span, g * (ty - lo_y) / span, b * np.exp((tx - hi_x) / sensor.stray_glow_scale),
+                            np.exp((ty - hi_y) / sensor.stray_glow_scale))
 
 
 def cosmic_tracks(rng: np.random.Generator, sensor: Sensor, width: int, height: int | None = None) -> list[tuple[np.ndarray, float]]:
@@ -947,7 +981,14 @@ def _background_plan(sensor: Sensor, patterns: dict[str, np.ndarray] | None, h: 
     if dead is not None:
         dead_mask = np.zeros(h * w, dtype=bool)
         dead_mask[dead] = True
+    stray_gain = gain_map  # what stray light is multiplied by: the PRNU, 0 on dead pixels (None: 1 everywhere)
+    if dead is not None:
+        stray_gain = np.ones(h * w, dtype=np.float32) if gain_map is None else gain_map.copy()
+        stray_gain[dead] = 0.0
     plan = {"patterns": patterns, "gain_map": gain_map, "bg": bg, "bg_max": bg_max, "dead": dead, "dead_mask": dead_mask,
+            "stray_gain": stray_gain, "stray_adu": None if stray_gain is None else stray_gain * inv_gain,
+            "var_adu": sd * sd, "var_adu_max": float((sd * sd).max()) if sd.size else 0.0,
+            "mean_min": float(mean.min()) if mean.size else 0.0, "mean_max": float(mean.max()) if mean.size else 0.0,
             "read2": read2, "inv_gain": inv_gain, "offset": offset, "offset_map": np.tile(offset, h), "mean": mean, "sd": sd,
             "safe": safe, "noisy": bool(sd.max() > 0)}
     if len(_PLANS) > 8:
@@ -993,11 +1034,11 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
     dense_scene = any(sensor.rate_deg_s) or (kernel is not None and np.count_nonzero(kernel) > DIRECT_CONVOLVE_TAPS)
     n = h * w
     if not dense_scene:
-        flat = img.ravel()
-        q = np.flatnonzero(flat != 0) if support is None else np.asarray(support, dtype=np.int64)
         if kernel is not None:  # a small optics PSF, on the scene's support: the same sums as convolve()'s
-            q, sig = convolve_sparse(flat, q, kernel, h, w)
+            q, sig = convolve_sparse(img, kernel)
         else:
+            flat = img.ravel()
+            q = np.flatnonzero(flat != 0) if support is None else np.asarray(support, dtype=np.int64)
             sig = flat[q]
         dense_scene = q.size > n // 2
     plan = _background_plan(sensor, patterns, h, w)
@@ -1007,22 +1048,32 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
                                   cosmic, camera)
     gain_map, inv_gain, read2, offset, dead = plan["gain_map"], plan["inv_gain"], plan["read2"], plan["offset"], plan["dead"]
     if stray is None:
-        bg, mean, sd, safe = plan["bg"], plan["mean"], plan["sd"], plan["safe"]
-    else:  # the stray light (through the PRNU) joins the background: its mean and noise maps for this frame
-        bg = stray.astype(np.float32).ravel()
-        if gain_map is not None:
-            bg = bg * gain_map
-        bg = bg + plan["bg"]
-        if dead is not None:
-            bg[dead] = 0.0
-        mean = (bg.reshape(h, w) * inv_gain + offset[None, :]).ravel()
-        sd = np.sqrt(bg + read2)
-        sd *= inv_gain
-        safe = False
+        bg_at = plan["bg"].take  # the background's e- at flat indices
+        mean, sd, safe = plan["mean"], plan["sd"], plan["safe"]
+    else:  # the stray light (through the PRNU, none on dead pixels) joins the background: its ADU mean and sd this frame
+        stray_flat = np.asarray(stray, dtype=np.float32).ravel()
+        stray_gain, plan_bg = plan["stray_gain"], plan["bg"]
+
+        def bg_at(idx: np.ndarray) -> np.ndarray:
+            v = stray_flat[idx]
+            if stray_gain is not None:
+                v *= stray_gain[idx]
+            v += plan_bg[idx]
+            return v
+
+        mean = stray_flat * (inv_gain if stray_gain is None else plan["stray_adu"])  # the stray light in ADU
+        sd = mean * inv_gain
+        sd += plan["var_adu"]
+        np.sqrt(sd, out=sd)
+        mean += plan["mean"]
+        stray_adu = stray_max * float(inv_gain)
+        sd_max = math.sqrt(plan["var_adu_max"] + stray_adu * float(inv_gain))
+        zb = float(_NORMAL["body_max"])
+        safe = plan["mean_min"] - zb * sd_max >= 0.0 and plan["mean_max"] + stray_adu + zb * sd_max < sensor.adc_max + 1.0
     # the scene, on its support: expected photo-electrons (through the vignetting and the PRNU)
     lam = sig * _response(plan, sensor, zero_point_mag, fov_deg, camera, h, w)[q]
     np.maximum(lam, 0.0, out=lam)
-    bgq = bg[q]
+    bgq = bg_at(q)
     bright = shot_exact(lam, bgq + read2, float(read2))
     e = bgq + lam
     if bright.size:  # exact Poisson counts where the Gaussian would drop a skewness above SKEW_MAX
@@ -1049,12 +1100,13 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
     uq = q
     if ex_idx:
         uq, e, var = _merge_pixels(q, e, var, np.concatenate(ex_idx).astype(np.int64, copy=False),
-                                   np.concatenate(ex_e), bg, read2)
+                                   np.concatenate(ex_e), bg_at, n, read2)
     full = np.float32(sensor.full_well_e)
     over = e > full
     if sensor.blooming and over.any():  # whole columns of over-full pixels, bloomed, join the exact pixels
         cols = np.unique(uq[over] % w)
-        block = bg.reshape(h, w)[:, cols].copy()
+        col_idx = (np.arange(h, dtype=np.int64)[:, None] * w + cols[None, :]).ravel()
+        block = bg_at(col_idx).reshape(h, cols.size)
         vblock = block + read2
         in_col = np.zeros((h, w), dtype=bool)
         in_col[:, cols] = True
@@ -1064,7 +1116,6 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
         block[r, c] = e[inside]
         vblock[r, c] = var[inside]
         block = bloom(block, sensor.full_well_e)
-        col_idx = (np.arange(h, dtype=np.int64)[:, None] * w + cols[None, :]).ravel()
         uq = np.concatenate([uq[~inside], col_idx])
         e = np.concatenate([e[~inside], block.ravel()])
         var = np.concatenate([var[~inside], vblock.ravel()])
@@ -1094,17 +1145,17 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
 _SLOT: dict[str, np.ndarray] = {}
 
 
-def _merge_pixels(q: np.ndarray, e: np.ndarray, var: np.ndarray, extra: np.ndarray, extra_e: np.ndarray, bg: np.ndarray,
+def _merge_pixels(q: np.ndarray, e: np.ndarray, var: np.ndarray, extra: np.ndarray, extra_e: np.ndarray, bg_at: Any, n: int,
                   read2: np.float32) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The exact pixels ``q`` (distinct, with their e- and variance) joined by ``extra`` pixels adding ``extra_e`` e- each.
 
     An extra pixel already in ``q`` adds to it; the others join as background pixels
-    (``bg`` e-, variance bg + read^2) plus their charge.  A scratch slot array finds them
-    without sorting ``q`` (a stale slot is caught by checking ``q`` at it).
+    (``bg_at(indices)`` e-, variance bg + read^2) plus their charge.  A scratch slot array
+    of ``n`` (the image's pixels) finds them without sorting ``q`` (a stale slot is caught
+    by checking ``q`` at it).
     """
     if extra.size == 0:
         return q, e, var
-    n = bg.size
     slot = _SLOT.get("slot")
     if slot is None or slot.size < n:
         slot = _SLOT["slot"] = np.zeros(n, dtype=np.int64)
@@ -1119,8 +1170,9 @@ def _merge_pixels(q: np.ndarray, e: np.ndarray, var: np.ndarray, extra: np.ndarr
     if not rest.any():
         return q, e, var
     u, inv = np.unique(extra[rest], return_inverse=True)
-    eu = bg[u] + np.bincount(inv, weights=extra_e[rest], minlength=u.size).astype(np.float32)
-    return np.concatenate([q, u]), np.concatenate([e, eu]), np.concatenate([var, bg[u] + read2])
+    bgu = bg_at(u)
+    eu = bgu + np.bincount(inv, weights=extra_e[rest], minlength=u.size).astype(np.float32)
+    return np.concatenate([q, u]), np.concatenate([e, eu]), np.concatenate([var, bgu + read2])
 
 
 def _response(plan: dict[str, Any], sensor: Sensor, zero_point_mag: float, fov_deg: float, camera: Any, h: int,

@@ -135,17 +135,16 @@ def test_shot_noise_is_poisson_where_skewed_and_gaussian_from_the_threshold():
     assert np.abs(ecdf - stats.poisson.cdf(k, 50.5)).max() < 0.0094 + 0.012
 
 
-@pytest.mark.parametrize("psf", [{}, {"psf": "gaussian", "psf_sigma_px": 0.8}])
+@pytest.mark.parametrize("psf", [{}, {"psf": "gaussian", "psf_sigma_px": 0.8}, {"defocus_radius_px": 2.0}])  # 3x3, 7x7, a disc
 def test_sparse_convolution_is_convolve_value_for_value(psf):
-    """The sparse path's optics PSF (convolve_sparse, on the scene's support in any order) equals convolve(), edges included."""
+    """The sparse path's optics PSF (convolve_sparse, on the scene's support) equals convolve(), edges included."""
     from starnav.sensor import convolve_sparse
 
     k = psf_kernel(dataclasses.replace(BUILTIN["cheap"], **psf))
     img = _scene(128, 3.0)[:100]  # not square
     img[0, :5] = 1.0  # flux over the edges is lost alike
     img[:, -1] += 0.5
-    q = np.flatnonzero(img)
-    out_q, values = convolve_sparse(img.ravel(), np.random.default_rng(0).permutation(q), k, *img.shape)
+    out_q, values = convolve_sparse(img, k)
     direct = convolve(img, k).ravel()
     assert np.array_equal(out_q, np.flatnonzero(direct))
     assert np.array_equal(values, direct[out_q])
