@@ -1070,57 +1070,76 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
         sd_max = math.sqrt(plan["var_adu_max"] + stray_adu * float(inv_gain))
         zb = float(_NORMAL["body_max"])
         safe = plan["mean_min"] - zb * sd_max >= 0.0 and plan["mean_max"] + stray_adu + zb * sd_max < sensor.adc_max + 1.0
-    # the scene, on its support: expected photo-electrons (through the vignetting and the PRNU)
+    # the scene, on its support: expected photo-electrons (through the vignetting and the PRNU; none on dead pixels)
     lam = sig * _response(plan, sensor, zero_point_mag, fov_deg, camera, h, w)[q]
     np.maximum(lam, 0.0, out=lam)
-    bgq = bg_at(q)
-    bright = shot_exact(lam, bgq + read2, float(read2))
-    e = bgq + lam
-    if bright.size:  # exact Poisson counts where the Gaussian would drop a skewness above SKEW_MAX
-        e[bright] = bgq[bright] + rng.poisson(lam[bright]).astype(np.float32)
-        lam[bright] = 0.0  # elsewhere the shot noise goes with the Gaussian: same mean and variance
-    var = bgq + lam
-    var += read2
-    # more pixels for the exact model: the cosmic-ray samples and the normal draw's outer bins
-    ex_idx, ex_e = [], []
-    if cosmic is None:  # ``cosmic``: a given hit map (e-) instead of a draw
-        for cidx, value in cosmic_tracks(rng, sensor, w, h):
-            ex_idx.append(cidx)
-            ex_e.append(np.full(cidx.size, value))
-    else:
-        cidx = np.flatnonzero(np.asarray(cosmic).ravel())
-        ex_idx.append(cidx)
-        ex_e.append(np.asarray(cosmic, dtype=np.float64).ravel()[cidx])
-    if plan["noisy"] or stray is not None or bool(np.any(var > read2)):
-        z, tail = normal_field(rng, n)
-        ex_idx.append(tail)
-        ex_e.append(np.zeros(tail.size))
-    else:
-        z = np.zeros(n, dtype=np.float32)
-    uq = q
-    if ex_idx:
-        uq, e, var = _merge_pixels(q, e, var, np.concatenate(ex_idx).astype(np.int64, copy=False),
-                                   np.concatenate(ex_e), bg_at, n, read2)
     full = np.float32(sensor.full_well_e)
-    over = e > full
-    if sensor.blooming and over.any():  # whole columns of over-full pixels, bloomed, join the exact pixels
-        cols = np.unique(uq[over] % w)
-        col_idx = (np.arange(h, dtype=np.int64)[:, None] * w + cols[None, :]).ravel()
-        block = bg_at(col_idx).reshape(h, cols.size)
-        vblock = block + read2
-        in_col = np.zeros((h, w), dtype=bool)
-        in_col[:, cols] = True
-        inside = in_col.ravel()[uq]
-        r, cw = np.divmod(uq[inside], w)
-        c = np.searchsorted(cols, cw)
-        block[r, c] = e[inside]
-        vblock[r, c] = var[inside]
-        block = bloom(block, sensor.full_well_e)
-        uq = np.concatenate([uq[~inside], col_idx])
-        e = np.concatenate([e[~inside], block.ravel()])
-        var = np.concatenate([var[~inside], vblock.ravel()])
-    else:
-        np.minimum(e, full, out=e)
+    signal_e = _scratch("signal", n)  # the scene's e- (mean, or the Poisson count) by pixel; zeroed again below
+    var_e = signal_e  # the scene's share of the Gaussian variance by pixel (= its mean but where a count was drawn)
+    cosmic_e = None
+    exact_parts = [q[np.flatnonzero(lam > full - np.float32(plan["bg_max"] + stray_max))]]  # may reach the full well
+    cos_idx = np.zeros(0, dtype=np.int64)
+    try:
+        signal_e[q] = lam
+        bright = shot_exact(lam, bg_at(q) + read2, float(read2)) if read2 < SHOT_EXACT_MIN_VAR else np.zeros(0, np.int64)
+        if bright.size:  # exact Poisson counts where the Gaussian would drop a skewness above SKEW_MAX
+            var_e = _scratch("variance", n)
+            var_e[q] = lam
+            qb = q[bright]
+            signal_e[qb] = rng.poisson(lam[bright]).astype(np.float32)
+            var_e[qb] = 0.0
+            exact_parts.append(qb)
+        # the cosmic-ray samples and the normal draw's outer bins also take the exact model
+        if cosmic is None:  # ``cosmic``: a given hit map (e-) instead of a draw
+            tracks = cosmic_tracks(rng, sensor, w, h)
+        else:
+            cidx = np.flatnonzero(np.asarray(cosmic).ravel())
+            tracks = [(cidx, np.asarray(cosmic, dtype=np.float32).ravel()[cidx])]
+        if tracks:
+            cosmic_e = _scratch("cosmic", n)
+            for cidx, value in tracks:
+                np.add.at(cosmic_e, cidx, value)  # as cosmic_rays() sums them
+            cos_idx = np.concatenate([t[0] for t in tracks]).astype(np.int64, copy=False)
+            exact_parts.append(cos_idx)
+        gauss_lam = np.delete(lam, bright) if bright.size else lam  # the scene's shot noise in the Gaussian
+        if plan["noisy"] or stray is not None or bool(gauss_lam.max(initial=0.0) > 0):
+            z, tail = normal_field(rng, n)
+            exact_parts.append(tail)
+        else:
+            z = np.zeros(n, dtype=np.float32)
+        # the exact model: charge, the full well and blooming, dead pixels
+        uq = np.unique(np.concatenate(exact_parts))
+        bgu = bg_at(uq)
+        e = bgu + signal_e[uq]
+        if cosmic_e is not None:
+            e += cosmic_e[uq]
+        var = bgu + var_e[uq]
+        var += read2
+        over = e > full
+        if sensor.blooming and over.any():  # whole columns of over-full pixels, bloomed, join the exact pixels
+            cols = np.unique(uq[over] % w)
+            col_idx = (np.arange(h, dtype=np.int64)[:, None] * w + cols[None, :]).ravel()
+            bgc = bg_at(col_idx)
+            block = bgc + signal_e[col_idx]
+            if cosmic_e is not None:
+                block += cosmic_e[col_idx]
+            vblock = bgc + var_e[col_idx]
+            vblock += read2
+            block = bloom(block.reshape(h, cols.size), sensor.full_well_e)
+            in_col = np.zeros(w, dtype=bool)
+            in_col[cols] = True
+            keep = ~in_col[uq % w]
+            uq = np.concatenate([uq[keep], col_idx])
+            e = np.concatenate([e[keep], block.ravel()])
+            var = np.concatenate([var[keep], vblock])
+        else:
+            np.minimum(e, full, out=e)
+    finally:  # the scratch maps go back all zero
+        signal_e[q] = 0.0
+        if var_e is not signal_e:
+            var_e[q] = 0.0
+        if cosmic_e is not None:
+            cosmic_e[cos_idx] = 0.0
     if dead is not None:
         is_dead = plan["dead_mask"][uq]
         e[is_dead] = 0.0
@@ -1131,48 +1150,37 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
     exact *= inv_gain
     exact += plan["offset_map"][uq]
     np.clip(exact, 0.0, np.float32(sensor.adc_max), out=exact)
-    # every pixel: its background's mean + sd x the normal draw, + 0.5, truncated (= rounded); then the exact ones
+    # the scene's other pixels: the background's ADU mean and sd with the scene's mean and shot noise (one Gaussian)
+    lq = lam * inv_gain
+    sq = sd[q]
+    sq *= sq
+    sq += lq * inv_gain
+    np.sqrt(sq, out=sq)
+    sq *= z[q]
+    sq += lq
+    sq += mean[q]
+    np.clip(sq, 0.0, np.float32(sensor.adc_max), out=sq)
+    # every pixel: its background's mean + sd x the normal draw, + 0.5, truncated (= rounded); then the scene's, the exact ones
     np.multiply(z, sd, out=z)
     z += mean
     if not safe:
         np.maximum(z, 0.0, out=z)
         np.minimum(z, np.float32(sensor.adc_max), out=z)
     adu = z.astype(np.uint16)
+    adu[q] = sq.astype(np.uint16)
     adu[uq] = exact.astype(np.uint16)
     return adu.reshape(h, w)
 
 
-_SLOT: dict[str, np.ndarray] = {}
+_SCRATCH: dict[str, np.ndarray] = {}
 
 
-def _merge_pixels(q: np.ndarray, e: np.ndarray, var: np.ndarray, extra: np.ndarray, extra_e: np.ndarray, bg_at: Any, n: int,
-                  read2: np.float32) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The exact pixels ``q`` (distinct, with their e- and variance) joined by ``extra`` pixels adding ``extra_e`` e- each.
-
-    An extra pixel already in ``q`` adds to it; the others join as background pixels
-    (``bg_at(indices)`` e-, variance bg + read^2) plus their charge.  A scratch slot array
-    of ``n`` (the image's pixels) finds them without sorting ``q`` (a stale slot is caught
-    by checking ``q`` at it).
-    """
-    if extra.size == 0:
-        return q, e, var
-    slot = _SLOT.get("slot")
-    if slot is None or slot.size < n:
-        slot = _SLOT["slot"] = np.zeros(n, dtype=np.int64)
-    found = np.zeros(extra.size, dtype=bool)
-    if q.size:
-        slot[q] = np.arange(q.size)
-        s = np.clip(slot[extra], 0, q.size - 1)
-        found = q[s] == extra
-        if found.any():
-            np.add.at(e, s[found], extra_e[found].astype(np.float32))
-    rest = ~found
-    if not rest.any():
-        return q, e, var
-    u, inv = np.unique(extra[rest], return_inverse=True)
-    bgu = bg_at(u)
-    eu = bgu + np.bincount(inv, weights=extra_e[rest], minlength=u.size).astype(np.float32)
-    return np.concatenate([q, u]), np.concatenate([e, eu]), np.concatenate([var, bgu + read2])
+def _scratch(name: str, n: int) -> np.ndarray:
+    """A reused all-zero float32 map of at least ``n`` pixels (its first ``n``); the caller zeroes what it wrote."""
+    buf = _SCRATCH.get(name)
+    if buf is None or buf.size < n:
+        buf = _SCRATCH[name] = np.zeros(n, dtype=np.float32)
+    return buf[:n]
 
 
 def _response(plan: dict[str, Any], sensor: Sensor, zero_point_mag: float, fov_deg: float, camera: Any, h: int,
@@ -1189,6 +1197,8 @@ def _response(plan: dict[str, Any], sensor: Sensor, zero_point_mag: float, fov_d
         resp *= vig.ravel()
     if plan["gain_map"] is not None:
         resp *= plan["gain_map"]
+    if plan["dead"] is not None:
+        resp[plan["dead"]] = 0.0  # a dead pixel has no photo-response
     if len(cache) > 8:
         cache.clear()
     cache[key] = (camera, resp)
@@ -1236,11 +1246,13 @@ def apply_sensor_dense(signal: np.ndarray, sensor: Sensor, zero_point_mag: float
         if sensor.dead_columns > 0:
             dead[:, patterns["dead_order"][:sensor.dead_columns]] = True
     read2 = np.float32(sensor.read_noise_e) ** 2
-    # shot noise: exact Poisson where a Gaussian would drop a skewness above SKEW_MAX (:func:`shot_exact`; the
-    # other noise a dead pixel has is its read noise); elsewhere the scene's shot noise is drawn with the
-    # background's and the read noise as one Gaussian of the same mean and variance (Poisson(a + b) = Poisson(a) + Poisson(b))
-    other = bg + read2 if dead is None else np.where(dead, np.float32(0.0), bg) + read2
-    lit = shot_exact(lam.ravel(), other.ravel(), float(read2))
+    # shot noise: exact Poisson where a Gaussian would drop a skewness above SKEW_MAX (:func:`shot_exact`); elsewhere
+    # the scene's shot noise is drawn with the background's and the read noise as one Gaussian of the same mean and
+    # variance (Poisson(a + b) = Poisson(a) + Poisson(b))
+    if dead is not None:  # a dead pixel collects nothing
+        lam[dead] = 0.0
+        bg[dead] = 0.0
+    lit = shot_exact(lam.ravel(), (bg + read2).ravel(), float(read2))
     faint = lam.copy()
     faint.flat[lit] = 0.0
     bg += faint
