@@ -80,6 +80,12 @@ def _prior_from_run(argv: list[str], prog: str) -> list[str]:
             out.append(f"--prior={csv_path}")
         else:
             out.append(a)
+    if args.prior_sigma == "none" and not any(a == "--prior-sigma" or a.startswith("--prior-sigma=") for a in argv):
+        from trainer.refine import run_prior_sigma
+
+        sigma = run_prior_sigma(run)  # the network's poses are uncertain: its validation errors set the search window
+        if sigma is not None:
+            out += ["--prior-sigma", f"{sigma[0] * 1e6:.6g},{sigma[1]:.6g}"]
     return out
 
 

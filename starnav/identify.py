@@ -146,16 +146,27 @@ def _position_grid(bounds: Mapping[str, tuple[float, float]], max_shift_rad: flo
     return np.stack([gx.ravel(), gz.ravel()], axis=1)
 
 
-def lost_in_space(model: PoseModel, detections: Mapping[str, Detections], bounds: Mapping[str, tuple[float, float]],
-                  candidates: Mapping[str, np.ndarray], hypotheses: int = 4) -> list[Hypothesis]:
-    """Candidate poses, best first, from polar-angle matching over a position grid and yaw voting."""
-    sky = model.sky
+def _reach(bounds: Mapping[str, tuple[float, float]]) -> float:
+    """The largest distance (1e6 km) of the position range from the origin (at least 1e-9)."""
     reach = math.sqrt(max(abs(bounds["x"][0]), abs(bounds["x"][1])) ** 2 + max(abs(bounds["z"][0]), abs(bounds["z"][1])) ** 2)
-    reach = max(reach, 1e-9)
-    max_shift = float(np.max(np.arcsin(np.minimum(1.0, reach / sky.distance))))
-    grid = _position_grid(bounds, max_shift, reach)
-    nbins = int(round(360.0 / YAW_BIN_DEG))
-    votes = np.zeros((2, len(grid), nbins))
+    return max(reach, 1e-9)
+
+
+@dataclass(frozen=True)
+class _Voters:
+    """One camera's voting detections (yaw-0 polar angles and azimuths) and the catalogue stars they may be."""
+
+    polar: np.ndarray
+    azimuth_deg: np.ndarray
+    ok: np.ndarray
+    """(detections, stars) flux-compatible pairs, detections near the yaw axis left out."""
+    stars: np.ndarray
+
+
+def _voters(model: PoseModel, detections: Mapping[str, Detections], candidates: Mapping[str, np.ndarray]) -> list[_Voters]:
+    """The voters of every camera with at least three detections."""
+    sky = model.sky
+    out = []
     for camera, det in detections.items():
         order = det.order()
         order = order[:VOTERS]
@@ -174,20 +185,45 @@ def lost_in_space(model: PoseModel, detections: Mapping[str, Detections], bounds
         ok_flux = np.where(sat[:, None], fdet[:, None] <= fcat[None, :] * FLUX_FACTOR,
                            (fdet[:, None] <= fcat[None, :] * FLUX_FACTOR) & (fdet[:, None] * FLUX_FACTOR >= fcat[None, :]))
         ok_flux &= ~near_axis[:, None]
+        out.append(_Voters(polar_d, az_d, ok_flux, stars))
+    return out
+
+
+def _pairs(model: PoseModel, v: _Voters, x: float, z: float) -> tuple[np.ndarray, np.ndarray]:
+    """(detection, yaw_deg) of the pairs whose polar angles agree at position (x, z)."""
+    sky = model.sky
+    dirs = apparent_directions(sky.unit[v.stars], sky.distance[v.stars], model.position(np.array([x, z, 0.0, 0.0])))
+    polar_c = np.arccos(np.clip(dirs[:, 2], -1.0, 1.0))
+    az_c = np.degrees(np.arctan2(dirs[:, 1], dirs[:, 0]))
+    a, i = np.nonzero(v.ok & (np.abs(v.polar[:, None] - polar_c[None, :]) < POLAR_TOL_RAD))
+    return a, (az_c[i] - v.azimuth_deg[a]) % 360.0
+
+
+def _vote(model: PoseModel, voters: list[_Voters], grid: np.ndarray, yaw_window: tuple[float, float] | None = None) -> np.ndarray:
+    """(2, G, bins) yaw votes per grid position (two histograms offset by half a bin).
+
+    ``yaw_window``: (centre, half width) in degrees; pairs whose yaw lies outside it do not vote.
+    """
+    nbins = int(round(360.0 / YAW_BIN_DEG))
+    votes = np.zeros((2, len(grid), nbins))
+    for v in voters:
         for g, (x, z) in enumerate(grid):
-            dirs = apparent_directions(sky.unit[stars], sky.distance[stars], model.position(np.array([x, z, 0.0, 0.0])))
-            polar_c = np.arccos(np.clip(dirs[:, 2], -1.0, 1.0))
-            az_c = np.degrees(np.arctan2(dirs[:, 1], dirs[:, 0]))
-            a, i = np.nonzero(ok_flux & (np.abs(polar_d[:, None] - polar_c[None, :]) < POLAR_TOL_RAD))
+            a, yaw = _pairs(model, v, x, z)
+            if yaw_window is not None:
+                inside = np.abs((yaw - yaw_window[0] + 180.0) % 360.0 - 180.0) <= yaw_window[1]
+                a, yaw = a[inside], yaw[inside]
             if a.size == 0:
                 continue
-            yaw = (az_c[i] - az_d[a]) % 360.0
             for h, offset in enumerate((0.0, 0.5 * YAW_BIN_DEG)):
                 b = (((yaw + offset) % 360.0) / YAW_BIN_DEG).astype(np.int64) % nbins
                 # one vote per detection and bin: a detection cannot support a yaw twice
                 key = np.unique(a * nbins + b)
                 votes[h, g] += np.bincount(key % nbins, minlength=nbins)
-    # best (grid, yaw-bin) cells, one per grid point
+    return votes
+
+
+def _hypotheses(votes: np.ndarray, grid: np.ndarray, y: float, hypotheses: int) -> list[Hypothesis]:
+    """The best (grid, yaw-bin) cells of a vote, one per grid point and distinct, best first."""
     best = []
     for h, offset in enumerate((0.0, 0.5 * YAW_BIN_DEG)):
         for g in range(len(grid)):
@@ -198,13 +234,87 @@ def lost_in_space(model: PoseModel, detections: Mapping[str, Detections], bounds
     for v, g, yaw in best:
         if v <= 0:
             break
-        theta = np.array([grid[g, 0], grid[g, 1], 0.5 * sum(bounds["y"]), yaw % 360.0])
+        theta = np.array([grid[g, 0], grid[g, 1], y, yaw % 360.0])
         if any(np.allclose(theta[:2], o.theta[:2]) and abs(((theta[3] - o.theta[3]) + 180) % 360 - 180) < 2 * YAW_BIN_DEG for o in out):
             continue
         out.append(Hypothesis(theta=theta, votes=float(v)))
         if len(out) >= hypotheses:
             break
     return out
+
+
+def lost_in_space(model: PoseModel, detections: Mapping[str, Detections], bounds: Mapping[str, tuple[float, float]],
+                  candidates: Mapping[str, np.ndarray], hypotheses: int = 4) -> list[Hypothesis]:
+    """Candidate poses, best first, from polar-angle matching over a position grid and yaw voting."""
+    reach = _reach(bounds)
+    max_shift = float(np.max(np.arcsin(np.minimum(1.0, reach / model.sky.distance))))
+    grid = _position_grid(bounds, max_shift, reach)
+    return _hypotheses(_vote(model, _voters(model, detections, candidates), grid), grid, 0.5 * sum(bounds["y"]), hypotheses)
+
+
+WINDOW_SIGMAS = 3.0
+"""Half width of a prior's search window, in the prior's 1-sigma (position per axis, yaw)."""
+
+
+def window_grid(bounds: Mapping[str, tuple[float, float]], max_shift_rad: float, reach: float, centre: np.ndarray,
+                half: float) -> np.ndarray:
+    """(G, 2) positions of the lost-in-space grid's spacing within ``half`` (1e6 km, per axis) of ``centre``, in the range.
+
+    The grid is centred on ``centre`` (clipped to the range), so its first point is the prior's own position.
+    A window narrower than one grid step (and any window where the position is unobservable, ``max_shift_rad``
+    below SHIFT_NONE_RAD) is ``centre`` alone, unclipped: the fit starts, or holds the position, where the prior
+    puts it, as with an exact prior.
+    """
+    (x0, x1), (z0, z1) = bounds["x"], bounds["z"]
+    step = GRID_STEP_RAD * reach / max_shift_rad if max_shift_rad >= SHIFT_NONE_RAD else math.inf
+    n = math.floor(max(0.0, half) / step) if math.isfinite(step) else 0
+    if n == 0:
+        return np.array([[float(centre[0]), float(centre[1])]])
+    c = np.array([min(max(float(centre[0]), x0), x1), min(max(float(centre[1]), z0), z1)])
+    k = np.arange(-n, n + 1) * step
+    k = k[np.argsort(np.abs(k), kind="stable")]  # the centre first
+    axes = []
+    for cc, lo, hi in ((c[0], x0, x1), (c[1], z0, z1)):
+        v = cc + k
+        v = v[(v >= lo - 0.5 * step) & (v <= hi + 0.5 * step)]
+        axes.append(np.clip(v, lo, hi))
+    gx, gz = np.meshgrid(axes[0], axes[1], indexing="ij")
+    grid = np.stack([gx.ravel(), gz.ravel()], axis=1)
+    order = np.argsort(np.hypot(grid[:, 0] - c[0], grid[:, 1] - c[1]), kind="stable")
+    return grid[order]
+
+
+def window_search(model: PoseModel, detections: Mapping[str, Detections], bounds: Mapping[str, tuple[float, float]],
+                  candidates: Mapping[str, np.ndarray], prior: np.ndarray, sigma_position: float, sigma_yaw_deg: float,
+                  sigmas: float = WINDOW_SIGMAS, hypotheses: int = 4) -> list[Hypothesis]:
+    """Lost-in-space's search restricted to a window around a prior (x, z, y, yaw_deg): candidate poses, best first.
+
+    The position grid (lost in space's spacing) covers ``sigmas`` times ``sigma_position`` (1e6 km, per axis)
+    around the prior's position and only yaws within ``sigmas`` times ``sigma_yaw_deg`` of the prior's vote.
+    """
+    reach = _reach(bounds)
+    max_shift = float(np.max(np.arcsin(np.minimum(1.0, reach / model.sky.distance))))
+    grid = window_grid(bounds, max_shift, reach, np.asarray(prior[:2], dtype=np.float64), sigmas * float(sigma_position))
+    half_yaw = sigmas * float(sigma_yaw_deg)
+    window = None if half_yaw >= 180.0 else (float(prior[3]) % 360.0, max(half_yaw, YAW_BIN_DEG))
+    voters = _voters(model, detections, candidates)
+    out = _hypotheses(_vote(model, voters, grid, window), grid, float(prior[2]), hypotheses)
+    return [Hypothesis(theta=np.r_[h.theta[:3], _median_yaw(model, voters, h.theta)], votes=h.votes) for h in out]
+
+
+def _median_yaw(model: PoseModel, voters: list[_Voters], theta: np.ndarray) -> float:
+    """A hypothesis's yaw (a bin's centre) replaced by the median yaw of its voting pairs (each detection's closest)."""
+    offsets = []
+    for v in voters:
+        a, yaw = _pairs(model, v, float(theta[0]), float(theta[1]))
+        d = (yaw - theta[3] + 180.0) % 360.0 - 180.0
+        keep = np.abs(d) <= YAW_BIN_DEG
+        a, d = a[keep], d[keep]
+        order = np.lexsort((np.abs(d), a))
+        _, first = np.unique(a[order], return_index=True)
+        offsets.append(d[order][first])
+    d = np.concatenate(offsets) if offsets else np.zeros(0)
+    return float((theta[3] + (np.median(d) if d.size else 0.0)) % 360.0)
 
 
 # ---------------------------------------------------------------------------------------------------

@@ -43,7 +43,7 @@ from starnav.detect import Detections, detect_stars  # noqa: F401
 from starnav.sensor_render import detect_for_config
 from starnav.frames import CAMERAS, UNITS_KM, matrix_to_quaternion, quaternion_to_matrix
 from starnav.identify import (FLUX_FACTOR, associate, body_candidates, body_position_hypotheses, lost_in_space,
-                              mutual_matches, reachable_stars)
+                              mutual_matches, reachable_stars, window_search)
 from starnav.posefit import Beacons, CameraMatches, PoseFit, PoseModel, fit_pose
 from starnav.poses import position_bounds
 from starnav.sky import Sky
@@ -62,6 +62,10 @@ GATES = ((16.0, 40), (6.0, 150), (2.5, None), (1.2, None))
 SKIP_TO_FINAL = 0.25
 """A pass whose RMS residual is below this share of the final gate jumps to the final gate."""
 """(gate px, brightest-star limit) of the successive association passes; large gates use sparse fields."""
+WINDOW_FIRST_GATE = 2
+"""Index in GATES (2.5 px) where the refinement of a prior window's best candidate starts: its yaw is the median
+of its votes (arcsec on the real sky, tenths of a degree on the sphere presets) and its position the window grid's
+nearest point, within the first gates' reach; should it fail, the same candidate is refined from the widest gate."""
 
 MIN_BODIES = 2
 """Fewest distinct bodies for the position to be fitted (one body fixes it only across its line of sight)."""
@@ -209,20 +213,29 @@ class PoseSolver:
 
     # ------------------------------------------------------------------ solving
 
-    def solve(self, images: Mapping[str, np.ndarray], prior: np.ndarray | None = None, epoch_tdb: str | None = None) -> SolveResult:
+    def solve(self, images: Mapping[str, np.ndarray], prior: np.ndarray | None = None, epoch_tdb: str | None = None,
+              prior_sigma: tuple[float, float] | None = None) -> SolveResult:
         """Solve one sample from linear images keyed by camera.
 
         ``prior``: None (lost in space); (x, z, y, yaw_deg) for yaw-only attitudes;
         (x, z, y, qw, qx, qy, qz[, vx, vy, vz]) for any attitude (the velocity, when given,
         aberrates the model's directions; it is not fitted).  ``epoch_tdb``: the sample's time
         (ISO 8601 TDB), which a dataset with bodies needs to use them as beacons.
+
+        ``prior_sigma``: (position 1-sigma per axis in 1e6 km, yaw 1-sigma in degrees) of an
+        uncertain prior (a network's poses).  Yaw-only attitudes then search lost in space's
+        position grid and yaw votes only within ``WINDOW_SIGMAS`` of them around the prior
+        (:func:`starnav.identify.window_search`) and fall back to the full search when no
+        candidate of the window solves.  Without it the prior is refined as it is (an exact
+        prior: the labels).
         """
         t0 = time.perf_counter()
-        result = self._solve(images, None if prior is None else np.asarray(prior, dtype=np.float64), epoch_tdb)
+        result = self._solve(images, None if prior is None else np.asarray(prior, dtype=np.float64), epoch_tdb, prior_sigma)
         result.seconds = time.perf_counter() - t0
         return result
 
-    def _solve(self, images: Mapping[str, np.ndarray], prior: np.ndarray | None, epoch_tdb: str | None = None) -> SolveResult:
+    def _solve(self, images: Mapping[str, np.ndarray], prior: np.ndarray | None, epoch_tdb: str | None = None,
+               prior_sigma: tuple[float, float] | None = None) -> SolveResult:
         detections: dict[str, Detections] = {}
         notes: list[str] = []
         dropped: set[str] = set()
@@ -248,10 +261,14 @@ class PoseSolver:
             return _failed(f"{total} stars detected, {MIN_STARS} needed", detected=detected)
         mode = "prior" if prior is not None else "lost-in-space"
         self.model.velocity = None
-        starts = [self._start(prior)] if prior is not None else []
+        windowed = prior is not None and prior_sigma is not None and self.yaw_only
         tried_lis = prior is None
         if prior is None:
             starts = self._lost_in_space(usable)
+        elif windowed:  # an uncertain prior: lost in space's search within its window
+            starts = self._window(usable, prior, prior_sigma)
+        else:  # an exact prior: refined as it is
+            starts = [self._start(prior)]
         best: tuple[int, PoseFit | None, str] = (-1, None, "no pose hypothesis (no consistent star pattern)")
         while True:
             for theta0 in starts:
@@ -266,7 +283,7 @@ class PoseSolver:
                     best = (n, fit, why)
             if tried_lis:
                 break
-            notes.append(f"prior rejected ({best[2]}); tried lost in space")
+            notes.append(f"prior {'window ' if windowed else ''}rejected ({best[2]}); tried lost in space")
             mode, tried_lis = "lost-in-space after prior", True
             starts = self._lost_in_space(usable)
         return _failed(f"no consistent pose: {best[2]}", detected=detected, mode=mode, note="; ".join(notes))
@@ -281,6 +298,14 @@ class PoseSolver:
         q = prior[3:7] / np.linalg.norm(prior[3:7])
         velocity = prior[7:10] if len(prior) >= 10 else np.zeros(3)
         return np.r_[prior[:3], 0.0, 0.0, 0.0, velocity[:3 * self.fit_velocity]], quaternion_to_matrix(q)
+
+    def _window(self, usable: Mapping[str, Detections], prior: np.ndarray,
+                sigma: tuple[float, float]) -> list[tuple]:
+        """Starting poses from lost in space's search restricted to a window around an uncertain prior (yaw-only)."""
+        tail = (prior[4:7] if len(prior) >= 7 else np.zeros(3)) if self.fit_velocity else np.zeros(0)
+        hyps = window_search(self.model, usable, self.bounds, self.candidates, prior[:4], float(sigma[0]), float(sigma[1]))
+        starts = [(np.r_[h.theta, tail], np.eye(3)) for h in hyps]
+        return [(*starts[0], WINDOW_FIRST_GATE)] + starts if starts else []
 
     def _lost_in_space(self, usable: Mapping[str, Detections]) -> list[tuple[np.ndarray, np.ndarray]]:
         """Starting poses without a prior: yaw voting over a position grid, or a star tracker per camera."""
@@ -305,15 +330,18 @@ class PoseSolver:
             starts.append((np.r_[self.centre, 0.0, 0.0, 0.0, np.zeros(3 * self.fit_velocity)], axes.T @ cam.mount))
         return starts
 
-    def _refine(self, start: tuple[np.ndarray, np.ndarray], detections: Mapping[str, Detections]) -> tuple[PoseFit | None, str | None]:
-        """Associate and fit with shrinking gates from a start; (fit, None) when it is accepted, else (fit, why)."""
-        theta0, reference = start
+    def _refine(self, start: tuple, detections: Mapping[str, Detections]) -> tuple[PoseFit | None, str | None]:
+        """Associate and fit with shrinking gates from a start; (fit, None) when it is accepted, else (fit, why).
+
+        ``start``: (theta, reference attitude[, index of the first gate in GATES]).
+        """
+        theta0, reference = start[0], start[1]
         self.model.reference = reference
         theta = np.asarray(theta0, dtype=np.float64).copy()
         free = self.free
         fit: PoseFit | None = None
         eligible = 0
-        k = 0
+        k = start[2] if len(start) > 2 else 0
         while k < len(GATES):
             gate, limit = GATES[k]
             matches = associate(self.model, theta, detections, self.candidates, gate, limit)

@@ -6,7 +6,10 @@ the Cramer-Rao bound of :mod:`starnav.observe` for the dataset's own poses at th
 centroid noise the solver measured, with the star distance model.  Priors:
 ``none`` (lost in space), ``labels`` (the labels themselves, a test of the fit), or
 a CSV with ``index,x,z,yaw_deg`` columns (``starnav predict RUN DATA --out``; the
-``starnav`` CLI also takes a run folder and predicts first).  Pure numpy; one line
+``starnav`` CLI also takes a run folder and predicts first).  ``--prior-sigma KM,DEG`` makes the
+prior uncertain (a network's poses): the solver searches lost in space's position grid and yaw
+votes only within 3 sigma of it and falls back to the full search (a run folder given as
+``--prior`` brings its validation errors).  Pure numpy; one line
 and exit 2 for a usage mistake; a bad image is a failed status of its sample.
 """
 
@@ -47,6 +50,9 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
     p.add_argument("--split", choices=SOLVE_SPLITS, default="all", help="which samples (hash split, default all)")
     p.add_argument("--fractions", default="0.7,0.15,0.15", help="train,val,test fractions of the hash split")
     p.add_argument("--prior", default="none", help="none (lost in space), labels, or a CSV of index,x,z,yaw_deg")
+    p.add_argument("--prior-sigma", default="none",
+                   help="none (an exact prior, refined as it is) or KM,DEG: the prior's 1-sigma in position (km per axis) "
+                        "and yaw; the solver then searches within 3 sigma of it (a run folder as --prior brings its own)")
     p.add_argument("--out", type=Path, default=None, help="poses CSV (default DATA_DIR/solve_<split>.csv)")
     p.add_argument("--json", dest="json_path", type=Path, default=None, help="summary JSON (default DATA_DIR/solve_<split>.json)")
     p.add_argument("--workers", type=int, default=1, help="processes (default 1)")
@@ -54,6 +60,19 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
     p.add_argument("--bound-poses", type=int, default=100, help="samples the bound is averaged over (default 100)")
     p.add_argument("--quiet", action="store_true")
     return p
+
+
+def parse_prior_sigma(text: str) -> tuple[float, float] | None:
+    """``--prior-sigma``: None for 'none', else (position 1-sigma per axis in 1e6 km, yaw 1-sigma in deg); ConfigError."""
+    if str(text).strip().lower() == "none":
+        return None
+    try:
+        km, deg = (float(v) for v in str(text).split(","))
+    except ValueError:
+        raise ConfigError(f"--prior-sigma: give none or KM,DEG (e.g. 2.5e7,3), got {text!r}") from None
+    if not (math.isfinite(km) and math.isfinite(deg) and km > 0 and deg > 0):
+        raise ConfigError(f"--prior-sigma: both 1-sigma must be positive and finite, got {text!r}")
+    return km / UNITS_KM, deg
 
 
 def read_prior_csv(path: Path) -> dict[int, np.ndarray]:
@@ -90,7 +109,7 @@ def _solve_one(job: tuple[Sample, np.ndarray | None]) -> tuple[int, SolveResult]
         result = SolveResult(status=f"failed: cannot read image ({' '.join(str(exc).split())})")
         result.seconds = time.perf_counter() - t0
         return sample.index, result
-    result = solver.solve(images, prior, sample.epoch_tdb)
+    result = solver.solve(images, prior, sample.epoch_tdb, prior_sigma=_WORKER.get("prior_sigma"))
     result.seconds = time.perf_counter() - t0
     return sample.index, result
 
@@ -119,9 +138,13 @@ def _label_prior(s: Sample, solver: PoseSolver) -> np.ndarray:
 
 
 def solve_samples(solver: PoseSolver, samples: Sequence[Sample], priors: dict[int, np.ndarray | None] | None = None,
-                  workers: int = 1, log=None) -> dict[int, SolveResult]:
-    """Solve every sample (its images read from disk) with an optional prior each; index -> result."""
+                  workers: int = 1, log=None, prior_sigma: tuple[float, float] | None = None) -> dict[int, SolveResult]:
+    """Solve every sample (its images read from disk) with an optional prior each; index -> result.
+
+    ``prior_sigma``: the priors' (position per axis in 1e6 km, yaw in deg) 1-sigma, see :meth:`PoseSolver.solve`.
+    """
     _WORKER["solver"] = solver
+    _WORKER["prior_sigma"] = prior_sigma
     jobs = [(s, None if priors is None else priors.get(s.index)) for s in samples]
     results: dict[int, SolveResult] = {}
     pool = None
@@ -293,6 +316,9 @@ def format_summary(s: dict[str, Any]) -> str:
         lines.append(line)
     if s.get("velocity_fitted") and s["solved"]:
         lines.append(f"  velocity (from aberration) RMSE {s['velocity_rmse_kms']:.3g} km/s")
+    if "prior_sigma_km" in s:
+        lines.append(f"  prior window: 3 x ({s['prior_sigma_km']:.3g} km, {s['prior_sigma_yaw_deg']:.3g} deg) 1-sigma; "
+                     f"{s['lost_in_space_fallbacks']} fell back to lost in space")
     lines.append(f"  {s['seconds_per_pair'] * 1e3:.1f} ms per pair (one process)")
     return "\n".join(lines)
 
@@ -307,6 +333,7 @@ def run(args: dict[str, Any], log=print) -> dict[str, Any]:
     if args["bound_poses"] < 1:
         raise ConfigError(f"--bound-poses must be >= 1, got {args['bound_poses']}")
     fractions = parse_fractions(args["fractions"])
+    prior_sigma = parse_prior_sigma(args.get("prior_sigma", "none"))
     check = check_dataset(root, decode=False)
     if check.problems:
         log(f"note: {check.bad_rows} of {check.total_rows} label rows skipped (missing files or bad labels; see starnav data check)")
@@ -332,7 +359,8 @@ def run(args: dict[str, Any], log=print) -> dict[str, Any]:
             raise DatasetError(f"--prior {prior_name}: no prior for {len(missing)} sample(s), e.g. index {missing[0]}")
         priors = {s.index: table[s.index] for s in samples}
     t0 = time.perf_counter()
-    results = solve_samples(solver, samples, priors, args["workers"], None if args["quiet"] else log)
+    results = solve_samples(solver, samples, priors, args["workers"], None if args["quiet"] else log,
+                            None if prior_name == "none" else prior_sigma)
     wall = time.perf_counter() - t0
     out = args["out"] or root / f"solve_{args['split']}.csv"
     json_path = args["json_path"] or root / f"solve_{args['split']}.json"
@@ -342,6 +370,9 @@ def run(args: dict[str, Any], log=print) -> dict[str, Any]:
         row = results[s.index].row(solver.cameras)
         lines.append(",".join([str(s.index)] + [_csv(row[k]) for k in header[1:]]))
     summary = summarise(config, solver, samples, results, prior_name, args["bound_poses"], wall)
+    if prior_sigma is not None and prior_name != "none":
+        summary.update(prior_sigma_km=prior_sigma[0] * UNITS_KM, prior_sigma_yaw_deg=prior_sigma[1],
+                       lost_in_space_fallbacks=sum(results[s.index].mode == "lost-in-space after prior" for s in samples))
     try:
         write_text_atomic(Path(out), "\n".join(lines) + "\n")
         write_text_atomic(Path(json_path), json.dumps(_finite(summary), indent=2) + "\n")

@@ -86,9 +86,9 @@ def evaluate(run: Path, data_dir: Path, split: str = "test", which: str = "best"
     if refine and codec.full:
         raise TrainerError("--refine: the hybrid refines the seed's (x, z, yaw) poses; for general rigs run starnav solve")
     if refine:
-        from trainer.refine import refine as refine_poses
+        from trainer.refine import checkpoint_prior_sigma, refine as refine_poses
 
-        _, hybrid = refine_poses(check.config, data_dir, samples, pred, true, max(1, workers))
+        _, hybrid = refine_poses(check.config, data_dir, samples, pred, true, max(1, workers), checkpoint_prior_sigma(ckpt))
         report.update(hybrid)
     report = finite_or_none(report)
     write_text_atomic(run / "report.json", json.dumps(report, indent=2) + "\n")
@@ -150,6 +150,9 @@ def format_table(r: dict[str, Any]) -> str:
             ("hybrid (network + solver) position RMSE (km)", f(r["hybrid_position_rmse_km"]), ""),
             ("hybrid yaw MAE (deg)", f(r["hybrid_yaw_mae_deg"]), ""),
             ("hybrid success rate", f(r["hybrid_success_rate"]), ""),
+            ("hybrid seconds per pair", f(r.get("hybrid_seconds_per_pair")), ""),
+            ("hybrid window 1-sigma: position (km), yaw (deg)",
+             f"{f(r.get('hybrid_prior_sigma_km'))}, {f(r.get('hybrid_prior_sigma_yaw_deg'))}", ""),
             ("bound x / z (km), yaw (arcsec)", f"{f(r.get('crb_x_km'))} / {f(r.get('crb_z_km'))}, {f(r.get('crb_yaw_arcsec'))}", ""),
         ]
     return _table(_head(r), rows)

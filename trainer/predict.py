@@ -95,7 +95,9 @@ def run_predict(run: Path, inputs: Sequence[str], which: str = "best", device: s
         pred = predict_samples(ckpt, samples, dev)
         poses = [{"index": int(s.index), **p} for s, p in zip(samples, codec.pose_dicts(pred))]
         if refine:
-            _refine_rows(poses, check.config, data, samples, pred)
+            from trainer.refine import checkpoint_prior_sigma
+
+            _refine_rows(poses, check.config, data, samples, pred, checkpoint_prior_sigma(ckpt))
     else:
         raise TrainerError(f"give {' '.join(c.upper() + '.png' for c in cameras)} (one image per camera) or one DATA_DIR")
     if refine and images:
@@ -123,8 +125,8 @@ def run_predict(run: Path, inputs: Sequence[str], which: str = "best", device: s
     return poses
 
 
-def _refine_rows(poses: list[dict[str, Any]], config: dict[str, Any], data: Path, samples, pred) -> None:
-    """Replace solved rows' poses by the solver's and add its status and 1-sigma columns."""
+def _refine_rows(poses: list[dict[str, Any]], config: dict[str, Any], data: Path, samples, pred, sigma=None) -> None:
+    """Replace solved rows' poses by the solver's and add its status and 1-sigma columns (``sigma``: the prior's window)."""
     import math
 
     import numpy as np
@@ -134,7 +136,7 @@ def _refine_rows(poses: list[dict[str, Any]], config: dict[str, Any], data: Path
     _, solver = solver_for(config, data)
     y0 = 0.5 * sum(solver.bounds["y"])
     priors = {s.index: np.array([pred["x"][k], pred["z"][k], y0, pred["yaw_deg"][k]]) for k, s in enumerate(samples)}
-    results = solve_samples(solver, samples, priors)
+    results = solve_samples(solver, samples, priors, prior_sigma=sigma)
     for p in poses:
         r = results[p["index"]]
         if r.solved:

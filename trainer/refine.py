@@ -1,28 +1,77 @@
 """The hybrid: the network's predicted poses seed the core's pose solver (``--refine``).
 
-Samples the solver cannot solve keep the network's pose, so the hybrid's errors
-cover every sample; ``hybrid_success_rate`` says how many were refined.
+The network's poses are uncertain priors: the solver searches lost in space's position grid
+and yaw votes only within a window around each (``WINDOW_SIGMAS`` times the network's own
+validation error, :func:`prior_sigma`) and falls back to the full lost-in-space search when
+the window holds no pose that solves.  Samples the solver cannot solve keep the network's
+pose, so the hybrid's errors cover every sample; ``hybrid_success_rate`` says how many were
+refined.
 """
 
 from __future__ import annotations
 
+import csv
+import math
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
 from starnav.solve_dataset import bound_for, solve_samples, solver_for
 from starnav.validate import Sample
-from trainer.metrics import pose_metrics
+from trainer.metrics import KM_PER_UNIT, pose_metrics
+
+GAUSS_RMS_PER_MAE = math.sqrt(math.pi / 2.0)
+"""RMS over mean absolute error of a normal distribution: the yaw 1-sigma from a validation yaw MAE."""
+
+
+def prior_sigma(row: Mapping[str, Any] | None) -> tuple[float, float] | None:
+    """(position 1-sigma per axis in 1e6 km, yaw 1-sigma in degrees) of a network from one validation row.
+
+    ``row``: a metrics.csv row (or a checkpoint's history entry) with ``val_position_rmse_km`` and
+    ``val_yaw_mae_deg``; the 2-D position RMSE is split over two axes and the yaw MAE scaled as a
+    normal distribution's.  None when the row lacks them (the prior is then refined as exact).
+    """
+    if not row:
+        return None
+    try:
+        pos, yaw = float(row["val_position_rmse_km"]), float(row["val_yaw_mae_deg"])
+    except (KeyError, TypeError, ValueError):
+        return None
+    if not (math.isfinite(pos) and math.isfinite(yaw) and pos > 0 and yaw > 0):
+        return None
+    return pos / math.sqrt(2.0) / KM_PER_UNIT, yaw * GAUSS_RMS_PER_MAE
+
+
+def checkpoint_prior_sigma(ckpt: Mapping[str, Any]) -> tuple[float, float] | None:
+    """The prior 1-sigma of a checkpoint's network: its own epoch's validation errors (see :func:`prior_sigma`)."""
+    rows = [r for r in ckpt.get("history") or () if r.get("epoch") == ckpt.get("epoch")]
+    return prior_sigma(rows[-1] if rows else None)
+
+
+def run_prior_sigma(run: Path) -> tuple[float, float] | None:
+    """The prior 1-sigma of RUN's best.pt from RUN/metrics.csv (the epoch of lowest validation loss)."""
+    try:
+        with open(Path(run) / "metrics.csv", newline="", encoding="utf-8") as fh:
+            rows = [r for r in csv.DictReader(fh) if r.get("val_loss") not in (None, "")]
+        best = min(rows, key=lambda r: float(r["val_loss"])) if rows else None
+    except (OSError, ValueError):
+        return None
+    return prior_sigma(best)
 
 
 def refine(config: dict[str, Any], data_dir: Path, samples: Sequence[Sample], pred: dict[str, np.ndarray],
-           true: dict[str, np.ndarray], workers: int = 1) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
-    """Refined poses (network pose where the solver failed) and the report's hybrid_* and crb_* keys."""
+           true: dict[str, np.ndarray], workers: int = 1,
+           sigma: tuple[float, float] | None = None) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """Refined poses (network pose where the solver failed) and the report's hybrid_* and crb_* keys.
+
+    ``sigma``: the network's (position per axis in 1e6 km, yaw in deg) 1-sigma (:func:`checkpoint_prior_sigma`):
+    the solver searches within its window; None refines each pose as an exact prior.
+    """
     gen_config, solver = solver_for(config, Path(data_dir))
     y0 = 0.5 * sum(solver.bounds["y"])
     priors = {s.index: np.array([pred["x"][k], pred["z"][k], y0, pred["yaw_deg"][k]]) for k, s in enumerate(samples)}
-    results = solve_samples(solver, samples, priors, workers)
+    results = solve_samples(solver, samples, priors, workers, prior_sigma=sigma)
     hybrid = {key: np.array(pred[key], dtype=np.float64).copy() for key in ("x", "z", "yaw_deg")}
     solved = np.zeros(len(samples), dtype=bool)
     for k, s in enumerate(samples):
@@ -34,14 +83,17 @@ def refine(config: dict[str, Any], data_dir: Path, samples: Sequence[Sample], pr
                 hybrid["x"][k], hybrid["z"][k] = pred["x"][k], pred["z"][k]
     m = pose_metrics(hybrid, true)
     ok = [results[s.index] for s in samples if results[s.index].solved]
-    sigma = float(np.median([r.sigma_px for r in ok])) if ok else float("nan")
+    sigma_px = float(np.median([r.sigma_px for r in ok])) if ok else float("nan")
     keys: dict[str, Any] = {
         "hybrid_position_rmse_km": m["position_rmse_km"], "hybrid_position_median_km": m["position_median_km"],
         "hybrid_yaw_mae_deg": m["yaw_mae_deg"], "hybrid_yaw_median_deg": m["yaw_median_deg"],
         "hybrid_success_rate": float(solved.mean()) if len(samples) else float("nan"),
         "hybrid_seconds_per_pair": float(np.mean([results[s.index].seconds for s in samples])) if samples else float("nan"),
-        "hybrid_position_observable": bool(solver.position_free), "centroid_sigma_px": sigma,
+        "hybrid_position_observable": bool(solver.position_free), "centroid_sigma_px": sigma_px,
+        "hybrid_prior_sigma_km": sigma[0] * KM_PER_UNIT if sigma else None,
+        "hybrid_prior_sigma_yaw_deg": sigma[1] if sigma else None,
+        "hybrid_lost_in_space_fallbacks": sum(results[s.index].mode == "lost-in-space after prior" for s in samples),
     }
     if ok:
-        keys.update(bound_for(gen_config, solver, list(samples), sigma, 100))
+        keys.update(bound_for(gen_config, solver, list(samples), sigma_px, 100))
     return hybrid, keys
