@@ -827,9 +827,10 @@ def detect_stars_robust(
     Speed: with ``psf_fit`` and ``columns`` off, ``psf_sigma >= SCREEN_MIN_PSF_SIGMA`` and
     both sides at least ``SCREEN_MIN_SIZE`` px, the matched filter and the background
     are evaluated only where a 2x2-binned screen of the frame lets a peak be
-    (:func:`_screened_peaks`; 2.4x faster on a 1024 px frame).  The peaks are those of the
-    whole-frame filter but for stars at the threshold that the screen misses (3 of 4,889
-    detections on 24 test frames, all faint) and ties between neighbouring pixels.
+    (:func:`_screened_peaks`; 2.3x faster on 1024 px 12-bit frames).  The peaks are those of
+    the whole-frame filter but for faint stars near the threshold that the screen misses and
+    ties between neighbouring pixels: 9 of 20,565 detections differ on the 100 frames of
+    ``bench/bench_solve_image.py``, none among any frame's brightest 60.
     Otherwise (and on frames of texture, where the screen passes too much) the whole
     frame is filtered, with the same results as before the screen, bit for bit.
     """
