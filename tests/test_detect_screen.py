@@ -30,8 +30,9 @@ def same(a, b) -> bool:
     return len(a) == len(b) and all(np.array_equal(getattr(a, f), getattr(b, f)) for f in FIELDS)
 
 
-@pytest.mark.parametrize("over", [dict(bits=12, fov_deg=20.0), dict(bits=8, fov_deg=40.0),
-                                  dict(bits=16, fov_deg=10.0, k1=0.03), dict(bits=14, fov_deg=20.0, width=640, height=481)])
+@pytest.mark.parametrize("over", [{"bits": 12, "fov_deg": 20.0}, {"bits": 8, "fov_deg": 40.0},
+                                  {"bits": 16, "fov_deg": 10.0, "k1": 0.03},
+                                  {"bits": 14, "fov_deg": 20.0, "width": 640, "height": 481}])
 def test_screen_finds_the_whole_frame_peaks(monkeypatch, stars, over) -> None:
     """The brightest 60 detections (all that identification uses) are those of the whole frame; of all, 98% or more."""
     spec = FrameSpec(ra_deg=201.3, dec_deg=-11.2, roll_deg=33.0, seed=over["bits"], **over)
@@ -69,7 +70,7 @@ def test_screen_gives_way_to_the_whole_frame_on_texture(monkeypatch) -> None:
     assert same(fast, whole_frame(monkeypatch, pixels, max_code=4095))
 
 
-@pytest.mark.parametrize("kw", [dict(psf_sigma=0.8), dict(psf_fit=True), dict(columns=True)])
+@pytest.mark.parametrize("kw", [{"psf_sigma": 0.8}, {"psf_fit": True}, {"columns": True}])
 def test_whole_frame_where_the_screen_does_not_apply(monkeypatch, stars, kw) -> None:
     """A narrow filter, the PSF fit and column removal filter the whole frame (identical to the screen switched off)."""
     frame = render_frame(FrameSpec(ra_deg=83.8, dec_deg=-1.2, fov_deg=20.0, width=384, height=384, seed=7), stars)
