@@ -833,22 +833,44 @@ def bloom(e: np.ndarray, full_well: float) -> np.ndarray:
     Each run of over-full pixels in a column gives its excess to the pixels beyond its two
     ends, each filled to the full well in turn; charge reaching the array's ends is lost.
     """
-    cols = np.flatnonzero((e > full_well).any(axis=0))
-    for c in cols:
-        v = e[:, c].astype(np.float64)
-        idx = np.flatnonzero(v > full_well)
-        runs = np.split(idx, np.flatnonzero(np.diff(idx) > 1) + 1)
-        for run in runs:
-            excess = float((v[run] - full_well).sum())
-            v[run] = full_well
-            for step, start in ((-1, int(run[0]) - 1), (1, int(run[-1]) + 1)):
-                left, i = 0.5 * excess, start
-                while left > 0 and 0 <= i < v.size:
-                    take = min(max(full_well - v[i], 0.0), left)
-                    v[i] += take
+    over_cols = np.flatnonzero((e > full_well).any(axis=0))
+    if over_cols.size == 0:
+        return e
+    cols, rows = np.nonzero((e[:, over_cols] > full_well).T)  # column by column, top to bottom
+    rows, cols = rows.tolist(), over_cols[cols].tolist()
+    fw = float(full_well)
+    n = e.shape[0]
+    k = 0
+    while k < len(rows):  # one column at a time, in double precision (Python floats), touching only the pixels it changes
+        c = cols[k]
+        col = e[:, c]
+        v: dict[int, float] = {}
+        end = k
+        while end < len(rows) and cols[end] == c:
+            end += 1
+        idx = rows[k:end]
+        k = end
+        start = 0
+        while start < len(idx):  # each run of over-full pixels, top to bottom
+            stop = start + 1
+            while stop < len(idx) and idx[stop] == idx[stop - 1] + 1:
+                stop += 1
+            a, b = idx[start], idx[stop - 1]
+            start = stop
+            excess = 0.0
+            for i in range(a, b + 1):
+                excess += v.get(i, float(col[i])) - fw
+                v[i] = fw
+            for step, i in ((-1, a - 1), (1, b + 1)):
+                left = 0.5 * excess
+                while left > 0 and 0 <= i < n:
+                    x = v.get(i, float(col[i]))
+                    take = min(max(fw - x, 0.0), left)
+                    v[i] = x + take
                     left -= take
                     i += step
-        e[:, c] = v
+        at = list(v)
+        col[at] = [v[i] for i in at]
     return e
 
 
@@ -1062,26 +1084,33 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
             return v
 
         mean = stray_flat * (inv_gain if stray_gain is None else plan["stray_adu"])  # the stray light in ADU
-        sd = mean * inv_gain
-        sd += plan["var_adu"]
-        np.sqrt(sd, out=sd)
+        var_f = mean * inv_gain
+        var_f += plan["var_adu"]
+        sd = np.sqrt(var_f)
         mean += plan["mean"]
         stray_adu = stray_max * float(inv_gain)
         sd_max = math.sqrt(plan["var_adu_max"] + stray_adu * float(inv_gain))
         zb = float(_NORMAL["body_max"])
         safe = plan["mean_min"] - zb * sd_max >= 0.0 and plan["mean_max"] + stray_adu + zb * sd_max < sensor.adc_max + 1.0
     # the scene, on its support: expected photo-electrons (through the vignetting and the PRNU; none on dead pixels)
-    lam = sig * _response(plan, sensor, zero_point_mag, fov_deg, camera, h, w)[q]
+    packed = _response(plan, sensor, zero_point_mag, fov_deg, camera, h, w)
+    rows = _gather_rows(packed, q)  # per scene pixel: electrons per unit, the background's ADU mean and variance
+    lam = sig * rows[:, 0]
     np.maximum(lam, 0.0, out=lam)
     full = np.float32(sensor.full_well_e)
-    signal_e = _scratch("signal", n)  # the scene's e- (mean, or the Poisson count) by pixel; zeroed again below
-    var_e = signal_e  # the scene's share of the Gaussian variance by pixel (= its mean but where a count was drawn)
-    cosmic_e = None
     exact_parts = [q[np.flatnonzero(lam > full - np.float32(plan["bg_max"] + stray_max))]]  # may reach the full well
+    bright = shot_exact(lam, bg_at(q) + read2, float(read2)) if read2 < SHOT_EXACT_MIN_VAR else np.zeros(0, np.int64)
+    # the scene's e- (mean, or the Poisson count) and its share of the Gaussian variance at any pixel: from the image
+    # (no optics PSF, no count drawn) or from scratch maps (zeroed again below)
+    signal_e = var_e = None
+    if kernel is not None or bright.size:
+        signal_e = _scratch("signal", n)
+        var_e = signal_e
+    cosmic_e = None
     cos_idx = np.zeros(0, dtype=np.int64)
     try:
-        signal_e[q] = lam
-        bright = shot_exact(lam, bg_at(q) + read2, float(read2)) if read2 < SHOT_EXACT_MIN_VAR else np.zeros(0, np.int64)
+        if signal_e is not None:
+            signal_e[q] = lam
         if bright.size:  # exact Poisson counts where the Gaussian would drop a skewness above SKEW_MAX
             var_e = _scratch("variance", n)
             var_e[q] = lam
@@ -1089,6 +1118,16 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
             signal_e[qb] = rng.poisson(lam[bright]).astype(np.float32)
             var_e[qb] = 0.0
             exact_parts.append(qb)
+        if signal_e is None:
+            resp = packed[:, 0]
+
+            def scene_at(idx: np.ndarray) -> np.ndarray:
+                v = flat[idx] * resp[idx]
+                return np.maximum(v, 0.0, out=v)
+
+            var_at = scene_at
+        else:
+            scene_at, var_at = signal_e.take, var_e.take
         # the cosmic-ray samples and the normal draw's outer bins also take the exact model
         if cosmic is None:  # ``cosmic``: a given hit map (e-) instead of a draw
             tracks = cosmic_tracks(rng, sensor, w, h)
@@ -1110,20 +1149,20 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
         # the exact model: charge, the full well and blooming, dead pixels
         uq = np.unique(np.concatenate(exact_parts))
         bgu = bg_at(uq)
-        e = bgu + signal_e[uq]
+        e = bgu + scene_at(uq)
         if cosmic_e is not None:
             e += cosmic_e[uq]
-        var = bgu + var_e[uq]
+        var = bgu + var_at(uq)
         var += read2
         over = e > full
         if sensor.blooming and over.any():  # whole columns of over-full pixels, bloomed, join the exact pixels
             cols = np.unique(uq[over] % w)
             col_idx = (np.arange(h, dtype=np.int64)[:, None] * w + cols[None, :]).ravel()
             bgc = bg_at(col_idx)
-            block = bgc + signal_e[col_idx]
+            block = bgc + scene_at(col_idx)
             if cosmic_e is not None:
                 block += cosmic_e[col_idx]
-            vblock = bgc + var_e[col_idx]
+            vblock = bgc + var_at(col_idx)
             vblock += read2
             block = bloom(block.reshape(h, cols.size), sensor.full_well_e)
             in_col = np.zeros(w, dtype=bool)
@@ -1135,7 +1174,8 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
         else:
             np.minimum(e, full, out=e)
     finally:  # the scratch maps go back all zero
-        signal_e[q] = 0.0
+        if signal_e is not None:
+            signal_e[q] = 0.0
         if var_e is not signal_e:
             var_e[q] = 0.0
         if cosmic_e is not None:
@@ -1150,15 +1190,13 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
     exact *= inv_gain
     exact += plan["offset_map"][uq]
     np.clip(exact, 0.0, np.float32(sensor.adc_max), out=exact)
-    # the scene's other pixels: the background's ADU mean and sd with the scene's mean and shot noise (one Gaussian)
-    lq = lam * inv_gain
-    sq = sd[q]
-    sq *= sq
-    sq += lq * inv_gain
+    # the scene's other pixels: the background's ADU mean and variance with the scene's mean and shot noise (one Gaussian)
+    sq = lam * np.float32(inv_gain * inv_gain)
+    sq += rows[:, 2] if stray is None else var_f[q]
     np.sqrt(sq, out=sq)
     sq *= z[q]
-    sq += lq
-    sq += mean[q]
+    sq += lam * inv_gain
+    sq += rows[:, 1] if stray is None else mean[q]
     np.clip(sq, 0.0, np.float32(sensor.adc_max), out=sq)
     # every pixel: its background's mean + sd x the normal draw, + 0.5, truncated (= rounded); then the scene's, the exact ones
     np.multiply(z, sd, out=z)
@@ -1185,13 +1223,20 @@ def _scratch(name: str, n: int) -> np.ndarray:
 
 def _response(plan: dict[str, Any], sensor: Sensor, zero_point_mag: float, fov_deg: float, camera: Any, h: int,
               w: int) -> np.ndarray:
-    """Flat float32 map of photo-electrons per unit of signal: electrons per unit x vignetting x PRNU (cached in the plan)."""
+    """Per-pixel maps (H x W, 4) float32, cached in the plan: electrons per unit of signal, background ADU mean, ADU variance, 0.
+
+    Column 0: electrons per unit x vignetting x PRNU (0 on dead pixels: no photo-response);
+    columns 1 and 2: the plan's ``mean`` and ``var_adu``.  Side by side, one gather of a
+    pixel's 16 bytes brings all three (:func:`apply_sensor`'s scene pixels).
+    """
     key = (float(zero_point_mag), float(fov_deg), None if camera is None else id(camera))
     cache = plan.setdefault("response", {})
     hit = cache.get(key)
     if hit is not None and hit[0] is camera:
         return hit[1]
-    resp = np.full(h * w, np.float32(sensor.electrons_per_unit(zero_point_mag)), dtype=np.float32)
+    packed = np.zeros((h * w, 4), dtype=np.float32)
+    resp = packed[:, 0]
+    resp[:] = np.float32(sensor.electrons_per_unit(zero_point_mag))
     vig = vignetting_map(sensor, w, fov_deg) if camera is None else vignetting_for(sensor, camera)
     if vig is not None:
         resp *= vig.ravel()
@@ -1199,10 +1244,17 @@ def _response(plan: dict[str, Any], sensor: Sensor, zero_point_mag: float, fov_d
         resp *= plan["gain_map"]
     if plan["dead"] is not None:
         resp[plan["dead"]] = 0.0  # a dead pixel has no photo-response
+    packed[:, 1] = plan["mean"]
+    packed[:, 2] = plan["var_adu"]
     if len(cache) > 8:
         cache.clear()
-    cache[key] = (camera, resp)
-    return resp
+    cache[key] = (camera, packed)
+    return packed
+
+
+def _gather_rows(packed: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """``packed[idx]`` for an (N, 4) float32 array, by one gather of 16-byte items (numpy's row gather is far slower)."""
+    return packed.view(np.complex128).reshape(-1).take(idx).view(np.float32).reshape(-1, 4)
 
 
 def apply_sensor_dense(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_deg: float, rng: np.random.Generator,
