@@ -25,6 +25,21 @@ blooming along columns; Gaussian read noise; gain (e-/ADU), bias and fixed per-c
 offsets; dead pixels and columns (no photo-response); rounding and clipping to
 ``bits``.  Fixed-pattern maps depend on (dataset seed, camera) only; the per-frame
 noise on (dataset seed, index, camera): a sample renders the same on any machine or shard.
+
+Approximations (each with a test in tests/test_sensor.py or tests/test_sensor_speed_equivalence.py):
+
+* Shot noise of the background (dark current, stray light) and read noise are one
+  Gaussian of their summed variance, one draw per pixel (the dark-frame mean and
+  variance match theory within 3%).
+* The scene's shot noise joins that Gaussian (same mean and variance) where this drops a
+  skewness of at most SKEW_MAX = 1/sqrt(50), that of a Poisson of mean 50: the rounded
+  Gaussian's CDF is then within 0.0094 of the exact pixel's.  Elsewhere it is an exact
+  Poisson count; a sensor with read^2 >= 7.41 e^2 (both built-in ones) never needs one.
+* The standard normal draw on frames of >= 65,536 pixels: 16 random bits a pixel pick
+  one of 65,536 equal-probability bins, whose mean is the value (within 0.0034 sigma of
+  an exact draw at 3 sigma); the two outer bins (|z| > 4.17) are drawn exactly.
+Everything else (stray light as separable x and y terms, the sparse convolution, the
+cached maps) is the same arithmetic as before, equal up to float32 rounding.
 """
 
 from __future__ import annotations
@@ -1040,13 +1055,17 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
     a sensor with read^2 >= 7.41 e^2) and is an exact Poisson count elsewhere.
 
     The model is computed where it differs from pixel to pixel within a frame: the
-    background's mean and noise in ADU are fixed maps of the sensor and camera (cached,
-    or one pass with stray light), so a frame is one dense pass (mean + sd x normal
-    draw, truncated) plus the exact model on the few pixels the scene, cosmic rays,
-    blooming and the normal draw's outer bins reach.  A scene lit on more than half
-    of the pixels, motion smear, an optics PSF of more than DIRECT_CONVOLVE_TAPS taps
-    (FFT) or a background above the full well takes :func:`apply_sensor_dense`, the
-    same model pass by pass.
+    background's mean and noise in ADU are fixed maps of the sensor and camera (cached;
+    stray light, separable in x and y, adds a few passes), so a frame is one dense pass
+    (mean + sd x normal draw, truncated), the scene's pixels by the same Gaussian with
+    their light added (a small optics PSF convolved on them alone,
+    :func:`convolve_sparse`), and the exact model (cosmic rays, Poisson counts, the full
+    well, blooming along whole columns, dead pixels, clipping) on the pixels that may
+    need it: those whose light may reach the full well, cosmic-ray samples, the normal
+    draw's outer bins, Poisson-drawn pixels.  A scene lit on more than half of the
+    pixels, motion smear, an optics PSF of more than DIRECT_CONVOLVE_TAPS taps (FFT) or
+    a background above the full well takes :func:`apply_sensor_dense`, the same model
+    pass by pass (the same random draws in the same order: equal up to float rounding).
     """
     h, w = signal.shape
     if camera is not None and (camera.width, camera.height) != (w, h):
