@@ -62,6 +62,52 @@ def test_each_new_arch_learns_on_real_renders(data64, arch, stars):
     assert min(losses[-3:]) < 0.5 * losses[0], losses
 
 
+@pytest.fixture(scope="module")
+def data128(tmp_path_factory) -> Path:
+    return make_dataset(tmp_path_factory.mktemp("d128") / "data", 160, 128)
+
+
+def test_stars_phase_fits_the_pose_on_real_renders(data128):
+    """Closed-form fit on 120 real 128 px pairs; on the 40 others the pose is checked against the generator's labels."""
+    torch.set_num_threads(1)
+    samples = _samples(data128)
+    ds = PairDataset(samples, InputSpec("png", 128, 1, "sum", 3, stars=512), "yaw", 100.0)
+    x = torch.stack([ds[i][0] for i in range(len(ds))])
+    y = ds.targets
+    model = build_model("stars_phase", 3, 4)
+    untrained = float(torch.nn.functional.mse_loss(model(x[:120]), y[:120]))
+    model.accumulate(x[:120], y[:120])
+    model.solve()
+    assert float(torch.nn.functional.mse_loss(model(x[:120]), y[:120])) < 1e-3 * untrained
+    out = model(x[120:]).numpy()
+    held = [samples[i] for i in range(120, len(samples))]
+    true_x, true_z, true_yaw = (np.array([getattr(s, k) for s in held]) for k in ("x", "z", "yaw_deg"))
+    pos_err = np.hypot(out[:, 0] * 100.0 - true_x, out[:, 1] * 100.0 - true_z)  # 1e6 km
+    yaw_err = targets.yaw_error_deg(np.degrees(np.arctan2(out[:, 3], out[:, 2])), true_yaw)
+    baseline = np.sqrt(np.mean((true_x - true_x.mean()) ** 2 + (true_z - true_z.mean()) ** 2))
+    assert np.sqrt(np.mean(pos_err ** 2)) < min(5.0, baseline / 10), (pos_err, baseline)
+    assert yaw_err.mean() < 0.5 and yaw_err.max() < 3.0, yaw_err
+
+
+def test_stars_phase_trains_and_evaluates_from_the_command_line(data128, tmp_path):
+    """`starnav train --arch stars_phase`: a fixed folder gives the same fit every epoch; eval beats the baseline."""
+    import json
+
+    run = tmp_path / "run"
+    res = CliRunner().invoke(cli, ["train", str(data128), "--out", str(run), "--arch", "stars_phase", "--epochs", "2",
+                                   "--workers", "0", "--no-progress"])
+    assert res.exit_code == 0, res.output
+    rows = (run / "metrics.csv").read_text().splitlines()
+    head = rows[0].split(",")
+    val = [float(r.split(",")[head.index("val_loss")]) for r in rows[1:]]
+    assert len(val) == 2 and val[1] == pytest.approx(val[0], rel=1e-6), val
+    res = CliRunner().invoke(cli, ["eval", str(run), str(data128), "--split", "all"])
+    assert res.exit_code == 0, res.output
+    rep = json.loads((run / "report.json").read_text())
+    assert rep["position_rmse_km"] < rep["baseline_position_rmse_km"] / 10, rep
+    assert rep["yaw_mae_deg"] < 1.0, rep
+
+
 def test_star_lists_are_detections_not_the_truth(data64):
     s = _samples(data64)[0]
     t = load_star_pair(s.top, s.bottom, 64)
@@ -205,6 +251,7 @@ def test_online_training_run_mixes_folder_and_evaluates(tmp_path):
     (["DATA", "--arch", "efficientnet_b0", "--norm", "group"], "--norm group"),
     (["DATA", "--arch", "stars_fourier", "--weights", "imagenet"], "ImageNet"),
     (["DATA", "--stars", "2"], "--stars"),
+    (["DATA", "--arch", "stars_phase", "--target", "theta"], "--target yaw"),
     (["DATA", "--time-limit", "0"], "--time-limit"),
 ])
 def test_user_mistakes_are_one_line(data64, tmp_path, args, must):

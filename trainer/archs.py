@@ -7,6 +7,9 @@ it sits.  This stem appends coordinate channels (CoordConv: x and y in [-1, 1] p
 camera sign, so a filter knows *where* in the field it is), then a 3x3 stride-1 convolution at full
 resolution, then one 3x3 stride-2 convolution, and no max-pool; the residual stages follow.
 
+``stars_phase`` (trainer/starphase.py): ridge readouts of yaw- and shift-equivariant phase features
+of the star lists, fitted in closed form; the seed rig only (its docstring says why it works).
+
 ``stars_pointnet``: a permutation-invariant network on detected star lists (trainer.stars):
 each star's (u, v, log flux) plus Fourier features of (u, v) at 8 octaves (so a small MLP can
 represent sharp functions of a centroid: a field shifted by 1e-3 of its width moves the highest
@@ -25,7 +28,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-STAR_ARCHS = ("stars_pointnet", "stars_fourier")
+STAR_ARCHS = ("stars_pointnet", "stars_fourier", "stars_phase")
 COORD_ARCHS = ("coord_resnet18", "coord_resnet34", "coord_resnet50")
 OWN_ARCHS = STAR_ARCHS + COORD_ARCHS
 NORMS = ("batch", "group")
@@ -161,4 +164,8 @@ def build_own(arch: str, channels: int, outputs: int, norm: str = "batch") -> nn
         return StarPointNet(outputs)
     if arch == "stars_fourier":
         return StarFourier(outputs)
+    if arch == "stars_phase":
+        from trainer.starphase import StarPhase
+
+        return StarPhase(outputs)
     return coord_resnet(arch, channels, outputs, norm)

@@ -89,7 +89,8 @@ def _train_options(f: Callable[..., Any]) -> Callable[..., Any]:
         click.option("--out", default=None, help="run folder (default runs/<timestamp>)"),
         click.option("--arch", default=D.arch, show_default=True,
                      help="torchvision classifier (resnet18/34/50/101, efficientnet_b0, ...), coord_resnet18/34/50 "
-                          "(sub-pixel stem with coordinate channels), stars_fourier or stars_pointnet (detected star lists)"),
+                          "(sub-pixel stem with coordinate channels), stars_fourier, stars_pointnet or stars_phase (detected star lists; "
+                          "stars_phase is fitted in closed form, the seed rig only)"),
         click.option("--online", default=None, metavar="CONFIG",
                      help="render fresh training samples: a generator command line ('--preset seed --resolution 256') "
                           "or a shard JSON; without DATA_DIR a held-out folder RUN/heldout gives val and test"),

@@ -294,6 +294,9 @@ def _train(cfg: TrainConfig, dist: distributed.Dist, log: Callable[[str], None],
     net = (build_time_model if scaling is not None else build_model)(cfg.arch, cfg.channels, outputs, cfg.weights,
                                                                         cfg.norm).to(device)
     model: torch.nn.Module = net
+    closed_form = bool(getattr(net, "closed_form", False))
+    if closed_form and dist.active:
+        raise TrainerError(f"--arch {cfg.arch}: is fitted in closed form on one process; run it without torchrun")
     if dist.active:
         model = torch.nn.parallel.DistributedDataParallel(net, device_ids=[device.index] if device.type == "cuda" else None)
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
@@ -375,7 +378,7 @@ def _train(cfg: TrainConfig, dist: distributed.Dist, log: Callable[[str], None],
     loader_gen = torch.Generator()
     loader = DataLoader(train_ds, batch_size=cfg.batch_size, sampler=EpochSampler(sampler, len(train_ds)), num_workers=cfg.workers,
                         pin_memory=device.type == "cuda", persistent_workers=cfg.workers > 0,
-                        drop_last=per_rank > 1 and per_rank % cfg.batch_size == 1, generator=loader_gen)
+                        drop_last=not closed_form and per_rank > 1 and per_rank % cfg.batch_size == 1, generator=loader_gen)
     show = dist.main and (sys.stderr.isatty() if cfg.progress is None else cfg.progress)
     from tqdm import tqdm
 
@@ -389,20 +392,28 @@ def _train(cfg: TrainConfig, dist: distributed.Dist, log: Callable[[str], None],
         bar = tqdm(loader, desc=f"epoch {epoch + 1}/{cfg.epochs}", disable=not show, leave=False, dynamic_ncols=True)
         for x, y, _ in bar:
             inputs, y = model_inputs(x, device), y.to(device, non_blocking=True)
-            opt.zero_grad(set_to_none=True)
-            with autocast(device, amp):
-                out = model(*inputs)
-            loss = F.mse_loss(out.float(), y)
-            scaler.scale(loss).backward()
-            scaler.step(opt)
-            scaler.update()
+            if closed_form:  # the loss of the fit so far, then the batch joins its normal equations
+                with torch.no_grad():
+                    loss = F.mse_loss(model(*inputs).float(), y)
+                net.accumulate(*inputs, y)
+            else:
+                opt.zero_grad(set_to_none=True)
+                with autocast(device, amp):
+                    out = model(*inputs)
+                loss = F.mse_loss(out.float(), y)
+                scaler.scale(loss).backward()
+                scaler.step(opt)
+                scaler.update()
             total += float(loss.detach()) * len(y)
             count += len(y)
             bar.set_postfix(loss=f"{total / count:.4g}")
         total, count = dist.sum([total, count])
         train_loss = total / max(count, 1)
+        if closed_form:
+            net.solve()
         lr_now = float(opt.param_groups[0]["lr"])
-        sched.step()
+        if not closed_form:
+            sched.step()
 
         idx, out = outputs_for(net, val_ds, device, cfg.batch_size, 0, amp)
         gathered = dist.gather((idx, out))
