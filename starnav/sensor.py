@@ -585,6 +585,24 @@ def convolve(img: np.ndarray, kernel: np.ndarray) -> np.ndarray:
     return out[kh // 2:kh // 2 + h, kw // 2:kw // 2 + w].astype(np.float32)
 
 
+_TAPS: dict[tuple, tuple[list[tuple[int, int, np.float32]], tuple[int, int, int, int], bool]] = {}
+
+
+def _kernel_taps(kernel: np.ndarray) -> tuple[list[tuple[int, int, np.float32]], tuple[int, int, int, int], bool]:
+    """A kernel's non-zero taps [(dy, dx, weight)] in :func:`convolve`'s order (out[y, x] += weight img[y + dy, x + dx]),
+    their (dy min, dy max, dx min, dx max) and whether they fill that rectangle (cached)."""
+    key = (kernel.shape, kernel.tobytes())
+    if key not in _TAPS:
+        kh, kw = kernel.shape
+        taps = [(kh // 2 - int(i), kw // 2 - int(j), np.float32(kernel[i, j])) for i, j in zip(*np.nonzero(kernel))]
+        dys, dxs = [t[0] for t in taps], [t[1] for t in taps]
+        box = (min(dys), max(dys), min(dxs), max(dxs))
+        if len(_TAPS) > 64:
+            _TAPS.clear()
+        _TAPS[key] = (taps, box, len(taps) == (box[1] - box[0] + 1) * (box[3] - box[2] + 1))
+    return _TAPS[key]
+
+
 def convolve_sparse(img: np.ndarray, kernel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """:func:`convolve` (direct) of a sparse (H, W) image, on its support only.
 
@@ -595,26 +613,21 @@ def convolve_sparse(img: np.ndarray, kernel: np.ndarray) -> tuple[np.ndarray, np
     the values gathered from a zero-bordered copy of the image.
     """
     h, w = img.shape
-    nz_r, nz_c = np.nonzero(kernel)
-    r0, c0 = int(nz_r.min()), int(nz_c.min())
-    k = kernel[r0:int(nz_r.max()) + 1, c0:int(nz_c.max()) + 1]  # without its zero border: the same taps in the same order
-    kh, kw = k.shape
-    ry, rx = kh // 2, kw // 2
-    taps = [(ry - int(i), rx - int(j), np.float32(k[i, j])) for i, j in zip(*np.nonzero(k))]
+    taps, (dy0, dy1, dx0, dx1), rect = _kernel_taps(kernel)
+    ry, rx = max(-dy0, dy1, 0), max(-dx0, dx1, 0)  # the zero border the copy needs
     src = img != 0
-    if len(taps) == kh * kw:  # a full rectangle of taps: the dilation row-wise, then column-wise
-        mark = src.copy()
-        for dx in range(-rx, kw - rx):
-            if dx > 0:
-                mark[:, :w - dx] |= src[:, dx:]
-            elif dx < 0:
-                mark[:, -dx:] |= src[:, :w + dx]
-        rows_mark = mark
-        mark = rows_mark.copy()
-        for dy in range(-ry, kh - ry):
-            if dy > 0:
+    if rect:  # a full rectangle of taps: the dilation row-wise, then column-wise
+        rows_mark = np.zeros((h, w), dtype=bool)
+        for dx in range(dx0, dx1 + 1):
+            if dx >= 0:
+                rows_mark[:, :w - dx] |= src[:, dx:]
+            else:
+                rows_mark[:, -dx:] |= src[:, :w + dx]
+        mark = np.zeros((h, w), dtype=bool)
+        for dy in range(dy0, dy1 + 1):
+            if dy >= 0:
                 mark[:h - dy] |= rows_mark[dy:]
-            elif dy < 0:
+            else:
                 mark[-dy:] |= rows_mark[:h + dy]
     else:
         mark = np.zeros((h, w), dtype=bool)

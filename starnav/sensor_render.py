@@ -200,6 +200,7 @@ def sky_effects(lum: np.ndarray, sensor: Sensor, config: GenConfig, sky: Any, po
     if not seed_geometry(config):
         return _rig_sky_effects(lum, sensor, config, sky, pose, camera_model(config, camera), rng)
     w = lum.shape[0]
+    given = lum
     if sensor.missing_star_fraction > 0 and sky is not None:
         from starnav.frames import apparent_directions, project
 
@@ -223,7 +224,8 @@ def sky_effects(lum: np.ndarray, sensor: Sensor, config: GenConfig, sky: Any, po
             mag = rng.uniform(sensor.false_star_mag[0], sensor.false_star_mag[1], n)
             flux = 10.0 ** (-0.4 * (mag - config.zero_point_mag))
             lit, values = splat_sparse(col, row, flux, np.ones((n, 3)), w, config.psf_sigma)
-            lum = lum.copy()
+            if lum is given:  # the caller's image stays as it was (one copy for both effects)
+                lum = lum.copy()
             lum.reshape(-1)[lit] += values[0].astype(np.float32)
     return lum
 
