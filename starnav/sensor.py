@@ -1055,7 +1055,8 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
     ``camera``: the rig camera (:class:`starnav.frames.CameraModel`) the image is from; its
     size, focal lengths and lens give the vignetting and the motion smear (default: a
     square pinhole image of ``fov_deg``, as the seed's cameras).  ``support``: flat indices
-    outside which ``signal`` is zero (a hint; default found from the image).
+    outside which ``signal`` is zero, or (those indices, ``signal``'s float32 values there)
+    (a hint; default found from the image).
 
     Order: optics PSF, motion smear, vignetting, stray light, PRNU, dark current
     (DSNU, hot pixels), Poisson shot noise, cosmic rays, full well and blooming, dead
@@ -1092,8 +1093,11 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
             q, sig = convolve_sparse(img, kernel)
         else:
             flat = img.ravel()
-            q = np.flatnonzero(flat != 0) if support is None else np.asarray(support, dtype=np.int64)
-            sig = flat[q]
+            if isinstance(support, tuple):  # the indices and the values there
+                q, sig = np.asarray(support[0], dtype=np.int64), np.asarray(support[1], dtype=np.float32)
+            else:
+                q = np.flatnonzero(flat != 0) if support is None else np.asarray(support, dtype=np.int64)
+                sig = flat[q]
         dense_scene = q.size > n // 2
     plan = _background_plan(sensor, patterns, h, w)
     stray_max = 0.0 if stray is None else float(stray.max()) * (1.0 if plan["gain_map"] is None else float(plan["gain_map"].max()))
@@ -1232,11 +1236,14 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
     np.clip(sq, 0.0, np.float32(sensor.adc_max), out=sq)
     # every pixel: its background's mean + sd x the normal draw, + 0.5, truncated (= rounded); then the scene's, the exact ones
     np.multiply(z, sd, out=z)
-    z += mean
-    if not safe:
+    if safe:
+        adu = np.empty(n, dtype=np.uint16)
+        np.add(z, mean, out=adu, casting="unsafe")  # truncated as by astype, in the same pass
+    else:
+        z += mean
         np.maximum(z, 0.0, out=z)
         np.minimum(z, np.float32(sensor.adc_max), out=z)
-    adu = z.astype(np.uint16)
+        adu = z.astype(np.uint16)
     adu[q] = sq.astype(np.uint16)
     adu[uq] = exact.astype(np.uint16)
     return adu.reshape(h, w)

@@ -290,9 +290,9 @@ def sensor_frame(lum: np.ndarray, config: GenConfig, sensor: Sensor, pose: Any, 
                  support: np.ndarray | None = None) -> np.ndarray:
     """The ADU frame (H, W) uint16 of one rig camera's linear luminance image, seeded by (seed, index, camera).
 
-    ``support``: flat indices outside which ``lum`` is zero (the renderer's lit pixels), a
-    hint that spares :func:`starnav.sensor.apply_sensor` a search; dropped when missing or
-    false stars change the image.
+    ``support``: flat indices outside which ``lum`` is zero (the renderer's lit pixels), or
+    (those indices, ``lum``'s float32 values there), a hint that spares
+    :func:`starnav.sensor.apply_sensor` a search; dropped when missing or false stars change the image.
 
     The seed rig under a yaw attitude: as before (square images of --resolution and --fov,
     the seed's camera axes).  Any other rig or attitude: the rig camera's own size, field
@@ -361,8 +361,8 @@ def linear_luminance(renderer: Any, pose: Any, camera: str, config: GenConfig, t
     return _luminance_and_support(renderer, pose, camera, config)[0]
 
 
-def _luminance_and_support(renderer: Any, pose: Any, camera: str, config: GenConfig) -> tuple[np.ndarray, np.ndarray | None]:
-    """:func:`linear_luminance` and the flat indices of its lit pixels (None when the renderer gives planes)."""
+def _luminance_and_support(renderer: Any, pose: Any, camera: str, config: GenConfig) -> tuple[np.ndarray, Any]:
+    """:func:`linear_luminance` and (the flat indices of its lit pixels, its values there) (None when the renderer gives planes)."""
     if hasattr(renderer, "size"):
         w, h = renderer.size(camera)
     else:
@@ -371,8 +371,9 @@ def _luminance_and_support(renderer: Any, pose: Any, camera: str, config: GenCon
     if hasattr(renderer, "render_lit"):  # the sparse pixels the stars reach, straight to luminance
         lit, values = renderer.render_lit(pose, camera)
         lum = np.zeros(w * h, dtype=np.float32)
-        lum[lit] = LUMA @ values
-        return lum.reshape(h, w), np.asarray(lit)
+        at = (LUMA @ values).astype(np.float32)
+        lum[lit] = at
+        return lum.reshape(h, w), (np.asarray(lit), at)
     if hasattr(renderer, "render_planes"):
         planes = renderer.render_planes(pose, camera)
         return (LUMA @ planes.reshape(3, -1)).reshape(h, w).astype(np.float32), None
@@ -388,7 +389,7 @@ def render_pair_with_sensor(renderer: Any, config: GenConfig, pose: Any, paths: 
     cameras = list(dict.fromkeys(cam for cam, _ in paths))
     sky = getattr(renderer, "sky", None)
     lums: dict[str, np.ndarray] = {}
-    supports: dict[str, np.ndarray | None] = {}
+    supports: dict[str, Any] = {}
     if hasattr(renderer, "render_planes"):
         for camera in cameras:
             lums[camera], supports[camera] = _luminance_and_support(renderer, pose, camera, config)
