@@ -1120,9 +1120,9 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
             return v
 
         mean = stray_flat * (inv_gain if stray_gain is None else plan["stray_adu"])  # the stray light in ADU
-        var_f = mean * inv_gain
-        var_f += plan["var_adu"]
-        sd = np.sqrt(var_f)
+        sd = mean * inv_gain
+        sd += plan["var_adu"]
+        np.sqrt(sd, out=sd)
         mean += plan["mean"]
         stray_adu = stray_max * float(inv_gain)
         sd_max = math.sqrt(plan["var_adu_max"] + stray_adu * float(inv_gain))
@@ -1137,9 +1137,10 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
     exact_parts = [q[np.flatnonzero(lam > full - np.float32(plan["bg_max"] + stray_max))]]  # may reach the full well
     bright = shot_exact(lam, bg_at(q) + read2, float(read2)) if read2 < SHOT_EXACT_MIN_VAR else np.zeros(0, np.int64)
     # the scene's e- (mean, or the Poisson count) and its share of the Gaussian variance at any pixel: from the image
-    # (no optics PSF, no count drawn) or from scratch maps (zeroed again below)
+    # (no optics PSF, no count drawn), looked up in the sorted support (an optics PSF's) or from scratch maps (counts
+    # drawn; zeroed again below)
     signal_e = var_e = None
-    if kernel is not None or bright.size:
+    if bright.size:
         signal_e = _scratch("signal", n)
         var_e = signal_e
     cosmic_e = None
@@ -1154,12 +1155,19 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
             signal_e[qb] = rng.poisson(lam[bright]).astype(np.float32)
             var_e[qb] = 0.0
             exact_parts.append(qb)
-        if signal_e is None:
+        if signal_e is None and kernel is None:
             resp = packed[:, 0]
 
             def scene_at(idx: np.ndarray) -> np.ndarray:
                 v = flat[idx] * resp[idx]
                 return np.maximum(v, 0.0, out=v)
+
+            var_at = scene_at
+        elif signal_e is None:  # q: convolve_sparse's sorted indices
+
+            def scene_at(idx: np.ndarray) -> np.ndarray:
+                pos = np.minimum(np.searchsorted(q, idx), max(q.size - 1, 0))
+                return np.where(q[pos] == idx, lam[pos], np.float32(0.0)) if q.size else np.zeros(idx.size, np.float32)
 
             var_at = scene_at
         else:
@@ -1227,12 +1235,23 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
     exact += plan["offset_map"][uq]
     np.clip(exact, 0.0, np.float32(sensor.adc_max), out=exact)
     # the scene's other pixels: the background's ADU mean and variance with the scene's mean and shot noise (one Gaussian)
+    mq, vq = rows[:, 1], rows[:, 2]
+    if stray is not None:  # this frame's mean and variance maps at q, as computed for every pixel above
+        sa = stray_flat[q]
+        if stray_gain is None:
+            sa *= inv_gain
+        else:
+            sa *= rows[:, 3]
+        vq = sa * inv_gain
+        vq += rows[:, 2]
+        mq = sa
+        mq += rows[:, 1]
     sq = lam * np.float32(inv_gain * inv_gain)
-    sq += rows[:, 2] if stray is None else var_f[q]
+    sq += vq
     np.sqrt(sq, out=sq)
     sq *= z[q]
     sq += lam * inv_gain
-    sq += rows[:, 1] if stray is None else mean[q]
+    sq += mq
     np.clip(sq, 0.0, np.float32(sensor.adc_max), out=sq)
     # every pixel: its background's mean + sd x the normal draw, + 0.5, truncated (= rounded); then the scene's, the exact ones
     np.multiply(z, sd, out=z)
@@ -1262,11 +1281,12 @@ def _scratch(name: str, n: int) -> np.ndarray:
 
 def _response(plan: dict[str, Any], sensor: Sensor, zero_point_mag: float, fov_deg: float, camera: Any, h: int,
               w: int) -> np.ndarray:
-    """Per-pixel maps (H x W, 4) float32, cached in the plan: electrons per unit of signal, background ADU mean, ADU variance, 0.
+    """Per-pixel maps (H x W, 4) float32, cached in the plan: electrons per unit of signal, background ADU mean and variance, stray gain.
 
     Column 0: electrons per unit x vignetting x PRNU (0 on dead pixels: no photo-response);
-    columns 1 and 2: the plan's ``mean`` and ``var_adu``.  Side by side, one gather of a
-    pixel's 16 bytes brings all three (:func:`apply_sensor`'s scene pixels).
+    columns 1 and 2: the plan's ``mean`` and ``var_adu``; column 3 its ``stray_adu`` (ADU per
+    e- of stray light: PRNU over gain, 0 on dead pixels) or 0.  Side by side, one gather of
+    a pixel's 16 bytes brings all four (:func:`apply_sensor`'s scene pixels).
     """
     key = (float(zero_point_mag), float(fov_deg), None if camera is None else id(camera))
     cache = plan.setdefault("response", {})
@@ -1285,6 +1305,8 @@ def _response(plan: dict[str, Any], sensor: Sensor, zero_point_mag: float, fov_d
         resp[plan["dead"]] = 0.0  # a dead pixel has no photo-response
     packed[:, 1] = plan["mean"]
     packed[:, 2] = plan["var_adu"]
+    if plan["stray_adu"] is not None:
+        packed[:, 3] = plan["stray_adu"]
     if len(cache) > 8:
         cache.clear()
     cache[key] = (camera, packed)
