@@ -13,7 +13,11 @@ runs over a grid of positions: at each, catalogue stars' apparent polar angles a
 compared with the detections' (and fluxes within a factor), and every compatible
 pair votes for a yaw.  The grid point and yaw with the most consistent votes seed
 the fit.  For the real sky (Hipparcos distances) the shift is below a microradian
-and the grid is one point.  Pure numpy (+ scipy's KD-tree for neighbour queries).
+and the grid is one point.
+
+*With an uncertain prior* (a network's pose, with its 1-sigma): the same search, restricted
+to a window of ``WINDOW_SIGMAS`` around the prior (:func:`window_search`): the grid points
+near the prior's position and the yaws near its yaw.  Pure numpy (+ scipy's KD-tree for neighbour queries).
 """
 
 from __future__ import annotations
@@ -290,7 +294,10 @@ def window_search(model: PoseModel, detections: Mapping[str, Detections], bounds
     """Lost-in-space's search restricted to a window around a prior (x, z, y, yaw_deg): candidate poses, best first.
 
     The position grid (lost in space's spacing) covers ``sigmas`` times ``sigma_position`` (1e6 km, per axis)
-    around the prior's position and only yaws within ``sigmas`` times ``sigma_yaw_deg`` of the prior's vote.
+    around the prior's position and only pairs whose yaw lies within ``sigmas`` times ``sigma_yaw_deg`` of the
+    prior's vote.  Each candidate's yaw is the median of its cell's votes (:func:`_median_yaw`), not the bin's
+    centre: arcseconds from the truth on the real sky, tenths of a degree on a star sphere (where the grid's
+    spacing limits it), so its refinement can start at a fine gate.
     """
     reach = _reach(bounds)
     max_shift = float(np.max(np.arcsin(np.minimum(1.0, reach / model.sky.distance))))
