@@ -47,6 +47,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import statistics
+import threading
 import tomllib
 import zlib
 from dataclasses import dataclass, field
@@ -1268,14 +1269,15 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
     return adu.reshape(h, w)
 
 
-_SCRATCH: dict[str, np.ndarray] = {}
+_SCRATCH = threading.local()
 
 
 def _scratch(name: str, n: int) -> np.ndarray:
-    """A reused all-zero float32 map of at least ``n`` pixels (its first ``n``); the caller zeroes what it wrote."""
-    buf = _SCRATCH.get(name)
+    """A reused all-zero float32 map of at least ``n`` pixels (its first ``n``; one per thread); the caller zeroes what it wrote."""
+    maps = _SCRATCH.__dict__
+    buf = maps.get(name)
     if buf is None or buf.size < n:
-        buf = _SCRATCH[name] = np.zeros(n, dtype=np.float32)
+        buf = maps[name] = np.zeros(n, dtype=np.float32)
     return buf[:n]
 
 
