@@ -139,6 +139,13 @@ def test_prior_sigma_from_the_command_line_and_the_validation_metrics(tmp_path: 
         w.writerows([[1, 0.2, 0.07, 4e7, 12.0], [2, 0.1, 0.02, 2e7, 2.0], [3, 0.05, 0.03, 3e7, 3.0]])
     assert run_prior_sigma(run) == pytest.approx((20.0 / math.sqrt(2), 2.0 * math.sqrt(math.pi / 2)))  # best epoch: 2
     assert run_prior_sigma(tmp_path / "nowhere") is None
+    from trainer.refine import checkpoint_prior_sigma
+
+    history = [{"epoch": 1, "val_position_rmse_km": 4e7, "val_yaw_mae_deg": 12.0},
+               {"epoch": 2, "val_position_rmse_km": 2e7, "val_yaw_mae_deg": 2.0}]
+    assert checkpoint_prior_sigma({"epoch": 1, "history": history}) == pytest.approx(prior_sigma(history[0]))
+    assert checkpoint_prior_sigma({"epoch": 2, "history": history})[0] == pytest.approx(20.0 / math.sqrt(2))
+    assert checkpoint_prior_sigma({"epoch": 3}) is None  # no history: the prior is refined as exact
 
 
 def test_solve_command_with_a_prior_sigma(tmp_path: Path):
