@@ -975,7 +975,7 @@ def normal_field(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarr
     table = normal_table()
     words = rng.bit_generator.random_raw((n + 3) // 4).astype("<u8", copy=False)
     raw = words.view("<u2")[:n]
-    z = np.take(table, raw, mode="clip")
+    z = np.take(table, raw, mode="wrap")  # every uint16 is an index of the table (wrap: no bounds work)
     tail = np.flatnonzero((raw + np.uint16(1)) <= np.uint16(1))  # raw in {0, N - 1}: uint16 wraps
     if tail.size:
         u = (1.0 - rng.random(tail.size)) / NORMAL_BINS  # the lowest bin's exact draw: u in (0, 1/N]

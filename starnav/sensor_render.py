@@ -322,12 +322,17 @@ _TABLES: dict[tuple[int, int], np.ndarray] = {}
 
 
 def _encode_table(adc_max: int, depth: int) -> np.ndarray:
-    """The sRGB code (8 or 16 bits) of every ADU value 0..adc_max as linear ADU / adc_max."""
+    """The sRGB code (8 or 16 bits) of every ADU value 0..adc_max as linear ADU / adc_max, then adc_max's to 65535.
+
+    Every uint16 indexes it (codes above adc_max as adc_max's, what clipping gave), so the
+    look-up takes ``mode="wrap"`` (no bounds work).
+    """
     from starnav.imaging import quantise, srgb_encode
 
     key = (adc_max, depth)
     if key not in _TABLES:
-        _TABLES[key] = quantise(srgb_encode(np.arange(adc_max + 1, dtype=np.float64) / adc_max), depth)
+        codes = quantise(srgb_encode(np.arange(adc_max + 1, dtype=np.float64) / adc_max), depth)
+        _TABLES[key] = np.concatenate([codes, np.full(65535 - adc_max, codes[-1], dtype=codes.dtype)])
     return _TABLES[key]
 
 
@@ -346,9 +351,9 @@ def encode_frame(adu: np.ndarray, sensor: Sensor, config: GenConfig) -> tuple[by
         if depth == 8:  # sRGB codes of ADU / full scale, by table, straight into the scanlines
             scan = np.empty((h, 1 + w), dtype=np.uint8)
             scan[:, 0] = 0
-            np.take(_encode_table(sensor.adc_max, 8), adu, out=scan[:, 1:], mode="clip")
+            np.take(_encode_table(sensor.adc_max, 8), adu.astype(np.uint16, copy=False), out=scan[:, 1:], mode="wrap")
             return png_from_scanlines(scan, w, depth, colour_type=0), exr
-        pixels = np.take(_encode_table(sensor.adc_max, depth), adu, mode="clip")
+        pixels = np.take(_encode_table(sensor.adc_max, depth), adu.astype(np.uint16, copy=False), mode="wrap")
     body = pixels.astype(">u2").view(np.uint8).reshape(h, 2 * w)
     scan = np.empty((h, 1 + body.shape[1]), dtype=np.uint8)
     scan[:, 0] = 0
