@@ -5,9 +5,10 @@
 For each preset (``default``: stars on a sphere of radius 1000 x 1e6 km; ``physical``:
 Hipparcos distances) it renders one dataset with the reference renderer, trains a
 network (``starnav-train``), evaluates it with the hybrid (``starnav eval --refine``:
-the network's poses seed the solver), and solves the same test split lost in space
-(``starnav solve --split test``).  The bound is `starnav observe`'s over the test
-poses at the centroid noise the solver measured.  Prints a Markdown table with the
+the solver searches within 3 sigma of the network's validation error around its poses),
+and solves the same test split lost in space (``starnav solve --split test``).  The bound
+is `starnav observe`'s over the test poses at the centroid noise the solver measured.
+Prints a Markdown table (with each one's seconds per pair, two worker processes) with the
 command and the machine, and writes it with the JSON next to the runs.
 """
 
@@ -78,8 +79,9 @@ def main() -> None:
 
     md = [f"Command: `{invocation}`; machine: {describe_machine()}; wall time {wall / 60:.1f} min.", "",
           "| star distance model | test n | learned pos. RMSE km | learned yaw MAE deg | solved pos. RMSE km | solved yaw RMSE deg "
-          "| solved | hybrid pos. RMSE km | hybrid yaw MAE deg | hybrid solved | bound pos. km | bound yaw deg | mean baseline pos. km |",
-          "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+          "| solved | hybrid pos. RMSE km | hybrid yaw MAE deg | hybrid solved | bound pos. km | bound yaw deg | mean baseline pos. km "
+          "| solved s/pair | hybrid s/pair |",
+          "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in rows:
         rep, sol = r["report"], r["solve"]
         observable = sol.get("position_observable", True)
@@ -90,7 +92,8 @@ def main() -> None:
             f"| {sol['solved']}/{sol['n']} | {km(rep.get('hybrid_position_rmse_km'))} | {deg(rep.get('hybrid_yaw_mae_deg'))} "
             f"| {deg(rep.get('hybrid_success_rate'))} | {km(sol.get('crb_position_km'))} "
             f"| {deg(None if sol.get('crb_yaw_arcsec') is None else sol['crb_yaw_arcsec'] / 3600)} "
-            f"| {km(rep['baseline_position_rmse_km'])} |")
+            f"| {km(rep['baseline_position_rmse_km'])} | {deg(sol.get('seconds_per_pair'))} "
+            f"| {deg(rep.get('hybrid_seconds_per_pair'))} |")
     a.out.mkdir(parents=True, exist_ok=True)
     (a.out / "results.md").write_text("\n".join(md) + "\n")
     (a.out / "results.json").write_text(json.dumps({"invocation": invocation, "machine": describe_machine(),
