@@ -89,6 +89,25 @@ def test_stars_phase_fits_the_pose_on_real_renders(data128):
     assert yaw_err.mean() < 0.5 and yaw_err.max() < 3.0, yaw_err
 
 
+def test_stars_phase_gives_no_confident_position_on_the_real_sky(tmp_path):
+    """Hipparcos distances: no position signal, so the fit uses no position rung and predicts the training mean."""
+    torch.set_num_threads(1)
+    root = make_dataset(tmp_path / "phys", 160, 128, 0, "--preset", "physical")
+    samples = _samples(root)
+    ds = PairDataset(samples, InputSpec("png", 128, 1, "sum", 3, stars=512), "yaw", 100.0)
+    x = torch.stack([ds[i][0] for i in range(len(ds))])
+    model = build_model("stars_phase", 3, 4)
+    model.accumulate(x[:120], ds.targets[:120])
+    model.solve()
+    assert model.rungs()["x"] == 0 and model.rungs()["z"] == 0, model.rungs()
+    out = model(x[120:]).numpy()
+    train_mean = ds.targets[:120, :2].double().mean(0).numpy()
+    assert np.allclose(out[:, :2], train_mean[None], atol=1e-6)
+    held = samples[120:]
+    yaw_err = targets.yaw_error_deg(np.degrees(np.arctan2(out[:, 3], out[:, 2])), np.array([s.yaw_deg for s in held]))
+    assert yaw_err.mean() < 0.5, yaw_err  # attitude is as sharp as on the sphere
+
+
 def test_stars_phase_trains_and_evaluates_from_the_command_line(data128, tmp_path):
     """`starnav train --arch stars_phase`: a fixed folder gives the same fit every epoch; eval beats the baseline."""
     import json

@@ -20,8 +20,13 @@ slightly larger toward the edge of the field).  Both act on *phases*:
   coefficients is fitted by ridge regression to ``exp(i q x / R)``; unwrapping the ladder gives
   x / R (and z / R from the other axis) to 1/64 of a single phase's precision.
 
-What is learned: every readout weight and the choice of wavenumbers, from the training pairs and
-their labels only (no catalogue, no camera model, no star distance); nothing is fitted at
+How far each ladder goes is learned too: a rung is used only while the generalised cross-validation
+estimate of its readout's error says the next one still unwraps, so a weaker position signal (a
+larger star sphere) stops the ladder early and no signal at all (the real sky's star distances)
+gives the training mean position rather than a confident wrong one.
+
+What is learned: every readout weight, the choice of wavenumbers and the ladders' lengths, from the
+training pairs and their labels only (no catalogue, no camera model, no star distance); nothing is fitted at
 prediction time.  What is built in: that yaw is a rotation of each field and position a shift of
 it, i.e. the seed rig's symmetry.  Training is closed-form: the normal equations are summed over
 every training sample the trainer passes (each epoch of ``--online`` data adds fresh samples; a
@@ -49,6 +54,11 @@ LADDER = (2.0, 4.0, 8.0, 16.0, 32.0, 64.0)
 """Position wavenumbers q, radians per position range: exp(i q x / R) is fitted for each."""
 SELECT = 200
 """Fourier coefficients each position readout reads (the best-correlated on the training data)."""
+MAX_RESIDUAL = 0.25
+"""A rung of a ladder (a yaw harmonic, a position wavenumber) is used only while the generalised
+cross-validation estimate of its readout's mean |z - y|^2 stays below this (about 0.5 rad), so the next,
+twice as fine rung still unwraps; where the first position rung fails (no position signal, e.g. the
+real sky's star distances) the position is the training mean."""
 RIDGE_YAW = 1e-4
 RIDGE_POSITION = 1e-2
 """Ridge penalties, relative to the mean diagonal of the normal matrix."""
@@ -64,6 +74,19 @@ def _unwrap(phases: torch.Tensor, ladder: torch.Tensor) -> torch.Tensor:
         turns = torch.round((est * q - phases[:, i]) / (2 * math.pi))
         est = (phases[:, i] + 2 * math.pi * turns) / q
     return est
+
+
+def _ridge(gram: torch.Tensor, cross: torch.Tensor, ridge: float, n: float) -> tuple[torch.Tensor, float]:
+    """Ridge solution of a unit-modulus target from its normal equations, and its generalised cross-validation
+    error (Golub, Heath & Wahba 1979): the training mean |x.w - y|^2 / (1 - df/n)^2, df = tr(G (G + lam)^-1),
+    an estimate of the error on new samples that, unlike the training residual, grows when the readout
+    has as many weights as there are samples."""
+    lam = ridge * gram.diagonal().real.mean().clamp_min(1e-12)
+    w = torch.linalg.solve(gram + lam * torch.eye(gram.shape[0], dtype=gram.dtype, device=gram.device), cross)
+    rss = max(n - 2.0 * float(torch.vdot(w, cross).real) + float(torch.vdot(w, gram @ w).real), 0.0)
+    mu = torch.linalg.eigvalsh(gram).clamp_min(0)
+    df = float((mu / (mu + lam)).sum())
+    return w, (rss / n) / max(1.0 - df / n, 1e-6) ** 2 if df < n else float("inf")
 
 
 class StarPhase(nn.Module):
@@ -87,11 +110,15 @@ class StarPhase(nn.Module):
         self.register_buffer("pos_gram", torch.zeros(2, npos, npos, dtype=torch.complex128))
         self.register_buffer("pos_cross", torch.zeros(2, q, npos, dtype=torch.complex128))
         self.register_buffer("pos_abs", torch.zeros(2, npos, dtype=torch.float64))
+        self.register_buffer("pos_sum", torch.zeros(2, dtype=torch.float64))
         self.register_buffer("count", torch.zeros((), dtype=torch.float64))
         # the fitted readouts (parameters without gradients, so optimisers and checkpoints treat them as weights)
         self.yaw_w = nn.Parameter(torch.zeros(HARMONICS, nyaw, dtype=torch.complex128), requires_grad=False)
         self.pos_w = nn.Parameter(torch.zeros(2, q, SELECT, dtype=torch.complex128), requires_grad=False)
         self.register_buffer("pos_sel", torch.zeros(2, q, SELECT, dtype=torch.long))
+        self.register_buffer("yaw_rungs", torch.zeros((), dtype=torch.long))
+        self.register_buffer("pos_rungs", torch.zeros(2, dtype=torch.long))
+        self.register_buffer("pos_mean", torch.zeros(2, dtype=torch.float64))
         self.register_buffer("solved", torch.zeros((), dtype=torch.bool))
 
     # ---- features -------------------------------------------------------------------------------------
@@ -151,6 +178,7 @@ class StarPhase(nn.Module):
             self.pos_gram += torch.einsum("naf,nag->afg", g.conj(), g)
             self.pos_cross += torch.einsum("naf,nal->alf", g.conj(), yq)
             self.pos_abs += g.abs().sum(0)
+            self.pos_sum += pos.sum(0)
             self.count += s.shape[0]
 
     @torch.no_grad()
@@ -158,21 +186,31 @@ class StarPhase(nn.Module):
         """Ridge-solve every readout from the summed normal equations (nothing to do before any sample)."""
         if float(self.count) == 0:
             return
-        eye = torch.eye(self.yaw_gram.shape[-1], dtype=torch.complex128, device=self.yaw_gram.device)
+        n = float(self.count)
+        rungs = 0
         for m in range(HARMONICS):
-            g = self.yaw_gram[m]
-            lam = RIDGE_YAW * g.diagonal().real.mean().clamp_min(1e-12)
-            self.yaw_w[m] = torch.linalg.solve(g + lam * eye, self.yaw_cross[m])
-        eye = torch.eye(SELECT, dtype=torch.complex128, device=self.pos_gram.device)
+            w, err = _ridge(self.yaw_gram[m], self.yaw_cross[m], RIDGE_YAW, n)
+            self.yaw_w[m] = w
+            if rungs == m and err < MAX_RESIDUAL:
+                rungs = m + 1
+        self.yaw_rungs.fill_(max(rungs, 1))
         for a in range(2):
+            rungs = 0
             for i in range(self.ladder.numel()):
                 corr = self.pos_cross[a, i].abs() / (self.pos_abs[a] + 1e-12)
                 sel = torch.argsort(corr, descending=True)[:SELECT]
-                g = self.pos_gram[a][sel][:, sel]
-                lam = RIDGE_POSITION * g.diagonal().real.mean().clamp_min(1e-12)
+                w, err = _ridge(self.pos_gram[a][sel][:, sel], self.pos_cross[a, i, sel], RIDGE_POSITION, n)
                 self.pos_sel[a, i] = sel
-                self.pos_w[a, i] = torch.linalg.solve(g + lam * eye, self.pos_cross[a, i, sel])
+                self.pos_w[a, i] = w
+                if rungs == i and err < MAX_RESIDUAL:
+                    rungs = i + 1
+            self.pos_rungs[a] = rungs
+        self.pos_mean.copy_(self.pos_sum / n)
         self.solved.fill_(True)
+
+    def rungs(self) -> dict[str, int]:
+        """How many rungs of each ladder the fit uses: yaw harmonics, and the x and z position wavenumbers."""
+        return {"yaw": int(self.yaw_rungs), "x": int(self.pos_rungs[0]), "z": int(self.pos_rungs[1])}
 
     # ---- prediction -----------------------------------------------------------------------------------
     def forward(self, stars: torch.Tensor) -> torch.Tensor:
@@ -186,13 +224,18 @@ class StarPhase(nn.Module):
                 h = self.yaw_features(s)
                 z = torch.einsum("nmf,mf->nm", h, self.yaw_w)
                 m = torch.arange(1, HARMONICS + 1, device=s.device, dtype=torch.float64)
-                yaw = _unwrap(torch.angle(z), m)
+                r = int(self.yaw_rungs)
+                yaw = _unwrap(torch.angle(z[:, :r]), m[:r])
                 c, sn = torch.cos(yaw), torch.sin(yaw)
                 g = self.position_features(s, c, sn)  # (n, 2, F)
                 pos = []
                 for ax in range(2):
-                    picked = g[:, ax, self.pos_sel[ax]]  # (n, L, SELECT)
-                    zq = torch.einsum("nls,ls->nl", picked, self.pos_w[ax])
-                    pos.append(_unwrap(torch.angle(zq), self.ladder))
+                    r = int(self.pos_rungs[ax])
+                    if r == 0:  # no position signal in the training data: its mean
+                        pos.append(self.pos_mean[ax].expand(s.shape[0]))
+                        continue
+                    picked = g[:, ax, self.pos_sel[ax, :r]]  # (n, r, SELECT)
+                    zq = torch.einsum("nls,ls->nl", picked, self.pos_w[ax, :r])
+                    pos.append(_unwrap(torch.angle(zq), self.ladder[:r]))
                 outs.append(torch.stack([pos[0], pos[1], c, sn], 1).to(torch.float32))
         return torch.cat(outs)
