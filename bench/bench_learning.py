@@ -41,11 +41,14 @@ ARMS = {
                        "sub-pixel stem + CoordConv, batch 32, cosine, online"),
     "stars_pointnet": ("--arch stars_pointnet --stars 256 --batch-size 64 --lr 1e-3 --lr-schedule cosine --online '{online}'",
                        "PointNet on detected star lists (256/camera), batch 64, cosine, online"),
+    "stars_phase": ("--arch stars_phase --stars 512 --batch-size 64 --online '{online}'",
+                    "ridge readouts of yaw/shift-equivariant phase features of detected star lists (512/camera), "
+                    "closed-form fit, online"),
     "stars_fourier": ("--arch stars_fourier --stars 512 --batch-size 64 --lr 1e-3 --lr-schedule cosine --online '{online}'",
                       "learned Fourier pooling of detected star lists (512/camera), batch 64, cosine, online"),
 }
 RATE = {"paper": 2.0, "paper_online": 2.0, "resnet18": 6.0, "resnet18_gn12": 5.0, "coord_resnet18": 1.5,
-        "stars_pointnet": 15.0, "stars_fourier": 15.0}
+        "stars_pointnet": 15.0, "stars_fourier": 15.0, "stars_phase": 8.0}
 """Rough training samples/s on the 2-core machine; sizes each arm's epochs to the time budget."""
 
 
@@ -82,7 +85,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--pairs", type=int, default=400, help="fixed folder: 10% train, 45% val, 45% test (SPLIT)")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--workers", type=int, default=1, help="DataLoader workers (online rendering)")
-    ap.add_argument("--arms", default="paper,paper_online,resnet18,coord_resnet18,stars_fourier,stars_pointnet")
+    ap.add_argument("--arms", default="paper,paper_online,resnet18,coord_resnet18,stars_fourier,stars_pointnet,stars_phase")
     ap.add_argument("--skip-throughput", action="store_true")
     a = ap.parse_args(argv)
     out = Path(a.out).resolve()
@@ -131,7 +134,7 @@ def main(argv: list[str] | None = None) -> int:
                      "n": rep["n"], "epochs": len(curve), "online_seen": seen, "train_s": train_s,
                      "val_min_epoch": 1 + curve.index(min(curve)), "val_last_over_min": curve[-1] / min(curve),
                      "command": cmd})
-        log(f"{name}: pos {rep['position_rmse_km']:.4g} km, yaw {rep['yaw_mae_deg']:.3g} deg, val curve {[round(v, 4) for v in curve]}")
+        log(f"{name}: pos {rep['position_rmse_km']:.4g} km, yaw {rep['yaw_mae_deg']:.3g} deg, val curve {[float(f'{v:.4g}') for v in curve]}")
 
     log("")
     log(f"| arm | model and recipe | position RMSE km | / bound | yaw MAE deg | / bound | mean baseline pos km / yaw deg | epochs | online samples | train min | best val epoch | last/best val |")

@@ -108,11 +108,21 @@ def main(argv: list[str] | None = None) -> int:
     cost = {"detect_ms": detect_ms}
     for arch, k in (("stars_fourier", 512), ("stars_pointnet", 256)):
         cost[arch] = infer_ms(build_model(arch, 3, 4), sx[:, :, :k].contiguous())
+    phase = build_model("stars_phase", 3, 4)  # closed form: fitted (on these samples) before it predicts
+    yaw = torch.rand(len(sx)) * 6.283
+    phase.accumulate(sx, torch.stack([torch.rand(len(sx)) * 2 - 1, torch.rand(len(sx)) * 2 - 1, yaw.cos(), yaw.sin()], 1))
+    t = time.perf_counter()
+    phase.accumulate(sx, torch.zeros(len(sx), 4) + torch.tensor([0.0, 0.0, 1.0, 0.0]))
+    cost["stars_phase_fit"] = (time.perf_counter() - t) / len(sx) * 1000
+    phase.solve()
+    cost["stars_phase"] = infer_ms(phase, sx)
     for arch, size in (("resnet18", 128), ("coord_resnet18", 128), ("resnet50", 128), ("resnet50", 512)):
         cost[f"{arch}_{size}"] = infer_ms(build_model(arch, 3, 4), torch.rand(4 if size == 512 else 12, 3, 2 * size, size), 2)
     table += ["", "| model (CPU, per sample) | detection ms | network ms | total ms |", "| --- | --- | --- | --- |"]
-    for arch in ("stars_fourier", "stars_pointnet"):
+    for arch in ("stars_fourier", "stars_pointnet", "stars_phase"):
         table.append(f"| {arch} (512 px, both cameras) | {detect_ms:.1f} | {cost[arch]:.2f} | {detect_ms + cost[arch]:.1f} |")
+    table.append(f"| stars_phase, fitting (normal equations per training sample) | {detect_ms:.1f} | "
+                 f"{cost['stars_phase_fit']:.2f} | {detect_ms + cost['stars_phase_fit']:.1f} |")
     for key in ("resnet18_128", "coord_resnet18_128", "resnet50_128", "resnet50_512"):
         arch, size = key.rsplit("_", 1)
         table.append(f"| {arch} at {size} px | - | {cost[key]:.1f} | {cost[key]:.1f} |")
