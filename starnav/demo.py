@@ -78,11 +78,16 @@ def side_by_side(report: dict, solve: dict) -> str:
 @click.option("--engine", type=click.Choice(["cycles", "eevee", "reference"]), default="cycles", show_default=True)
 @click.option("--resolution", type=click.IntRange(min=16), default=128, show_default=True, help="px per camera")
 @click.option("--samples", type=click.IntRange(min=1), default=16, show_default=True, help="Blender samples per pixel")
-@click.option("--epochs", type=click.IntRange(min=1), default=4, show_default=True)
-@click.option("--arch", default="resnet18", show_default=True)
+@click.option("--epochs", type=click.IntRange(min=1), default=None,
+              help="training epochs [default: 1 for stars_phase, fitted in closed form (every epoch of a folder gives "
+                   "the same fit); 4 for a network trained by gradient steps]")
+@click.option("--arch", default="stars_phase", show_default=True,
+              help="the trainer's --arch: stars_phase (star lists), resnet18, ...")
 @click.option("--image-size", type=click.IntRange(min=8), default=64, show_default=True, help="px per camera fed to the network")
-def demo(out: Path, n: int, engine: str, resolution: int, samples: int, epochs: int, arch: str, image_size: int) -> None:
+def demo(out: Path, n: int, engine: str, resolution: int, samples: int, epochs: int | None, arch: str, image_size: int) -> None:
     """Generate a small Blender dataset, train briefly, evaluate, and print the report."""
+    if epochs is None:
+        epochs = 1 if arch == "stars_phase" else 4
     if resolution % image_size:
         raise click.BadParameter(f"{image_size} must divide --resolution {resolution}", param_hint="--image-size")
     out = out.resolve()
