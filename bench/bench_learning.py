@@ -16,12 +16,13 @@ import argparse
 import csv
 import json
 import os
-import platform
 import shlex
 import subprocess
 import sys
 import time
 from pathlib import Path
+
+from starnav.machine import describe_machine
 
 REPO = Path(__file__).resolve().parents[1]
 ONLINE = "--resolution 512"
@@ -50,18 +51,6 @@ ARMS = {
 RATE = {"paper": 2.0, "paper_online": 2.0, "resnet18": 6.0, "resnet18_gn12": 5.0, "coord_resnet18": 1.5,
         "stars_pointnet": 15.0, "stars_fourier": 15.0, "stars_phase": 8.0}
 """Rough training samples/s on the 2-core machine; sizes each arm's epochs to the time budget."""
-
-
-def machine() -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{cpu}, {os.cpu_count()} logical CPUs, {platform.platform()}, Python {platform.python_version()}"
 
 
 def sh(cmd: str, env: dict[str, str], log) -> str:
@@ -99,7 +88,7 @@ def main(argv: list[str] | None = None) -> int:
 
     t_all = time.perf_counter()
     log(f"command: python bench/bench_learning.py {' '.join(sys.argv[1:] if argv is None else argv)}")
-    log(f"machine: {machine()}; torch threads {a.threads}; load average {os.getloadavg()[0]:.2f} at start")
+    log(f"machine: {describe_machine()}; torch threads {a.threads}; load average {os.getloadavg()[0]:.2f} at start")
     data = out / "data"
     sh(f"{sys.executable} -m starnav gen {ONLINE} --n {a.pairs} --out {data} --quiet", env, log)
     obs = out / "observe.json"

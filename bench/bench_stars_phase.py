@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import sys
 import time
 from pathlib import Path
@@ -23,24 +22,13 @@ import numpy as np
 import torch
 
 from starnav.generate import main as generate
+from starnav.machine import describe_machine
 from starnav.validate import load_checked
 from trainer.data import InputSpec, PairDataset
 from trainer.model import build_model
 from trainer.targets import yaw_error_deg
 
 MODELS = {"sphere r=1000": [], "sphere r=1e4": ["--radius", "10000"], "Hipparcos distances": ["--preset", "physical"]}
-
-
-def machine() -> str:
-    cpu = platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{cpu}, {os.cpu_count()} logical CPUs, {platform.platform()}, Python {platform.python_version()}"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -57,7 +45,7 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit("--train: the largest training size plus --test exceeds --pairs")
     torch.set_num_threads(2)
     print(f"command: python bench/bench_stars_phase.py {' '.join(sys.argv[1:] if argv is None else argv)}")
-    print(f"machine: {machine()}; load average {os.getloadavg()[0]:.2f} at start")
+    print(f"machine: {describe_machine()}; load average {os.getloadavg()[0]:.2f} at start")
     rows = []
     t_all = time.perf_counter()
     for name in a.models.split(","):
