@@ -71,7 +71,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default="bench_out/learning")
     ap.add_argument("--minutes", type=float, default=5.0, help="training wall time per arm")
     ap.add_argument("--epochs", type=int, default=5, help="epochs per arm (samples per epoch from the budget)")
-    ap.add_argument("--pairs", type=int, default=400, help="fixed folder: 10% train, 45% val, 45% test (SPLIT)")
+    ap.add_argument("--pairs", type=int, default=400, help="fixed folder: 10%% train, 45%% val, 45%% test (SPLIT)")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--workers", type=int, default=1, help="DataLoader workers (online rendering)")
     ap.add_argument("--arms", default="paper,paper_online,resnet18,coord_resnet18,stars_fourier,stars_pointnet,stars_phase")
