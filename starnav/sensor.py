@@ -987,6 +987,18 @@ def normal_field(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarr
 _PLANS: dict[tuple, dict[str, Any]] = {}
 
 
+def dead_mask(sensor: Sensor, patterns: dict[str, np.ndarray] | None, h: int, w: int) -> np.ndarray | None:
+    """(h, w) bool: the dead pixels and dead columns of this sensor and camera; None where it has none."""
+    if patterns is None or (sensor.dead_pixel_fraction <= 0 and sensor.dead_columns <= 0):
+        return None
+    mask = np.zeros((h, w), dtype=bool)
+    if sensor.dead_pixel_fraction > 0:
+        mask |= patterns["dead"] < sensor.dead_pixel_fraction
+    if sensor.dead_columns > 0:
+        mask[:, patterns["dead_order"][:sensor.dead_columns]] = True
+    return mask
+
+
 def _background_plan(sensor: Sensor, patterns: dict[str, np.ndarray] | None, h: int, w: int) -> dict[str, Any]:
     """The frame-independent part of :func:`apply_sensor` of one sensor and camera (cached): maps in e- and in ADU.
 
@@ -1010,14 +1022,9 @@ def _background_plan(sensor: Sensor, patterns: dict[str, np.ndarray] | None, h: 
     if patterns is not None and sensor.hot_fraction > 0:
         bg[np.flatnonzero(patterns["hot"] < sensor.hot_fraction)] += np.float32(sensor.hot_dark_e_s * sensor.exposure_s)
     bg_max = float(bg.max()) if bg.size else 0.0
-    dead = None
-    if patterns is not None and (sensor.dead_pixel_fraction > 0 or sensor.dead_columns > 0):
-        mask = np.zeros((h, w), dtype=bool)
-        if sensor.dead_pixel_fraction > 0:
-            mask |= patterns["dead"] < sensor.dead_pixel_fraction
-        if sensor.dead_columns > 0:
-            mask[:, patterns["dead_order"][:sensor.dead_columns]] = True
-        dead = np.flatnonzero(mask)
+    mask = dead_mask(sensor, patterns, h, w)
+    dead = None if mask is None else np.flatnonzero(mask)
+    if dead is not None:
         bg[dead] = 0.0  # a dead pixel collects nothing: read noise only
     read2 = np.float32(sensor.read_noise_e) ** 2
     inv_gain = np.float32(1.0 / sensor.gain_e_per_adu)
@@ -1028,15 +1035,12 @@ def _background_plan(sensor: Sensor, patterns: dict[str, np.ndarray] | None, h: 
     sd = np.sqrt(bg + read2) * inv_gain
     zb = normal_table() is not None and _NORMAL["body_max"]
     safe = bool(mean.size == 0 or (float((mean - sd * zb).min()) >= 0.0 and float((mean + sd * zb).max()) < sensor.adc_max + 1.0))
-    dead_mask = None
-    if dead is not None:
-        dead_mask = np.zeros(h * w, dtype=bool)
-        dead_mask[dead] = True
+    flat_dead = None if mask is None else mask.ravel()
     stray_gain = gain_map  # what stray light is multiplied by: the PRNU, 0 on dead pixels (None: 1 everywhere)
     if dead is not None:
         stray_gain = np.ones(h * w, dtype=np.float32) if gain_map is None else gain_map.copy()
         stray_gain[dead] = 0.0
-    plan = {"patterns": patterns, "gain_map": gain_map, "bg": bg, "bg_max": bg_max, "dead": dead, "dead_mask": dead_mask,
+    plan = {"patterns": patterns, "gain_map": gain_map, "bg": bg, "bg_max": bg_max, "dead": dead, "dead_mask": flat_dead,
             "stray_gain": stray_gain, "stray_adu": None if stray_gain is None else stray_gain * inv_gain,
             "var_adu": sd * sd, "var_adu_max": float((sd * sd).max()) if sd.size else 0.0,
             "mean_min": float(mean.min()) if mean.size else 0.0, "mean_max": float(mean.max()) if mean.size else 0.0,
@@ -1353,13 +1357,7 @@ def apply_sensor_dense(signal: np.ndarray, sensor: Sensor, zero_point_mag: float
         hot = patterns["hot"] < sensor.hot_fraction
         bg[hot] += np.float32(sensor.hot_dark_e_s * sensor.exposure_s)
     np.clip(lam, 0.0, None, out=lam)
-    dead = None
-    if patterns is not None and (sensor.dead_pixel_fraction > 0 or sensor.dead_columns > 0):
-        dead = np.zeros((h, w), dtype=bool)
-        if sensor.dead_pixel_fraction > 0:
-            dead |= patterns["dead"] < sensor.dead_pixel_fraction
-        if sensor.dead_columns > 0:
-            dead[:, patterns["dead_order"][:sensor.dead_columns]] = True
+    dead = dead_mask(sensor, patterns, h, w)
     read2 = np.float32(sensor.read_noise_e) ** 2
     # shot noise: exact Poisson where a Gaussian would drop a skewness above SKEW_MAX (:func:`shot_exact`); elsewhere
     # the scene's shot noise is drawn with the background's and the read noise as one Gaussian of the same mean and
