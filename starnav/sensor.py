@@ -1196,23 +1196,23 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
         else:
             z = np.zeros(n, dtype=np.float32)
         # the exact model: charge, the full well and blooming, dead pixels
+        def charge(idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            """Mean charge (e-) and its Gaussian variance (with the read noise) at flat pixel indices."""
+            b = bg_at(idx)
+            mean = b + scene_at(idx)
+            if cosmic_e is not None:
+                mean += cosmic_e[idx]
+            v = b + var_at(idx)
+            v += read2
+            return mean, v
+
         uq = np.unique(np.concatenate(exact_parts))
-        bgu = bg_at(uq)
-        e = bgu + scene_at(uq)
-        if cosmic_e is not None:
-            e += cosmic_e[uq]
-        var = bgu + var_at(uq)
-        var += read2
+        e, var = charge(uq)
         over = e > full
         if sensor.blooming and over.any():  # whole columns of over-full pixels, bloomed, join the exact pixels
             cols = np.unique(uq[over] % w)
             col_idx = (np.arange(h, dtype=np.int64)[:, None] * w + cols[None, :]).ravel()
-            bgc = bg_at(col_idx)
-            block = bgc + scene_at(col_idx)
-            if cosmic_e is not None:
-                block += cosmic_e[col_idx]
-            vblock = bgc + var_at(col_idx)
-            vblock += read2
+            block, vblock = charge(col_idx)
             block = bloom(block.reshape(h, cols.size), sensor.full_well_e)
             in_col = np.zeros(w, dtype=bool)
             in_col[cols] = True
