@@ -89,6 +89,11 @@ class Ephemeris:
         self.path = Path(path) if path is not None else kernel_path()
         self.kernel = SPK.open(str(self.path))
         self.segments = {(s.center, s.target): s for s in self.kernel.segments}
+        for segment in self.kernel.segments:
+            # Read every segment's header now: jplephem reads it lazily with seek + read on the kernel's file, whose
+            # offset forked render workers share, so two workers reading at once could tear it (a reshape error).
+            # The coefficients themselves are memory-mapped, which forks read safely.
+            segment._data  # noqa: B018
         starts = [s.start_jd for s in self.kernel.segments]
         ends = [s.end_jd for s in self.kernel.segments]
         self.start_jd, self.end_jd = max(starts), min(ends)

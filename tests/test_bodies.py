@@ -246,6 +246,24 @@ def test_solar_preset_writes_epochs_and_sun_flags_and_checks_clean(tmp_path: Pat
     assert '"epoch_range": "2025-01-01/2035-01-01"' in manifest and "DE421" in manifest
 
 
+def test_solar_renders_the_same_with_forked_workers(tmp_path: Path):
+    """Forked workers share the kernel's file offset: every segment header is read before any fork, and two workers
+    write the same labels and images as one."""
+    from starnav.generate import main
+
+    eph = load_ephemeris()
+    assert all("_data" in vars(seg) for seg in eph.kernel.segments)  # nothing left to seek + read after a fork
+    outs = {}
+    for workers in (1, 2):
+        out = tmp_path / f"w{workers}"
+        assert main(["--preset", "solar", "--n", "48", "--resolution", "32", "--mag-limit", "3", "--workers", str(workers),
+                     "--out", str(out), "--quiet"]) == 0
+        outs[workers] = out
+    assert (outs[1] / "labels" / "0000000.csv").read_bytes() == (outs[2] / "labels" / "0000000.csv").read_bytes()
+    for png in sorted((outs[1] / "images").glob("*.png")):
+        assert png.read_bytes() == (outs[2] / "images" / png.name).read_bytes(), png.name
+
+
 def test_default_and_seed_identities_do_not_change():
     for preset in ("default", "seed"):
         ident = resolve({"preset": preset}).identity()
