@@ -5,7 +5,7 @@ a yaw turns both star fields about their image centres (the top one way, the bot
 a position moves each field by a shift proportional to the position (parallax on the star sphere,
 slightly larger toward the edge of the field).  Both act on *phases*:
 
-- **Yaw.**  For ordered pairs of the ``pair_stars`` brightest stars (brighter first) of a camera,
+- **Yaw.**  For ordered pairs of the ``PAIR_STARS`` brightest stars (brighter first) of a camera,
   with direction angle psi and separation s, the harmonics ``H_bm = sum w_b(s) exp(i m psi)``
   (Gaussian separation bands b, harmonics m = 1..M) do not change when the field shifts, and a yaw
   multiplies them by ``exp(+-i m yaw)``.  For each m a complex linear readout (widely linear: it
@@ -16,7 +16,7 @@ slightly larger toward the edge of the field).  Both act on *phases*:
   the estimate's), so that its axes are the world's.  The field's Fourier coefficients at
   wavenumbers kappa along each axis, ``G_k = sum_j exp(i kappa_k X_j)``, are multiplied by
   ``exp(-i kappa_k shift)`` when the field shifts.  For a ladder of position wavenumbers
-  q = 2, 4, ..., 64 (in units of the position range) a readout of the ``select`` best-correlated
+  q = 2, 4, ..., 64 (in units of the position range) a readout of the ``SELECT`` best-correlated
   coefficients is fitted by ridge regression to ``exp(i q x / R)``; unwrapping the ladder gives
   x / R (and z / R from the other axis) to 1/64 of a single phase's precision.
 
@@ -28,7 +28,8 @@ gives the training mean position rather than a confident wrong one.
 What is learned: every readout weight, the choice of wavenumbers and the ladders' lengths, from the
 training pairs and their labels only (no catalogue, no camera model, no star distance); nothing is fitted at
 prediction time.  What is built in: that yaw is a rotation of each field and position a shift of
-it, i.e. the seed rig's symmetry.  Training is closed-form: the normal equations are summed over
+it, and which way each camera's image axes face on the probe (to turn a field back by a yaw), i.e.
+the seed rig's geometry; not the focal length, the star distances or the sky.  Training is closed-form: the normal equations are summed over
 every training sample the trainer passes (each epoch of ``--online`` data adds fresh samples; a
 fixed folder gives the same solution every epoch) and solved at the end of each epoch.
 """
