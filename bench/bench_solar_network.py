@@ -25,7 +25,6 @@ import json
 import math
 import os
 import shlex
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -37,23 +36,13 @@ sys.path.insert(0, str(REPO))
 
 from starnav.machine import describe_machine  # noqa: E402
 
+from bench_fullpose import sh  # noqa: E402  (bench/ is on sys.path when this runs as a script)
+
 ARMS = {"images": [], "images + time": ["--time-input"]}
 """Arm name -> extra trainer options."""
 
 GOAL_RATIO = 0.5
 """Issue 12: position RMSE at most half the mean baseline's."""
-
-
-def sh(cmd: list[str], log: Path) -> float:
-    """Run a command (output to ``log``); seconds taken; exits on failure."""
-    t = time.perf_counter()
-    with open(log, "w") as fh:
-        fh.write(" ".join(shlex.quote(c) for c in cmd) + "\n")
-        fh.flush()
-        proc = subprocess.run(cmd, stdout=fh, stderr=subprocess.STDOUT, cwd=REPO)
-    if proc.returncode:
-        sys.exit(f"failed ({proc.returncode}): {' '.join(cmd)}; see {log}")
-    return time.perf_counter() - t
 
 
 def load() -> str:
