@@ -104,13 +104,17 @@ class StarPhase(nn.Module):
         self.register_buffer("kappa", KAPPA.clone())
         self.register_buffer("ladder", torch.tensor(LADDER, dtype=torch.float64))
         nyaw, npos = 4 * BANDS.numel(), 4 * KAPPA.numel()
+        half = npos // 2  # the coefficients themselves; the other half are their conjugates
         q = len(LADDER)
         # sufficient statistics of the ridge fits (float64, complex): sums over the training samples
         self.register_buffer("yaw_gram", torch.zeros(HARMONICS, nyaw, nyaw, dtype=torch.complex128))
         self.register_buffer("yaw_cross", torch.zeros(HARMONICS, nyaw, dtype=torch.complex128))
-        self.register_buffer("pos_gram", torch.zeros(2, npos, npos, dtype=torch.complex128))
+        # the normal matrix of [G, conj G] is [[H, conj S], [S, conj H]] with H = sum G^H G and S = sum G^T G,
+        # so only H and S are kept (half the memory of the whole matrix)
+        self.register_buffer("pos_herm", torch.zeros(2, half, half, dtype=torch.complex128))
+        self.register_buffer("pos_sym", torch.zeros(2, half, half, dtype=torch.complex128))
         self.register_buffer("pos_cross", torch.zeros(2, q, npos, dtype=torch.complex128))
-        self.register_buffer("pos_abs", torch.zeros(2, npos, dtype=torch.float64))
+        self.register_buffer("pos_abs", torch.zeros(2, half, dtype=torch.float64))
         self.register_buffer("pos_sum", torch.zeros(2, dtype=torch.float64))
         self.register_buffer("count", torch.zeros((), dtype=torch.float64))
         # the fitted readouts (parameters without gradients, so optimisers and checkpoints treat them as weights)
@@ -141,7 +145,7 @@ class StarPhase(nn.Module):
         return h / (h.abs().sum(-1, keepdim=True) + 1e-12) * h.shape[-1]
 
     def position_features(self, stars: torch.Tensor, cos_yaw: torch.Tensor, sin_yaw: torch.Tensor) -> torch.Tensor:
-        """(N, 2, K, 4) star lists turned back by yaw -> (N, 2 axes, 4 * kappa) Fourier coefficients (and conj).
+        """(N, 2, K, 4) star lists turned back by yaw -> (N, 2 axes, 2 cameras x kappa) Fourier coefficients.
 
         Star-list coordinates are (u right, v down) in image half-widths.  Top camera: image right = b2,
         up = b1; bottom: right = -b2, up = b1 (README, Frames and conventions); so the world axes are
@@ -157,8 +161,13 @@ class StarPhase(nn.Module):
             ph = axis[..., None] * self.kappa.to(torch.float32)  # (N, 2, K, Q)
             w = valid[..., None]
             g = torch.complex((w * torch.cos(ph)).sum(2), (w * torch.sin(ph)).sum(2)).flatten(1).to(torch.complex128)
-            out.append(torch.cat([g, g.conj()], -1))
+            out.append(g)
         return torch.stack(out, 1)
+
+    def _position_gram(self, axis: int) -> torch.Tensor:
+        """The whole normal matrix of [G, conj G] along one axis, from H and S."""
+        h, s = self.pos_herm[axis], self.pos_sym[axis]
+        return torch.cat([torch.cat([h, s.conj()], 1), torch.cat([s, h.conj()], 1)], 0)
 
     # ---- training -----------------------------------------------------------------------------------
     @torch.no_grad()
@@ -172,12 +181,13 @@ class StarPhase(nn.Module):
             y = torch.polar(torch.ones_like(yaw)[:, None].expand(-1, HARMONICS), yaw[:, None] * m)  # (n, M)
             self.yaw_gram += torch.einsum("nmf,nmg->mfg", h.conj(), h)
             self.yaw_cross += torch.einsum("nmf,nm->mf", h.conj(), y)
-            g = self.position_features(s, t[:, 2], t[:, 3])  # (n, 2, F)
+            g = self.position_features(s, t[:, 2], t[:, 3])  # (n, 2, F/2)
             pos = t[:, :2]  # x/R, z/R
             yq = torch.polar(torch.ones(pos.shape + (self.ladder.numel(),), dtype=torch.float64, device=s.device),
                              pos[..., None] * self.ladder)  # (n, 2, L)
-            self.pos_gram += torch.einsum("naf,nag->afg", g.conj(), g)
-            self.pos_cross += torch.einsum("naf,nal->alf", g.conj(), yq)
+            self.pos_herm += torch.einsum("naf,nag->afg", g.conj(), g)
+            self.pos_sym += torch.einsum("naf,nag->afg", g, g)
+            self.pos_cross += torch.einsum("naf,nal->alf", torch.cat([g, g.conj()], -1).conj(), yq)
             self.pos_abs += g.abs().sum(0)
             self.pos_sum += pos.sum(0)
             self.count += s.shape[0]
@@ -197,10 +207,12 @@ class StarPhase(nn.Module):
         self.yaw_rungs.fill_(max(rungs, 1))
         for a in range(2):
             rungs = 0
+            gram = self._position_gram(a)
+            absolute = torch.cat([self.pos_abs[a], self.pos_abs[a]])
             for i in range(self.ladder.numel()):
-                corr = self.pos_cross[a, i].abs() / (self.pos_abs[a] + 1e-12)
+                corr = self.pos_cross[a, i].abs() / (absolute + 1e-12)
                 sel = torch.argsort(corr, descending=True)[:SELECT]
-                w, err = _ridge(self.pos_gram[a][sel][:, sel], self.pos_cross[a, i, sel], RIDGE_POSITION, n)
+                w, err = _ridge(gram[sel][:, sel], self.pos_cross[a, i, sel], RIDGE_POSITION, n)
                 self.pos_sel[a, i] = sel
                 self.pos_w[a, i] = w
                 if rungs == i and err < MAX_RESIDUAL:
@@ -228,7 +240,8 @@ class StarPhase(nn.Module):
                 r = int(self.yaw_rungs)
                 yaw = _unwrap(torch.angle(z[:, :r]), m[:r])
                 c, sn = torch.cos(yaw), torch.sin(yaw)
-                g = self.position_features(s, c, sn)  # (n, 2, F)
+                g = self.position_features(s, c, sn)
+                g = torch.cat([g, g.conj()], -1)  # (n, 2, F)
                 pos = []
                 for ax in range(2):
                     r = int(self.pos_rungs[ax])
