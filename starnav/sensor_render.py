@@ -217,17 +217,27 @@ def sky_effects(lum: np.ndarray, sensor: Sensor, config: GenConfig, sky: Any, po
                 lum = lum.copy()
                 flat = lum.reshape(-1)
                 flat[lit] = np.maximum(flat[lit] - (LUMA @ values).astype(np.float32), 0.0)
-    if sensor.false_stars > 0:
-        n = int(rng.poisson(sensor.false_stars))
-        if n:
-            col, row = rng.uniform(0, w, n), rng.uniform(0, w, n)
-            mag = rng.uniform(sensor.false_star_mag[0], sensor.false_star_mag[1], n)
-            flux = 10.0 ** (-0.4 * (mag - config.zero_point_mag))
-            lit, values = splat_sparse(col, row, flux, np.ones((n, 3)), w, config.psf_sigma)
-            if lum is given:  # the caller's image stays as it was (one copy for both effects)
-                lum = lum.copy()
-            lum.reshape(-1)[lit] += values[0].astype(np.float32)
+    glints = false_star_draw(sensor, config, rng, w, w)
+    if glints is not None:
+        col, row, flux = glints
+        lit, values = splat_sparse(col, row, flux, np.ones((flux.size, 3)), w, config.psf_sigma)
+        if lum is given:  # the caller's image stays as it was (one copy for both effects)
+            lum = lum.copy()
+        lum.reshape(-1)[lit] += values[0].astype(np.float32)
     return lum
+
+
+def false_star_draw(sensor: Sensor, config: GenConfig, rng: np.random.Generator, w: int,
+                    h: int) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """Debris glints of one frame (W x H): columns, rows and linear fluxes, or None when it draws none."""
+    if sensor.false_stars <= 0:
+        return None
+    n = int(rng.poisson(sensor.false_stars))
+    if not n:
+        return None
+    col, row = rng.uniform(0, w, n), rng.uniform(0, h, n)
+    mag = rng.uniform(sensor.false_star_mag[0], sensor.false_star_mag[1], n)
+    return col, row, 10.0 ** (-0.4 * (mag - config.zero_point_mag))
 
 
 def _rig_sky_effects(lum: np.ndarray, sensor: Sensor, config: GenConfig, sky: Any, pose: Any, model: Any,
@@ -249,14 +259,11 @@ def _rig_sky_effects(lum: np.ndarray, sensor: Sensor, config: GenConfig, sky: An
                 sel = idx[inside]
                 planes = _splat_lum(col[inside], row[inside], sky.flux[sel], sky.rgb[sel], w, h, sigma)
                 lum = np.clip(lum - (LUMA @ planes).reshape(h, w).astype(np.float32), 0.0, None)
-    if sensor.false_stars > 0:
-        n = int(rng.poisson(sensor.false_stars))
-        if n:
-            col, row = rng.uniform(0, w, n), rng.uniform(0, h, n)
-            mag = rng.uniform(sensor.false_star_mag[0], sensor.false_star_mag[1], n)
-            flux = 10.0 ** (-0.4 * (mag - config.zero_point_mag))
-            planes = _splat_lum(col, row, flux, np.ones((n, 3)), w, h, sigma)
-            lum = lum + planes[0].reshape(h, w).astype(np.float32)
+    glints = false_star_draw(sensor, config, rng, w, h)
+    if glints is not None:
+        col, row, flux = glints
+        planes = _splat_lum(col, row, flux, np.ones((flux.size, 3)), w, h, sigma)
+        lum = lum + planes[0].reshape(h, w).astype(np.float32)
     return lum
 
 
