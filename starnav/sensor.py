@@ -958,6 +958,36 @@ def normal_table() -> np.ndarray:
     return _NORMAL["table"]
 
 
+def normal_bits(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The random draws of :func:`normal_field` (n >= NORMAL_TABLE_MIN) before the table: bin indices, outer-bin pixels, their values.
+
+    ``raw`` (n,) uint16: each pixel's bin (its value is ``normal_table()[raw]``); ``tail``:
+    the sorted flat indices of the pixels in the two outermost bins; ``values`` (float32):
+    their exact draws, which replace the table's there.  The same draws in the same order
+    as :func:`normal_field`, which is ``normal_table()[raw]`` with ``values`` at ``tail``.
+    """
+    words = rng.bit_generator.random_raw((n + 3) // 4).astype("<u8", copy=False)
+    raw = words.view("<u2")[:n]
+    tail = np.flatnonzero((raw + np.uint16(1)) <= np.uint16(1))  # raw in {0, N - 1}: uint16 wraps
+    values = np.zeros(0, dtype=np.float32)
+    if tail.size:
+        u = (1.0 - rng.random(tail.size)) / NORMAL_BINS  # the lowest bin's exact draw: u in (0, 1/N]
+        zt = np.array([_STD_NORMAL.inv_cdf(float(v)) for v in u], dtype=np.float64)
+        values = np.where(raw[tail] == 0, zt, -zt).astype(np.float32)
+    return raw, tail, values
+
+
+def normal_at(raw: np.ndarray, tail: np.ndarray, values: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """float32: :func:`normal_field`'s values at flat indices ``idx``, from :func:`normal_bits`' draws (no dense table pass)."""
+    bins = raw.take(idx)
+    z = normal_table().take(bins)
+    if tail.size:
+        hit = np.flatnonzero((bins + np.uint16(1)) <= np.uint16(1))  # an outer bin (0 or N - 1: uint16 wraps)
+        if hit.size:
+            z[hit] = values[np.searchsorted(tail, idx[hit])]
+    return z
+
+
 def normal_field(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
     """n standard normal draws (float32) and the indices of those from the two outermost bins.
 
@@ -972,15 +1002,9 @@ def normal_field(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarr
     """
     if n < NORMAL_TABLE_MIN:
         return rng.standard_normal(n, dtype=np.float32), np.zeros(0, dtype=np.int64)
-    table = normal_table()
-    words = rng.bit_generator.random_raw((n + 3) // 4).astype("<u8", copy=False)
-    raw = words.view("<u2")[:n]
-    z = np.take(table, raw, mode="wrap")  # every uint16 is an index of the table (wrap: no bounds work)
-    tail = np.flatnonzero((raw + np.uint16(1)) <= np.uint16(1))  # raw in {0, N - 1}: uint16 wraps
-    if tail.size:
-        u = (1.0 - rng.random(tail.size)) / NORMAL_BINS  # the lowest bin's exact draw: u in (0, 1/N]
-        zt = np.array([_STD_NORMAL.inv_cdf(float(v)) for v in u], dtype=np.float64)
-        z[tail] = np.where(raw[tail] == 0, zt, -zt)
+    raw, tail, values = normal_bits(rng, n)
+    z = np.take(normal_table(), raw, mode="wrap")  # every uint16 is an index of the table (wrap: no bounds work)
+    z[tail] = values
     return z, tail
 
 
@@ -1052,10 +1076,104 @@ def _background_plan(sensor: Sensor, patterns: dict[str, np.ndarray] | None, h: 
     return plan
 
 
+CODE_STEPS_MAX = 8
+"""A camera whose background can step over more output codes than this within the normal table's inner bins is developed after the frame."""
+
+
+def _background_codes(plan: dict[str, Any], sensor: Sensor, develop: np.ndarray, z: np.ndarray,
+                      idx: np.ndarray | None = None) -> np.ndarray:
+    """The output codes of background pixels (all, or flat indices ``idx``) for normal values ``z``, as the dense pass computes them.
+
+    The same float32 operations as :func:`apply_sensor`'s dense pass with no stray light
+    (mean + sd x z, truncated; clipped where the plan is not ``safe``), then
+    ``develop``'s code of the ADU.  ``z`` is overwritten.
+    """
+    sd, mean = (plan["sd"], plan["mean"]) if idx is None else (plan["sd"][idx], plan["mean"][idx])
+    np.multiply(z, sd, out=z)
+    if plan["safe"]:
+        adu = np.empty(z.size, dtype=np.uint16)
+        np.add(z, mean, out=adu, casting="unsafe")
+    else:
+        z += mean
+        np.maximum(z, 0.0, out=z)
+        np.minimum(z, np.float32(sensor.adc_max), out=z)
+        adu = z.astype(np.uint16)
+    return develop.take(adu, mode="wrap")
+
+
+def _code_steps(plan: dict[str, Any], sensor: Sensor, develop: np.ndarray) -> tuple[np.ndarray, list[np.ndarray], np.ndarray] | None:
+    """Each background pixel's output code as a step function of its normal bin (cached in the plan), or None.
+
+    The dense pass maps a pixel's bin k (1 .. NORMAL_BINS - 2; the two outer bins are
+    drawn exactly and computed with the exact pixels) through mean + sd x table[k],
+    truncation and the development table ``develop``: a non-decreasing function of k,
+    since the table is increasing.  So it is ``base + sum_j (k >= step_j)``, with
+    ``base`` the code at k = 1 and ``step_j`` the first bin that reaches ``base + j``
+    (NORMAL_BINS - 1 where it never does), found by bisection against that very
+    arithmetic: the frame's background codes come out bit for bit as developing its ADU,
+    from one comparison per step instead of three passes and two table look-ups.
+    Returns (base, steps, wide): ``wide``, the pixels that span more than CODE_STEPS_MAX
+    codes (hot pixels near a steep part of the curve), which each frame computes by the
+    dense pass's arithmetic instead.  Built on a plan's second request (a randomised
+    sensor, whose plan is new every sample, never pays the bisection); None before that,
+    for small frames, and where more than 1/64 of the pixels are wide.
+    """
+    cache = plan.setdefault("code_steps", {})
+    key = id(develop)
+    if key in cache and cache[key][0] is develop:
+        return cache[key][1]
+    n = plan["mean"].size
+    plan["code_requests"] = plan.get("code_requests", 0) + 1
+    if n < NORMAL_TABLE_MIN or plan["code_requests"] < 2:
+        return None
+    table = normal_table()
+
+    def code_at(bins: np.ndarray) -> np.ndarray:
+        return _background_codes(plan, sensor, develop, table.take(bins))
+
+    first = np.ones(n, dtype=np.uint16)
+    base = code_at(first)
+    span = code_at(np.full(n, NORMAL_BINS - 2, dtype=np.uint16)).astype(np.int32) - base
+    wide = np.flatnonzero(span > CODE_STEPS_MAX)
+    result = None
+    if wide.size <= n // 64:
+        steps = []
+        for j in range(1, min(int(span.max(initial=0)), CODE_STEPS_MAX) + 1):
+            target = base.astype(np.int32) + j
+            lo = first.astype(np.int32)  # below the step (the code at lo < target)
+            hi = np.full(n, NORMAL_BINS - 1, dtype=np.int32)  # at or past it (NORMAL_BINS - 1: never within the inner bins)
+            while int((hi - lo).max()) > 1:
+                mid = (lo + hi) >> 1
+                reached = code_at(mid.astype(np.uint16)) >= target
+                hi = np.where(reached, mid, hi)
+                lo = np.where(reached, lo, mid)
+            steps.append(hi.astype(np.uint16))
+        result = (base, steps, wide)
+    cache[key] = (develop, result)
+    return result
+
+
+def _developed_background(steps: tuple[np.ndarray, list[np.ndarray], np.ndarray], raw: np.ndarray) -> np.ndarray:
+    """(n,) uint8: the background codes of a frame whose normal bins are ``raw``, from :func:`_code_steps` (wide pixels not yet set)."""
+    base, thresholds, _ = steps
+    out = base.copy()
+    reached = np.empty(raw.size, dtype=bool)
+    for step in thresholds:
+        np.greater_equal(raw, step, out=reached)
+        out += reached.view(np.uint8)
+    return out
+
+
 def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_deg: float, rng: np.random.Generator,
                  patterns: dict[str, np.ndarray] | None = None, stray: np.ndarray | None = None,
-                 cosmic: np.ndarray | None = None, camera: Any = None, support: np.ndarray | None = None) -> np.ndarray:
+                 cosmic: np.ndarray | None = None, camera: Any = None, support: np.ndarray | None = None,
+                 develop: np.ndarray | None = None) -> np.ndarray:
     """ADU frame (H, W) uint16 of a linear luminance image (H, W) in the renderers' unit (zero-point star = 1.0 total).
+
+    ``develop``: an 8-bit development table (uint8, one code per uint16 ADU value); the
+    frame is then returned as its codes (H, W) uint8, ``develop[adu]`` bit for bit (the
+    background's codes straight from the normal draw's bins where the camera allows,
+    :func:`_code_steps`).
 
     ``camera``: the rig camera (:class:`starnav.frames.CameraModel`) the image is from; its
     size, focal lengths and lens give the vignetting and the motion smear (default: a
@@ -1107,8 +1225,9 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
     plan = _background_plan(sensor, patterns, h, w)
     stray_max = 0.0 if stray is None else float(stray.max()) * (1.0 if plan["gain_map"] is None else float(plan["gain_map"].max()))
     if dense_scene or plan["bg_max"] + stray_max > sensor.full_well_e:
-        return apply_sensor_dense(np.asarray(signal, dtype=np.float32), sensor, zero_point_mag, fov_deg, rng, patterns, stray,
-                                  cosmic, camera)
+        adu = apply_sensor_dense(np.asarray(signal, dtype=np.float32), sensor, zero_point_mag, fov_deg, rng, patterns, stray,
+                                 cosmic, camera)
+        return adu if develop is None else develop.take(adu, mode="wrap")
     gain_map, inv_gain, read2, offset, dead = plan["gain_map"], plan["inv_gain"], plan["read2"], plan["offset"], plan["dead"]
     if stray is None:
         bg_at = plan["bg"].take  # the background's e- at flat indices
@@ -1190,11 +1309,22 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
             cos_idx = np.concatenate([t[0] for t in tracks]).astype(np.int64, copy=False)
             exact_parts.append(cos_idx)
         gauss_lam = np.delete(lam, bright) if bright.size else lam  # the scene's shot noise in the Gaussian
+        steps = None
         if plan["noisy"] or stray is not None or bool(gauss_lam.max(initial=0.0) > 0):
-            z, tail = normal_field(rng, n)
+            if develop is not None and stray is None:
+                steps = _code_steps(plan, sensor, develop)
+            if steps is not None:  # the background developed from the bins; the normal values only where needed
+                raw, tail, tail_values = normal_bits(rng, n)
+
+                def z_at(idx: np.ndarray) -> np.ndarray:
+                    return normal_at(raw, tail, tail_values, idx)
+            else:
+                z, tail = normal_field(rng, n)
+                z_at = z.take
             exact_parts.append(tail)
         else:
             z = np.zeros(n, dtype=np.float32)
+            z_at = z.take
         # the exact model: charge, the full well and blooming, dead pixels
         def charge(idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             """Mean charge (e-) and its Gaussian variance (with the read noise) at flat pixel indices."""
@@ -1234,7 +1364,7 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
         e[is_dead] = 0.0
         var[is_dead] = read2
     exact = np.sqrt(var)
-    exact *= z[uq]
+    exact *= z_at(uq)
     exact += e
     exact *= inv_gain
     exact += plan["offset_map"][uq]
@@ -1254,10 +1384,18 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
     sq = lam * np.float32(inv_gain * inv_gain)
     sq += vq
     np.sqrt(sq, out=sq)
-    sq *= z[q]
+    sq *= z_at(q)
     sq += lam * inv_gain
     sq += mq
     np.clip(sq, 0.0, np.float32(sensor.adc_max), out=sq)
+    if steps is not None:  # developed: the background's codes from the bins, then the scene's and the exact pixels'
+        codes = _developed_background(steps, raw)
+        wide = steps[2]
+        if wide.size:
+            codes[wide] = _background_codes(plan, sensor, develop, z_at(wide), wide)
+        codes[q] = develop.take(sq.astype(np.uint16), mode="wrap")
+        codes[uq] = develop.take(exact.astype(np.uint16), mode="wrap")
+        return codes.reshape(h, w)
     # every pixel: its background's mean + sd x the normal draw, + 0.5, truncated (= rounded); then the scene's, the exact ones
     np.multiply(z, sd, out=z)
     if safe:
@@ -1270,7 +1408,7 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
         adu = z.astype(np.uint16)
     adu[q] = sq.astype(np.uint16)
     adu[uq] = exact.astype(np.uint16)
-    return adu.reshape(h, w)
+    return adu.reshape(h, w) if develop is None else develop.take(adu, mode="wrap").reshape(h, w)
 
 
 _SCRATCH = threading.local()

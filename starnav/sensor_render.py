@@ -294,8 +294,11 @@ def sun_in_image(pose: Any, camera: str, model: Any = None) -> tuple[tuple[float
 
 
 def sensor_frame(lum: np.ndarray, config: GenConfig, sensor: Sensor, pose: Any, camera: str, sky: Any = None,
-                 support: np.ndarray | None = None) -> np.ndarray:
+                 support: np.ndarray | None = None, develop: np.ndarray | None = None) -> np.ndarray:
     """The ADU frame (H, W) uint16 of one rig camera's linear luminance image, seeded by (seed, index, camera).
+
+    ``develop``: an 8-bit development table (:func:`develop_table`); the frame's codes
+    (H, W) uint8 are returned instead, ``develop[adu]`` bit for bit.
 
     ``support``: flat indices outside which ``lum`` is zero (the renderer's lit pixels), or
     (those indices, ``lum``'s float32 values there), a hint that spares
@@ -316,13 +319,13 @@ def sensor_frame(lum: np.ndarray, config: GenConfig, sensor: Sensor, pose: Any, 
         direction, off = sun_in_image(pose, camera)
         stray = stray_light(sensor, w, direction, off, config.fov_deg)
         return apply_sensor(lum, sensor, config.zero_point_mag, config.fov_deg, rng, fixed_patterns(config.seed, camera, w), stray,
-                            support=support)
+                            support=support, develop=develop)
     model = camera_model(config, camera)
     h, w = lum.shape
     direction, off = sun_in_image(pose, camera, model)
     stray = stray_light_for(sensor, model, direction, off)
     return apply_sensor(lum, sensor, config.zero_point_mag, model.hfov_deg, rng, fixed_patterns(config.seed, camera, w, h), stray,
-                        camera=model, support=support)
+                        camera=model, support=support, develop=develop)
 
 
 _TABLES: dict[tuple[int, int], np.ndarray] = {}
@@ -341,6 +344,24 @@ def _encode_table(adc_max: int, depth: int) -> np.ndarray:
         codes = quantise(srgb_encode(np.arange(adc_max + 1, dtype=np.float64) / adc_max), depth)
         _TABLES[key] = np.concatenate([codes, np.full(65535 - adc_max, codes[-1], dtype=codes.dtype)])
     return _TABLES[key]
+
+
+def develop_table(sensor: Sensor, config: GenConfig) -> np.ndarray | None:
+    """The 8-bit sRGB table of :func:`encode_frame` when an 8-bit developed PNG is all a frame is written as (no --raw, --png16 or EXR), else None."""
+    if getattr(config, "raw", False) or config.png16 or config.exr:
+        return None
+    return _encode_table(sensor.adc_max, 8)
+
+
+def png_from_codes(codes: np.ndarray) -> bytes:
+    """The grey 8-bit PNG of a developed frame's codes (H, W) uint8 (what :func:`encode_frame` writes for its ADU)."""
+    from starnav.pngio import png_from_scanlines
+
+    h, w = codes.shape
+    scan = np.empty((h, 1 + w), dtype=np.uint8)
+    scan[:, 0] = 0
+    scan[:, 1:] = codes
+    return png_from_scanlines(scan, w, 8, colour_type=0)
 
 
 def encode_frame(adu: np.ndarray, sensor: Sensor, config: GenConfig) -> tuple[bytes, np.ndarray]:
@@ -411,9 +432,10 @@ def render_pair_with_sensor(renderer: Any, config: GenConfig, pose: Any, paths: 
             renderer.render_pair(pose, tmp_paths)
             for camera in cameras:
                 lums[camera] = (read_exr(tmp_paths[(camera, "exr")]).astype(np.float64) @ LUMA).astype(np.float32)
+    develop = develop_table(sensor, config)
     for camera in cameras:
-        adu = sensor_frame(lums[camera], config, sensor, pose, camera, sky, supports.get(camera))
-        png, exr = encode_frame(adu, sensor, config)
+        frame = sensor_frame(lums[camera], config, sensor, pose, camera, sky, supports.get(camera), develop)
+        png, exr = (png_from_codes(frame), None) if develop is not None else encode_frame(frame, sensor, config)
         with atomic_file(paths[(camera, "png")]) as tmp_file:
             tmp_file.write_bytes(png)
         if (camera, "exr") in paths:

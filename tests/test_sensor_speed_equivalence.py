@@ -148,3 +148,33 @@ def test_sparse_convolution_is_convolve_value_for_value(psf):
     direct = convolve(img, k).ravel()
     assert np.array_equal(out_q, np.flatnonzero(direct))
     assert np.array_equal(values, direct[out_q])
+
+
+@pytest.mark.parametrize("variant", ["startracker", "clipping"])
+def test_developed_frames_equal_developing_the_adu(variant):
+    """apply_sensor(develop=table) gives table[adu] bit for bit, also once the background is developed from the normal bins.
+
+    ``clipping``: a bias of 2 ADU, so the dark sky is clipped at 0 (the dense pass's unsafe branch), with dead and hot
+    pixels, cosmic rays and saturating stars; the second and later frames of a camera take the bins' code steps.
+    """
+    from starnav.sensor import _PLANS, _background_plan
+    from starnav.sensor_render import _encode_table
+
+    w, zp = 512, 3.0
+    s = dataclasses.replace(BUILTIN["startracker"], cosmic_rate_cm2_s=200.0, dead_pixel_fraction=1e-3, dead_columns=1,
+                            hot_fraction=1e-3)
+    if variant == "clipping":
+        s = dataclasses.replace(s, bias_adu=2.0, column_offset_adu=0.0)
+    lum = _scene(w, zp)
+    patterns = fixed_patterns(0, "top", w)
+    table = _encode_table(s.adc_max, 8)
+    _PLANS.clear()
+    for seed in range(4):
+        adu = apply_sensor(lum, s, zp, 60.0, np.random.default_rng(seed), patterns)
+        codes = apply_sensor(lum, s, zp, 60.0, np.random.default_rng(seed), patterns, develop=table)
+        assert codes.dtype == np.uint8 and codes.shape == (w, w)
+        assert np.array_equal(codes, table[adu]), seed
+    plan = _background_plan(s, patterns, w, w)
+    steps = [v[1] for v in plan["code_steps"].values()]
+    assert steps and steps[0] is not None  # the code steps were built and used
+    assert plan["safe"] == (variant == "startracker")
