@@ -39,6 +39,8 @@ from starnav.machine import describe_machine  # noqa: E402
 from bench_fullpose import sh  # noqa: E402  (bench/ is on sys.path when this runs as a script)
 
 ARMS = {"images": [], "images + time": ["--time-input"]}
+ARM_TAGS = {"images": "images", "time": "images + time"}
+"""--arms names of the arms."""
 """Arm name -> extra trainer options."""
 
 GOAL_RATIO = 0.5
@@ -110,7 +112,7 @@ def epochs_run(run: Path) -> tuple[int, list[float], float]:
 
 def arm(name: str, extra: list[str], data: Path, args: argparse.Namespace, out: Path, views: dict[int, dict]) -> dict:
     """Train, evaluate and score one arm."""
-    tag = "time" if extra else "images"
+    tag = ("time" if extra else "images") + args.run_suffix
     run = out / f"run_{tag}"
     py = sys.executable
     cmd = [py, "-m", "trainer", str(data), "--out", str(run), "--arch", args.arch, "--image-size", str(args.image_size),
@@ -192,8 +194,9 @@ def markdown(res: dict) -> str:
         f"y = 0), {res['gen_seconds']:.0f} s to render. Split 70/15/15 by the index hash: {res['views']['n_test']} test samples. "
         f"Network: `python -m trainer DATA --arch {a['arch']} --image-size {a['image_size']} --epochs {a['epochs']} "
         f"--time-limit {a['time_limit']} --batch-size 12 --lr 1e-3 --target auto --cache` (target rot6d: x, z, y, 6-D "
-        "rotation, velocity; four cameras tiled), once as is and once with `--time-input`; `starnav eval RUN DATA --split "
-        "test`. Baselines: the training split's mean position and chordal mean rotation (report.json's `baseline_*`). "
+        "rotation, velocity; four cameras tiled), arms: "
+        f"{', '.join(r['arm'] + (' (`' + ' '.join(r['options']) + '`)' if r['options'] else ' (as is)') for r in res['rows'])}; "
+        "`starnav eval RUN DATA --split test`. Baselines: the training split's mean position and chordal mean rotation (report.json's `baseline_*`). "
         f"Goal (issue 12): position RMSE ≤ {GOAL_RATIO} × baseline.", "",
         *([f"Note: {res['note']}", ""] if res.get("note") else []),
         "| arm | epochs run | train min | position RMSE km | x, z, y RMSE km | mean baseline km | ratio | goal ≤ 0.5 "
@@ -248,8 +251,15 @@ def main() -> None:
                    help="evaluate an arm's existing run folder (best.pt and metrics.csv) instead of training it again")
     p.add_argument("--note", default="", help="a sentence printed under the data paragraph (how the run went)")
     p.add_argument("--table-only", action="store_true", help="rewrite the .md from the saved .json, run nothing")
+    p.add_argument("--arms", default="images,time", help="which arms to run: images, time or both (comma-separated)")
+    p.add_argument("--run-suffix", default="", help="appended to the run folders (run_images, run_time) and log names")
+    p.add_argument("--results-name", default="solar_network", help="stem of the .md and .json written under --results")
     args = p.parse_args()
-    md, js = args.results / "solar_network.md", args.results / "solar_network.json"
+    md, js = args.results / f"{args.results_name}.md", args.results / f"{args.results_name}.json"
+    arms = [a.strip() for a in args.arms.split(",") if a.strip()]
+    unknown = sorted(set(arms) - set(ARM_TAGS))
+    if unknown or not arms:
+        p.error(f"--arms: expected images and/or time, got {args.arms!r}")
     if args.table_only:
         text = markdown(json.loads(js.read_text()))
         md.write_text(text)
@@ -274,9 +284,10 @@ def main() -> None:
     summary = view_summary(views)
     print(json.dumps(summary, indent=1), flush=True)
     rows = []
-    for name, extra in ARMS.items():
-        rows.append(arm(name, extra, data, args, args.out, views))
-        print(json.dumps(rows[-1], indent=1), flush=True)
+    for tag, name in ARM_TAGS.items():
+        if tag in arms:
+            rows.append(arm(name, ARMS[name], data, args, args.out, views))
+            print(json.dumps(rows[-1], indent=1), flush=True)
     res = {"command": command, "machine": machine, "load_start": load_start, "load_end": load(),
            "wall_minutes": (time.perf_counter() - t0) / 60, "gen_seconds": gen_seconds,
            "args": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
