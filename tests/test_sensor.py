@@ -132,6 +132,31 @@ def test_raw_mode_writes_the_adu(tmp_path):
     assert 55 < np.percentile(adu, 10) < 75  # the dark sky: the bias (64 ADU) plus a little dark signal, read noise 1.5 ADU
 
 
+def test_developed_pngs_are_the_raw_frames_developed(tmp_path):
+    """The default 8-bit PNGs equal the --raw dataset's ADU through the development table, frame for frame.
+
+    256 px frames draw through the normal table, so every camera's frames after its first
+    develop the background straight from the bins (sensor._code_steps): this checks that
+    path end to end, through the generator and the files, against the ADU path.
+    """
+    from starnav.sensor import _PLANS
+    from starnav.sensor_render import _encode_table
+
+    _PLANS.clear()
+    frames = {}
+    for raw in (False, True):
+        out = tmp_path / ("raw" if raw else "dev")
+        run(resolve({"n": 4, "out": str(out), "resolution": 256, "quiet": True, "sensor": "startracker", "raw": raw}), log=QUIET)
+        frames[raw] = {p.name: read_png(p) for p in sorted((out / "images").glob("*.png"))}
+    assert len(frames[False]) == 8 and frames[False].keys() == frames[True].keys()
+    table = _encode_table(BUILTIN["startracker"].adc_max, 8)
+    for name, dev in frames[False].items():
+        adu = frames[True][name]
+        assert dev.dtype == np.uint8 and adu.dtype == np.uint16
+        assert np.array_equal(dev.reshape(256, 256), table[adu.reshape(256, 256)]), name
+    assert any(v[1] is not None for plan in _PLANS.values() for v in plan.get("code_steps", {}).values())
+
+
 def test_motion_smear_follows_the_pinhole_model():
     w, fov = 128, 40.0
     rate, t = (0.0, 0.0, 20.0), 0.5  # 10 deg about the boresight over the exposure
