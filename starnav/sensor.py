@@ -1080,6 +1080,24 @@ CODE_STEPS_MAX = 8
 """A camera whose background can step over more output codes than this within the normal table's inner bins is developed after the frame."""
 
 
+def _background_adu(z: np.ndarray, sd: np.ndarray, mean: np.ndarray, safe: bool, adc_max: int) -> np.ndarray:
+    """uint16 ADU of background pixels: mean + sd x z, truncated (``mean`` holds the + 0.5 of rounding); clipped unless ``safe``.
+
+    The one copy of the dense pass's arithmetic, which :func:`_code_steps` bisects against
+    (the developed frames are bit for bit the ADU's only if both run these very operations).
+    ``z`` is overwritten.
+    """
+    np.multiply(z, sd, out=z)
+    if safe:  # no pixel can leave 0..adc_max: truncated as by astype, in the same pass
+        adu = np.empty(z.size, dtype=np.uint16)
+        np.add(z, mean, out=adu, casting="unsafe")
+        return adu
+    z += mean
+    np.maximum(z, 0.0, out=z)
+    np.minimum(z, np.float32(adc_max), out=z)
+    return z.astype(np.uint16)
+
+
 def _background_codes(plan: dict[str, Any], sensor: Sensor, develop: np.ndarray, z: np.ndarray,
                       idx: np.ndarray | None = None) -> np.ndarray:
     """The output codes of background pixels (all, or flat indices ``idx``) for normal values ``z``, as the dense pass computes them.
@@ -1089,16 +1107,7 @@ def _background_codes(plan: dict[str, Any], sensor: Sensor, develop: np.ndarray,
     ``develop``'s code of the ADU.  ``z`` is overwritten.
     """
     sd, mean = (plan["sd"], plan["mean"]) if idx is None else (plan["sd"][idx], plan["mean"][idx])
-    np.multiply(z, sd, out=z)
-    if plan["safe"]:
-        adu = np.empty(z.size, dtype=np.uint16)
-        np.add(z, mean, out=adu, casting="unsafe")
-    else:
-        z += mean
-        np.maximum(z, 0.0, out=z)
-        np.minimum(z, np.float32(sensor.adc_max), out=z)
-        adu = z.astype(np.uint16)
-    return develop.take(adu, mode="wrap")
+    return develop.take(_background_adu(z, sd, mean, plan["safe"], sensor.adc_max), mode="wrap")
 
 
 def _code_steps(plan: dict[str, Any], sensor: Sensor, develop: np.ndarray) -> tuple[np.ndarray, list[np.ndarray], np.ndarray] | None:
@@ -1397,15 +1406,7 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
         codes[uq] = develop.take(exact.astype(np.uint16), mode="wrap")
         return codes.reshape(h, w)
     # every pixel: its background's mean + sd x the normal draw, + 0.5, truncated (= rounded); then the scene's, the exact ones
-    np.multiply(z, sd, out=z)
-    if safe:
-        adu = np.empty(n, dtype=np.uint16)
-        np.add(z, mean, out=adu, casting="unsafe")  # truncated as by astype, in the same pass
-    else:
-        z += mean
-        np.maximum(z, 0.0, out=z)
-        np.minimum(z, np.float32(sensor.adc_max), out=z)
-        adu = z.astype(np.uint16)
+    adu = _background_adu(z, sd, mean, safe, sensor.adc_max)
     adu[q] = sq.astype(np.uint16)
     adu[uq] = exact.astype(np.uint16)
     return adu.reshape(h, w) if develop is None else develop.take(adu, mode="wrap").reshape(h, w)
