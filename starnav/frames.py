@@ -175,6 +175,16 @@ def yaw_rotation(yaw_deg: float) -> np.ndarray:
     return np.stack(body_axes(yaw_deg), axis=1)
 
 
+def nearest_yaw_deg(rotation: np.ndarray) -> float:
+    """The yaw (deg, [0, 360)) of the yaw-only attitude closest to a body-to-world rotation (3x3).
+
+    :func:`yaw_rotation` turns about world Z; the closest such rotation in the chordal
+    (Frobenius) sense maximises trace(Rz(yaw)^T R) = (R00 + R11) cos(yaw) + (R10 - R01) sin(yaw).
+    """
+    r = np.asarray(rotation, dtype=np.float64)
+    return float(np.degrees(np.arctan2(r[1, 0] - r[0, 1], r[0, 0] + r[1, 1])) % 360.0)
+
+
 def quaternion_to_matrix(q: np.ndarray) -> np.ndarray:
     """3x3 rotation of a unit quaternion (w, x, y, z), scalar first, rotating body vectors into the world."""
     w, x, y, z = (float(v) for v in q)

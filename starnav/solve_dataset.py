@@ -75,22 +75,63 @@ def parse_prior_sigma(text: str) -> tuple[float, float] | None:
     return km / UNITS_KM, deg
 
 
-def read_prior_csv(path: Path) -> dict[int, np.ndarray]:
-    """Index -> (x, z, y, yaw_deg) from a CSV with index,x,z,yaw_deg (y optional); DatasetError naming the file and line."""
+def solver_prior(solver: PoseSolver, x: float, z: float, y: float, yaw_deg: float | None = None,
+                 quat: Sequence[float] | None = None, velocity: Sequence[float] | None = None) -> np.ndarray:
+    """A pose prior in the form :meth:`PoseSolver.solve` takes for this solver's attitude model.
+
+    Give the attitude as ``yaw_deg`` or as a body-to-world quaternion ``quat`` (w, x, y, z);
+    either converts to the other: a yaw-only solver takes the yaw of the quaternion's
+    nearest yaw-only attitude (:func:`starnav.frames.nearest_yaw_deg`), a general one the
+    quaternion of the yaw.  ``velocity`` (km/s, world) is passed on where the solver fits one
+    and it is finite.
+    """
+    from starnav.frames import matrix_to_quaternion, nearest_yaw_deg, quaternion_to_matrix, yaw_rotation
+
+    if quat is None and yaw_deg is None:
+        raise ValueError("a prior needs yaw_deg or quat")
+    v = None if velocity is None else np.asarray(velocity, dtype=np.float64)
+    v = v if v is not None and v.shape == (3,) and np.all(np.isfinite(v)) else None
+    if solver.yaw_only:
+        yaw = float(yaw_deg) if yaw_deg is not None else nearest_yaw_deg(quaternion_to_matrix(np.asarray(quat, dtype=np.float64)))
+        head = np.array([x, z, y, yaw], dtype=np.float64)
+        return np.r_[head, v] if (solver.fit_velocity and v is not None) else head
+    q = np.asarray(quat, dtype=np.float64) if quat is not None else matrix_to_quaternion(yaw_rotation(float(yaw_deg)))
+    head = np.r_[np.array([x, z, y], dtype=np.float64), q / np.linalg.norm(q)]
+    return np.r_[head, v] if v is not None else head
+
+
+def read_prior_csv(path: Path, solver: PoseSolver) -> dict[int, np.ndarray]:
+    """Index -> the solver's prior (:func:`solver_prior`) from a CSV; DatasetError naming the file and line.
+
+    Columns: ``index,x,z`` (1e6 km), ``y`` (optional, else the sampled range's centre) and the
+    attitude as ``yaw_deg`` or ``qw,qx,qy,qz`` (a full-pose network's predictions), with
+    ``vx,vy,vz`` (km/s) optional.
+    """
     try:
         with open(path, newline="", encoding="utf-8") as fh:
             rows = list(csv.DictReader(fh))
     except OSError as exc:
         raise DatasetError(f"--prior {path}: cannot read ({exc.strerror})") from None
-    if not rows or not {"index", "x", "z", "yaw_deg"} <= set(rows[0]):
-        raise DatasetError(f"--prior {path}: needs a header with index,x,z,yaw_deg")
+    head = set(rows[0]) if rows else set()
+    quat_cols = ("qw", "qx", "qy", "qz")
+    if not ({"index", "x", "z"} <= head and ("yaw_deg" in head or set(quat_cols) <= head)):
+        raise DatasetError(f"--prior {path}: needs a header with index,x,z and yaw_deg or qw,qx,qy,qz")
+    y0 = 0.5 * sum(solver.bounds["y"])
     out: dict[int, np.ndarray] = {}
     for k, row in enumerate(rows, start=2):
         try:
-            values = [float(row[c]) for c in ("x", "z")] + [float(row.get("y") or 0.0), float(row["yaw_deg"])]
-            if not all(math.isfinite(v) for v in values):
+            x, z = float(row["x"]), float(row["z"])
+            y = float(row.get("y") or y0)
+            yaw = float(row["yaw_deg"]) if row.get("yaw_deg") else math.nan
+            use_yaw = math.isfinite(yaw) or not set(quat_cols) <= head  # a yaw where given, else the quaternion
+            att = [yaw] if use_yaw else [float(row[c]) for c in quat_cols]
+            v = [float(row[c]) for c in ("vx", "vy", "vz")] if all(row.get(c) for c in ("vx", "vy", "vz")) else None
+            if not all(math.isfinite(a) for a in (x, z, y, *att)):
                 raise ValueError("not finite")
-            out[int(row["index"])] = np.array(values)
+            if not use_yaw and not math.isclose(math.hypot(*att), 1.0, rel_tol=1e-3):
+                raise ValueError("qw,qx,qy,qz is not a unit quaternion")
+            out[int(row["index"])] = solver_prior(solver, x, z, y, yaw_deg=att[0] if use_yaw else None,
+                                                  quat=None if use_yaw else att, velocity=v)
         except (TypeError, ValueError) as exc:
             raise DatasetError(f"--prior {path}: line {k}: bad value ({exc})") from None
     return out
@@ -227,7 +268,9 @@ def body_position_figures(config: GenConfig, solver: PoseSolver, samples: list[S
     """
     from starnav.observe import general_observability
 
-    fitted = [s for s in samples if results[s.index].solved and results[s.index].position_observable]
+    fused = [s for s in samples if results[s.index].solved and results[s.index].position_fix == "body+prior"]
+    fitted = [s for s in samples if results[s.index].solved and results[s.index].position_observable and s not in fused]
+    fused_err = np.array([math.hypot(results[s.index].x - s.x, results[s.index].z - s.z) * UNITS_KM for s in fused])
     err = np.array([math.hypot(results[s.index].x - s.x, results[s.index].z - s.z) * UNITS_KM for s in fitted])
     sig = np.array([math.hypot(results[s.index].sigma_x, results[s.index].sigma_z) * UNITS_KM for s in fitted])
     q = lambda a, f: float(f(a)) if a.size else math.nan  # noqa: E731
@@ -237,6 +280,9 @@ def body_position_figures(config: GenConfig, solver: PoseSolver, samples: list[S
         "position_fitted_sigma_median_km": q(sig, np.median),
         "position_error_over_sigma_median": q(err / np.maximum(sig, 1e-300), np.median) if err.size else math.nan,
         "position_confident_wrong": int(np.sum(err > CONFIDENT_SIGMAS * sig)),
+        # one body with the prior (an uncertain prior only): the prior's sigma along the line, not the bound's
+        "position_body_and_prior": len(fused),
+        "position_body_and_prior_rmse_km": q(fused_err, lambda a: np.sqrt(np.mean(a**2))),
     }
     if bound and fitted and math.isfinite(sigma_px):
         crb = np.array([math.hypot(g["crb_x_km"], g["crb_z_km"]) for g in
@@ -314,6 +360,9 @@ def format_summary(s: dict[str, Any]) -> str:
                 line += (f"; bound median {s['position_fitted_crb_median_km']:.4g} km, median error / bound "
                          f"{s['position_error_over_bound_median']:.2f}, within 2x the bound {100 * s['position_within_2x_bound']:.0f}%")
         lines.append(line)
+        if s.get("position_body_and_prior"):
+            lines.append(f"  position from one body and the prior (across its line of sight): {s['position_body_and_prior']} "
+                         f"more; RMSE {s['position_body_and_prior_rmse_km']:.4g} km (along the line, the prior's)")
     if s.get("velocity_fitted") and s["solved"]:
         lines.append(f"  velocity (from aberration) RMSE {s['velocity_rmse_kms']:.3g} km/s")
     if "prior_sigma_km" in s:
@@ -353,7 +402,7 @@ def run(args: dict[str, Any], log=print) -> dict[str, Any]:
     elif prior_name == "labels":
         priors = {s.index: _label_prior(s, solver) for s in samples}
     else:
-        table = read_prior_csv(Path(prior_name))
+        table = read_prior_csv(Path(prior_name), solver)
         missing = [s.index for s in samples if s.index not in table]
         if missing:
             raise DatasetError(f"--prior {prior_name}: no prior for {len(missing)} sample(s), e.g. index {missing[0]}")
