@@ -42,7 +42,7 @@ from starnav.config import GenConfig
 from starnav.detect import Detections, detect_stars  # noqa: F401
 from starnav.sensor_render import detect_for_config
 from starnav.frames import CAMERAS, UNITS_KM, matrix_to_quaternion, quaternion_to_matrix
-from starnav.identify import (FLUX_FACTOR, associate, body_candidates, body_position_hypotheses, lost_in_space,
+from starnav.identify import (FLUX_FACTOR, WINDOW_SIGMAS, associate, body_candidates, body_position_hypotheses, lost_in_space,
                               mutual_matches, reachable_stars, window_search)
 from starnav.posefit import Beacons, CameraMatches, PoseFit, PoseModel, fit_pose
 from starnav.poses import position_bounds
@@ -93,6 +93,11 @@ BODY_RESIDUAL_FLOOR_PX = 0.01
 beyond it is left out and the fit redone while MIN_BODIES remain."""
 MISSING_MAG = 4.0
 """A body at least this bright predicted inside a used camera must be detected, else the position is wrong."""
+PRIOR_BODY_MAG = 4.0
+"""With an uncertain prior, a single body this bright or brighter may fix the position across its line of sight."""
+PRIOR_BODY_MARGIN = 4.0
+"""...and the nearest line's point must beat any other more than one prior sigma away by this much chi^2 (a
+likelihood ratio of e^2 = 7.4 under the prior); closer rivals hold the position."""
 POSITION_SIGMA_MAX = 0.2
 """A position fitted from bodies with a 1-sigma above this share of the position range is held as unobservable."""
 
@@ -124,6 +129,9 @@ class SolveResult:
     seconds: float = 0.0
     mode: str = "lost-in-space"
     position_observable: bool = True
+    position_fix: str = ""
+    """How the position was fixed: "bodies" (two or more, from the images alone), "body+prior" (one body's line of
+    sight with an uncertain prior: across the line from the image, along it the prior's) or "" (stars / held)."""
     note: str = ""
 
     @property
@@ -149,7 +157,8 @@ class SolveResult:
         for c in cameras:
             out[f"detected_{c}"] = self.detected.get(c, 0)
         out.update(rms_px=self.rms_px, status=self.status, mode=self.mode,
-                   position_observable=int(self.position_observable), seconds=round(self.seconds, 5), note=self.note)
+                   position_observable=int(self.position_observable), position_fix=self.position_fix,
+                   seconds=round(self.seconds, 5), note=self.note)
         return out
 
 
@@ -277,8 +286,8 @@ class PoseSolver:
                 if why is None:
                     observable = None
                     if self.use_bodies:
-                        fit, observable = self._with_bodies(fit, detections, usable, prior, epoch_tdb, notes)
-                    return self._result(fit, detected, usable, mode, notes, observable)
+                        fit, observable, fix = self._with_bodies(fit, detections, usable, prior, epoch_tdb, notes, prior_sigma)
+                    return self._result(fit, detected, usable, mode, notes, observable, fix if self.use_bodies else "")
                 if n > best[0]:
                     best = (n, fit, why)
             if tried_lis:
@@ -365,7 +374,110 @@ class PoseSolver:
     # ------------------------------------------------------------------ bodies as beacons
 
     def _with_bodies(self, fit: PoseFit, detections: Mapping[str, Detections], usable: Mapping[str, Detections],
-                     prior: np.ndarray | None, epoch_tdb: str | None, notes: list[str]) -> tuple[PoseFit, bool]:
+                     prior: np.ndarray | None, epoch_tdb: str | None, notes: list[str],
+                     prior_sigma: tuple[float, float] | None = None) -> tuple[PoseFit, bool, str]:
+        """(fit, position observable, how it was fixed): two or more bodies, else one body with an uncertain prior.
+
+        The images alone fix the position where ``MIN_BODIES`` bodies match (:meth:`_two_bodies`,
+        fix "bodies").  Failing that, an uncertain prior (``prior_sigma``: a network's poses) and
+        one bright body's line of sight give the point of that line nearest the prior
+        (:meth:`_one_body_with_prior`, fix "body+prior").  Otherwise the position is held.
+        """
+        got, observable = self._two_bodies(fit, detections, usable, prior, epoch_tdb, notes)
+        if observable:
+            return got, True, "bodies"
+        if prior is None or prior_sigma is None or epoch_tdb is None:
+            return fit, False, ""
+        one = self._one_body_with_prior(fit, detections, prior, prior_sigma, epoch_tdb, notes)
+        return (one, True, "body+prior") if one is not None else (fit, False, "")
+
+    def _one_body_with_prior(self, fit: PoseFit, detections: Mapping[str, Detections], prior: np.ndarray,
+                             prior_sigma: tuple[float, float], epoch_tdb: str, notes: list[str]) -> PoseFit | None:
+        """The star fit with its position moved to the point of one bright body's line of sight nearest the prior, or None.
+
+        A probe that sees one body of known position lies on the line through the body along
+        the detection's (de-aberrated) line of sight: the image fixes the position across that
+        line, to the centroid's sigma times the distance, and says nothing along it.  With a
+        prior of 1-sigma ``prior_sigma[0]`` per axis, the most probable position is the line's
+        point nearest the prior (in the ecliptic plane, label y held), with the prior's sigma
+        along the line.  Each candidate detection no star explains is paired with each body of
+        magnitude <= PRIOR_BODY_MAG (bright enough for its flux to tell it from stars); a pair
+        is kept when its point lies within WINDOW_SIGMAS of the prior, inside the sampled range,
+        and the detected flux matches the body's at that distance (within FLUX_FACTOR).  The
+        kept pairs must agree on the position (within one prior sigma; the Earth and the Moon in
+        one blob do), or the nearest must be PRIOR_BODY_MARGIN in chi^2 more probable than any
+        other answer; otherwise the position is held.
+        """
+        from starnav.bodies import body_view_at, heliocentric_positions
+
+        theta = fit.theta.copy()
+        sigma = float(prior_sigma[0])
+        height = float(theta[2])
+        p0 = np.asarray(prior[:2], dtype=np.float64)
+        names = self.body_names
+        helio = heliocentric_positions(self.config, epoch_tdb, names)
+        at_prior = body_view_at(self.config, epoch_tdb, np.array([p0[0], p0[1], height]), names)
+        bright = [b for b, n in enumerate(at_prior.names) if n != "sun" and at_prior.mag[b] <= PRIOR_BODY_MAG]
+        attitude = self.model.attitude(theta)
+        (x0, x1), (z0, z1) = self.bounds["x"], self.bounds["z"]
+        mx, mz = 0.05 * (x1 - x0), 0.05 * (z1 - z0)
+        kept = []
+        for c, det in detections.items():
+            k = body_candidates(self.model, theta, c, det, self.candidates[c])
+            if not len(k) or not bright:
+                continue
+            cam = self.rig.camera(c)
+            dirs = cam.unproject(k.col, k.row, attitude)
+            if self.fit_velocity:
+                from starnav.frames import aberrate
+
+                dirs = aberrate(dirs, -np.asarray(theta[4:7] if self.yaw_only else theta[6:9]))
+            for j in range(len(k)):
+                u = dirs[j, :2]
+                norm = float(np.hypot(*u))
+                if norm < 0.5:  # a line of sight far out of the ecliptic plane crosses it badly
+                    continue
+                u = u / norm
+                for b in bright:
+                    t = float((helio[b, :2] - p0) @ u)  # the probe at body - t u, t > 0: the body ahead
+                    if t <= 0:
+                        continue
+                    p = helio[b, :2] - t * u
+                    if float(np.sum((p - p0) ** 2)) > (WINDOW_SIGMAS * sigma) ** 2:
+                        continue
+                    if not (x0 - mx <= p[0] <= x1 + mx and z0 - mz <= p[1] <= z1 + mz):
+                        continue
+                    fp = float(at_prior.flux[b]) * (float(at_prior.distance[b]) / t) ** 2  # phase held at the prior's
+                    fd = float(k.flux[j])
+                    if not (fd <= fp * FLUX_FACTOR and (bool(k.saturated[j]) or fd * FLUX_FACTOR >= fp)):
+                        continue
+                    kept.append((float(np.sum((p - p0) ** 2)), c, at_prior.names[b], p, u, t / cam.fx))  # 1e6 km per px
+        if not kept:
+            notes.append(f"bodies: no body brighter than mag {PRIOR_BODY_MAG:g} on a line of sight within "
+                         f"{WINDOW_SIGMAS:g} sigma of the prior; position held")
+            return None
+        kept.sort(key=lambda a: a[0])
+        d2, c, name, p, u, km_per_px = kept[0]
+        rivals = [other for other in kept[1:] if float(np.linalg.norm(other[3] - p)) > sigma]
+        if rivals and (rivals[0][0] - d2) / sigma ** 2 < PRIOR_BODY_MARGIN:
+            apart = float(np.linalg.norm(rivals[0][3] - p))
+            notes.append(f"bodies: {len(kept)} body lines of sight near the prior disagree by {apart * UNITS_KM:.3g} km; "
+                         "position held")
+            return None
+        across = max(fit.sigma_px, BODY_SIGMA_SATURATED_PX[-1][1]) * km_per_px  # 1e6 km across the line
+        cov = fit.cov.copy()
+        uu = np.outer(u, u)
+        cov[:2, :] = 0.0
+        cov[:, :2] = 0.0
+        cov[:2, :2] = sigma ** 2 * uu + across ** 2 * (np.eye(2) - uu)
+        theta[:2] = p
+        notes.append(f"bodies: {c}:{name} and the prior (position across its line of sight from the image, along it "
+                     "the prior's)")
+        return PoseFit(theta=theta, cov=cov, rms_px=fit.rms_px, sigma_px=fit.sigma_px, matched=fit.matched,
+                       residuals=fit.residuals, free=fit.free, iterations=fit.iterations)
+
+    def _two_bodies(self, fit: PoseFit, detections: Mapping[str, Detections], usable: Mapping[str, Detections],
+                    prior: np.ndarray | None, epoch_tdb: str | None, notes: list[str]) -> tuple[PoseFit, bool]:
         """The star fit with the position fitted from the bodies in view, or the star fit unchanged (position held).
 
         Returns (fit, position observable).  The position is fitted only when ``MIN_BODIES``
@@ -558,7 +670,7 @@ class PoseSolver:
             fit = fit_pose(self.model, {**stars, **bodies}, fit.theta, self.free_with_position, iterations=10)
 
     def _result(self, fit: PoseFit, detected: dict[str, int], usable, mode: str, notes: list[str],
-                observable: bool | None = None) -> SolveResult:
+                observable: bool | None = None, fix: str = "") -> SolveResult:
         std = fit.std
         attitude = self.model.attitude(fit.theta)
         general = {}
@@ -575,7 +687,8 @@ class PoseSolver:
             sigma_x=float(std[0]), sigma_z=float(std[1]), sigma_y=float(std[2]),
             quat=tuple(float(v) for v in matrix_to_quaternion(attitude)), **general,
             matched={c: fit.matched.get(c, 0) for c in self.cameras}, detected=detected, rms_px=fit.rms_px, sigma_px=fit.sigma_px,
-            mode=mode, position_observable=self.position_free if observable is None else observable, note="; ".join(notes),
+            mode=mode, position_observable=self.position_free if observable is None else observable, position_fix=fix,
+            note="; ".join(notes),
         )
 
 
