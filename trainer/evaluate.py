@@ -83,16 +83,18 @@ def evaluate(run: Path, data_dir: Path, split: str = "test", which: str = "best"
     if codec.full:
         report.update(rig=check.config.get("rig", "seed"), attitude=check.config.get("attitude", "yaw"),
                       velocity=check.config.get("velocity", "none"), aberration=bool(check.config.get("aberration", False)))
-    if refine and codec.full:
-        raise TrainerError("--refine: the hybrid refines the seed's (x, z, yaw) poses; for general rigs run starnav solve")
+    hybrid_pred = None
     if refine:
         from trainer.refine import checkpoint_prior_sigma, refine as refine_poses
 
-        _, hybrid = refine_poses(check.config, data_dir, samples, pred, true, max(1, workers), checkpoint_prior_sigma(ckpt))
+        hybrid_pred, hybrid = refine_poses(check.config, data_dir, samples, pred, true, max(1, workers),
+                                           checkpoint_prior_sigma(ckpt))
         report.update(hybrid)
     report = finite_or_none(report)
     write_text_atomic(run / "report.json", json.dumps(report, indent=2) + "\n")
     write_text_atomic(run / f"predictions_{split}.csv", "\n".join(codec.prediction_lines(samples, pred)) + "\n")
+    if hybrid_pred is not None:  # the hybrid's poses, in the same columns (the solver's where it solved)
+        write_text_atomic(run / f"predictions_hybrid_{split}.csv", "\n".join(codec.prediction_lines(samples, hybrid_pred)) + "\n")
     from trainer.plots import full_pose_scatter, scatter
 
     title = f"{run.name}: {split} split, n={len(samples)}"
@@ -128,6 +130,19 @@ def format_full_pose_table(r: dict[str, Any]) -> str:
     ]
     if "velocity_rmse_kms" in r:
         rows.append(("velocity RMSE (km/s)", f(r["velocity_rmse_kms"]), f(r["baseline_velocity_rmse_kms"])))
+    if "hybrid_success_rate" in r:
+        rows += [
+            ("hybrid (network + solver) position RMSE (km)", f(r["hybrid_position_rmse_km"]), ""),
+            ("hybrid position median (km)", f(r["hybrid_position_median_km"]), ""),
+            ("hybrid attitude error median / p95 (deg)",
+             f"{f(r['hybrid_attitude_error_median_deg'])} / {f(r['hybrid_attitude_error_p95_deg'])}", ""),
+        ]
+        if "hybrid_velocity_rmse_kms" in r:
+            rows.append(("hybrid velocity RMSE (km/s)", f(r["hybrid_velocity_rmse_kms"]), ""))
+        rows += [
+            ("hybrid success rate / position fixed", f"{f(r['hybrid_success_rate'])} / {f(r['hybrid_position_fixed_rate'])}", ""),
+            ("hybrid seconds per pair", f(r.get("hybrid_seconds_per_pair")), ""),
+        ]
     return _table(_head(r), rows)
 
 

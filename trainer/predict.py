@@ -90,8 +90,6 @@ def run_predict(run: Path, inputs: Sequence[str], which: str = "best", device: s
         if not samples:
             raise TrainerError(f"--split {split}: no samples of {data} fall in this split")
         check_time_samples(ckpt["meta"], samples, str(data), lambda m: log(m, err=True))
-        if refine and codec.full:
-            raise TrainerError("--refine: the hybrid refines the seed's (x, z, yaw) poses; for general rigs run starnav solve")
         pred = predict_samples(ckpt, samples, dev)
         poses = [{"index": int(s.index), **p} for s, p in zip(samples, codec.pose_dicts(pred))]
         if refine:
@@ -133,15 +131,24 @@ def _refine_rows(poses: list[dict[str, Any]], config: dict[str, Any], data: Path
 
     from starnav.solve_dataset import solve_samples, solver_for
 
+    from trainer.refine import network_priors
+
     _, solver = solver_for(config, data)
-    y0 = 0.5 * sum(solver.bounds["y"])
-    priors = {s.index: np.array([pred["x"][k], pred["z"][k], y0, pred["yaw_deg"][k]]) for k, s in enumerate(samples)}
-    results = solve_samples(solver, samples, priors, prior_sigma=sigma)
+    results = solve_samples(solver, samples, network_priors(solver, samples, pred),
+                            prior_sigma=sigma if solver.yaw_only else None)
     for p in poses:
         r = results[p["index"]]
         if r.solved:
-            p["yaw_deg"] = r.yaw_deg
+            if "qw" in p:  # a full-pose network: the solver's attitude (and velocity)
+                p.update(qw=r.quat[0], qx=r.quat[1], qy=r.quat[2], qz=r.quat[3])
+                if "vx" in p and r.velocity is not None:
+                    p.update(vx=r.velocity[0], vy=r.velocity[1], vz=r.velocity[2])
+            else:
+                p["yaw_deg"] = r.yaw_deg
             if r.position_observable:
                 p["x"], p["z"] = r.x, r.z
-        p.update(status=r.status.replace(",", ";"), sigma_x_km=r.sigma_x * KM_PER_UNIT, sigma_z_km=r.sigma_z * KM_PER_UNIT,
+                if "y" in p:
+                    p["y"] = r.y
+        p.update(status=r.status.replace(",", ";"), position_fixed=int(r.solved and r.position_observable),
+                 sigma_x_km=r.sigma_x * KM_PER_UNIT, sigma_z_km=r.sigma_z * KM_PER_UNIT,
                  sigma_yaw_arcsec=r.sigma_yaw_deg * 3600.0 if math.isfinite(r.sigma_yaw_deg) else float("nan"))
