@@ -117,3 +117,58 @@ def test_solve_command_reports_the_position_from_the_bodies(tmp_path: Path):
     header = rows[0].split(",")
     observable = [int(row.split(",")[header.index("position_observable")]) for row in rows[1:]]
     assert sum(observable) == s["position_fitted"]
+
+
+def test_one_body_and_an_uncertain_prior_fix_the_position_across_its_line_of_sight(solar):
+    """Pose 0 sees only Saturn: with a prior off by 36e6 km, the position moves to the line's point nearest the prior."""
+    from starnav.bodies import body_view
+
+    config, _, renderer, solver = solar
+    pose = pose_of(config, 0)
+    truth = np.array([pose.x, pose.z])
+    prior_xz = truth + np.array([30.0, -20.0])  # 1e6 km
+    prior = np.array([prior_xz[0], prior_xz[1], pose.y, pose.yaw_deg, *pose.velocity])
+    images = _images(renderer, pose)
+    r = solver.solve(images, prior, pose.epoch_tdb, prior_sigma=(40.0, 5.0))
+    assert r.solved and r.position_observable and r.position_fix == "body+prior", (r.status, r.note)
+    assert "saturn and the prior" in r.note
+    view = body_view(config, pose)  # the label pose's line of sight to Saturn (geometry checked against ERFA)
+    u = view.unit[view.index("saturn")][:2]
+    u = u / np.linalg.norm(u)
+    expected = truth + float((prior_xz - truth) @ u) * u  # the true line's point nearest the prior
+    got = np.array([r.x, r.z])
+    assert np.linalg.norm(got - expected) * 1e6 < 1e6, (got, expected)  # km; the prior was 3.6e7 km off
+    assert np.linalg.norm(got - truth) < np.linalg.norm(prior_xz - truth)
+    # its 1-sigma: the prior's along the line, the image's (far smaller) across it
+    assert 30.0 < math.hypot(r.sigma_x, r.sigma_z) < 60.0
+    # an exact prior (no sigma) and no prior keep the position held: one body alone fixes nothing
+    assert not solver.solve(images, None, pose.epoch_tdb).position_observable
+    assert not solver.solve(images, prior, pose.epoch_tdb).position_observable
+
+
+def test_a_prior_csv_gives_the_attitude_as_a_yaw_or_a_quaternion(solar, tmp_path):
+    from starnav.dataset import DatasetError
+    from starnav.frames import matrix_to_quaternion, nearest_yaw_deg, quaternion_to_matrix, yaw_rotation
+    from starnav.solve_dataset import read_prior_csv
+
+    _, _, _, solver = solar
+    assert solver.yaw_only
+    q = matrix_to_quaternion(yaw_rotation(37.5))
+    tilted = matrix_to_quaternion(yaw_rotation(200.0) @ quaternion_to_matrix([math.cos(0.05), math.sin(0.05), 0.0, 0.0]))
+    path = tmp_path / "prior.csv"
+    path.write_text("index,x,z,y,qw,qx,qy,qz,vx,vy,vz\n"
+                    f"3,1.5,-2.0,0.0,{q[0]},{q[1]},{q[2]},{q[3]},1.0,2.0,3.0\n"
+                    f"4,0.0,0.0,0.0,{tilted[0]},{tilted[1]},{tilted[2]},{tilted[3]},,,\n")
+    table = read_prior_csv(path, solver)
+    assert table[3][:4] == pytest.approx([1.5, -2.0, 0.0, 37.5])
+    assert table[3][4:] == pytest.approx([1.0, 2.0, 3.0])  # the velocity goes on to a solver that fits it
+    assert table[4][3] == pytest.approx(200.0) and len(table[4]) == 4  # a small tilt about b1: its nearest yaw
+    assert nearest_yaw_deg(yaw_rotation(359.25)) == pytest.approx(359.25)
+    path.write_text("index,x,z,yaw_deg\n5,1.0,2.0,12.0\n")
+    assert read_prior_csv(path, solver)[5] == pytest.approx([1.0, 2.0, 0.5 * sum(solver.bounds["y"]), 12.0])
+    path.write_text("index,x,z,qw,qx,qy,qz\n6,1.0,2.0,0.9,0.1,0.0,0.0\n")
+    with pytest.raises(DatasetError, match="line 2.*unit quaternion"):
+        read_prior_csv(path, solver)
+    path.write_text("index,x,z\n6,1.0,2.0\n")
+    with pytest.raises(DatasetError, match="yaw_deg or qw,qx,qy,qz"):
+        read_prior_csv(path, solver)

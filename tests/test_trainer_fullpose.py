@@ -184,8 +184,43 @@ def test_a_full_pose_run_refuses_seed_data_and_wrong_image_counts(odd_run, odd_r
     two = [odd_rig_data / f"images/0000001_{c}.png" for c in ("nav", "side")]
     res = _starnav("predict", odd_run, *two, "--device", "cpu", code=2)
     assert len(res.stderr.strip().splitlines()) == 1 and "NAV.png SIDE.png BACK.png" in res.stderr
-    res = _starnav("eval", odd_run, odd_rig_data, "--refine", "--device", "cpu", code=2)
-    assert "starnav solve" in res.stderr
+
+
+@pytest.fixture(scope="module")
+def solar_run(tmp_path_factory) -> tuple[Path, Path]:
+    """16 solar samples at 256 px (enough stars for the solver) and a one-epoch full-pose run on them at 32 px."""
+    root = tmp_path_factory.mktemp("solar_refine")
+    data, run = root / "data", root / "run"
+    assert generate(["--preset", "solar", "--n", "16", "--resolution", "256", "--out", str(data), "--quiet"]) == 0
+    _starnav("train", data, "--out", run, "--arch", "resnet18", "--epochs", "1", "--image-size", "32", "--workers", "0",
+             "--device", "cpu", "--time-input")
+    return run, data
+
+
+def test_a_full_pose_run_refines_through_the_solver(solar_run):
+    """--refine on a full-pose run: the solver's attitude where it solves, the network's pose where it does not."""
+    run, data = solar_run
+    _starnav("eval", run, data, "--split", "all", "--refine", "--device", "cpu")
+    report = json.loads((run / "report.json").read_text())
+    odd_run = run
+    for key in ("hybrid_position_rmse_km", "hybrid_attitude_error_median_deg", "hybrid_success_rate",
+                "hybrid_position_fixed_rate"):
+        assert key in report, key
+    net = {r["index"]: r for r in csv.DictReader(open(odd_run / "predictions_all.csv"))}
+    hyb = {r["index"]: r for r in csv.DictReader(open(odd_run / "predictions_hybrid_all.csv"))}
+    assert net.keys() == hyb.keys() and len(net) == report["n"]
+    cols = ("x_pred", "z_pred", "y_pred", "qw_pred", "qx_pred", "qy_pred", "qz_pred")
+    kept = [i for i in net if all(net[i][c] == hyb[i][c] for c in cols)]
+    changed = [i for i in net if i not in kept]
+    assert changed and len(changed) == round(report["hybrid_success_rate"] * report["n"])  # exactly the solved ones moved
+    for i in changed:  # and those to the labels' attitude, far closer than the network's
+        assert float(hyb[i]["attitude_error_deg"]) < min(0.05, float(net[i]["attitude_error_deg"]))
+    assert 0 < report["hybrid_position_fixed_rate"] <= report["hybrid_success_rate"]
+    assert report["hybrid_position_rmse_km"] < report["position_rmse_km"]  # bodies fix some positions outright
+    # the same network as `starnav solve --prior RUN`: its quaternions become the yaw-only solver's priors
+    res = _starnav("solve", data, "--prior", run, "--out", run / "solve.csv", "--json", run / "solve.json")
+    summary = json.loads((run / "solve.json").read_text())
+    assert summary["solved"] == report["n"] and "prior window" in res.output
 
 
 @pytest.fixture(scope="module")
