@@ -95,6 +95,9 @@ MISSING_MAG = 4.0
 """A body at least this bright predicted inside a used camera must be detected, else the position is wrong."""
 PRIOR_BODY_MAG = 4.0
 """With an uncertain prior, a single body this bright or brighter may fix the position across its line of sight."""
+PRIOR_FAINT_WINDOW_PX = 20.0
+"""...and a fainter one (to the magnitude limit) where it is the only candidate detection within the prior's window
+around its predicted pixel, a window of at most this radius (far bodies: Uranus at 19 AU under a 5e7 km prior)."""
 PRIOR_BODY_MARGIN = 4.0
 """...and the nearest line's point must beat any other more than one prior sigma away by this much chi^2 (a
 likelihood ratio of e^2 = 7.4 under the prior); closer rivals hold the position."""
@@ -417,7 +420,7 @@ class PoseSolver:
         names = self.body_names
         helio = heliocentric_positions(self.config, epoch_tdb, names)
         at_prior = body_view_at(self.config, epoch_tdb, np.array([p0[0], p0[1], height]), names)
-        bright = [b for b, n in enumerate(at_prior.names) if n != "sun" and at_prior.mag[b] <= PRIOR_BODY_MAG]
+        bright = [b for b, n in enumerate(at_prior.names) if n != "sun" and at_prior.mag[b] <= self.config.mag_limit]
         attitude = self.model.attitude(theta)
         (x0, x1), (z0, z1) = self.bounds["x"], self.bounds["z"]
         mx, mz = 0.05 * (x1 - x0), 0.05 * (z1 - z0)
@@ -432,6 +435,17 @@ class PoseSolver:
                 from starnav.frames import aberrate
 
                 dirs = aberrate(dirs, -np.asarray(theta[4:7] if self.yaw_only else theta[6:9]))
+            # a body fainter than PRIOR_BODY_MAG is told from stars by its place: the only candidate within the
+            # prior's window around its predicted pixel, a window of at most PRIOR_FAINT_WINDOW_PX
+            pcol, prow, pin = cam.project(at_prior.unit, attitude, PRIOR_FAINT_WINDOW_PX)
+            placed = {}
+            for b in bright:
+                if at_prior.mag[b] <= PRIOR_BODY_MAG:
+                    continue
+                window = WINDOW_SIGMAS * sigma / float(at_prior.distance[b]) * cam.fx + BODY_EDGE_PX
+                near = np.flatnonzero(np.hypot(k.col - pcol[b], k.row - prow[b]) <= window)
+                if pin[b] and window <= PRIOR_FAINT_WINDOW_PX and len(near) == 1:
+                    placed[b] = int(near[0])
             for j in range(len(k)):
                 u = dirs[j, :2]
                 norm = float(np.hypot(*u))
@@ -439,6 +453,8 @@ class PoseSolver:
                     continue
                 u = u / norm
                 for b in bright:
+                    if at_prior.mag[b] > PRIOR_BODY_MAG and placed.get(b) != j:
+                        continue
                     t = float((helio[b, :2] - p0) @ u)  # the probe at body - t u, t > 0: the body ahead
                     if t <= 0:
                         continue
@@ -453,8 +469,7 @@ class PoseSolver:
                         continue
                     kept.append((float(np.sum((p - p0) ** 2)), c, at_prior.names[b], p, u, t / cam.fx))  # 1e6 km per px
         if not kept:
-            notes.append(f"bodies: no body brighter than mag {PRIOR_BODY_MAG:g} on a line of sight within "
-                         f"{WINDOW_SIGMAS:g} sigma of the prior; position held")
+            notes.append(f"bodies: no body on a line of sight within {WINDOW_SIGMAS:g} sigma of the prior; position held")
             return None
         kept.sort(key=lambda a: a[0])
         d2, c, name, p, u, km_per_px = kept[0]

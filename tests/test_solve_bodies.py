@@ -119,28 +119,36 @@ def test_solve_command_reports_the_position_from_the_bodies(tmp_path: Path):
     assert sum(observable) == s["position_fitted"]
 
 
-def test_one_body_and_an_uncertain_prior_fix_the_position_across_its_line_of_sight(solar):
-    """Pose 0 sees only Saturn: with a prior off by 36e6 km, the position moves to the line's point nearest the prior."""
+@pytest.mark.parametrize("index, body, sigma", [(0, "saturn", 40.0), (1, "mars", 40.0), (25, "venus", 40.0),
+                                                (8, "uranus", 30.0), (58, "uranus", 30.0)])
+def test_one_body_and_an_uncertain_prior_fix_the_position_across_its_line_of_sight(solar, index, body, sigma):
+    """A pose that sees one body: with a prior off by 36e6 km, the position moves to the line's point nearest the prior.
+
+    Saturn, Mars and Venus are told from stars by their flux; Uranus (mag 5.7) by its place, the only candidate in
+    the window a 3 x 30e6 km prior allows at 19 AU.
+    """
     from starnav.bodies import body_view
 
     config, _, renderer, solver = solar
-    pose = pose_of(config, 0)
+    pose = pose_of(config, index)
     truth = np.array([pose.x, pose.z])
     prior_xz = truth + np.array([30.0, -20.0])  # 1e6 km
     prior = np.array([prior_xz[0], prior_xz[1], pose.y, pose.yaw_deg, *pose.velocity])
     images = _images(renderer, pose)
-    r = solver.solve(images, prior, pose.epoch_tdb, prior_sigma=(40.0, 5.0))
+    r = solver.solve(images, prior, pose.epoch_tdb, prior_sigma=(sigma, 5.0))
     assert r.solved and r.position_observable and r.position_fix == "body+prior", (r.status, r.note)
-    assert "saturn and the prior" in r.note
-    view = body_view(config, pose)  # the label pose's line of sight to Saturn (geometry checked against ERFA)
-    u = view.unit[view.index("saturn")][:2]
+    assert f"{body} and the prior" in r.note
+    view = body_view(config, pose)  # the label pose's line of sight to the body (geometry checked against ERFA)
+    u = view.unit[view.index(body)][:2]
     u = u / np.linalg.norm(u)
     expected = truth + float((prior_xz - truth) @ u) * u  # the true line's point nearest the prior
     got = np.array([r.x, r.z])
     assert np.linalg.norm(got - expected) * 1e6 < 1e6, (got, expected)  # km; the prior was 3.6e7 km off
     assert np.linalg.norm(got - truth) < np.linalg.norm(prior_xz - truth)
     # its 1-sigma: the prior's along the line, the image's (far smaller) across it
-    assert 30.0 < math.hypot(r.sigma_x, r.sigma_z) < 60.0
+    assert 0.75 * sigma < math.hypot(r.sigma_x, r.sigma_z) < 1.5 * sigma
+    if body == "uranus":  # a prior too wide to place a faint body (a 28 px window at 60e6 km) does not use it
+        assert not solver.solve(images, prior, pose.epoch_tdb, prior_sigma=(60.0, 5.0)).position_observable
     # an exact prior (no sigma) and no prior keep the position held: one body alone fixes nothing
     assert not solver.solve(images, None, pose.epoch_tdb).position_observable
     assert not solver.solve(images, prior, pose.epoch_tdb).position_observable
