@@ -82,6 +82,8 @@ BLEND_PX = 5.0
 CROWD_PX = 6.0
 CROWD_CONTRAST = 0.02
 """A body with a catalogue star within CROWD_PX brighter than this share of its detected flux is not used."""
+CROWD_PSF_SIGMAS = 3.0
+"""...and within its blob's radius plus this many PSF sigmas: beyond that a star's light does not reach the blob."""
 BODY_SIGMA_SATURATED_PX = ((45, 0.02), (50, 0.05), (None, 0.08))
 """Centroid 1-sigma per axis of a saturated body by its blob's pixel count (below 45, below 50, more), at least the
 stars' sigma: measured on 512 px reference renders (0.018, 0.037 and 0.069 px RMS; unsaturated bodies: the stars'
@@ -616,7 +618,8 @@ class PoseSolver:
                 sflux = self.sky.flux[self.candidates[c][sin]]
                 clear = np.ones(len(d), dtype=bool)
                 for j in range(len(d)) if tree is not None else ():
-                    near = tree.query_ball_point([col[sel[r[j]]], row[sel[r[j]]]], CROWD_PX)
+                    reach = min(CROWD_PX, math.sqrt(k.npix[d[j]] / math.pi) + CROWD_PSF_SIGMAS * self.config.psf_sigma)
+                    near = tree.query_ball_point([col[sel[r[j]]], row[sel[r[j]]]], reach)
                     clear[j] = not near or float(np.max(sflux[near])) < CROWD_CONTRAST * k.flux[d[j]]
                 d, r = d[clear], r[clear]
             if not len(d):
