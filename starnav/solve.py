@@ -135,8 +135,9 @@ class SolveResult:
     mode: str = "lost-in-space"
     position_observable: bool = True
     position_fix: str = ""
-    """How the position was fixed: "bodies" (two or more, from the images alone), "body+prior" (one body's line of
-    sight with an uncertain prior: across the line from the image, along it the prior's) or "" (stars / held)."""
+    """How the position was fixed: "stars" (a star distance model that makes it observable), "bodies" (two or more,
+    from the images alone), "body+prior" (one body's line of sight with an uncertain prior: across the line from the
+    image, along it the prior's) or "" (held)."""
     note: str = ""
 
     @property
@@ -705,7 +706,8 @@ class PoseSolver:
             sigma_x=float(std[0]), sigma_z=float(std[1]), sigma_y=float(std[2]),
             quat=tuple(float(v) for v in matrix_to_quaternion(attitude)), **general,
             matched={c: fit.matched.get(c, 0) for c in self.cameras}, detected=detected, rms_px=fit.rms_px, sigma_px=fit.sigma_px,
-            mode=mode, position_observable=self.position_free if observable is None else observable, position_fix=fix,
+            mode=mode, position_observable=self.position_free if observable is None else observable,
+            position_fix=fix or ("stars" if observable is None and self.position_free else ""),
             note="; ".join(notes),
         )
 

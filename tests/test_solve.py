@@ -120,6 +120,7 @@ def test_real_renders_lost_in_space_and_with_prior_agree(setup):
             assert np.hypot(r.x - pose.x, r.z - pose.z) * 1e6 < 6 * np.hypot(bound.crb_x_km, bound.crb_z_km)
             assert _yaw_err(r.yaw_deg, pose.yaw_deg) * 3600 < 6 * bound.crb_yaw_arcsec + 0.5
         assert abs(lost.x - prior.x) * 1e6 < 50 and _yaw_err(lost.yaw_deg, prior.yaw_deg) * 3600 < 0.05
+        assert lost.position_fix == prior.position_fix == "stars"  # the sphere's stars fix the position
 
 
 def test_physical_sky_solves_yaw_and_calls_position_unobservable():
@@ -128,7 +129,7 @@ def test_physical_sky_solves_yaw_and_calls_position_unobservable():
     renderer, solver = ReferenceRenderer(config, sky), PoseSolver(config, sky)
     pose = sample_pose(config.seed, 3, config.sampler, config.position_range)
     r = solver.solve(_render(renderer, pose))
-    assert r.solved and not r.position_observable
+    assert r.solved and not r.position_observable and r.position_fix == ""
     assert _yaw_err(r.yaw_deg, pose.yaw_deg) * 3600 < 5.0
     assert r.sigma_x * 1e6 >= 1e7 and r.sigma_z * 1e6 >= 1e7  # km: never a confident position
 

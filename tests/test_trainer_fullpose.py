@@ -217,6 +217,15 @@ def test_a_full_pose_run_refines_through_the_solver(solar_run):
         assert float(hyb[i]["attitude_error_deg"]) < min(0.05, float(net[i]["attitude_error_deg"]))
     assert 0 < report["hybrid_position_fixed_rate"] <= report["hybrid_success_rate"]
     assert report["hybrid_position_rmse_km"] < report["position_rmse_km"]  # bodies fix some positions outright
+    # `starnav predict --refine` gives the same poses, and says which positions the solver fixed and how
+    _starnav("predict", run, data, "--split", "all", "--refine", "--out", run / "refined.csv", "--device", "cpu")
+    refined = {r["index"]: r for r in csv.DictReader(open(run / "refined.csv"))}
+    assert refined.keys() == hyb.keys()
+    for i, r in refined.items():
+        for c in ("x", "z", "qw", "qx", "qy", "qz"):
+            assert float(r[c]) == pytest.approx(float(hyb[i][f"{c}_pred"]), abs=1e-9), (i, c)
+        assert r["position_fix"] in ("bodies", "body+prior", "") and int(r["position_fixed"]) == (r["position_fix"] != "")  # real sky
+    assert sum(int(r["position_fixed"]) for r in refined.values()) == round(report["hybrid_position_fixed_rate"] * report["n"])
     # the same network as `starnav solve --prior RUN`: its quaternions become the yaw-only solver's priors
     res = _starnav("solve", data, "--prior", run, "--out", run / "solve.csv", "--json", run / "solve.json")
     summary = json.loads((run / "solve.json").read_text())

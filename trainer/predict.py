@@ -63,7 +63,9 @@ def run_predict(run: Path, inputs: Sequence[str], which: str = "best", device: s
     their own ``epoch_tdb``; ``epoch`` is refused there).
 
     With ``refine`` (a DATA_DIR only) each pose seeds the pose solver; solved samples take the
-    solver's pose and every row gains ``status``, ``sigma_x_km``, ``sigma_z_km`` and ``sigma_yaw_arcsec``.
+    solver's attitude (and velocity), and its position where it fixed one, and every row gains ``status``,
+    ``position_fixed`` (0/1), ``position_fix`` ("stars", "bodies", "body+prior" or ""), ``sigma_x_km``, ``sigma_z_km`` and
+    ``sigma_yaw_arcsec``.
     """
     ckpt = checkpoint.load(checkpoint.find(Path(run), which))
     dev = resolve_device(device)
@@ -149,6 +151,6 @@ def _refine_rows(poses: list[dict[str, Any]], config: dict[str, Any], data: Path
                 p["x"], p["z"] = r.x, r.z
                 if "y" in p:
                     p["y"] = r.y
-        p.update(status=r.status.replace(",", ";"), position_fixed=int(r.solved and r.position_observable),
+        p.update(status=r.status.replace(",", ";"), position_fixed=int(r.solved and r.position_observable), position_fix=r.position_fix,
                  sigma_x_km=r.sigma_x * KM_PER_UNIT, sigma_z_km=r.sigma_z * KM_PER_UNIT,
                  sigma_yaw_arcsec=r.sigma_yaw_deg * 3600.0 if math.isfinite(r.sigma_yaw_deg) else float("nan"))
