@@ -412,7 +412,9 @@ class PoseSolver:
         and the detected flux matches the body's at that distance (within FLUX_FACTOR).  The
         kept pairs must agree on the position (within one prior sigma; the Earth and the Moon in
         one blob do), or the nearest must be PRIOR_BODY_MARGIN in chi^2 more probable than any
-        other answer; otherwise the position is held.
+        other answer; otherwise the position is held.  No crowding test here: a centroid pulled by a
+        neighbour star moves the line by the pull times the distance (0.1 px at 19 AU at 256 px: about
+        1e6 km), far below the prior's sigma along it.
         """
         from starnav.bodies import body_view_at, heliocentric_positions
 
