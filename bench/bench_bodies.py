@@ -1,10 +1,11 @@
 """Bench for issue 12: the position bound with the Sun, Moon and planets as beacons, and the cost of rendering them.
 
-    python bench/bench_bodies.py [--poses 200] [--sigma 0.05 0.008] [--resolutions 512 2048] [--render 20]
+    python bench/bench_bodies.py [--poses 200] [--sigma 0.05 0.008] [--resolutions 512 2048] [--render 20] [--rig RIG]
 
 For each resolution and centroid noise: ``starnav observe --preset solar``'s figures (medians over
 poses, best decile, the fraction of poses under 10,000 and 2,000 km) beside the stars alone; then the
-reference renderer's seconds per sample of the solar preset with and without bodies.
+reference renderer's seconds per sample of the solar preset with and without bodies.  ``--rig``: another
+rig than the preset's ``ecliptic4`` (``ecliptic6``: the whole ecliptic in view).
 """
 
 from __future__ import annotations
@@ -24,35 +25,45 @@ from starnav.poses import pose_of  # noqa: E402
 from starnav.sky import load_sky  # noqa: E402
 
 
-def bound_rows(poses: int, sigmas: list[float], resolutions: list[int]) -> None:
-    """Print one row per (resolution, sigma)."""
-    print("| px | sigma px | bodies/pose | Sun-flagged fore, aft | x, z, y median (km) | best decile | poses < 10,000 km | < 2,000 km | stars alone (median x) |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+def bound_rows(poses: int, sigmas: list[float], resolutions: list[int], rig: str | None = None) -> None:
+    """Print one row per (resolution, sigma); ``rig``: the preset's when None."""
+    extra = {"rig": rig} if rig else {}
+    names = None
     for res in resolutions:
-        config = resolve({"preset": "solar", "resolution": res})
+        config = resolve({"preset": "solar", "resolution": res, **extra})
         sky = load_sky(config)
+        if names is None:
+            from starnav.rigs import load_rig
+
+            names = [c.name for c in load_rig(config.rig, config.resolution, config.fov_deg).cameras]
+            print(f"rig: {config.rig}")
+            print(f"| px | sigma px | bodies/pose | Sun-flagged {', '.join(names)} | x, z, y median (km) | best decile | "
+                  "poses < 10,000 km | < 2,000 km | stars alone (median x) |")
+            print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
         for sigma in sigmas:
             r = observability(sky, config, sigma, poses)
             worst = np.array([max(p["crb_x_km"], p["crb_z_km"], p["crb_y_km"]) for p in r["per_pose"]])
-            print(f"| {res} | {sigma:g} | {r['bodies_in_view_mean']:.2f} | {100 * r['sun_in_view_fraction'][2]:.0f}%, "
-                  f"{100 * r['sun_in_view_fraction'][3]:.0f}% | {r['crb_x_km']:.3g}, {r['crb_z_km']:.3g}, {r['crb_y_km']:.3g} | "
+            flagged = ", ".join(f"{100 * f:.0f}%" for f in r["sun_in_view_fraction"])
+            print(f"| {res} | {sigma:g} | {r['bodies_in_view_mean']:.2f} | {flagged} "
+                  f"| {r['crb_x_km']:.3g}, {r['crb_z_km']:.3g}, {r['crb_y_km']:.3g} | "
                   f"{r['crb_x_km_p10']:.3g}, {r['crb_z_km_p10']:.3g}, {r['crb_y_km_p10']:.3g} | {100 * np.mean(worst < 1e4):.0f}% | "
                   f"{100 * np.mean(worst < 2e3):.0f}% | {r['crb_x_km_stars_only']:.3g} |", flush=True)
 
 
-def render_seconds(n: int, resolution: int = 512) -> None:
-    """Seconds per sample (all four cameras) of the solar preset, with and without bodies."""
+def render_seconds(n: int, resolution: int = 512, rig: str | None = None) -> None:
+    """Seconds per sample (all the rig's cameras) of the solar preset, with and without bodies."""
     from starnav.reference import ReferenceRenderer
 
     for bodies in ("all", "none"):
-        config = resolve({"preset": "solar", "resolution": resolution, "bodies": bodies})
+        config = resolve({"preset": "solar", "resolution": resolution, "bodies": bodies, **({"rig": rig} if rig else {})})
         renderer = ReferenceRenderer(config, load_sky(config))
         t = time.perf_counter()
         for i in range(n):
             pose = pose_of(config, i)
             for cam in renderer.cameras:
                 renderer.render_lit(pose, cam)
-        print(f"render --bodies {bodies}: {(time.perf_counter() - t) / n:.4f} s/sample ({resolution} px, 4 cameras, {n} samples)")
+        print(f"render --bodies {bodies}: {(time.perf_counter() - t) / n:.4f} s/sample ({resolution} px, "
+              f"{len(renderer.cameras)} cameras, {n} samples)")
 
 
 def main() -> None:
@@ -62,10 +73,11 @@ def main() -> None:
     p.add_argument("--sigma", type=float, nargs="+", default=[0.05, 0.008])
     p.add_argument("--resolutions", type=int, nargs="+", default=[512, 2048])
     p.add_argument("--render", type=int, default=20, help="samples to time (0: skip)")
+    p.add_argument("--rig", default=None, help="a rig other than the preset's ecliptic4 (e.g. ecliptic6)")
     a = p.parse_args()
-    bound_rows(a.poses, a.sigma, a.resolutions)
+    bound_rows(a.poses, a.sigma, a.resolutions, a.rig)
     if a.render:
-        render_seconds(a.render)
+        render_seconds(a.render, rig=a.rig)
 
 
 if __name__ == "__main__":

@@ -67,7 +67,7 @@ def build_parser(prog: str = "starnav gen", default_engine: str = "reference") -
     p.add_argument("--randomize", default=None, help="TOML file of per-parameter sensor distributions, drawn per sample")
     p.add_argument("--raw", action="store_true", help="write the sensor's ADU as uint16 grey PNGs (and EXRs) instead of developed images")
     p.add_argument("--workers", type=int, default=d.workers, help="processes rendering in parallel (reference engine only)")
-    p.add_argument("--rig", default=None, help="camera rig: seed (default), tracker3, ecliptic4 or a rig .toml file")
+    p.add_argument("--rig", default=None, help="camera rig: seed (default), tracker3, ecliptic4, ecliptic6 or a rig .toml file")
     p.add_argument("--attitude", default=d.attitude, help="yaw (default), uniform (on SO(3)) or cone:RA,DEC,DEG")
     p.add_argument("--velocity", default=None, help="none (default), orbital or uniform:KMS (km/s)")
     p.add_argument("--y-range", type=float, default=d.y_range, help="y drawn within +-Y (1e6 km; uniform sampler)")

@@ -9,7 +9,11 @@ A rig is an ordered list of :class:`starnav.frames.CameraModel`.  Built-in rigs:
   20 deg, 1024 x 1024 px;
 * ``ecliptic4``: ``top`` and ``bottom`` as the seed's, plus ``fore`` (+b1) and ``aft``
   (-b1) looking along the body's b1-b2 plane (the ecliptic plane for a yaw-only
-  attitude), at the configuration's size and field of view.
+  attitude), at the configuration's size and field of view;
+* ``ecliptic6``: six cameras around the body's b1-b2 plane, ``az000`` (+b1), ``az060``, ...,
+  ``az300`` at azimuths 60 deg apart from +b1 toward +b2, up = +b3, at the configuration's size
+  and field of view (at 60 deg the whole ecliptic band is in view: the Moon and planets
+  wherever they are).
 
 A rig file::
 
@@ -42,7 +46,7 @@ import numpy as np
 from starnav.config import ConfigError
 from starnav.frames import SEED_MOUNTS, CameraModel, mount_from
 
-BUILTIN_RIGS = ("seed", "tracker3", "ecliptic4")
+BUILTIN_RIGS = ("seed", "tracker3", "ecliptic4", "ecliptic6")
 _NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_-]{0,31}$")
 _RESERVED = {"index", "x", "z", "y", "qw", "qx", "qy", "qz", "yaw_deg", "theta", "vx", "vy", "vz"}
 _REQUIRED = ("name", "forward", "up", "width", "height", "hfov_deg")
@@ -91,6 +95,12 @@ def builtin_rig(name: str, resolution: int, fov_deg: float) -> Rig:
         extra = (_square("fore", mount_from([1, 0, 0], [0, 0, 1]), resolution, fov_deg),
                  _square("aft", mount_from([-1, 0, 0], [0, 0, 1]), resolution, fov_deg))
         return Rig("ecliptic4", seed + extra)
+    if name == "ecliptic6":
+        cams = []
+        for az in range(0, 360, 60):
+            a = math.radians(az)
+            cams.append(_square(f"az{az:03d}", mount_from([math.cos(a), math.sin(a), 0.0], [0, 0, 1]), resolution, fov_deg))
+        return Rig("ecliptic6", tuple(cams))
     raise ConfigError(f"--rig: unknown rig {name!r}; choose {', '.join(BUILTIN_RIGS)} or a .toml file")
 
 

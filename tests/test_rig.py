@@ -218,3 +218,21 @@ def test_solver_fits_the_full_pose_and_velocity_on_tracker3(tmp_path):
         assert np.linalg.norm(np.subtract(r.velocity, s.velocity)) < 1.5  # km/s; the bound is ~0.1 km/s at 0.008 px
         assert r.sigma_x * 1e6 > 1e7  # position stays unobservable on the real sky
 
+
+
+def test_ecliptic6_is_ecliptic4s_fore_camera_turned_about_b3_and_sees_the_whole_ecliptic():
+    rig6, rig4 = builtin_rig("ecliptic6", 128, 60.0), builtin_rig("ecliptic4", 128, 60.0)
+    fore = next(c for c in rig4.cameras if c.name == "fore")
+    assert [c.name for c in rig6.cameras] == ["az000", "az060", "az120", "az180", "az240", "az300"]
+    for k, cam in enumerate(rig6.cameras):
+        a = np.radians(60.0 * k)
+        turn = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])  # about b3
+        assert np.allclose(cam.mount, fore.mount @ turn.T, atol=1e-12)
+        assert (cam.width, cam.height, cam.hfov_deg) == (128, 128, 60.0)
+    az = np.radians(np.arange(0.0, 360.0, 0.25))
+    ring = np.stack([np.cos(az), np.sin(az), np.zeros_like(az)], axis=1)  # the body's b1-b2 plane
+    seen = np.zeros(len(az), dtype=bool)
+    for cam in rig6.cameras:
+        seen |= cam.project(ring, np.eye(3), 0.5)[2]  # 60 deg cameras tile it: the seams are their edges
+    assert seen.all()
+    assert abs(np.mean(fore.project(ring, np.eye(3), 0.5)[2]) - 1 / 6) < 0.01  # one camera: a sixth of the ring
