@@ -180,3 +180,23 @@ def test_a_prior_csv_gives_the_attitude_as_a_yaw_or_a_quaternion(solar, tmp_path
     path.write_text("index,x,z\n6,1.0,2.0\n")
     with pytest.raises(DatasetError, match="yaw_deg or qw,qx,qy,qz"):
         read_prior_csv(path, solver)
+
+
+def test_the_whole_ecliptic_in_view_fixes_most_positions_lost_in_space():
+    """ecliptic6 (six 60 deg cameras around the ecliptic): most poses show two or more bodies, and the solver fixes them."""
+    config = resolve({"preset": "solar", "rig": "ecliptic6", "resolution": 256, "n": 1, "out": "unused"})
+    sky = load_sky(config)
+    renderer, solver = ReferenceRenderer(config, sky), PoseSolver(config, sky)
+    fixed = 0
+    for index in range(6):
+        pose = pose_of(config, index)
+        r = solver.solve(_images(renderer, pose), None, pose.epoch_tdb)
+        assert r.solved, r.status
+        if r.position_observable:
+            fixed += 1
+            assert r.position_fix == "bodies"
+            err, sigma = _error_km(r, pose), math.hypot(r.sigma_x, r.sigma_z) * 1e6
+            assert err < 5.0 * sigma and err < 2e6, (index, err, sigma, r.note)  # km; the range is 2e8 km across
+        else:
+            assert math.hypot(r.sigma_x, r.sigma_z) * 1e6 > 1e8  # held, and says so
+    assert fixed >= 4
