@@ -386,7 +386,7 @@ class PoseSolver:
 
         The images alone fix the position where ``MIN_BODIES`` bodies match (:meth:`_two_bodies`,
         fix "bodies").  Failing that, an uncertain prior (``prior_sigma``: a network's poses) and
-        one bright body's line of sight give the point of that line nearest the prior
+        one body's line of sight give the point of that line nearest the prior
         (:meth:`_one_body_with_prior`, fix "body+prior").  Otherwise the position is held.
         """
         got, observable = self._two_bodies(fit, detections, usable, prior, epoch_tdb, notes)
@@ -399,7 +399,7 @@ class PoseSolver:
 
     def _one_body_with_prior(self, fit: PoseFit, detections: Mapping[str, Detections], prior: np.ndarray,
                              prior_sigma: tuple[float, float], epoch_tdb: str, notes: list[str]) -> PoseFit | None:
-        """The star fit with its position moved to the point of one bright body's line of sight nearest the prior, or None.
+        """The star fit with its position moved to the point of one body's line of sight nearest the prior, or None.
 
         A probe that sees one body of known position lies on the line through the body along
         the detection's (de-aberrated) line of sight: the image fixes the position across that
@@ -407,7 +407,10 @@ class PoseSolver:
         prior of 1-sigma ``prior_sigma[0]`` per axis, the most probable position is the line's
         point nearest the prior (in the ecliptic plane, label y held), with the prior's sigma
         along the line.  Each candidate detection no star explains is paired with each body of
-        magnitude <= PRIOR_BODY_MAG (bright enough for its flux to tell it from stars); a pair
+        magnitude <= PRIOR_BODY_MAG (bright enough for its flux to tell it from stars), and with
+        each fainter one (to the magnitude limit) of which it is the only candidate within the
+        prior's window around the body's predicted pixel, a window of at most
+        PRIOR_FAINT_WINDOW_PX (a far body under a narrow prior: its place tells it).  A pair
         is kept when its point lies within WINDOW_SIGMAS of the prior, inside the sampled range,
         and the detected flux matches the body's at that distance (within FLUX_FACTOR).  The
         kept pairs must agree on the position (within one prior sigma; the Earth and the Moon in
