@@ -83,12 +83,14 @@ def solver_prior(solver: PoseSolver, x: float, z: float, y: float, yaw_deg: floa
     either converts to the other: a yaw-only solver takes the yaw of the quaternion's
     nearest yaw-only attitude (:func:`starnav.frames.nearest_yaw_deg`), a general one the
     quaternion of the yaw.  ``velocity`` (km/s, world) is passed on where the solver fits one
-    and it is finite.
+    and it is finite.  ``y`` is clipped to the sampled range (a range of zero width, as the
+    ecliptic presets' y = 0, holds it there).
     """
     from starnav.frames import matrix_to_quaternion, nearest_yaw_deg, quaternion_to_matrix, yaw_rotation
 
     if quat is None and yaw_deg is None:
         raise ValueError("a prior needs yaw_deg or quat")
+    y = min(max(float(y), solver.bounds["y"][0]), solver.bounds["y"][1])
     v = None if velocity is None else np.asarray(velocity, dtype=np.float64)
     v = v if v is not None and v.shape == (3,) and np.all(np.isfinite(v)) else None
     if solver.yaw_only:
