@@ -202,12 +202,11 @@ def test_a_full_pose_run_refines_through_the_solver(solar_run):
     run, data = solar_run
     _starnav("eval", run, data, "--split", "all", "--refine", "--device", "cpu")
     report = json.loads((run / "report.json").read_text())
-    odd_run = run
     for key in ("hybrid_position_rmse_km", "hybrid_attitude_error_median_deg", "hybrid_success_rate",
                 "hybrid_position_fixed_rate"):
         assert key in report, key
-    net = {r["index"]: r for r in csv.DictReader(open(odd_run / "predictions_all.csv"))}
-    hyb = {r["index"]: r for r in csv.DictReader(open(odd_run / "predictions_hybrid_all.csv"))}
+    net = {r["index"]: r for r in csv.DictReader(open(run / "predictions_all.csv"))}
+    hyb = {r["index"]: r for r in csv.DictReader(open(run / "predictions_hybrid_all.csv"))}
     assert net.keys() == hyb.keys() and len(net) == report["n"]
     cols = ("x_pred", "z_pred", "y_pred", "qw_pred", "qx_pred", "qy_pred", "qz_pred")
     kept = [i for i in net if all(net[i][c] == hyb[i][c] for c in cols)]
@@ -224,7 +223,8 @@ def test_a_full_pose_run_refines_through_the_solver(solar_run):
     for i, r in refined.items():
         for c in ("x", "z", "qw", "qx", "qy", "qz"):
             assert float(r[c]) == pytest.approx(float(hyb[i][f"{c}_pred"]), abs=1e-9), (i, c)
-        assert r["position_fix"] in ("bodies", "body+prior", "") and int(r["position_fixed"]) == (r["position_fix"] != "")  # real sky
+        # on the real sky only bodies fix a position (never "stars")
+        assert r["position_fix"] in ("bodies", "body+prior", "") and int(r["position_fixed"]) == (r["position_fix"] != "")
     assert sum(int(r["position_fixed"]) for r in refined.values()) == round(report["hybrid_position_fixed_rate"] * report["n"])
     # the same network as `starnav solve --prior RUN`: its quaternions become the yaw-only solver's priors
     res = _starnav("solve", data, "--prior", run, "--out", run / "solve.csv", "--json", run / "solve.json")

@@ -129,8 +129,6 @@ def _refine_rows(poses: list[dict[str, Any]], config: dict[str, Any], data: Path
     """Replace solved rows' poses by the solver's and add its status and 1-sigma columns (``sigma``: the prior's window)."""
     import math
 
-    import numpy as np
-
     from starnav.solve_dataset import solve_samples, solver_for
 
     from trainer.refine import network_priors
