@@ -97,7 +97,7 @@ def run_predict(run: Path, inputs: Sequence[str], which: str = "best", device: s
         if refine:
             from trainer.refine import checkpoint_prior_sigma
 
-            _refine_rows(poses, check.config, data, samples, pred, checkpoint_prior_sigma(ckpt))
+            _refine_rows(poses, check.config, data, samples, pred, codec, checkpoint_prior_sigma(ckpt))
     else:
         raise TrainerError(f"give {' '.join(c.upper() + '.png' for c in cameras)} (one image per camera) or one DATA_DIR")
     if refine and images:
@@ -125,30 +125,24 @@ def run_predict(run: Path, inputs: Sequence[str], which: str = "best", device: s
     return poses
 
 
-def _refine_rows(poses: list[dict[str, Any]], config: dict[str, Any], data: Path, samples, pred, sigma=None) -> None:
-    """Replace solved rows' poses by the solver's and add its status and 1-sigma columns (``sigma``: the prior's window)."""
+def _refine_rows(poses: list[dict[str, Any]], config: dict[str, Any], data: Path, samples, pred, codec,
+                 sigma=None) -> None:
+    """Replace the rows' poses by the hybrid's (:func:`trainer.refine.hybrid_poses`) and add the solver's status and 1-sigma columns.
+
+    ``sigma``: the prior's window (see :func:`trainer.refine.refine`).
+    """
     import math
 
     from starnav.solve_dataset import solve_samples, solver_for
 
-    from trainer.refine import network_priors
+    from trainer.refine import hybrid_poses, network_priors
 
     _, solver = solver_for(config, data)
     results = solve_samples(solver, samples, network_priors(solver, samples, pred),
                             prior_sigma=sigma if solver.yaw_only else None)
-    for p in poses:
+    for p, h in zip(poses, codec.pose_dicts(hybrid_poses(pred, samples, results))):
         r = results[p["index"]]
-        if r.solved:
-            if "qw" in p:  # a full-pose network: the solver's attitude (and velocity)
-                p.update(qw=r.quat[0], qx=r.quat[1], qy=r.quat[2], qz=r.quat[3])
-                if "vx" in p and r.velocity is not None:
-                    p.update(vx=r.velocity[0], vy=r.velocity[1], vz=r.velocity[2])
-            else:
-                p["yaw_deg"] = r.yaw_deg
-            if r.position_observable:
-                p["x"], p["z"] = r.x, r.z
-                if "y" in p:
-                    p["y"] = r.y
+        p.update(h)
         p.update(status=r.status.replace(",", ";"), position_fixed=int(r.solved and r.position_observable), position_fix=r.position_fix,
                  sigma_x_km=r.sigma_x * KM_PER_UNIT, sigma_z_km=r.sigma_z * KM_PER_UNIT,
                  sigma_yaw_arcsec=r.sigma_yaw_deg * 3600.0 if math.isfinite(r.sigma_yaw_deg) else float("nan"))
