@@ -1,6 +1,6 @@
 """Benchmark: the sensor model's rendering cost on top of the reference renderer, at 512 px.
 
-    python bench/bench_sensor.py [--n 40] [--resolution 512] [--repeats 3]
+    python bench/bench_sensor.py [--n 40] [--resolution 512] [--repeats 3] [--deflate auto|isal,zlib,...]
 
 Runs the real generator (`starnav.generate.run`, one process, into a temporary folder,
 PNG encoding and atomic writes included) for ``--sensor ideal`` (today's sparse path),
@@ -11,6 +11,9 @@ median as what a busy machine gives).  "The reference renderer's time" is the id
 the same command with ``--sensor ideal`` (setup, rendering, PNG encoding and writes).
 Every run() includes its own setup (catalogue, renderer); the sensor's per-process caches
 (fixed patterns, background maps, the normal table) are warm after the first repeat.
+``--deflate`` names the PNG deflate backends to time (``starnav.pngio.set_deflate``; default
+``auto``, the fastest installed: isal with the README's install), each with its own ideal
+baseline, all interleaved in the same repeats.
 """
 
 from __future__ import annotations
@@ -85,29 +88,40 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--resolution", type=int, default=512)
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--sensors", default="ideal,startracker,cheap")
+    p.add_argument("--deflate", default="auto", help="comma-separated PNG deflate backends (auto, isal, zlib-ng, zlib)")
     p.add_argument("--image", type=Path, default=None, help="draw docs/images/sensors.png instead")
     a = p.parse_args(argv)
     if a.image is not None:
         picture(a.image)
         return 0
+    from starnav import pngio
+
     sensors = a.sensors.split(",")
-    times: dict[str, list[float]] = {s: [] for s in sensors}
+    backends = [pngio.set_deflate(name) for name in a.deflate.split(",")]  # ImportError names a missing one
+    times: dict[tuple[str, str], list[float]] = {(b, s): [] for b in backends for s in sensors}
     load_before = _load()
-    for _ in range(a.repeats):
-        for s in sensors:
-            times[s].append(time_sensor(s, a.n, a.resolution))
+    try:
+        for _ in range(a.repeats):
+            for b in backends:
+                pngio.set_deflate(b)
+                for s in sensors:
+                    times[(b, s)].append(time_sensor(s, a.n, a.resolution))
+    finally:
+        pngio.set_deflate("auto")
     load_after = _load()
     print(f"command: python bench/bench_sensor.py --n {a.n} --resolution {a.resolution} --repeats {a.repeats}"
-          + ("" if a.sensors == "ideal,startracker,cheap" else f" --sensors {a.sensors}"))
+          + ("" if a.sensors == "ideal,startracker,cheap" else f" --sensors {a.sensors}")
+          + ("" if a.deflate == "auto" else f" --deflate {a.deflate}"))
     print(f"machine: {describe_machine()}")
     print(f"load average (1, 5, 15 min): before {load_before}, after {load_after}")
-    best0, med0 = min(times[sensors[0]]) / a.n, statistics.median(times[sensors[0]]) / a.n
-    print(f"| sensor | ms/pair best | ms/pair median | pairs/s (best) | overhead over {sensors[0]}: best | median |")
-    print("| --- | --- | --- | --- | --- | --- |")
-    for s in sensors:
-        best, med = min(times[s]) / a.n, statistics.median(times[s]) / a.n
-        print(f"| {s} | {1000 * best:.1f} | {1000 * med:.1f} | {1 / best:.1f} | {100 * (best / best0 - 1):+.0f}% "
-              f"| {100 * (med / med0 - 1):+.0f}% |")
+    print(f"| deflate | sensor | ms/pair best | ms/pair median | pairs/s (best) | overhead over {sensors[0]}: best | median |")
+    print("| --- | --- | --- | --- | --- | --- | --- |")
+    for b in backends:
+        best0, med0 = min(times[(b, sensors[0])]) / a.n, statistics.median(times[(b, sensors[0])]) / a.n
+        for s in sensors:
+            best, med = min(times[(b, s)]) / a.n, statistics.median(times[(b, s)]) / a.n
+            print(f"| {b} | {s} | {1000 * best:.1f} | {1000 * med:.1f} | {1 / best:.1f} | {100 * (best / best0 - 1):+.0f}% "
+                  f"| {100 * (med / med0 - 1):+.0f}% |")
     return 0
 
 

@@ -12,6 +12,11 @@ stream, so the files decode to the same pixels; only the compressed bytes differ
 The environment variable ``STARNAV_DEFLATE`` (read at import) or
 :func:`set_deflate` picks one: ``auto`` (default: isal, then zlib-ng, then zlib),
 ``isal``, ``zlib-ng`` or ``zlib`` (the stdlib, byte-identical to older files).
+
+Strategy (zlib and zlib-ng; ISA-L has one): ``rle`` (the default) packs the long black
+runs of ideal star fields; ``huffman`` (Huffman codes only, no matching) suits frames
+with noise in every pixel (the sensor model's), which have no runs to find: at 512 px
+an 8-bit star-tracker frame compresses in about 3/4 of the RLE time and to 0.9 of its size.
 """
 
 from __future__ import annotations
@@ -36,18 +41,22 @@ DEFLATE_BACKENDS = ("isal", "zlib-ng", "zlib")
 DEFLATE_ENV = "STARNAV_DEFLATE"
 
 
-def _zlib_rle(module) -> Callable[[memoryview, int], bytes]:
-    """Run-length deflate: star fields are mostly black, and RLE packs them smaller than the default at level 1."""
+STRATEGIES = ("rle", "huffman")
+"""Deflate strategies of :func:`deflate`: run-length matching (mostly black frames) or Huffman codes only (noisy frames)."""
 
-    def compress(data: memoryview, level: int) -> bytes:
-        packer = module.compressobj(level, module.DEFLATED, 15, 9, module.Z_RLE)
+
+def _zlib_rle(module) -> Callable[[memoryview, int, str], bytes]:
+    """Run-length deflate (star fields are mostly black, and RLE packs them smaller than the default at level 1), or Huffman only."""
+
+    def compress(data: memoryview, level: int, strategy: str = "rle") -> bytes:
+        packer = module.compressobj(level, module.DEFLATED, 15, 9, module.Z_HUFFMAN_ONLY if strategy == "huffman" else module.Z_RLE)
         return packer.compress(data) + packer.flush()
 
     return compress
 
 
-def _load_backend(name: str) -> Callable[[memoryview, int], bytes] | None:
-    """The compress(data, level) function of a deflate backend, or None when its package is missing."""
+def _load_backend(name: str) -> Callable[[memoryview, int, str], bytes] | None:
+    """The compress(data, level, strategy) function of a deflate backend, or None when its package is missing."""
     if name == "zlib":
         return _zlib_rle(zlib)
     try:
@@ -60,7 +69,7 @@ def _load_backend(name: str) -> Callable[[memoryview, int], bytes] | None:
     except ImportError:
         return None
     if name == "isal":  # ISA-L levels are 0..3 (its 0 still compresses); a zlib level >= 1 maps onto 1..3
-        return lambda data, level: isal_zlib.compress(data, min(level, 3))
+        return lambda data, level, strategy="rle": isal_zlib.compress(data, min(level, 3))
     return _zlib_rle(zlib_ng)
 
 
@@ -90,11 +99,17 @@ except (ImportError, ValueError) as _exc:  # a bad or missing choice must not st
     warnings.warn(f"{DEFLATE_ENV}: {_exc}; using {set_deflate('auto')}", RuntimeWarning, stacklevel=1)
 
 
-def deflate(data: bytes | memoryview, level: int = 1) -> bytes:
-    """A zlib stream of ``data`` from the current backend (level 0, stored, always from the stdlib)."""
+def deflate(data: bytes | memoryview, level: int = 1, strategy: str = "rle") -> bytes:
+    """A zlib stream of ``data`` from the current backend (level 0, stored, always from the stdlib).
+
+    ``strategy``: one of :data:`STRATEGIES` (``rle`` for mostly black frames, ``huffman`` for
+    frames with noise everywhere); ISA-L ignores it.  Any choice decodes to the same bytes.
+    """
+    if strategy not in STRATEGIES:
+        raise ValueError(f"deflate strategy {strategy!r}: expected one of {', '.join(STRATEGIES)}")
     if level <= 0:
         return zlib.compress(data, 0)
-    return _compress(memoryview(data), level)
+    return _compress(memoryview(data), level, strategy)
 
 
 def _chunk(kind: bytes, data: bytes) -> bytes:
@@ -122,12 +137,13 @@ def encode_png(image: np.ndarray, level: int = 1) -> bytes:
     return png_from_scanlines(scan, w, depth, colour_type, level)
 
 
-def png_from_scanlines(scan: np.ndarray, width: int, depth: int = 8, colour_type: int = 2, level: int = 1) -> bytes:
-    """PNG bytes from ready scanlines: a C-contiguous (H, 1 + row bytes) uint8 array, filter byte first."""
+def png_from_scanlines(scan: np.ndarray, width: int, depth: int = 8, colour_type: int = 2, level: int = 1,
+                       strategy: str = "rle") -> bytes:
+    """PNG bytes from ready scanlines: a C-contiguous (H, 1 + row bytes) uint8 array, filter byte first (``strategy``: :func:`deflate`'s)."""
     if scan.dtype != np.uint8 or not scan.flags.c_contiguous:
         raise ValueError("scanlines must be a C-contiguous uint8 array")
     header = struct.pack(">IIBBBBB", width, scan.shape[0], depth, colour_type, 0, 0, 0)
-    data = deflate(memoryview(scan).cast("B"), level)
+    data = deflate(memoryview(scan).cast("B"), level, strategy)
     return _SIGNATURE + _chunk(b"IHDR", header) + _chunk(b"IDAT", data) + _chunk(b"IEND", b"")
 
 

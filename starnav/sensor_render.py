@@ -43,6 +43,8 @@ from starnav.sensor import (BUILTIN, Randomization, Sensor, apply_sensor, calibr
                             MISSING_STREAM)
 
 LUMA = np.array([0.2126, 0.7152, 0.0722])
+NOISY_DEFLATE = "huffman"
+"""The deflate strategy of sensor frames (:func:`starnav.pngio.deflate`): noise in every pixel leaves no runs to match."""
 
 
 def sensor_active(config: GenConfig) -> bool:
@@ -361,7 +363,7 @@ def png_from_codes(codes: np.ndarray) -> bytes:
     scan = np.empty((h, 1 + w), dtype=np.uint8)
     scan[:, 0] = 0
     scan[:, 1:] = codes
-    return png_from_scanlines(scan, w, 8, colour_type=0)
+    return png_from_scanlines(scan, w, 8, colour_type=0, strategy=NOISY_DEFLATE)
 
 
 def encode_frame(adu: np.ndarray, sensor: Sensor, config: GenConfig) -> tuple[bytes, np.ndarray]:
@@ -380,13 +382,13 @@ def encode_frame(adu: np.ndarray, sensor: Sensor, config: GenConfig) -> tuple[by
             scan = np.empty((h, 1 + w), dtype=np.uint8)
             scan[:, 0] = 0
             np.take(_encode_table(sensor.adc_max, 8), adu.astype(np.uint16, copy=False), out=scan[:, 1:], mode="wrap")
-            return png_from_scanlines(scan, w, depth, colour_type=0), exr
+            return png_from_scanlines(scan, w, depth, colour_type=0, strategy=NOISY_DEFLATE), exr
         pixels = np.take(_encode_table(sensor.adc_max, depth), adu.astype(np.uint16, copy=False), mode="wrap")
     body = pixels.astype(">u2").view(np.uint8).reshape(h, 2 * w)
     scan = np.empty((h, 1 + body.shape[1]), dtype=np.uint8)
     scan[:, 0] = 0
     scan[:, 1:] = body
-    return png_from_scanlines(scan, w, depth, colour_type=0), exr
+    return png_from_scanlines(scan, w, depth, colour_type=0, strategy=NOISY_DEFLATE), exr
 
 
 def linear_luminance(renderer: Any, pose: Any, camera: str, config: GenConfig, tmpdir: Path | None) -> np.ndarray:

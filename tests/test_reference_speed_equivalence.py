@@ -151,6 +151,40 @@ def test_the_stdlib_backend_writes_the_files_it_always_wrote() -> None:
     assert blob[37:41] == b"IDAT" and blob[41:41 + length] == idat
 
 
+@pytest.mark.parametrize("backend", BACKENDS, indirect=True)
+def test_both_deflate_strategies_decode_to_the_same_pixels(backend: str) -> None:
+    """A noisy grey frame (8 and 16 bit) and a mostly black RGB one round-trip under rle and huffman; Pillow agrees."""
+    rng = np.random.default_rng(3)
+    noisy8 = (33 + rng.poisson(1.0, (96, 130))).astype(np.uint8)
+    noisy16 = rng.integers(0, 65536, (64, 70), dtype=np.uint16)
+    sparse = np.zeros((80, 90, 3), np.uint8)
+    sparse[rng.integers(0, 80, 40), rng.integers(0, 90, 40)] = rng.integers(1, 256, (40, 3), dtype=np.uint8)
+    for image in (noisy8, noisy16, sparse):
+        h, w = image.shape[:2]
+        rows = (image.astype(">u2") if image.dtype == np.uint16 else image).reshape(h, -1).view(np.uint8).reshape(h, -1)
+        scan = np.ascontiguousarray(np.concatenate([np.zeros((h, 1), np.uint8), rows], axis=1))
+        depth, colour = (16 if image.dtype == np.uint16 else 8), (2 if image.ndim == 3 else 0)
+        for strategy in pngio.STRATEGIES:
+            blob = pngio.png_from_scanlines(scan, w, depth, colour, strategy=strategy)
+            got = pngio.decode_png(blob)
+            assert np.array_equal(got.reshape(image.shape), image), (strategy, image.dtype, image.shape)
+            with Image.open(io.BytesIO(blob)) as im:
+                assert np.array_equal(np.asarray(im).astype(image.dtype).reshape(image.shape), image), strategy
+
+
+def test_the_stdlib_huffman_strategy_is_zlibs_huffman_only_stream() -> None:
+    """strategy='huffman' on the stdlib backend is zlib's Z_HUFFMAN_ONLY at level 1; an unknown strategy is refused."""
+    data = np.random.default_rng(4).integers(30, 40, 5000, dtype=np.uint8).tobytes()
+    packer = zlib.compressobj(1, zlib.DEFLATED, 15, 9, zlib.Z_HUFFMAN_ONLY)
+    pngio.set_deflate("zlib")
+    try:
+        assert pngio.deflate(data, 1, "huffman") == packer.compress(data) + packer.flush()
+        with pytest.raises(ValueError, match="strategy 'lz'"):
+            pngio.deflate(data, 1, "lz")
+    finally:
+        pngio.set_deflate("auto")
+
+
 def test_splat_with_support_still_lists_the_covered_pixels_sorted() -> None:
     col, row = np.array([1.2, 30.5, 30.9]), np.array([0.4, 20.0, 21.5])
     rgb = np.ones((3, 3))
