@@ -13,7 +13,9 @@ Every run() includes its own setup (catalogue, renderer); the sensor's per-proce
 (fixed patterns, background maps, the normal table) are warm after the first repeat.
 ``--deflate`` names the PNG deflate backends to time (``starnav.pngio.set_deflate``; default
 ``auto``, the fastest installed: isal with the README's install), each with its own ideal
-baseline, all interleaved in the same repeats.
+baseline, all interleaved in the same repeats; ``--strategies rle,huffman`` times each sensor's
+frames under both deflate strategies (``starnav.sensor_render.NOISY_DEFLATE``; huffman is the
+product's).
 """
 
 from __future__ import annotations
@@ -89,36 +91,52 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--sensors", default="ideal,startracker,cheap")
     p.add_argument("--deflate", default="auto", help="comma-separated PNG deflate backends (auto, isal, zlib-ng, zlib)")
+    p.add_argument("--strategies", default="huffman",
+                   help="comma-separated deflate strategies of the sensor frames (rle, huffman; isal ignores them)")
     p.add_argument("--image", type=Path, default=None, help="draw docs/images/sensors.png instead")
     a = p.parse_args(argv)
     if a.image is not None:
         picture(a.image)
         return 0
-    from starnav import pngio
+    from starnav import pngio, sensor_render
 
-    sensors = a.sensors.split(",")
+    strategies = a.strategies.split(",")
+    bad = [name for name in strategies if name not in pngio.STRATEGIES]
+    if bad:
+        p.error(f"--strategies: {bad[0]!r} is not one of {', '.join(pngio.STRATEGIES)}")
+    sensors = []  # (row label, sensor, strategy of its noisy frames)
+    for name in a.sensors.split(","):
+        if name == "ideal" or len(strategies) == 1:
+            sensors.append((name, name, strategies[0]))
+        else:
+            sensors.extend((f"{name} ({st})", name, st) for st in strategies)
     backends = [pngio.set_deflate(name) for name in a.deflate.split(",")]  # ImportError names a missing one
-    times: dict[tuple[str, str], list[float]] = {(b, s): [] for b in backends for s in sensors}
+    times: dict[tuple[str, str], list[float]] = {(b, row[0]): [] for b in backends for row in sensors}
     load_before = _load()
+    default_strategy = sensor_render.NOISY_DEFLATE
     try:
         for _ in range(a.repeats):
             for b in backends:
                 pngio.set_deflate(b)
-                for s in sensors:
-                    times[(b, s)].append(time_sensor(s, a.n, a.resolution))
+                for label, name, strategy in sensors:
+                    sensor_render.NOISY_DEFLATE = strategy
+                    times[(b, label)].append(time_sensor(name, a.n, a.resolution))
     finally:
         pngio.set_deflate("auto")
+        sensor_render.NOISY_DEFLATE = default_strategy
     load_after = _load()
     print(f"command: python bench/bench_sensor.py --n {a.n} --resolution {a.resolution} --repeats {a.repeats}"
           + ("" if a.sensors == "ideal,startracker,cheap" else f" --sensors {a.sensors}")
-          + ("" if a.deflate == "auto" else f" --deflate {a.deflate}"))
+          + ("" if a.deflate == "auto" else f" --deflate {a.deflate}")
+          + ("" if a.strategies == "huffman" else f" --strategies {a.strategies}"))
     print(f"machine: {describe_machine()}")
     print(f"load average (1, 5, 15 min): before {load_before}, after {load_after}")
-    print(f"| deflate | sensor | ms/pair best | ms/pair median | pairs/s (best) | overhead over {sensors[0]}: best | median |")
+    first = sensors[0][0]
+    print(f"| deflate | sensor | ms/pair best | ms/pair median | pairs/s (best) | overhead over {first}: best | median |")
     print("| --- | --- | --- | --- | --- | --- | --- |")
     for b in backends:
-        best0, med0 = min(times[(b, sensors[0])]) / a.n, statistics.median(times[(b, sensors[0])]) / a.n
-        for s in sensors:
+        best0, med0 = min(times[(b, first)]) / a.n, statistics.median(times[(b, first)]) / a.n
+        for s, _, _ in sensors:
             best, med = min(times[(b, s)]) / a.n, statistics.median(times[(b, s)]) / a.n
             print(f"| {b} | {s} | {1000 * best:.1f} | {1000 * med:.1f} | {1 / best:.1f} | {100 * (best / best0 - 1):+.0f}% "
                   f"| {100 * (med / med0 - 1):+.0f}% |")
