@@ -110,7 +110,10 @@ def main(argv: list[str] | None = None) -> int:
             sensors.append((name, name, strategies[0]))
         else:
             sensors.extend((f"{name} ({st})", name, st) for st in strategies)
-    backends = [pngio.set_deflate(name) for name in a.deflate.split(",")]  # ImportError names a missing one
+    try:
+        backends = [pngio.set_deflate(name) for name in a.deflate.split(",")]
+    except (ImportError, ValueError) as exc:  # a backend that is not installed, or no such backend
+        p.error(f"--deflate: {exc}")
     times: dict[tuple[str, str], list[float]] = {(b, row[0]): [] for b in backends for row in sensors}
     load_before = _load()
     default_strategy = sensor_render.NOISY_DEFLATE
