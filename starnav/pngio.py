@@ -45,8 +45,8 @@ STRATEGIES = ("rle", "huffman")
 """Deflate strategies of :func:`deflate`: run-length matching (mostly black frames) or Huffman codes only (noisy frames)."""
 
 
-def _zlib_rle(module) -> Callable[[memoryview, int, str], bytes]:
-    """Run-length deflate (star fields are mostly black, and RLE packs them smaller than the default at level 1), or Huffman only."""
+def _zlib_deflate(module) -> Callable[[memoryview, int, str], bytes]:
+    """A zlib-API module's deflate: run-length (star fields are mostly black, and RLE packs them smaller than the default at level 1) or Huffman only."""
 
     def compress(data: memoryview, level: int, strategy: str = "rle") -> bytes:
         packer = module.compressobj(level, module.DEFLATED, 15, 9, module.Z_HUFFMAN_ONLY if strategy == "huffman" else module.Z_RLE)
@@ -58,7 +58,7 @@ def _zlib_rle(module) -> Callable[[memoryview, int, str], bytes]:
 def _load_backend(name: str) -> Callable[[memoryview, int, str], bytes] | None:
     """The compress(data, level, strategy) function of a deflate backend, or None when its package is missing."""
     if name == "zlib":
-        return _zlib_rle(zlib)
+        return _zlib_deflate(zlib)
     try:
         if name == "isal":
             from isal import isal_zlib
@@ -70,7 +70,7 @@ def _load_backend(name: str) -> Callable[[memoryview, int, str], bytes] | None:
         return None
     if name == "isal":  # ISA-L levels are 0..3 (its 0 still compresses); a zlib level >= 1 maps onto 1..3
         return lambda data, level, strategy="rle": isal_zlib.compress(data, min(level, 3))
-    return _zlib_rle(zlib_ng)
+    return _zlib_deflate(zlib_ng)
 
 
 def set_deflate(name: str = "auto") -> str:
@@ -90,7 +90,7 @@ def set_deflate(name: str = "auto") -> str:
 
 DEFLATE = "zlib"
 """The deflate backend PNG writes use now (see :func:`set_deflate`)."""
-_compress = _zlib_rle(zlib)
+_compress = _zlib_deflate(zlib)
 try:
     set_deflate(os.environ.get(DEFLATE_ENV, "auto"))
 except (ImportError, ValueError) as _exc:  # a bad or missing choice must not stop imports: say so, use what is there
