@@ -46,7 +46,8 @@ STRATEGIES = ("rle", "huffman")
 
 
 def _zlib_deflate(module) -> Callable[[memoryview, int, str], bytes]:
-    """A zlib-API module's deflate: run-length (star fields are mostly black, and RLE packs them smaller than the default at level 1) or Huffman only."""
+    """A zlib-API module's deflate: run-length (star fields are mostly black, and RLE packs them smaller than the
+    default at level 1) or Huffman codes only (noisy frames)."""
 
     def compress(data: memoryview, level: int, strategy: str = "rle") -> bytes:
         packer = module.compressobj(level, module.DEFLATED, 15, 9, module.Z_HUFFMAN_ONLY if strategy == "huffman" else module.Z_RLE)
@@ -139,7 +140,10 @@ def encode_png(image: np.ndarray, level: int = 1) -> bytes:
 
 def png_from_scanlines(scan: np.ndarray, width: int, depth: int = 8, colour_type: int = 2, level: int = 1,
                        strategy: str = "rle") -> bytes:
-    """PNG bytes from ready scanlines: a C-contiguous (H, 1 + row bytes) uint8 array, filter byte first (``strategy``: :func:`deflate`'s)."""
+    """PNG bytes from ready scanlines: a C-contiguous (H, 1 + row bytes) uint8 array, filter byte first.
+
+    ``strategy``: :func:`deflate`'s.
+    """
     if scan.dtype != np.uint8 or not scan.flags.c_contiguous:
         raise ValueError("scanlines must be a C-contiguous uint8 array")
     header = struct.pack(">IIBBBBB", width, scan.shape[0], depth, colour_type, 0, 0, 0)
