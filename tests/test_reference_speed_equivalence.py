@@ -185,6 +185,28 @@ def test_the_stdlib_huffman_strategy_is_zlibs_huffman_only_stream() -> None:
         pngio.set_deflate("auto")
 
 
+def test_generated_sensor_frames_are_deflated_with_huffman_codes_only(tmp_path: Path) -> None:
+    """starnav gen --sensor startracker on the stdlib backend: each frame's IDAT is zlib's Z_HUFFMAN_ONLY stream of its rows."""
+    pngio.set_deflate("zlib")
+    try:
+        from starnav.generate import run
+
+        run(resolve({"n": 1, "out": str(tmp_path), "resolution": 64, "quiet": True, "sensor": "startracker"}),
+            log=lambda *_: None)
+    finally:
+        pngio.set_deflate("auto")
+    files = sorted(tmp_path.glob("images/**/*.png"))
+    assert files
+    for path in files:
+        blob = path.read_bytes()
+        pixels = pngio.decode_png(blob)
+        h = pixels.shape[0]
+        scan = np.concatenate([np.zeros((h, 1), np.uint8), pixels.reshape(h, -1)], axis=1)
+        packer = zlib.compressobj(1, zlib.DEFLATED, 15, 9, zlib.Z_HUFFMAN_ONLY)
+        (length,) = struct.unpack(">I", blob[33:37])
+        assert blob[37:41] == b"IDAT" and blob[41:41 + length] == packer.compress(scan.tobytes()) + packer.flush(), path
+
+
 def test_splat_with_support_still_lists_the_covered_pixels_sorted() -> None:
     col, row = np.array([1.2, 30.5, 30.9]), np.array([0.4, 20.0, 21.5])
     rgb = np.ones((3, 3))
