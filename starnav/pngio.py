@@ -104,12 +104,20 @@ def deflate(data: bytes | memoryview, level: int = 1, strategy: str = "rle") -> 
     """A zlib stream of ``data`` from the current backend (level 0, stored, always from the stdlib).
 
     ``strategy``: one of :data:`STRATEGIES` (``rle`` for mostly black frames, ``huffman`` for
-    frames with noise everywhere); ISA-L ignores it.  Any choice decodes to the same bytes.
+    frames with noise everywhere).  ISA-L has one strategy: on the ``isal`` backend
+    ``huffman`` is :func:`starnav.kernels.huffman_zlib` (the stream zlib's Z_HUFFMAN_ONLY
+    makes, compiled) where numba is installed, else ISA-L's own.  Any choice decodes to the
+    same bytes.
     """
     if strategy not in STRATEGIES:
         raise ValueError(f"deflate strategy {strategy!r}: expected one of {', '.join(STRATEGIES)}")
     if level <= 0:
         return zlib.compress(data, 0)
+    if strategy == "huffman" and DEFLATE == "isal":  # ISA-L has no Huffman-only mode: starnav's compiled one, where numba is
+        from starnav import kernels
+
+        if kernels.enabled():
+            return kernels.huffman_zlib(data)
     return _compress(memoryview(data), level, strategy)
 
 

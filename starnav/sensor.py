@@ -56,6 +56,7 @@ from typing import Any
 
 import numpy as np
 
+from starnav import kernels
 from starnav.config import ConfigError
 
 SENSOR_STREAM = 0x53454E53  # "SENS": per-frame noise, keyed (seed, index, camera)
@@ -966,15 +967,58 @@ def normal_bits(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarra
     their exact draws, which replace the table's there.  The same draws in the same order
     as :func:`normal_field`, which is ``normal_table()[raw]`` with ``values`` at ``tail``.
     """
-    words = rng.bit_generator.random_raw((n + 3) // 4).astype("<u8", copy=False)
-    raw = words.view("<u2")[:n]
+    raw = normal_bins(rng, n)
     tail = np.flatnonzero((raw + np.uint16(1)) <= np.uint16(1))  # raw in {0, N - 1}: uint16 wraps
-    values = np.zeros(0, dtype=np.float32)
-    if tail.size:
-        u = (1.0 - rng.random(tail.size)) / NORMAL_BINS  # the lowest bin's exact draw: u in (0, 1/N]
-        zt = np.array([_STD_NORMAL.inv_cdf(float(v)) for v in u], dtype=np.float64)
-        values = np.where(raw[tail] == 0, zt, -zt).astype(np.float32)
-    return raw, tail, values
+    return raw, tail, outer_bin_values(rng, raw, tail)
+
+
+SPLITMIX_GAMMA = 0x9E3779B97F4A7C15
+"""SplitMix64's increment (Steele, Lea and Flood 2014, the golden ratio in 64 bits): word k of a key is mix(key + (k + 1) x gamma)."""
+
+
+def splitmix_words(key: int, count: int) -> np.ndarray:
+    """(count,) uint64: SplitMix64's output words 0 .. count - 1 of a 64-bit ``key`` (numpy; :mod:`starnav.kernels` has the compiled twin)."""
+    z = np.arange(1, count + 1, dtype=np.uint64)
+    z *= np.uint64(SPLITMIX_GAMMA)  # modulo 2^64, as every uint64 operation here
+    z += np.uint64(key)
+    z ^= z >> np.uint64(30)
+    z *= np.uint64(0xBF58476D1CE4E5B9)
+    z ^= z >> np.uint64(27)
+    z *= np.uint64(0x94D049BB133111EB)
+    z ^= z >> np.uint64(31)
+    return z
+
+
+def normal_key(rng: np.random.Generator) -> int:
+    """The 64-bit key of a frame's normal bins: one raw draw of the frame's generator."""
+    return int(rng.bit_generator.random_raw())
+
+
+def normal_bins(rng: np.random.Generator, n: int) -> np.ndarray:
+    """(n,) uint16: each pixel's normal bin, 16 bits each of a counter-based stream keyed by one 64-bit draw of ``rng``.
+
+    The stream is SplitMix64 (:func:`splitmix_words`), pixel 4k + j taking bits 16j .. 16j + 15
+    of word k: what one draw of the frame's generator keys, computed by the compiled kernel
+    where there is one (several times faster than the generator's own words) or by numpy,
+    the same bits either way.  SplitMix64 passes BigCrush on counters like these.
+    """
+    key = normal_key(rng)
+    count = (n + 3) // 4
+    if kernels.enabled():
+        words = np.empty(count, dtype=np.uint64)
+        kernels.kernel("splitmix_words")(np.uint64(key), words)
+    else:
+        words = splitmix_words(key, count)
+    return words.astype("<u8", copy=False).view("<u2")[:n]
+
+
+def outer_bin_values(rng: np.random.Generator, raw: np.ndarray, tail: np.ndarray) -> np.ndarray:
+    """float32: the exact normal draws of the pixels ``tail`` (sorted flat indices) whose bin ``raw`` is an outer one."""
+    if not tail.size:
+        return np.zeros(0, dtype=np.float32)
+    u = (1.0 - rng.random(tail.size)) / NORMAL_BINS  # the lowest bin's exact draw: u in (0, 1/N]
+    zt = np.array([_STD_NORMAL.inv_cdf(float(v)) for v in u], dtype=np.float64)
+    return np.where(raw[tail] == 0, zt, -zt).astype(np.float32)
 
 
 def normal_at(raw: np.ndarray, tail: np.ndarray, values: np.ndarray, idx: np.ndarray) -> np.ndarray:
@@ -991,8 +1035,8 @@ def normal_at(raw: np.ndarray, tail: np.ndarray, values: np.ndarray, idx: np.nda
 def normal_field(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
     """n standard normal draws (float32) and the indices of those from the two outermost bins.
 
-    16 random bits per value (the generator's raw 64-bit words, little-endian) pick one of
-    NORMAL_BINS equal-probability bins, whose mean (:func:`normal_table`) is the value:
+    16 random bits per value (:func:`normal_bins`: SplitMix64 words keyed by one draw of the
+    generator) pick one of NORMAL_BINS equal-probability bins, whose mean (:func:`normal_table`) is the value:
     every bin has its exact probability and mean, and within the inner bins (|z| < 4.17)
     the value is within a bin's width of the exact draw (3e-5 sigma at the centre, 0.0034
     sigma at 3 sigma).  The two outermost bins (|z| > 4.17, 1 in 32768) are drawn exactly
@@ -1173,6 +1217,44 @@ def _developed_background(steps: tuple[np.ndarray, list[np.ndarray], np.ndarray]
     return out
 
 
+_NO_STRAY = np.zeros(0, dtype=np.float32)
+_IDENTITY_ADU = np.arange(65536, dtype=np.uint16)
+TAIL_SLOTS = 256
+"""Outer-bin pixels the compiled background pass lists itself (8 expected at 512 x 512); more are found again by numpy."""
+
+
+def compiled_table(develop: np.ndarray | None) -> np.ndarray:
+    """The table the compiled kernels map ADU through: the 8-bit development table, or the identity (ADU out)."""
+    return _IDENTITY_ADU if develop is None else develop
+
+
+def clamped_normal_table() -> np.ndarray:
+    """:func:`normal_table` with the outer bins' values replaced by their inner neighbours' (the compiled background pass's)."""
+    if "clamped" not in _NORMAL:
+        table = normal_table().copy()
+        table[0], table[-1] = table[1], table[-2]
+        _NORMAL["clamped"] = table
+    return _NORMAL["clamped"]
+
+
+def _compiled_background(rng: np.random.Generator, n: int, mean: np.ndarray, sd: np.ndarray, safe: bool, adc_max: int,
+                         develop: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(bins, frame, outer-bin pixels): :func:`normal_bins`' draw and every pixel's background code (or ADU) by the compiled kernel.
+
+    The frame holds, at each pixel, what the dense pass (:func:`_background_adu`, then
+    ``develop``) gives for its bin; the outer-bin pixels (``tail``, sorted) are left for the
+    exact pass.  uint8 codes with ``develop``, else uint16 ADU.
+    """
+    raw = normal_bins(rng, n)
+    table_out = compiled_table(develop)
+    frame = np.empty(n, dtype=table_out.dtype)
+    slots = np.empty(TAIL_SLOTS, dtype=np.int64)
+    count = kernels.kernel("background_codes")(raw, clamped_normal_table(), mean, sd, bool(safe), int(adc_max), table_out,
+                                               frame, slots)
+    tail = slots[:count] if count <= TAIL_SLOTS else np.flatnonzero((raw + np.uint16(1)) <= np.uint16(1))
+    return raw, frame, tail
+
+
 def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_deg: float, rng: np.random.Generator,
                  patterns: dict[str, np.ndarray] | None = None, stray: np.ndarray | None = None,
                  cosmic: np.ndarray | None = None, camera: Any = None, support: np.ndarray | None = None,
@@ -1263,8 +1345,7 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
         safe = plan["mean_min"] - zb * sd_max >= 0.0 and plan["mean_max"] + stray_adu + zb * sd_max < sensor.adc_max + 1.0
     # the scene, on its support: expected photo-electrons (through the vignetting and the PRNU; none on dead pixels)
     packed = _response(plan, sensor, zero_point_mag, fov_deg, camera, h, w)
-    rows = _gather_rows(packed, q)  # per scene pixel: electrons per unit, the background's ADU mean and variance
-    lam = sig * rows[:, 0]
+    lam = sig * _response_map(packed).take(q)  # per scene pixel: its electrons per unit
     np.maximum(lam, 0.0, out=lam)
     full = np.float32(sensor.full_well_e)
     exact_parts = [q[np.flatnonzero(lam > full - np.float32(plan["bg_max"] + stray_max))]]  # may reach the full well
@@ -1319,17 +1400,22 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
             exact_parts.append(cos_idx)
         gauss_lam = np.delete(lam, bright) if bright.size else lam  # the scene's shot noise in the Gaussian
         steps = None
+        compiled = None  # the frame, background pixels done, from the compiled kernel
         if plan["noisy"] or stray is not None or bool(gauss_lam.max(initial=0.0) > 0):
-            if develop is not None and stray is None:
+            if n >= NORMAL_TABLE_MIN and kernels.enabled():  # the same bins and values, the background's codes in one pass
+                raw, compiled, tail = _compiled_background(rng, n, mean, sd, safe, sensor.adc_max, develop)
+                tail_values = outer_bin_values(rng, raw, tail)
+            elif develop is not None and stray is None:
                 steps = _code_steps(plan, sensor, develop)
-            if steps is not None:  # the background developed from the bins; the normal values only where needed
-                raw, tail, tail_values = normal_bits(rng, n)
+            if compiled is None and steps is None:
+                z, tail = normal_field(rng, n)
+                z_at = z.take
+            else:  # the normal values only where needed, from the bins (the background is coded from them)
+                if compiled is None:
+                    raw, tail, tail_values = normal_bits(rng, n)
 
                 def z_at(idx: np.ndarray) -> np.ndarray:
                     return normal_at(raw, tail, tail_values, idx)
-            else:
-                z, tail = normal_field(rng, n)
-                z_at = z.take
             exact_parts.append(tail)
         else:
             z = np.zeros(n, dtype=np.float32)
@@ -1378,7 +1464,15 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
     exact *= inv_gain
     exact += plan["offset_map"][uq]
     np.clip(exact, 0.0, np.float32(sensor.adc_max), out=exact)
+    if compiled is not None:  # the scene's pixels by the compiled kernel (the arithmetic below), then the exact ones
+        table_out = compiled_table(develop)
+        kernels.kernel("scene_codes")(q, lam, plan["mean"], plan["sd"], _NO_STRAY if stray is None else stray_flat,
+                                      _NO_STRAY if plan["stray_adu"] is None else plan["stray_adu"], inv_gain,
+                                      sensor.adc_max, raw, normal_table(), table_out, compiled)
+        compiled[uq] = table_out.take(exact.astype(np.uint16), mode="wrap")
+        return compiled.reshape(h, w)
     # the scene's other pixels: the background's ADU mean and variance with the scene's mean and shot noise (one Gaussian)
+    rows = _gather_rows(packed, q)
     mq, vq = rows[:, 1], rows[:, 2]
     if stray is not None:  # this frame's mean and variance maps at q, as computed for every pixel above
         sa = stray_flat[q]
@@ -1456,6 +1550,19 @@ def _response(plan: dict[str, Any], sensor: Sensor, zero_point_mag: float, fov_d
         cache.clear()
     cache[key] = (camera, packed)
     return packed
+
+
+def _response_map(packed: np.ndarray) -> np.ndarray:
+    """Column 0 of :func:`_response`'s maps (electrons per unit at each pixel), contiguous (cached with them)."""
+    cache = _RESPONSE_MAPS.get(id(packed))
+    if cache is None or cache[0] is not packed:
+        if len(_RESPONSE_MAPS) > 8:
+            _RESPONSE_MAPS.clear()
+        cache = _RESPONSE_MAPS[id(packed)] = (packed, np.ascontiguousarray(packed[:, 0]))
+    return cache[1]
+
+
+_RESPONSE_MAPS: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
 
 def _gather_rows(packed: np.ndarray, idx: np.ndarray) -> np.ndarray:

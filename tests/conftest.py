@@ -12,3 +12,16 @@ first, here.  Separate processes (``starnav demo``, the CLI) are not affected.
 from __future__ import annotations
 
 import torchvision.models  # noqa: F401  loads torch._dynamo and triton before any EEVEE render
+
+
+import pytest  # noqa: E402
+
+
+@pytest.fixture(params=[False, True], ids=["numpy", "compiled"])
+def kernel_mode(request):
+    """Runs a test with starnav.kernels off (numpy) and on (numba); numba is part of the [all] install, so its absence fails."""
+    from starnav import kernels
+
+    assert kernels.set_enabled(request.param) is request.param, "numba is not installed (pip install -e '.[all]')"
+    yield request.param
+    kernels.set_enabled(None)

@@ -132,12 +132,14 @@ def test_raw_mode_writes_the_adu(tmp_path):
     assert 55 < np.percentile(adu, 10) < 75  # the dark sky: the bias (64 ADU) plus a little dark signal, read noise 1.5 ADU
 
 
-def test_developed_pngs_are_the_raw_frames_developed(tmp_path):
+def test_developed_pngs_are_the_raw_frames_developed(tmp_path, kernel_mode):
     """The default 8-bit PNGs equal the --raw dataset's ADU through the development table, frame for frame.
 
-    256 px frames draw through the normal table, so every camera's frames after its first
-    develop the background straight from the bins (sensor._code_steps): this checks that
-    path end to end, through the generator and the files, against the ADU path.
+    256 px frames draw through the normal table.  With numpy, every camera's frames after
+    its first develop the background straight from the bins (sensor._code_steps); with the
+    compiled kernels (starnav.kernels) the background is coded in one pass and the bisection
+    tables are never built.  This checks each path end to end, through the generator and
+    the files, against the ADU path.
     """
     from starnav.sensor import _PLANS
     from starnav.sensor_render import _encode_table
@@ -154,7 +156,8 @@ def test_developed_pngs_are_the_raw_frames_developed(tmp_path):
         adu = frames[True][name]
         assert dev.dtype == np.uint8 and adu.dtype == np.uint16
         assert np.array_equal(dev.reshape(256, 256), table[adu.reshape(256, 256)]), name
-    assert any(v[1] is not None for plan in _PLANS.values() for v in plan.get("code_steps", {}).values())
+    built = any(v[1] is not None for plan in _PLANS.values() for v in plan.get("code_steps", {}).values())
+    assert built is not kernel_mode
 
 
 def test_motion_smear_follows_the_pinhole_model():

@@ -151,11 +151,12 @@ def test_sparse_convolution_is_convolve_value_for_value(psf):
 
 
 @pytest.mark.parametrize("variant", ["startracker", "clipping"])
-def test_developed_frames_equal_developing_the_adu(variant):
+def test_developed_frames_equal_developing_the_adu(variant, kernel_mode):
     """apply_sensor(develop=table) gives table[adu] bit for bit, also once the background is developed from the normal bins.
 
     ``clipping``: a bias of 2 ADU, so the dark sky is clipped at 0 (the dense pass's unsafe branch), with dead and hot
-    pixels, cosmic rays and saturating stars; the second and later frames of a camera take the bins' code steps.
+    pixels, cosmic rays and saturating stars; with numpy the second and later frames of a camera take the bins' code
+    steps, with the compiled kernels (starnav.kernels) every frame codes its background in one pass.
     """
     from starnav.sensor import _PLANS, _background_plan
     from starnav.sensor_render import _encode_table
@@ -175,6 +176,9 @@ def test_developed_frames_equal_developing_the_adu(variant):
         assert codes.dtype == np.uint8 and codes.shape == (w, w)
         assert np.array_equal(codes, table[adu]), seed
     plan = _background_plan(s, patterns, w, w)
-    steps = [v[1] for v in plan["code_steps"].values()]
-    assert steps and steps[0] is not None  # the code steps were built and used
+    if kernel_mode:
+        assert "code_steps" not in plan  # never needed: the compiled pass codes the background itself
+    else:
+        steps = [v[1] for v in plan["code_steps"].values()]
+        assert steps and steps[0] is not None  # the code steps were built and used
     assert plan["safe"] == (variant == "startracker")

@@ -1,0 +1,260 @@
+"""starnav.kernels: the compiled passes give numpy's frames bit for bit; the Huffman-only deflate is a valid, optimal code."""
+
+from __future__ import annotations
+
+import dataclasses
+import heapq
+import io
+import os
+import subprocess
+import sys
+import zlib
+from fractions import Fraction
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from starnav import kernels, pngio
+from starnav.config import resolve
+from starnav.poses import sample_pose
+from starnav.reference import ReferenceRenderer
+from starnav.sensor import BUILTIN, apply_sensor, fixed_patterns, frame_rng, normal_bins, splitmix_words
+from starnav.sensor_render import LUMA, develop_table, sensor_frame
+from starnav.sky import load_sky
+
+MASK64 = (1 << 64) - 1
+
+
+def splitmix64_reference(seed: int, count: int) -> list[int]:
+    """SplitMix64 as published (Steele, Lea and Flood 2014; Vigna's splitmix64.c), in plain Python integers."""
+    out, x = [], seed & MASK64
+    for _ in range(count):
+        x = (x + 0x9E3779B97F4A7C15) & MASK64
+        z = x
+        z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & MASK64
+        z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & MASK64
+        out.append(z ^ (z >> 31))
+    return out
+
+
+@pytest.mark.parametrize("key", [0, 1, 1234567, MASK64, 0x5EED5EED5EED5EED])
+def test_splitmix_words_are_splitmix64(kernel_mode, key):
+    """numpy's words and the compiled kernel's are SplitMix64's outputs from state ``key``."""
+    expected = np.array(splitmix64_reference(key, 257), dtype=np.uint64)
+    assert np.array_equal(splitmix_words(key, 257), expected)
+    if kernel_mode:
+        words = np.empty(257, dtype=np.uint64)
+        kernels.kernel("splitmix_words")(np.uint64(key), words)
+        assert np.array_equal(words, expected)
+
+
+def test_normal_bins_are_uniform_and_the_same_either_way():
+    """The bins are 16-bit lanes of the words (pixel 4k + j: bits 16j..), uniform (chi^2), equal with and without numba."""
+    n = 1 << 22
+    bins = {}
+    for on in (False, True):
+        assert kernels.set_enabled(on) is on
+        try:
+            bins[on] = normal_bins(np.random.default_rng(5), n)
+        finally:
+            kernels.set_enabled(None)
+    assert np.array_equal(bins[False], bins[True])
+    key = int(np.random.default_rng(5).bit_generator.random_raw())
+    words = np.array(splitmix64_reference(key, 3), dtype=np.uint64)
+    assert [int(b) for b in bins[True][:12]] == [(int(w) >> (16 * j)) & 0xFFFF for w in words for j in range(4)]
+    counts = np.bincount(bins[True], minlength=65536)
+    expected = n / 65536
+    chi2 = float(((counts - expected) ** 2 / expected).sum())
+    assert abs(chi2 - 65535) < 5 * np.sqrt(2 * 65535), chi2
+
+
+def _sensors() -> dict[str, object]:
+    """The built-in sensors and variants that reach every branch of the compiled passes."""
+    st = BUILTIN["startracker"]
+    return {
+        "startracker": st,
+        "cheap": BUILTIN["cheap"],
+        "stray light, PRNU, dead pixels and columns": dataclasses.replace(
+            st, stray_gradient_e_s=4000.0, stray_glow_e_s=20000.0, dead_pixel_fraction=0.002, dead_columns=3, prnu=0.02),
+        "stray light, no PRNU": dataclasses.replace(st, stray_gradient_e_s=4000.0, stray_glow_e_s=20000.0, prnu=0.0),
+        "clipping at 0 (no bias), 8 bits": dataclasses.replace(st, bias_adu=0.0, bits=8, gain_e_per_adu=40.0, column_offset_adu=0.0),
+        "no fixed patterns, poisson pixels": dataclasses.replace(st, read_noise_e=1.0, dark_e_s=0.0, dsnu=0.0, prnu=0.0, hot_fraction=0.0),
+    }
+
+
+@pytest.mark.parametrize("name", list(_sensors()))
+@pytest.mark.parametrize("developed", [True, False], ids=["8-bit codes", "ADU"])
+def test_compiled_frames_equal_numpy_frames(name, developed):
+    """sensor_frame with the compiled kernels is numpy's frame pixel for pixel (256 px: the table-driven draw)."""
+    sensor = _sensors()[name]
+    config = resolve({"n": 1, "resolution": 256, "sensor": "startracker"})
+    renderer = ReferenceRenderer(config, load_sky(config))
+    develop = develop_table(sensor, config) if developed else None
+    for index in range(3):
+        pose = sample_pose(config.seed, index)
+        lit, values = renderer.render_lit(pose, "top")
+        lum = np.zeros(256 * 256, dtype=np.float32)
+        at = (LUMA @ values).astype(np.float32)
+        lum[lit] = at
+        frames = []
+        for on in (False, True):
+            assert kernels.set_enabled(on) is on
+            try:
+                frames.append(sensor_frame(lum.reshape(256, 256), config, sensor, pose, "top", renderer.sky, (lit, at), develop))
+            finally:
+                kernels.set_enabled(None)
+        assert frames[0].dtype == frames[1].dtype == (np.uint8 if developed else np.uint16)
+        assert np.array_equal(frames[0], frames[1]), (name, index, np.count_nonzero(frames[0] != frames[1]))
+
+
+def test_compiled_frames_equal_numpy_frames_where_pixels_clip_at_full_scale():
+    """A background near the ADC's top (not 'safe'): the compiled pass clips as numpy does."""
+    sensor = dataclasses.replace(BUILTIN["startracker"], bias_adu=4090.0, column_offset_adu=0.0)
+    frames = []
+    for on in (False, True):
+        assert kernels.set_enabled(on) is on
+        try:
+            rng = frame_rng(7, 0, "top")
+            frames.append(apply_sensor(np.zeros((256, 256), np.float32), sensor, 3.0, 60.0, rng, fixed_patterns(7, "top", 256)))
+        finally:
+            kernels.set_enabled(None)
+    assert frames[0].max() == sensor.adc_max  # the clipped pixels are there
+    assert np.array_equal(frames[0], frames[1])
+
+
+def test_generated_datasets_are_the_same_with_and_without_the_kernels(tmp_path):
+    """starnav gen --sensor startracker: every PNG decodes to the same pixels with STARNAV_JIT on and off."""
+    from starnav.generate import run
+
+    images = {}
+    for on in (False, True):
+        assert kernels.set_enabled(on) is on
+        try:
+            out = tmp_path / str(on)
+            run(resolve({"n": 3, "out": str(out), "resolution": 256, "quiet": True, "sensor": "startracker"}), log=lambda *_: None)
+            images[on] = {p.name: pngio.read_png(p) for p in sorted((out / "images").glob("*.png"))}
+        finally:
+            kernels.set_enabled(None)
+    assert len(images[True]) == 6 and images[True].keys() == images[False].keys()
+    for name in images[True]:
+        assert np.array_equal(images[True][name], images[False][name]), name
+
+
+def test_jit_environment_variable_turns_the_kernels_off():
+    """STARNAV_JIT=0 runs numpy's passes; unset, the kernels run (numba is installed)."""
+    code = "from starnav import kernels; print(kernels.enabled())"
+    root = Path(__file__).resolve().parents[1]
+    for value, expected in (("0", "False"), (None, "True")):
+        env = {k: v for k, v in os.environ.items() if k != kernels.JIT_ENV}
+        if value is not None:
+            env[kernels.JIT_ENV] = value
+        result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=root, check=True)
+        assert result.stdout.strip() == expected
+
+
+# ---------------------------------------------------------------- Huffman-only deflate
+
+def _samples() -> list[tuple[str, np.ndarray]]:
+    rng = np.random.default_rng(3)
+    noisy = np.clip(np.rint(40 + 3 * rng.standard_normal(512 * 513)), 0, 255).astype(np.uint8)
+    noisy[::513] = 0  # the filter bytes of 512 rows
+    return [
+        ("empty", np.zeros(0, np.uint8)),
+        ("one byte", np.array([7], np.uint8)),
+        ("two bytes", np.array([255, 0], np.uint8)),
+        ("one value", np.full(1001, 200, np.uint8)),
+        ("every value, odd length", rng.integers(0, 256, 99_999).astype(np.uint8)),
+        ("skewed (codes of 15 bits)", np.minimum(rng.geometric(0.35, 300_000), 255).astype(np.uint8)),
+        ("zipf", (rng.zipf(1.3, 40_001) % 256).astype(np.uint8)),
+        ("noisy frame", noisy),
+    ]
+
+
+@pytest.mark.parametrize("name,data", _samples(), ids=[n for n, _ in _samples()])
+def test_huffman_stream_decodes_to_the_data(name, data):
+    """zlib inflates the stream to the data, whose adler32 closes it."""
+    assert kernels.set_enabled(True)
+    stream = kernels.huffman_zlib(data.tobytes())
+    assert zlib.decompress(stream) == data.tobytes()
+    assert stream[:2] == b"\x78\x01" and int.from_bytes(stream[-4:], "big") == zlib.adler32(data.tobytes())
+
+
+def test_pngs_of_noisy_frames_use_the_compiled_encoder_on_isal():
+    """On the isal backend the huffman strategy is kernels.huffman_zlib; Pillow and our reader decode the PNG."""
+    from PIL import Image
+
+    assert kernels.set_enabled(True)
+    rng = np.random.default_rng(8)
+    img = np.clip(np.rint(30 + 2 * rng.standard_normal((300, 301))), 0, 255).astype(np.uint8)
+    scan = np.concatenate([np.zeros((300, 1), np.uint8), img], axis=1)
+    assert pngio.set_deflate("isal") == "isal"
+    try:
+        assert pngio.deflate(scan.tobytes(), 1, "huffman") == kernels.huffman_zlib(scan.tobytes())
+        blob = pngio.png_from_scanlines(scan, 301, 8, colour_type=0, strategy="huffman")
+    finally:
+        pngio.set_deflate("auto")
+    assert np.array_equal(pngio.decode_png(blob).reshape(300, 301), img)
+    assert np.array_equal(np.asarray(Image.open(io.BytesIO(blob))), img)
+
+
+def _huffman_cost(freq: list[int]) -> int:
+    """The optimal (unlimited) Huffman code's total bits for counts ``freq`` (heapq: independent of the kernel)."""
+    heap = [f for f in freq if f > 0]
+    heapq.heapify(heap)
+    cost = 0
+    while len(heap) > 1:
+        a, b = heapq.heappop(heap), heapq.heappop(heap)
+        cost += a + b
+        heapq.heappush(heap, a + b)
+    return cost
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_code_lengths_are_complete_limited_and_optimal(seed):
+    """Kraft sum exactly 1, no length over the limit, and where the limit binds nothing, the optimal Huffman cost."""
+    assert kernels.set_enabled(True)
+    rng = np.random.default_rng(seed)
+    size = int(rng.integers(2, 287))
+    if seed % 3 == 0:
+        freq = (2.0 ** rng.integers(0, 40, size)).astype(np.int64)  # depths far beyond 15: the limit binds
+    else:
+        freq = rng.integers(0, 5000, size).astype(np.int64)
+        freq[rng.integers(0, size, 2)] += 1  # at least one symbol present
+    for max_len in (7, 15):
+        if np.count_nonzero(freq) > 2 ** max_len:
+            continue
+        lengths = kernels.kernel("code_lengths")(freq, max_len)
+        used = lengths[lengths > 0]
+        assert used.size >= 2 and used.max() <= max_len
+        assert sum(Fraction(1, 2 ** int(n)) for n in used) == 1  # complete: zlib inflates it
+        assert np.all(lengths[freq > 0] > 0)
+        cost = int((lengths.astype(np.int64) * freq).sum())
+        assert cost >= _huffman_cost(freq.tolist())
+        depth_free = max_len >= 15 and seed % 3 != 0
+        if depth_free:
+            assert cost == _huffman_cost(freq.tolist())
+
+
+def test_huffman_frames_are_as_small_as_zlibs_huffman_only():
+    """On a star-tracker frame the sampled counts cost at most 1% over zlib's Z_HUFFMAN_ONLY (exact counts) and beat ISA-L's level 1."""
+    assert kernels.set_enabled(True)
+    config = resolve({"n": 1, "resolution": 512, "sensor": "startracker"})
+    renderer = ReferenceRenderer(config, load_sky(config))
+    pose = sample_pose(config.seed, 0)
+    lit, values = renderer.render_lit(pose, "top")
+    lum = np.zeros(512 * 512, dtype=np.float32)
+    at = (LUMA @ values).astype(np.float32)
+    lum[lit] = at
+    sensor = BUILTIN["startracker"]
+    codes = sensor_frame(lum.reshape(512, 512), config, sensor, pose, "top", renderer.sky, (lit, at), develop_table(sensor, config))
+    scan = np.concatenate([np.zeros((512, 1), np.uint8), codes], axis=1).tobytes()
+    packer = zlib.compressobj(1, zlib.DEFLATED, 15, 9, zlib.Z_HUFFMAN_ONLY)
+    reference = len(packer.compress(scan) + packer.flush())
+    ours = len(kernels.huffman_zlib(scan))
+    assert ours <= 1.01 * reference, (ours, reference)
+    try:
+        from isal import isal_zlib
+    except ImportError:
+        return
+    assert ours < len(isal_zlib.compress(scan, 1))
