@@ -1,6 +1,6 @@
 """Benchmark: the sensor model's rendering cost on top of the reference renderer, at 512 px.
 
-    python bench/bench_sensor.py [--n 40] [--resolution 512] [--repeats 3] [--deflate auto|isal,zlib,...]
+    python bench/bench_sensor.py [--n 40] [--resolution 512] [--repeats 3] [--deflate auto|isal,zlib,...] [--kernels on,off]
 
 Runs the real generator (`starnav.generate.run`, one process, into a temporary folder,
 PNG encoding and atomic writes included) for ``--sensor ideal`` (today's sparse path),
@@ -11,7 +11,8 @@ median as what a busy machine gives).  "The reference renderer's time" is the id
 the same command with ``--sensor ideal`` (setup, rendering, PNG encoding and writes).
 Every run() includes its own setup (catalogue, renderer); the sensor's per-process caches
 (fixed patterns, background maps, the normal table) are warm after the first repeat.
-``--deflate`` names the PNG deflate backends to time (``starnav.pngio.set_deflate``; default
+``--kernels on,off`` times the sensor frames with the compiled kernels (``starnav.kernels``, numba;
+the README install's) and with numpy's passes, in the same repeats.  ``--deflate`` names the PNG deflate backends to time (``starnav.pngio.set_deflate``; default
 ``auto``, the fastest installed: isal with the README's install), each with its own ideal
 baseline, all interleaved in the same repeats; ``--strategies rle,huffman`` times each sensor's
 frames under both deflate strategies (``starnav.sensor_render.NOISY_DEFLATE``; huffman is the
@@ -93,6 +94,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--deflate", default="auto", help="comma-separated PNG deflate backends (auto, isal, zlib-ng, zlib)")
     p.add_argument("--strategies", default="huffman",
                    help="comma-separated deflate strategies of the sensor frames (rle, huffman; isal ignores them)")
+    p.add_argument("--kernels", default="on",
+                   help="comma-separated: on (starnav.kernels compiled, the README install's), off (numpy), or both")
     p.add_argument("--image", type=Path, default=None, help="draw docs/images/sensors.png instead")
     a = p.parse_args(argv)
     if a.image is not None:
@@ -104,12 +107,21 @@ def main(argv: list[str] | None = None) -> int:
     bad = [name for name in strategies if name not in pngio.STRATEGIES]
     if bad:
         p.error(f"--strategies: {bad[0]!r} is not one of {', '.join(pngio.STRATEGIES)}")
-    sensors = []  # (row label, sensor, strategy of its noisy frames)
+    from starnav import kernels
+
+    modes = a.kernels.split(",")
+    if any(m not in ("on", "off") for m in modes):
+        p.error(f"--kernels: expected on, off or on,off, got {a.kernels!r}")
+    if "on" in modes and not kernels.set_enabled(True):
+        p.error("--kernels on: numba is not installed (pip install -e '.[fast]')")
+    sensors = []  # (row label, sensor, strategy of its noisy frames, compiled kernels on)
     for name in a.sensors.split(","):
-        if name == "ideal" or len(strategies) == 1:
-            sensors.append((name, name, strategies[0]))
-        else:
-            sensors.extend((f"{name} ({st})", name, st) for st in strategies)
+        for mode in (modes[:1] if name == "ideal" else modes):
+            suffix = "" if len(modes) == 1 or name == "ideal" else f", kernels {mode}"
+            if name == "ideal" or len(strategies) == 1:
+                sensors.append((name + suffix, name, strategies[0], mode == "on"))
+            else:
+                sensors.extend((f"{name} ({st}){suffix}", name, st, mode == "on") for st in strategies)
     try:
         backends = [pngio.set_deflate(name) for name in a.deflate.split(",")]
     except (ImportError, ValueError) as exc:  # a backend that is not installed, or no such backend
@@ -121,17 +133,20 @@ def main(argv: list[str] | None = None) -> int:
         for _ in range(a.repeats):
             for b in backends:
                 pngio.set_deflate(b)
-                for label, name, strategy in sensors:
+                for label, name, strategy, compiled in sensors:
                     sensor_render.NOISY_DEFLATE = strategy
+                    kernels.set_enabled(compiled)
                     times[(b, label)].append(time_sensor(name, a.n, a.resolution))
     finally:
         pngio.set_deflate("auto")
         sensor_render.NOISY_DEFLATE = default_strategy
+        kernels.set_enabled(None)
     load_after = _load()
     print(f"command: python bench/bench_sensor.py --n {a.n} --resolution {a.resolution} --repeats {a.repeats}"
           + ("" if a.sensors == "ideal,startracker,cheap" else f" --sensors {a.sensors}")
           + ("" if a.deflate == "auto" else f" --deflate {a.deflate}")
-          + ("" if a.strategies == "huffman" else f" --strategies {a.strategies}"))
+          + ("" if a.strategies == "huffman" else f" --strategies {a.strategies}")
+          + ("" if a.kernels == "on" else f" --kernels {a.kernels}"))
     print(f"machine: {describe_machine()}")
     print(f"load average (1, 5, 15 min): before {load_before}, after {load_after}")
     first = sensors[0][0]
@@ -139,7 +154,7 @@ def main(argv: list[str] | None = None) -> int:
     print("| --- | --- | --- | --- | --- | --- | --- |")
     for b in backends:
         best0, med0 = min(times[(b, first)]) / a.n, statistics.median(times[(b, first)]) / a.n
-        for s, _, _ in sensors:
+        for s, _, _, _ in sensors:
             best, med = min(times[(b, s)]) / a.n, statistics.median(times[(b, s)]) / a.n
             print(f"| {b} | {s} | {1000 * best:.1f} | {1000 * med:.1f} | {1 / best:.1f} | {100 * (best / best0 - 1):+.0f}% "
                   f"| {100 * (med / med0 - 1):+.0f}% |")

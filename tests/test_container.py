@@ -77,3 +77,12 @@ def test_train_job_runs_the_trainer_under_torchrun() -> None:
     assert argv[0] == "torchrun" and argv[argv.index("-m") + 1] == "trainer"
     gpus = job["spec"]["template"]["spec"]["containers"][0]["resources"]["limits"]["nvidia.com/gpu"]
     assert int(argv[argv.index("--nproc-per-node") + 1]) == gpus
+
+
+def test_the_images_kernel_warm_up_step_runs() -> None:
+    """The Dockerfile's RUN that compiles the sensor kernels into the image's cache succeeds (numba is in the install)."""
+    runs = [ln[4:].strip() for ln in dockerfile().splitlines() if ln.startswith("RUN ") and "warm" in ln]
+    assert len(runs) == 1
+    proc = subprocess.run(["bash", "-c", runs[0].replace("python ", f"{sys.executable} ", 1)], capture_output=True,
+                          text=True, cwd=REPO, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
