@@ -75,7 +75,7 @@ def _splitmix_words(key: np.uint64, out: np.ndarray) -> None:
 
 
 def _background_codes(raw: np.ndarray, table: np.ndarray, mean: np.ndarray, sd: np.ndarray, safe: bool, adc_max: int,
-                      develop: np.ndarray, out: np.ndarray, tail: np.ndarray) -> int:
+                      develop: np.ndarray, width: int, stride: int, out: np.ndarray, tail: np.ndarray) -> int:
     """out[i] = develop[ADU of mean[i] + sd[i] x table[raw[i]]] for every pixel; the flat indices of the outer bins into ``tail``.
 
     The arithmetic of :func:`starnav.sensor._background_adu` (float32 multiply, add,
@@ -83,22 +83,27 @@ def _background_codes(raw: np.ndarray, table: np.ndarray, mean: np.ndarray, sd: 
     codes, or the identity of a uint16 table for ADU).  ``table``: the normal table with its
     two outer bins set to the innermost values (:func:`starnav.sensor.clamped_normal_table`),
     so that ``safe`` holds for every pixel; the outer-bin pixels' codes are placeholders for
-    the exact pass.  Returns how many pixels drew an outer bin (raw 0 or 65535); the first
-    ``tail.size`` of their indices are in ``tail``.
+    the exact pass.  Row r of ``width`` pixels goes to ``out[r x stride + stride - width:]``
+    (stride = width + 1: PNG scanlines, the filter byte left as it is).  Returns how many
+    pixels drew an outer bin (raw 0 or 65535); the first ``tail.size`` of their indices are
+    in ``tail``.
     """
     top = np.float32(adc_max)
     zero = np.float32(0.0)
-    if safe:  # no pixel leaves 0 .. adc_max
-        for i in range(raw.size):
-            v = sd[i] * table[raw[i]]
-            v = v + mean[i]
-            out[i] = develop[np.uint64(np.int64(v))]  # unsigned: no negative-index check
-    else:
-        for i in range(raw.size):
-            v = sd[i] * table[raw[i]]
-            v = v + mean[i]
-            v = min(max(v, zero), top)
-            out[i] = develop[np.uint64(np.int64(v))]
+    for r in range(raw.size // width):
+        first = r * width
+        to = np.uint64(r * stride + stride - width)  # unsigned: no negative-index check
+        if safe:  # no pixel leaves 0 .. adc_max
+            for c in range(width):
+                v = sd[first + c] * table[raw[first + c]]
+                v = v + mean[first + c]
+                out[to + np.uint64(c)] = develop[np.uint64(np.int64(v))]
+        else:
+            for c in range(width):
+                v = sd[first + c] * table[raw[first + c]]
+                v = v + mean[first + c]
+                v = min(max(v, zero), top)
+                out[to + np.uint64(c)] = develop[np.uint64(np.int64(v))]
     count = 0
     for i in range(raw.size):
         if raw[i] == 0 or raw[i] == 65535:
@@ -110,7 +115,7 @@ def _background_codes(raw: np.ndarray, table: np.ndarray, mean: np.ndarray, sd: 
 
 def _scene_codes(q: np.ndarray, lam: np.ndarray, mean: np.ndarray, sd: np.ndarray, stray: np.ndarray,
                  stray_adu: np.ndarray, inv_gain: np.float32, adc_max: int, raw: np.ndarray, table: np.ndarray,
-                 develop: np.ndarray, out: np.ndarray) -> None:
+                 develop: np.ndarray, width: int, stride: int, out: np.ndarray) -> None:
     """out[q[k]] = develop[ADU] of the scene's pixels: the background's mean and variance with the scene's mean and shot noise.
 
     The arithmetic of :func:`starnav.sensor.apply_sensor`'s scene pass, float32 operation by
@@ -119,7 +124,8 @@ def _scene_codes(q: np.ndarray, lam: np.ndarray, mean: np.ndarray, sd: np.ndarra
     read stay in cache), ``stray`` this frame's stray
     light (e-, flat; empty without), ``stray_adu`` the ADU per e- of stray light (the PRNU
     over the gain; empty: 1 / gain everywhere).  The normal value is ``table[raw]``
-    (outer-bin pixels are exact pixels, written after this).
+    (outer-bin pixels are exact pixels, written after this).  ``width``, ``stride``: the
+    output's layout, as :func:`_background_codes`'.
     """
     g2 = inv_gain * inv_gain
     top = np.float32(adc_max)
@@ -146,7 +152,25 @@ def _scene_codes(q: np.ndarray, lam: np.ndarray, mean: np.ndarray, sd: np.ndarra
         s = s + lam[k] * inv_gain
         s = s + mq
         s = min(max(s, zero), top)
-        out[i] = develop[np.uint64(np.int64(s))]
+        at = i + (i // np.uint64(width)) * np.uint64(stride - width) + np.uint64(stride - width)
+        out[at] = develop[np.uint64(np.int64(s))]
+
+
+def _sparse_lookup(q: np.ndarray, lam: np.ndarray, idx: np.ndarray, slot: np.ndarray, out: np.ndarray) -> None:
+    """out[j] = lam[k] where q[k] == idx[j], 0 where idx[j] is not in q (q and idx each distinct).
+
+    ``slot``: an int32 map of the frame's pixels, all -1, returned so: idx's positions are
+    marked in it, q's entries read against it (one pass over the lit pixels, no dense image).
+    """
+    for j in range(idx.size):
+        slot[idx[j]] = j
+        out[j] = 0.0
+    for k in range(q.size):
+        j = slot[q[k]]
+        if j >= 0:
+            out[j] = lam[k]
+    for j in range(idx.size):
+        slot[idx[j]] = -1
 
 
 # ---------------------------------------------------------------- Huffman-only deflate
@@ -413,7 +437,7 @@ def _huffman_deflate(data: np.ndarray, cl_order: np.ndarray, out: np.ndarray) ->
 
 
 _HELPERS = ("_code_lengths", "_reversed_codes", "_write_pairs")
-_KERNELS = {"splitmix_words": _splitmix_words, "background_codes": _background_codes, "scene_codes": _scene_codes, "huffman_deflate": _huffman_deflate}
+_KERNELS = {"splitmix_words": _splitmix_words, "sparse_lookup": _sparse_lookup, "background_codes": _background_codes, "scene_codes": _scene_codes, "huffman_deflate": _huffman_deflate}
 
 
 def warm() -> bool:
@@ -431,10 +455,11 @@ def warm() -> bool:
     slots = np.empty(4, dtype=np.int64)
     q = np.arange(2, dtype=np.int64)
     for develop in (np.zeros(65536, dtype=np.uint8), np.arange(65536, dtype=np.uint16)):
-        out = np.empty(8, dtype=develop.dtype)
-        kernel("background_codes")(raw, clamped_normal_table(), maps, maps, True, 255, develop, out, slots)
-        kernel("scene_codes")(q, maps[:2], maps, maps, maps[:0], maps[:0], np.float32(1.0), 255, raw, table, develop, out)
+        out = np.zeros(10, dtype=develop.dtype)
+        kernel("background_codes")(raw, clamped_normal_table(), maps, maps, True, 255, develop, 4, 5, out, slots)
+        kernel("scene_codes")(q, maps[:2], maps, maps, maps[:0], maps[:0], np.float32(1.0), 255, raw, table, develop, 4, 5, out)
     kernel("splitmix_words")(np.uint64(1), np.empty(2, dtype=np.uint64))
+    kernel("sparse_lookup")(q, maps[:2], q, np.full(8, -1, dtype=np.int32), np.empty(2, dtype=np.float32))
     huffman_zlib(b"warm")
     return True
 

@@ -1217,6 +1217,25 @@ def _developed_background(steps: tuple[np.ndarray, list[np.ndarray], np.ndarray]
     return out
 
 
+@dataclass(frozen=True)
+class SparseImage:
+    """A linear image of ``shape`` (H, W) that is zero except at the distinct flat indices ``index``, float32 ``values`` there.
+
+    What the reference renderer's lit pixels give; :func:`apply_sensor` takes it as it is with
+    the compiled kernels (no dense megabyte a frame) and densifies it otherwise.
+    """
+
+    shape: tuple[int, int]
+    index: np.ndarray
+    values: np.ndarray
+
+    def dense(self) -> np.ndarray:
+        """The (H, W) float32 image."""
+        img = np.zeros(self.shape[0] * self.shape[1], dtype=np.float32)
+        img[self.index] = self.values
+        return img.reshape(self.shape)
+
+
 _NO_STRAY = np.zeros(0, dtype=np.float32)
 _IDENTITY_ADU = np.arange(65536, dtype=np.uint16)
 TAIL_SLOTS = 256
@@ -1237,20 +1256,26 @@ def clamped_normal_table() -> np.ndarray:
     return _NORMAL["clamped"]
 
 
-def _compiled_background(rng: np.random.Generator, n: int, mean: np.ndarray, sd: np.ndarray, safe: bool, adc_max: int,
-                         develop: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _compiled_background(rng: np.random.Generator, h: int, w: int, mean: np.ndarray, sd: np.ndarray, safe: bool,
+                         adc_max: int, develop: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(bins, frame, outer-bin pixels): :func:`normal_bins`' draw and every pixel's background code (or ADU) by the compiled kernel.
 
     The frame holds, at each pixel, what the dense pass (:func:`_background_adu`, then
     ``develop``) gives for its bin; the outer-bin pixels (``tail``, sorted) are left for the
-    exact pass.  uint8 codes with ``develop``, else uint16 ADU.
+    exact pass.  With ``develop``: uint8 codes laid out as PNG scanlines (H, 1 + W), each
+    row after its filter byte 0 (what :func:`starnav.sensor_render.png_from_codes` writes
+    as it is); else uint16 ADU (H, W).
     """
+    n = h * w
     raw = normal_bins(rng, n)
     table_out = compiled_table(develop)
-    frame = np.empty(n, dtype=table_out.dtype)
+    stride = w + 1 if develop is not None else w
+    frame = np.empty((h, stride), dtype=table_out.dtype)
+    if develop is not None:
+        frame[:, 0] = 0  # filter type None
     slots = np.empty(TAIL_SLOTS, dtype=np.int64)
     count = kernels.kernel("background_codes")(raw, clamped_normal_table(), mean, sd, bool(safe), int(adc_max), table_out,
-                                               frame, slots)
+                                               w, stride, frame.reshape(-1), slots)
     tail = slots[:count] if count <= TAIL_SLOTS else np.flatnonzero((raw + np.uint16(1)) <= np.uint16(1))
     return raw, frame, tail
 
@@ -1264,7 +1289,8 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
     ``develop``: an 8-bit development table (uint8, one code per uint16 ADU value); the
     frame is then returned as its codes (H, W) uint8, ``develop[adu]`` bit for bit (the
     background's codes straight from the normal draw's bins where the camera allows,
-    :func:`_code_steps`).
+    :func:`_code_steps`; with the compiled kernels, a view of PNG scanlines whose filter
+    bytes are 0, :func:`starnav.sensor_render.png_from_codes`' input as it is).
 
     ``camera``: the rig camera (:class:`starnav.frames.CameraModel`) the image is from; its
     size, focal lengths and lens give the vignetting and the motion smear (default: a
@@ -1298,15 +1324,20 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
     h, w = signal.shape
     if camera is not None and (camera.width, camera.height) != (w, h):
         raise ValueError(f"camera {camera.name} is {camera.width}x{camera.height} px, the image {w}x{h}")
-    img = np.asarray(signal, dtype=np.float32)
     kernel = psf_kernel(sensor)
     dense_scene = any(sensor.rate_deg_s) or (kernel is not None and np.count_nonzero(kernel) > DIRECT_CONVOLVE_TAPS)
     n = h * w
+    sparse = isinstance(signal, SparseImage)
+    if sparse:  # kept sparse only where the compiled passes read the lit pixels from their list
+        support = (signal.index, signal.values)
+        if kernel is not None or dense_scene or n < NORMAL_TABLE_MIN or not kernels.enabled():
+            signal, sparse = signal.dense(), False
+    img = None if sparse else np.asarray(signal, dtype=np.float32)
     if not dense_scene:
         if kernel is not None:  # a small optics PSF, on the scene's support: the same sums as convolve()'s
             q, sig = convolve_sparse(img, kernel)
         else:
-            flat = img.ravel()
+            flat = None if sparse else img.ravel()
             if isinstance(support, tuple):  # the indices and the values there
                 q, sig = np.asarray(support[0], dtype=np.int64), np.asarray(support[1], dtype=np.float32)
             else:
@@ -1316,7 +1347,7 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
     plan = _background_plan(sensor, patterns, h, w)
     stray_max = 0.0 if stray is None else float(stray.max()) * (1.0 if plan["gain_map"] is None else float(plan["gain_map"].max()))
     if dense_scene or plan["bg_max"] + stray_max > sensor.full_well_e:
-        adu = apply_sensor_dense(np.asarray(signal, dtype=np.float32), sensor, zero_point_mag, fov_deg, rng, patterns, stray,
+        adu = apply_sensor_dense(signal.dense() if sparse else np.asarray(signal, dtype=np.float32), sensor, zero_point_mag, fov_deg, rng, patterns, stray,
                                  cosmic, camera)
         return adu if develop is None else develop.take(adu, mode="wrap")
     gain_map, inv_gain, read2, offset, dead = plan["gain_map"], plan["inv_gain"], plan["read2"], plan["offset"], plan["dead"]
@@ -1369,7 +1400,15 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
             signal_e[qb] = rng.poisson(lam[bright]).astype(np.float32)
             var_e[qb] = 0.0
             exact_parts.append(qb)
-        if signal_e is None and kernel is None:
+        if signal_e is None and kernel is None and sparse:  # lam where idx is lit, 0 elsewhere (the values below)
+
+            def scene_at(idx: np.ndarray) -> np.ndarray:
+                v = np.empty(idx.size, dtype=np.float32)
+                kernels.kernel("sparse_lookup")(q, lam, idx, _slot_map(n), v)
+                return v
+
+            var_at = scene_at
+        elif signal_e is None and kernel is None:
             resp = packed[:, 0]
 
             def scene_at(idx: np.ndarray) -> np.ndarray:
@@ -1403,7 +1442,7 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
         compiled = None  # the frame, background pixels done, from the compiled kernel
         if plan["noisy"] or stray is not None or bool(gauss_lam.max(initial=0.0) > 0):
             if n >= NORMAL_TABLE_MIN and kernels.enabled():  # the same bins and values, the background's codes in one pass
-                raw, compiled, tail = _compiled_background(rng, n, mean, sd, safe, sensor.adc_max, develop)
+                raw, compiled, tail = _compiled_background(rng, h, w, mean, sd, safe, sensor.adc_max, develop)
                 tail_values = outer_bin_values(rng, raw, tail)
             elif develop is not None and stray is None:
                 steps = _code_steps(plan, sensor, develop)
@@ -1468,9 +1507,11 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
         table_out = compiled_table(develop)
         kernels.kernel("scene_codes")(q, lam, plan["mean"], plan["sd"], _NO_STRAY if stray is None else stray_flat,
                                       _NO_STRAY if plan["stray_adu"] is None else plan["stray_adu"], inv_gain,
-                                      sensor.adc_max, raw, normal_table(), table_out, compiled)
-        compiled[uq] = table_out.take(exact.astype(np.uint16), mode="wrap")
-        return compiled.reshape(h, w)
+                                      sensor.adc_max, raw, normal_table(), table_out, w, compiled.shape[1],
+                                      compiled.reshape(-1))
+        pad = compiled.shape[1] - w  # 1 for scanlines, 0 for ADU
+        compiled.reshape(-1)[uq + (uq // w + 1) * pad] = table_out.take(exact.astype(np.uint16), mode="wrap")
+        return compiled[:, pad:]
     # the scene's other pixels: the background's ADU mean and variance with the scene's mean and shot noise (one Gaussian)
     rows = _gather_rows(packed, q)
     mq, vq = rows[:, 1], rows[:, 2]
@@ -1507,6 +1548,15 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
 
 
 _SCRATCH = threading.local()
+
+
+def _slot_map(n: int) -> np.ndarray:
+    """A reused int32 map of at least ``n`` pixels, all -1 (one per thread; :func:`starnav.kernels._sparse_lookup` leaves it so)."""
+    maps = _SCRATCH.__dict__
+    slot = maps.get("slot")
+    if slot is None or slot.size < n:
+        slot = maps["slot"] = np.full(n, -1, dtype=np.int32)
+    return slot
 
 
 def _scratch(name: str, n: int) -> np.ndarray:

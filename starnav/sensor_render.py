@@ -39,7 +39,7 @@ import numpy as np
 from starnav.config import ConfigError, GenConfig
 from starnav.sensor import (BUILTIN, Randomization, Sensor, apply_sensor, calibrated_linear, draw_sensor, effective_psf_sigma,
                             fixed_patterns, frame_rng, list_sensors, load_randomization, load_sensor, stray_light, centroid_crb_px,
-                            stray_light_for, vignetting_for, vignetting_map,
+                            stray_light_for, vignetting_for, vignetting_map, SparseImage,
                             MISSING_STREAM)
 
 LUMA = np.array([0.2126, 0.7152, 0.0722])
@@ -312,10 +312,13 @@ def sensor_frame(lum: np.ndarray, config: GenConfig, sensor: Sensor, pose: Any, 
     its axes under the pose's attitude (the Sun's side), fixed patterns of its own size.
     """
     rng = frame_rng(config.seed, pose.index, camera)
-    given = np.asarray(lum, dtype=np.float32)
-    lum = sky_effects(given, sensor, config, sky, pose, camera, rng)
-    if lum is not given:
-        support = None
+    if isinstance(lum, SparseImage) and (sensor.false_stars > 0 or (sensor.missing_star_fraction > 0 and sky is not None)):
+        lum = lum.dense()  # the sky effects change the image (without them, sky_effects returns it and draws nothing)
+    if not isinstance(lum, SparseImage):
+        given = np.asarray(lum, dtype=np.float32)
+        lum = sky_effects(given, sensor, config, sky, pose, camera, rng)
+        if lum is not given:
+            support = None
     if seed_geometry(config):
         w = lum.shape[0]
         direction, off = sun_in_image(pose, camera)
@@ -360,9 +363,12 @@ def png_from_codes(codes: np.ndarray) -> bytes:
     from starnav.pngio import png_from_scanlines
 
     h, w = codes.shape
-    scan = np.empty((h, 1 + w), dtype=np.uint8)
-    scan[:, 0] = 0
-    scan[:, 1:] = codes
+    scan = codes.base
+    if not (isinstance(scan, np.ndarray) and scan.shape == (h, 1 + w) and scan.dtype == np.uint8 and scan.flags.c_contiguous
+            and codes.ctypes.data == scan.ctypes.data + 1 and not scan[:, 0].any()):  # not scanlines already (sensor.apply_sensor)
+        scan = np.empty((h, 1 + w), dtype=np.uint8)
+        scan[:, 0] = 0
+        scan[:, 1:] = codes
     return png_from_scanlines(scan, w, 8, colour_type=0, strategy=NOISY_DEFLATE)
 
 
@@ -396,8 +402,12 @@ def linear_luminance(renderer: Any, pose: Any, camera: str, config: GenConfig, t
     return _luminance_and_support(renderer, pose, camera, config)[0]
 
 
-def _luminance_and_support(renderer: Any, pose: Any, camera: str, config: GenConfig) -> tuple[np.ndarray, Any]:
-    """:func:`linear_luminance` and (the flat indices of its lit pixels, its values there) (None when the renderer gives planes)."""
+def _luminance_and_support(renderer: Any, pose: Any, camera: str, config: GenConfig,
+                           sparse: bool = False) -> tuple[Any, Any]:
+    """:func:`linear_luminance` and (the flat indices of its lit pixels, its values there) (None when the renderer gives planes).
+
+    ``sparse``: the image as a :class:`starnav.sensor.SparseImage` where the renderer gives lit pixels.
+    """
     if hasattr(renderer, "size"):
         w, h = renderer.size(camera)
     else:
@@ -405,8 +415,10 @@ def _luminance_and_support(renderer: Any, pose: Any, camera: str, config: GenCon
         w, h = model.width, model.height
     if hasattr(renderer, "render_lit"):  # the sparse pixels the stars reach, straight to luminance
         lit, values = renderer.render_lit(pose, camera)
-        lum = np.zeros(w * h, dtype=np.float32)
         at = (LUMA @ values).astype(np.float32)
+        if sparse:
+            return SparseImage((h, w), np.asarray(lit, dtype=np.int64), at), (np.asarray(lit), at)
+        lum = np.zeros(w * h, dtype=np.float32)
         lum[lit] = at
         return lum.reshape(h, w), (np.asarray(lit), at)
     if hasattr(renderer, "render_planes"):
@@ -427,7 +439,7 @@ def render_pair_with_sensor(renderer: Any, config: GenConfig, pose: Any, paths: 
     supports: dict[str, Any] = {}
     if hasattr(renderer, "render_planes"):
         for camera in cameras:
-            lums[camera], supports[camera] = _luminance_and_support(renderer, pose, camera, config)
+            lums[camera], supports[camera] = _luminance_and_support(renderer, pose, camera, config, sparse=True)
     else:  # a Blender engine: its linear output via temporary EXRs (Blender clips nothing in EXR)
         with tempfile.TemporaryDirectory(prefix="starnav-sensor-") as tmp:
             tmp_paths = {(camera, "exr"): Path(tmp) / f"{camera}.exr" for camera in cameras}

@@ -19,7 +19,7 @@ from starnav import kernels, pngio
 from starnav.config import resolve
 from starnav.poses import sample_pose
 from starnav.reference import ReferenceRenderer
-from starnav.sensor import BUILTIN, apply_sensor, fixed_patterns, frame_rng, normal_bins, splitmix_words
+from starnav.sensor import BUILTIN, SparseImage, apply_sensor, fixed_patterns, frame_rng, normal_bins, splitmix_words
 from starnav.sensor_render import LUMA, develop_table, sensor_frame
 from starnav.sky import load_sky
 
@@ -102,10 +102,13 @@ def test_compiled_frames_equal_numpy_frames(name, developed):
             assert kernels.set_enabled(on) is on
             try:
                 frames.append(sensor_frame(lum.reshape(256, 256), config, sensor, pose, "top", renderer.sky, (lit, at), develop))
+                sparse = SparseImage((256, 256), np.asarray(lit, dtype=np.int64), at)  # the generator's input: lit pixels only
+                frames.append(sensor_frame(sparse, config, sensor, pose, "top", renderer.sky, None, develop))
             finally:
                 kernels.set_enabled(None)
-        assert frames[0].dtype == frames[1].dtype == (np.uint8 if developed else np.uint16)
-        assert np.array_equal(frames[0], frames[1]), (name, index, np.count_nonzero(frames[0] != frames[1]))
+        assert all(f.dtype == (np.uint8 if developed else np.uint16) for f in frames)
+        for other in frames[1:]:
+            assert np.array_equal(frames[0], other), (name, index, np.count_nonzero(frames[0] != other))
 
 
 def test_compiled_frames_equal_numpy_frames_where_pixels_clip_at_full_scale():
