@@ -92,18 +92,19 @@ def _background_codes(raw: np.ndarray, table: np.ndarray, mean: np.ndarray, sd: 
     zero = np.float32(0.0)
     for r in range(raw.size // width):
         first = r * width
-        to = np.uint64(r * stride + stride - width)  # unsigned: no negative-index check
+        to = r * stride + stride - width
+        bins, mu, sigma, row = raw[first:first + width], mean[first:first + width], sd[first:first + width], out[to:to + width]
         if safe:  # no pixel leaves 0 .. adc_max
-            for c in range(width):
-                v = sd[first + c] * table[raw[first + c]]
-                v = v + mean[first + c]
-                out[to + np.uint64(c)] = develop[np.uint64(np.int64(v))]
+            for c in range(width):  # on the row's own views: no index arithmetic to check
+                v = sigma[c] * table[bins[c]]
+                v = v + mu[c]
+                row[c] = develop[np.uint64(np.int64(v))]  # unsigned: no negative-index check
         else:
             for c in range(width):
-                v = sd[first + c] * table[raw[first + c]]
-                v = v + mean[first + c]
+                v = sigma[c] * table[bins[c]]
+                v = v + mu[c]
                 v = min(max(v, zero), top)
-                out[to + np.uint64(c)] = develop[np.uint64(np.int64(v))]
+                row[c] = develop[np.uint64(np.int64(v))]
     count = 0
     for i in range(raw.size):
         if raw[i] == 0 or raw[i] == 65535:

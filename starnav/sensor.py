@@ -1463,10 +1463,11 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
         def charge(idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             """Mean charge (e-) and its Gaussian variance (with the read noise) at flat pixel indices."""
             b = bg_at(idx)
-            mean = b + scene_at(idx)
+            scene = scene_at(idx)
+            mean = b + scene
             if cosmic_e is not None:
                 mean += cosmic_e[idx]
-            v = b + var_at(idx)
+            v = b + (scene if var_at is scene_at else var_at(idx))
             v += read2
             return mean, v
 
