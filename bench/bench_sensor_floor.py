@@ -9,7 +9,12 @@ This measures, in one process and side by side:
 - the two passes any numpy noise model at this size must make over every pixel: 16 random
   bits a pixel from numpy's bit generators (``random_raw``: PCG64, the generator's, and the
   faster SFC64), and one table look-up from those bits to an 8-bit code;
-- encoding a noisy 8-bit frame (``png_from_codes``), which replaces the ideal PNG (timed too).
+- encoding a noisy 8-bit frame (``png_from_codes``), which replaces the ideal PNG (timed too);
+- with numba installed, the compiled passes (``starnav.kernels``): the SplitMix64 bits, the
+  background's codes, the Huffman-only PNG, and the star tracker's whole sensor model
+  (``sensor_frame`` on the generator's lit pixels) and PNG per frame.
+
+Every row is timed in every repeat, in turn (a slow spell of a shared machine hits them all).
 
 It prints each as ms per frame and as a share of the ideal frame. The best of the repeats
 is shown, with the command, the machine and the load average.
@@ -42,6 +47,26 @@ def best_ms(fn, n: int, repeats: int) -> float:
     return best
 
 
+def _sparse(renderer, pose, camera):
+    """The camera's linear luminance as the generator hands it to the sensor model (its lit pixels)."""
+    from starnav.sensor_render import _luminance_and_support
+
+    return _luminance_and_support(renderer, pose, camera, renderer.config, sparse=True)[0]
+
+
+def _zlib_png(codes: np.ndarray) -> bytes:
+    """png_from_codes on the stdlib's zlib (Z_HUFFMAN_ONLY), whatever backend is installed."""
+    from starnav import pngio
+    from starnav.sensor_render import png_from_codes
+
+    previous = pngio.DEFLATE
+    pngio.set_deflate("zlib")
+    try:
+        return png_from_codes(codes)
+    finally:
+        pngio.set_deflate(previous)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Print the table."""
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -49,9 +74,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--resolution", type=int, default=512)
     p.add_argument("--repeats", type=int, default=5)
     a = p.parse_args(argv)
+    from starnav import kernels
     from starnav.poses import pose_of
     from starnav.reference import ReferenceRenderer
-    from starnav.sensor_render import png_from_codes
+    from starnav.sensor import BUILTIN, clamped_normal_table
+    from starnav.sensor_render import develop_table, png_from_codes, sensor_frame
     from starnav.sky import load_sky
 
     load_before = os.getloadavg()
@@ -77,26 +104,64 @@ def main(argv: list[str] | None = None) -> int:
     table = np.random.default_rng(2).integers(0, 256, 65536).astype(np.uint8)
     raw = pcg.random_raw(words).view("<u2")[:pixels]
     codes = table.take(raw).reshape(a.resolution, a.resolution)
-    rows = [
-        ("ideal frame (render_lit + png_from_lit)", best_ms(ideal, a.n, a.repeats)),
-        ("  of which the ideal PNG (png_from_lit)", best_ms(ideal_png, a.n, a.repeats)),
-        ("16 random bits a pixel, PCG64 random_raw", best_ms(lambda i: pcg.random_raw(words), a.n, a.repeats)),
-        ("16 random bits a pixel, SFC64 random_raw", best_ms(lambda i: sfc.random_raw(words), a.n, a.repeats)),
-        ("one uint16 -> uint8 table look-up pass", best_ms(lambda i: table.take(raw, mode="wrap"), a.n, a.repeats)),
-        ("noisy 8-bit frame to PNG (png_from_codes)", best_ms(lambda i: png_from_codes(codes), a.n, a.repeats)),
-    ]
-    ideal_ms = rows[0][1]
+    sensor = BUILTIN["startracker"]
+    st_config = resolve({"n": a.n, "resolution": a.resolution, "out": "unused", "sensor": "startracker"})
+    develop = develop_table(sensor, st_config)
+    sparse = [_sparse(renderer, poses[i], cameras[i % len(cameras)]) for i in range(a.n)]
+    frames = [None] * a.n
+
+    def sensor_model(i: int) -> None:
+        frames[i] = sensor_frame(sparse[i], st_config, sensor, poses[i], cameras[i % len(cameras)], renderer.sky, None, develop)
+
+    def sensor_png(i: int) -> None:
+        png_from_codes(frames[i])
+
+    compiled = kernels.set_enabled(True)
+    rows = {
+        "ideal frame (render_lit + png_from_lit)": ideal,
+        "  of which the ideal PNG (png_from_lit)": ideal_png,
+        "16 random bits a pixel, PCG64 random_raw": lambda i: pcg.random_raw(words),
+        "16 random bits a pixel, SFC64 random_raw": lambda i: sfc.random_raw(words),
+        "one uint16 -> uint8 table look-up pass": lambda i: table.take(raw, mode="wrap"),
+        "noisy 8-bit frame to PNG, zlib Huffman only": lambda i: _zlib_png(codes),
+    }
+    if compiled:
+        mean = np.full(pixels, 64.5, dtype=np.float32)
+        sd = np.full(pixels, 1.6, dtype=np.float32)
+        bins = np.empty(words, dtype=np.uint64)
+        out = np.empty(pixels, dtype=np.uint8)
+        slots = np.empty(256, dtype=np.int64)
+        clamped = clamped_normal_table()
+        rows.update({
+            "16 random bits a pixel, SplitMix64 (compiled)": lambda i: kernels.kernel("splitmix_words")(np.uint64(i), bins),
+            "background codes, one compiled pass": lambda i: kernels.kernel("background_codes")(
+                raw, clamped, mean, sd, True, 4095, develop, a.resolution, a.resolution, out, slots),
+            "noisy 8-bit frame to PNG, compiled Huffman": lambda i: png_from_codes(codes),
+            "star tracker: sensor model (sensor_frame, compiled)": sensor_model,
+            "star tracker: its PNG (png_from_codes, compiled)": sensor_png,
+        })
+    times = {name: float("inf") for name in rows}
+    for _ in range(a.repeats):  # interleaved: every row in every repeat, so a slow spell of the machine hits all
+        for name, fn in rows.items():
+            times[name] = min(times[name], best_ms(fn, a.n, 1))
+    ideal_ms = times["ideal frame (render_lit + png_from_lit)"]
     print(f"command: python bench/bench_sensor_floor.py --n {a.n} --resolution {a.resolution} --repeats {a.repeats}")
     print(f"machine: {describe_machine()}")
     print(f"load average (1, 5, 15 min): before {' '.join(f'{v:.2f}' for v in load_before)}, "
           f"after {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
     print(f"| {a.resolution} px, per frame | ms (best of {a.repeats}) | share of the ideal frame |")
     print("| --- | --- | --- |")
-    for name, ms in rows:
+    for name, ms in times.items():
         print(f"| {name} | {ms:.3f} | {100 * ms / ideal_ms:.0f}% |")
-    floor = min(rows[2][1], rows[3][1]) + rows[4][1]
+    floor = min(times["16 random bits a pixel, PCG64 random_raw"], times["16 random bits a pixel, SFC64 random_raw"]) \
+        + times["one uint16 -> uint8 table look-up pass"]
     print(f"floor of a numpy noise model (fastest bits + one pass): {floor:.3f} ms = {100 * floor / ideal_ms:.0f}% "
           f"of the ideal frame; the goal allows 20% ({0.2 * ideal_ms:.3f} ms) for the whole model")
+    if compiled:
+        extra = (times["star tracker: sensor model (sensor_frame, compiled)"] + times["star tracker: its PNG (png_from_codes, compiled)"]
+                 - times["  of which the ideal PNG (png_from_lit)"])
+        print(f"star tracker, compiled: sensor model + its PNG - the ideal PNG = {extra:.3f} ms = {100 * extra / ideal_ms:.0f}% "
+              "of the ideal frame (file writes not included)")
     return 0
 
 
