@@ -174,6 +174,159 @@ def _sparse_lookup(q: np.ndarray, lam: np.ndarray, idx: np.ndarray, slot: np.nda
         slot[idx[j]] = -1
 
 
+def _bloom_column(col: np.ndarray, full32: np.float32, full_well: float) -> None:
+    """:func:`starnav.sensor.bloom` on one column (float32, in place): the same runs and spills, in double precision.
+
+    Over-full means above ``full32`` (the full well in float32, as numpy compares a float32
+    image with it); the spills are computed with the full well ``full_well`` in double.
+    """
+    n = col.size
+    fw = full_well
+    work = col.astype(np.float64)
+    over = np.empty(n, dtype=np.int64)
+    m = 0
+    for i in range(n):
+        if col[i] > full32:
+            over[m] = i
+            m += 1
+    start = 0
+    while start < m:  # each run of over-full pixels, top to bottom
+        stop = start + 1
+        while stop < m and over[stop] == over[stop - 1] + 1:
+            stop += 1
+        a, b = over[start], over[stop - 1]
+        start = stop
+        excess = 0.0
+        for i in range(a, b + 1):
+            excess += work[i] - fw
+            work[i] = fw
+        for side in range(2):
+            step = -1 if side == 0 else 1
+            i = a - 1 if side == 0 else b + 1
+            left = 0.5 * excess
+            while left > 0 and 0 <= i < n:
+                x = work[i]
+                take = min(max(fw - x, 0.0), left)
+                work[i] = x + take
+                left -= take
+                i += step
+    for i in range(n):
+        col[i] = np.float32(work[i])
+
+
+def _exact_codes(uq: np.ndarray, bg: np.ndarray, stray: np.ndarray, stray_gain: np.ndarray, q: np.ndarray,
+                 lam: np.ndarray, slot: np.ndarray, cosmic: np.ndarray, read2: np.float32, full: np.float32,
+                 full_well: float, blooming: bool, height: int, width: int, dead: np.ndarray, raw: np.ndarray, table: np.ndarray,
+                 tail: np.ndarray, tail_values: np.ndarray, inv_gain: np.float32, offset: np.ndarray, adc_max: int,
+                 develop: np.ndarray, stride: int, out: np.ndarray) -> None:
+    """The exact model on the pixels ``uq`` (sorted, distinct) and the columns they bloom: :func:`starnav.sensor.apply_sensor`'s.
+
+    Charge = background (dark signal, with ``stray`` x ``stray_gain`` where given) + the lit
+    pixels' ``lam`` (looked up as :func:`_sparse_lookup`) + ``cosmic`` (a map, or empty);
+    variance = background + lam + read^2.  With ``blooming``, every column holding an
+    over-full pixel is taken whole and bloomed (:func:`_bloom_column`), else the charge is
+    capped at the full well; dead pixels hold nothing but read noise; then
+    (sqrt(variance) x z + charge) / gain + offset, clipped, through ``develop`` into ``out``
+    (``width``, ``stride`` as :func:`_background_codes`').  z: ``table[raw]``, or the exact
+    draw ``tail_values`` of an outer-bin pixel (``tail``, sorted).  Float32 operation by
+    operation as numpy's path, so the frames are the same.
+    """
+    with_stray = stray.size > 0
+    with_cosmic = cosmic.size > 0
+    with_dead = dead.size > 0
+    m = uq.size
+    e = np.empty(m, dtype=np.float32)
+    var = np.empty(m, dtype=np.float32)
+    scene = np.empty(m, dtype=np.float32)
+    _sparse_lookup(q, lam, uq, slot, scene)
+    any_over = False
+    for j in range(m):
+        i = uq[j]
+        b = bg[i]
+        if with_stray:
+            b = stray[i] * stray_gain[i] + bg[i] if stray_gain.size > 0 else stray[i] + bg[i]
+        mean = b + scene[j]
+        if with_cosmic:
+            mean = mean + cosmic[i]
+        v = b + scene[j]
+        var[j] = v + read2
+        e[j] = mean
+        if mean > full:
+            any_over = True
+    pixels = uq
+    if blooming and any_over:
+        in_col = np.zeros(width, dtype=np.bool_)
+        for j in range(m):
+            if e[j] > full:
+                in_col[uq[j] % width] = True
+        cols = np.flatnonzero(in_col)
+        nc = cols.size
+        keep = 0
+        for j in range(m):
+            if not in_col[uq[j] % width]:
+                keep += 1
+        total = keep + height * nc
+        pixels = np.empty(total, dtype=np.int64)
+        e2 = np.empty(total, dtype=np.float32)
+        var2 = np.empty(total, dtype=np.float32)
+        k = 0
+        for j in range(m):
+            if not in_col[uq[j] % width]:
+                pixels[k] = uq[j]
+                e2[k] = e[j]
+                var2[k] = var[j]
+                k += 1
+        for r in range(height):
+            for c in range(nc):
+                pixels[keep + r * nc + c] = r * width + cols[c]
+        block_idx = pixels[keep:]
+        block_scene = np.empty(block_idx.size, dtype=np.float32)
+        _sparse_lookup(q, lam, block_idx, slot, block_scene)
+        block = np.empty((height, nc), dtype=np.float32)
+        for t in range(block_idx.size):
+            i = block_idx[t]
+            b = bg[i]
+            if with_stray:
+                b = stray[i] * stray_gain[i] + bg[i] if stray_gain.size > 0 else stray[i] + bg[i]
+            mean = b + block_scene[t]
+            if with_cosmic:
+                mean = mean + cosmic[i]
+            v = b + block_scene[t]
+            var2[keep + t] = v + read2
+            block[t // nc, t % nc] = mean
+        for c in range(nc):
+            column = np.ascontiguousarray(block[:, c])
+            _bloom_column(column, full, full_well)
+            for r in range(height):
+                e2[keep + r * nc + c] = column[r]
+        e, var = e2, var2
+    else:
+        for j in range(m):
+            e[j] = min(e[j], full)
+    top = np.float32(adc_max)
+    zero = np.float32(0.0)
+    pad = stride - width
+    for j in range(pixels.size):
+        i = pixels[j]
+        ej = e[j]
+        vj = var[j]
+        if with_dead and dead[i]:
+            ej = zero
+            vj = read2
+        bin_ = raw[i]
+        if bin_ == 0 or bin_ == 65535:
+            z = tail_values[np.searchsorted(tail, i)]
+        else:
+            z = table[bin_]
+        x = np.float32(np.sqrt(vj))
+        x = x * z
+        x = x + ej
+        x = x * inv_gain
+        x = x + offset[i]
+        x = min(max(x, zero), top)
+        out[i + (i // width + 1) * pad if pad else i] = develop[np.uint64(np.int64(x))]
+
+
 # ---------------------------------------------------------------- Huffman-only deflate
 
 CL_ORDER = np.array([16, 17, 18, 0, 8, 7, 9, 6, 10, 5, 11, 4, 12, 3, 13, 2, 14, 1, 15], dtype=np.int64)
@@ -437,8 +590,8 @@ def _huffman_deflate(data: np.ndarray, cl_order: np.ndarray, out: np.ndarray) ->
     return pos
 
 
-_HELPERS = ("_code_lengths", "_reversed_codes", "_write_pairs")
-_KERNELS = {"splitmix_words": _splitmix_words, "sparse_lookup": _sparse_lookup, "background_codes": _background_codes, "scene_codes": _scene_codes, "huffman_deflate": _huffman_deflate}
+_HELPERS = ("_sparse_lookup", "_bloom_column", "_code_lengths", "_reversed_codes", "_write_pairs")
+_KERNELS = {"splitmix_words": _splitmix_words, "exact_codes": _exact_codes, "background_codes": _background_codes, "scene_codes": _scene_codes, "huffman_deflate": _huffman_deflate}
 
 
 def warm() -> bool:
@@ -460,6 +613,11 @@ def warm() -> bool:
         kernel("background_codes")(raw, clamped_normal_table(), maps, maps, True, 255, develop, 4, 5, out, slots)
         kernel("scene_codes")(q, maps[:2], maps, maps, maps[:0], maps[:0], np.float32(1.0), 255, raw, table, develop, 4, 5, out)
     kernel("splitmix_words")(np.uint64(1), np.empty(2, dtype=np.uint64))
+    for develop in (np.zeros(65536, dtype=np.uint8), np.arange(65536, dtype=np.uint16)):
+        kernel("exact_codes")(q, maps, maps[:0], maps[:0], q, maps[:2], np.full(8, -1, dtype=np.int32), maps[:0],
+                              np.float32(1.0), np.float32(10.0), 10.0, True, 2, 4, np.zeros(0, dtype=np.bool_), raw, table,
+                              np.zeros(0, dtype=np.int64), maps[:0], np.float32(1.0), maps, 255, develop, 5,
+                              np.zeros(10, dtype=develop.dtype))
     kernel("sparse_lookup")(q, maps[:2], q, np.full(8, -1, dtype=np.int32), np.empty(2, dtype=np.float32))
     huffman_zlib(b"warm")
     return True

@@ -1237,6 +1237,7 @@ class SparseImage:
 
 
 _NO_STRAY = np.zeros(0, dtype=np.float32)
+_NO_DEAD = np.zeros(0, dtype=bool)
 _IDENTITY_ADU = np.arange(65536, dtype=np.uint16)
 TAIL_SLOTS = 256
 """Outer-bin pixels the compiled background pass lists itself (8 expected at 512 x 512); more are found again by numpy."""
@@ -1472,6 +1473,19 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
             return mean, v
 
         uq = np.unique(np.concatenate(exact_parts))
+        if compiled is not None and sparse and signal_e is None:  # the lit pixels, then the exact ones, compiled
+            table_out = compiled_table(develop)
+            flat_out = compiled.reshape(-1)
+            kernels.kernel("scene_codes")(q, lam, plan["mean"], plan["sd"], _NO_STRAY if stray is None else stray_flat,
+                                          _NO_STRAY if plan["stray_adu"] is None else plan["stray_adu"], inv_gain,
+                                          sensor.adc_max, raw, normal_table(), table_out, w, compiled.shape[1], flat_out)
+            kernels.kernel("exact_codes")(
+                uq, plan["bg"], _NO_STRAY if stray is None else stray_flat,
+                _NO_STRAY if stray is None or stray_gain is None else stray_gain, q, lam, _slot_map(n),
+                _NO_STRAY if cosmic_e is None else cosmic_e, read2, full, float(sensor.full_well_e), bool(sensor.blooming), h, w,
+                _NO_DEAD if plan["dead_mask"] is None else plan["dead_mask"], raw, normal_table(), tail, tail_values, inv_gain,
+                plan["offset_map"], sensor.adc_max, table_out, compiled.shape[1], flat_out)
+            return compiled[:, compiled.shape[1] - w:]
         e, var = charge(uq)
         over = e > full
         if sensor.blooming and over.any():  # whole columns of over-full pixels, bloomed, join the exact pixels

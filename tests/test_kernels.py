@@ -78,6 +78,8 @@ def _sensors() -> dict[str, object]:
         "stray light, PRNU, dead pixels and columns": dataclasses.replace(
             st, stray_gradient_e_s=4000.0, stray_glow_e_s=20000.0, dead_pixel_fraction=0.002, dead_columns=3, prnu=0.02),
         "stray light, no PRNU": dataclasses.replace(st, stray_gradient_e_s=4000.0, stray_glow_e_s=20000.0, prnu=0.0),
+        "cosmic rays, hot pixels": dataclasses.replace(st, cosmic_rate_cm2_s=3000.0, hot_fraction=1e-3),
+        "no blooming (capped at the full well), cosmic rays": dataclasses.replace(st, blooming=False, cosmic_rate_cm2_s=3000.0),
         "clipping at 0 (no bias), 8 bits": dataclasses.replace(st, bias_adu=0.0, bits=8, gain_e_per_adu=40.0, column_offset_adu=0.0),
         "no fixed patterns, poisson pixels": dataclasses.replace(st, read_noise_e=1.0, dark_e_s=0.0, dsnu=0.0, prnu=0.0, hot_fraction=0.0),
     }
