@@ -157,21 +157,24 @@ def _scene_codes(q: np.ndarray, lam: np.ndarray, mean: np.ndarray, sd: np.ndarra
         out[at] = develop[np.uint64(np.int64(s))]
 
 
-def _sparse_lookup(q: np.ndarray, lam: np.ndarray, idx: np.ndarray, slot: np.ndarray, out: np.ndarray) -> None:
-    """out[j] = lam[k] where q[k] == idx[j], 0 where idx[j] is not in q (q and idx each distinct).
+def _sparse_lookup(q: np.ndarray, lam: np.ndarray, idx: np.ndarray, marks: np.ndarray, out: np.ndarray) -> None:
+    """out[j] = lam[k] where q[k] == idx[j], 0 where idx[j] is not in q (q distinct; idx sorted, distinct).
 
-    ``slot``: an int32 map of the frame's pixels, all -1, returned so: idx's positions are
-    marked in it, q's entries read against it (one pass over the lit pixels, no dense image).
+    ``marks``: a bitmap of the frame's pixels (uint64 words, all 0; 32 KB at 512 x 512: it
+    stays in cache), returned so: idx's pixels are marked in it, q's entries tested against it
+    and a hit placed by bisection in idx (one pass over the lit pixels, no dense image).
     """
+    one = np.uint64(1)
     for j in range(idx.size):
-        slot[idx[j]] = j
+        i = np.uint64(idx[j])
+        marks[i >> np.uint64(6)] |= one << (i & np.uint64(63))
         out[j] = 0.0
     for k in range(q.size):
-        j = slot[q[k]]
-        if j >= 0:
-            out[j] = lam[k]
+        i = np.uint64(q[k])
+        if (marks[i >> np.uint64(6)] >> (i & np.uint64(63))) & one:
+            out[np.searchsorted(idx, q[k])] = lam[k]
     for j in range(idx.size):
-        slot[idx[j]] = -1
+        marks[np.uint64(idx[j]) >> np.uint64(6)] = np.uint64(0)
 
 
 def _bloom_column(col: np.ndarray, full32: np.float32, full_well: float) -> None:
@@ -215,7 +218,7 @@ def _bloom_column(col: np.ndarray, full32: np.float32, full_well: float) -> None
 
 
 def _exact_codes(uq: np.ndarray, bg: np.ndarray, stray: np.ndarray, stray_gain: np.ndarray, q: np.ndarray,
-                 lam: np.ndarray, slot: np.ndarray, cosmic: np.ndarray, read2: np.float32, full: np.float32,
+                 lam: np.ndarray, marks: np.ndarray, cosmic: np.ndarray, read2: np.float32, full: np.float32,
                  full_well: float, blooming: bool, height: int, width: int, dead: np.ndarray, raw: np.ndarray, table: np.ndarray,
                  tail: np.ndarray, tail_values: np.ndarray, inv_gain: np.float32, offset: np.ndarray, adc_max: int,
                  develop: np.ndarray, stride: int, out: np.ndarray) -> None:
@@ -238,7 +241,7 @@ def _exact_codes(uq: np.ndarray, bg: np.ndarray, stray: np.ndarray, stray_gain: 
     e = np.empty(m, dtype=np.float32)
     var = np.empty(m, dtype=np.float32)
     scene = np.empty(m, dtype=np.float32)
-    _sparse_lookup(q, lam, uq, slot, scene)
+    _sparse_lookup(q, lam, uq, marks, scene)
     any_over = False
     for j in range(m):
         i = uq[j]
@@ -281,7 +284,7 @@ def _exact_codes(uq: np.ndarray, bg: np.ndarray, stray: np.ndarray, stray_gain: 
                 pixels[keep + r * nc + c] = r * width + cols[c]
         block_idx = pixels[keep:]
         block_scene = np.empty(block_idx.size, dtype=np.float32)
-        _sparse_lookup(q, lam, block_idx, slot, block_scene)
+        _sparse_lookup(q, lam, block_idx, marks, block_scene)
         block = np.empty((height, nc), dtype=np.float32)
         for t in range(block_idx.size):
             i = block_idx[t]
@@ -614,11 +617,11 @@ def warm() -> bool:
         kernel("scene_codes")(q, maps[:2], maps, maps, maps[:0], maps[:0], np.float32(1.0), 255, raw, table, develop, 4, 5, out)
     kernel("splitmix_words")(np.uint64(1), np.empty(2, dtype=np.uint64))
     for develop in (np.zeros(65536, dtype=np.uint8), np.arange(65536, dtype=np.uint16)):
-        kernel("exact_codes")(q, maps, maps[:0], maps[:0], q, maps[:2], np.full(8, -1, dtype=np.int32), maps[:0],
+        kernel("exact_codes")(q, maps, maps[:0], maps[:0], q, maps[:2], np.zeros(1, dtype=np.uint64), maps[:0],
                               np.float32(1.0), np.float32(10.0), 10.0, True, 2, 4, np.zeros(0, dtype=np.bool_), raw, table,
                               np.zeros(0, dtype=np.int64), maps[:0], np.float32(1.0), maps, 255, develop, 5,
                               np.zeros(10, dtype=develop.dtype))
-    kernel("sparse_lookup")(q, maps[:2], q, np.full(8, -1, dtype=np.int32), np.empty(2, dtype=np.float32))
+    kernel("sparse_lookup")(q, maps[:2], q, np.zeros(1, dtype=np.uint64), np.empty(2, dtype=np.float32))
     huffman_zlib(b"warm")
     return True
 

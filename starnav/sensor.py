@@ -1405,7 +1405,7 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
 
             def scene_at(idx: np.ndarray) -> np.ndarray:
                 v = np.empty(idx.size, dtype=np.float32)
-                kernels.kernel("sparse_lookup")(q, lam, idx, _slot_map(n), v)
+                kernels.kernel("sparse_lookup")(q, lam, idx, _marks(n), v)
                 return v
 
             var_at = scene_at
@@ -1481,7 +1481,7 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
                                           sensor.adc_max, raw, normal_table(), table_out, w, compiled.shape[1], flat_out)
             kernels.kernel("exact_codes")(
                 uq, plan["bg"], _NO_STRAY if stray is None else stray_flat,
-                _NO_STRAY if stray is None or stray_gain is None else stray_gain, q, lam, _slot_map(n),
+                _NO_STRAY if stray is None or stray_gain is None else stray_gain, q, lam, _marks(n),
                 _NO_STRAY if cosmic_e is None else cosmic_e, read2, full, float(sensor.full_well_e), bool(sensor.blooming), h, w,
                 _NO_DEAD if plan["dead_mask"] is None else plan["dead_mask"], raw, normal_table(), tail, tail_values, inv_gain,
                 plan["offset_map"], sensor.adc_max, table_out, compiled.shape[1], flat_out)
@@ -1565,13 +1565,13 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
 _SCRATCH = threading.local()
 
 
-def _slot_map(n: int) -> np.ndarray:
-    """A reused int32 map of at least ``n`` pixels, all -1 (one per thread; :func:`starnav.kernels._sparse_lookup` leaves it so)."""
+def _marks(n: int) -> np.ndarray:
+    """A reused all-zero bitmap of at least ``n`` pixels (uint64 words; one per thread; :func:`starnav.kernels._sparse_lookup` leaves it so)."""
     maps = _SCRATCH.__dict__
-    slot = maps.get("slot")
-    if slot is None or slot.size < n:
-        slot = maps["slot"] = np.full(n, -1, dtype=np.int32)
-    return slot
+    marks = maps.get("marks")
+    if marks is None or marks.size * 64 < n:
+        marks = maps["marks"] = np.zeros((n + 63) // 64, dtype=np.uint64)
+    return marks
 
 
 def _scratch(name: str, n: int) -> np.ndarray:
