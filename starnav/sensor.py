@@ -1377,7 +1377,12 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
         safe = plan["mean_min"] - zb * sd_max >= 0.0 and plan["mean_max"] + stray_adu + zb * sd_max < sensor.adc_max + 1.0
     # the scene, on its support: expected photo-electrons (through the vignetting and the PRNU; none on dead pixels)
     packed = _response(plan, sensor, zero_point_mag, fov_deg, camera, h, w)
-    lam = sig * _response_map(packed).take(q)  # per scene pixel: its electrons per unit
+    rows = None
+    if kernels.enabled() and n >= NORMAL_TABLE_MIN:  # per scene pixel: its electrons per unit (the kernels read the rest)
+        lam = sig * _response_map(packed).take(q)
+    else:  # electrons per unit, the background's ADU mean and variance, the stray gain: one gather
+        rows = _gather_rows(packed, q)
+        lam = sig * rows[:, 0]
     np.maximum(lam, 0.0, out=lam)
     full = np.float32(sensor.full_well_e)
     exact_parts = [q[np.flatnonzero(lam > full - np.float32(plan["bg_max"] + stray_max))]]  # may reach the full well
@@ -1528,7 +1533,8 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
         compiled.reshape(-1)[uq + (uq // w + 1) * pad] = table_out.take(exact.astype(np.uint16), mode="wrap")
         return compiled[:, pad:]
     # the scene's other pixels: the background's ADU mean and variance with the scene's mean and shot noise (one Gaussian)
-    rows = _gather_rows(packed, q)
+    if rows is None:
+        rows = _gather_rows(packed, q)
     mq, vq = rows[:, 1], rows[:, 2]
     if stray is not None:  # this frame's mean and variance maps at q, as computed for every pixel above
         sa = stray_flat[q]
