@@ -1016,9 +1016,11 @@ def outer_bin_values(rng: np.random.Generator, raw: np.ndarray, tail: np.ndarray
     """float32: the exact normal draws of the pixels ``tail`` (sorted flat indices) whose bin ``raw`` is an outer one."""
     if not tail.size:
         return np.zeros(0, dtype=np.float32)
-    u = (1.0 - rng.random(tail.size)) / NORMAL_BINS  # the lowest bin's exact draw: u in (0, 1/N]
-    zt = np.array([_STD_NORMAL.inv_cdf(float(v)) for v in u], dtype=np.float64)
-    return np.where(raw[tail] == 0, zt, -zt).astype(np.float32)
+    values = []  # a handful a frame: Python floats, no numpy pass per step
+    for b, v in zip(raw[tail].tolist(), rng.random(tail.size).tolist()):
+        z = _STD_NORMAL.inv_cdf((1.0 - v) / NORMAL_BINS)  # the lowest bin's exact draw: u in (0, 1/N]
+        values.append(z if b == 0 else -z)
+    return np.array(values, dtype=np.float32)
 
 
 def normal_at(raw: np.ndarray, tail: np.ndarray, values: np.ndarray, idx: np.ndarray) -> np.ndarray:

@@ -319,15 +319,16 @@ def sensor_frame(lum: np.ndarray, config: GenConfig, sensor: Sensor, pose: Any, 
         lum = sky_effects(given, sensor, config, sky, pose, camera, rng)
         if lum is not given:
             support = None
+    has_stray = sensor.stray_gradient_e_s > 0 or sensor.stray_glow_e_s > 0  # else no Sun direction to find (no draws)
     if seed_geometry(config):
         w = lum.shape[0]
-        direction, off = sun_in_image(pose, camera)
+        direction, off = sun_in_image(pose, camera) if has_stray else (None, 0.0)
         stray = stray_light(sensor, w, direction, off, config.fov_deg)
         return apply_sensor(lum, sensor, config.zero_point_mag, config.fov_deg, rng, fixed_patterns(config.seed, camera, w), stray,
                             support=support, develop=develop)
     model = camera_model(config, camera)
     h, w = lum.shape
-    direction, off = sun_in_image(pose, camera, model)
+    direction, off = sun_in_image(pose, camera, model) if has_stray else (None, 0.0)
     stray = stray_light_for(sensor, model, direction, off)
     return apply_sensor(lum, sensor, config.zero_point_mag, model.hfov_deg, rng, fixed_patterns(config.seed, camera, w, h), stray,
                         camera=model, support=support, develop=develop)
