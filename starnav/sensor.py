@@ -390,9 +390,49 @@ def camera_code(camera: str) -> int:
     return zlib.crc32(camera.encode("utf-8"))
 
 
+_MASK64 = (1 << 64) - 1
+
+
+def _mix64(z: int) -> int:
+    """SplitMix64's output function on a 64-bit integer (Python ints)."""
+    z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & _MASK64
+    z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & _MASK64
+    return z ^ (z >> 31)
+
+
+def key_words(*values: int, count: int = 4) -> list[int]:
+    """``count`` 64-bit words of a key of integers: each value folded in by SplitMix64, then its words 1 .. count."""
+    h = 0
+    for v in values:
+        h = _mix64(((h ^ (int(v) & _MASK64)) + SPLITMIX_GAMMA) & _MASK64)
+    return [_mix64((h + (k + 1) * SPLITMIX_GAMMA) & _MASK64) for k in range(count)]
+
+
+class _Words(np.random.bit_generator.ISeedSequence):
+    """A seed of fixed 64-bit words for a bit generator (what a SeedSequence would hash them into, without the hashing)."""
+
+    __slots__ = ("words",)
+
+    def __init__(self, words: list[int]) -> None:
+        self.words = words
+
+    def generate_state(self, n_words: int, dtype: Any = np.uint32) -> np.ndarray:
+        """The words as ``n_words`` of ``dtype`` (PCG64 asks for 4 uint64: its 128-bit state and increment)."""
+        words = np.array(self.words, dtype=np.uint64)
+        if np.dtype(dtype) == np.uint32:
+            words = words.view(np.uint32)
+        if n_words > words.size:
+            raise ValueError(f"{n_words} words asked of a {words.size}-word seed")
+        return words[:n_words].astype(dtype, copy=False)
+
+
 def frame_rng(seed: int, index: int, camera: str) -> np.random.Generator:
-    """The per-frame noise generator of (dataset seed, sample index, camera)."""
-    return np.random.default_rng([SENSOR_STREAM, int(seed), int(index), camera_code(camera)])
+    """The per-frame noise generator of (dataset seed, sample index, camera).
+
+    PCG64 seeded with four SplitMix64 words of the key (:func:`key_words`): a tenth of the
+    cost of hashing it through a SeedSequence (it is made for every frame).
+    """
+    return np.random.Generator(np.random.PCG64(_Words(key_words(SENSOR_STREAM, seed, index, camera_code(camera)))))
 
 
 _PATTERNS: dict[tuple[int, str, int], dict[str, np.ndarray]] = {}

@@ -263,3 +263,19 @@ def test_huffman_frames_are_as_small_as_zlibs_huffman_only():
     except ImportError:
         return
     assert ours < len(isal_zlib.compress(scan, 1))
+
+
+def test_frame_generators_are_distinct_deterministic_and_uniform():
+    """frame_rng: PCG64 seeded by key_words(stream, seed, index, camera); 4,000 frames' first draws are distinct and uniform."""
+    from starnav.sensor import SENSOR_STREAM, camera_code, frame_rng, key_words
+
+    assert frame_rng(3, 7, "top").random(5).tolist() == frame_rng(3, 7, "top").random(5).tolist()
+    words = key_words(SENSOR_STREAM, 3, 7, camera_code("top"))
+    assert len(words) == 4 and len(set(words)) == 4 and all(0 <= w < 2 ** 64 for w in words)
+    first = np.array([frame_rng(seed, index, camera).random() for seed in (0, 1) for index in range(1000)
+                      for camera in ("top", "bottom")])
+    assert np.unique(first).size == first.size
+    assert abs(first.mean() - 0.5) < 4 * np.sqrt(1 / 12 / first.size)
+    counts = np.histogram(first, bins=20, range=(0, 1))[0]
+    expected = first.size / 20
+    assert float(((counts - expected) ** 2 / expected).sum()) < 43.8  # chi^2, 19 dof, p = 0.001
