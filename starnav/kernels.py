@@ -217,6 +217,26 @@ def _bloom_column(col: np.ndarray, full32: np.float32, full_well: float) -> None
         col[i] = np.float32(work[i])
 
 
+def _charge(idx: np.ndarray, scene: np.ndarray, bg: np.ndarray, stray: np.ndarray, stray_gain: np.ndarray,
+            cosmic: np.ndarray, read2: np.float32, mean: np.ndarray, var: np.ndarray) -> None:
+    """Mean charge (e-) and its Gaussian variance (with the read noise) of pixels ``idx``: ``charge`` of :func:`starnav.sensor.apply_sensor`.
+
+    Background = dark signal ``bg`` (+ ``stray`` x ``stray_gain``, or + ``stray``, where given);
+    mean = background + ``scene`` (+ ``cosmic``, a map, or empty); variance = background + scene + read^2.
+    """
+    for j in range(idx.size):
+        i = idx[j]
+        b = bg[i]
+        if stray.size > 0:
+            b = stray[i] * stray_gain[i] + bg[i] if stray_gain.size > 0 else stray[i] + bg[i]
+        m = b + scene[j]
+        if cosmic.size > 0:
+            m = m + cosmic[i]
+        v = b + scene[j]
+        var[j] = v + read2
+        mean[j] = m
+
+
 def _exact_codes(uq: np.ndarray, bg: np.ndarray, stray: np.ndarray, stray_gain: np.ndarray, q: np.ndarray,
                  lam: np.ndarray, marks: np.ndarray, cosmic: np.ndarray, read2: np.float32, full: np.float32,
                  full_well: float, blooming: bool, height: int, width: int, dead: np.ndarray, raw: np.ndarray, table: np.ndarray,
@@ -234,27 +254,16 @@ def _exact_codes(uq: np.ndarray, bg: np.ndarray, stray: np.ndarray, stray_gain: 
     draw ``tail_values`` of an outer-bin pixel (``tail``, sorted).  Float32 operation by
     operation as numpy's path, so the frames are the same.
     """
-    with_stray = stray.size > 0
-    with_cosmic = cosmic.size > 0
     with_dead = dead.size > 0
     m = uq.size
     e = np.empty(m, dtype=np.float32)
     var = np.empty(m, dtype=np.float32)
     scene = np.empty(m, dtype=np.float32)
     _sparse_lookup(q, lam, uq, marks, scene)
+    _charge(uq, scene, bg, stray, stray_gain, cosmic, read2, e, var)
     any_over = False
     for j in range(m):
-        i = uq[j]
-        b = bg[i]
-        if with_stray:
-            b = stray[i] * stray_gain[i] + bg[i] if stray_gain.size > 0 else stray[i] + bg[i]
-        mean = b + scene[j]
-        if with_cosmic:
-            mean = mean + cosmic[i]
-        v = b + scene[j]
-        var[j] = v + read2
-        e[j] = mean
-        if mean > full:
+        if e[j] > full:
             any_over = True
     pixels = uq
     if blooming and any_over:
@@ -286,17 +295,7 @@ def _exact_codes(uq: np.ndarray, bg: np.ndarray, stray: np.ndarray, stray_gain: 
         block_scene = np.empty(block_idx.size, dtype=np.float32)
         _sparse_lookup(q, lam, block_idx, marks, block_scene)
         block = np.empty((height, nc), dtype=np.float32)
-        for t in range(block_idx.size):
-            i = block_idx[t]
-            b = bg[i]
-            if with_stray:
-                b = stray[i] * stray_gain[i] + bg[i] if stray_gain.size > 0 else stray[i] + bg[i]
-            mean = b + block_scene[t]
-            if with_cosmic:
-                mean = mean + cosmic[i]
-            v = b + block_scene[t]
-            var2[keep + t] = v + read2
-            block[t // nc, t % nc] = mean
+        _charge(block_idx, block_scene, bg, stray, stray_gain, cosmic, read2, block.reshape(-1), var2[keep:])
         for c in range(nc):
             column = np.ascontiguousarray(block[:, c])
             _bloom_column(column, full, full_well)
@@ -593,7 +592,7 @@ def _huffman_deflate(data: np.ndarray, cl_order: np.ndarray, out: np.ndarray) ->
     return pos
 
 
-_HELPERS = ("_sparse_lookup", "_bloom_column", "_code_lengths", "_reversed_codes", "_write_pairs")
+_HELPERS = ("_sparse_lookup", "_bloom_column", "_charge", "_code_lengths", "_reversed_codes", "_write_pairs")
 _KERNELS = {"splitmix_words": _splitmix_words, "exact_codes": _exact_codes, "background_codes": _background_codes, "scene_codes": _scene_codes, "huffman_deflate": _huffman_deflate}
 
 
