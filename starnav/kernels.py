@@ -1,8 +1,9 @@
 """Compiled per-pixel kernels (numba): the sensor model's dense passes and the Huffman-only deflate of noisy frames.
 
 Optional.  With numba installed (``pip install 'starnav[fast]'``, part of ``[all]``) the
-sensor model's background and scene passes and the deflate of its noisy 8-bit frames run
-compiled; without it their numpy code runs instead.  Both compute the same float32
+sensor model's passes (the normal bins, the background's codes, the lit pixels, the exact
+model with blooming) and the deflate of its noisy 8-bit frames run compiled; without it
+their numpy code runs instead.  Both compute the same float32
 operations in the same order, so a frame is the same pixel for pixel either way
 (``tests/test_kernels.py`` compares them).  ``STARNAV_JIT=0`` in the environment (read
 at first use) turns the kernels off; :func:`set_enabled` does so at run time.
