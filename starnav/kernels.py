@@ -49,13 +49,24 @@ def _compiled() -> dict[str, Callable] | None:
         except ImportError:
             _STATE["kernels"] = None
         else:
-            jit = numba.njit(cache=True, nogil=True)
-            compiled = {}
-            for name in _HELPERS:  # the kernels call these by their global names: compiled first, in their place
-                globals()[name] = compiled[name.lstrip("_")] = jit(globals()[name])
-            compiled.update({name: jit(fn) for name, fn in _KERNELS.items()})
-            _STATE["kernels"] = compiled
+            try:
+                _STATE["kernels"] = _dispatchers(numba.njit(cache=True, nogil=True))
+            except RuntimeError:  # no writable cache next to the package nor in numba's user cache: compile every run
+                _STATE["kernels"] = _dispatchers(numba.njit(cache=False, nogil=True))
     return _STATE["kernels"]
+
+
+def _dispatchers(jit: Callable) -> dict[str, Callable]:
+    """The kernels and their helpers under ``jit``; the helpers replace their plain versions here, where the kernels call them."""
+    compiled = {}
+    for name in _HELPERS:
+        compiled[name.lstrip("_")] = jit(_PLAIN.setdefault(name, globals()[name]))
+        globals()[name] = compiled[name.lstrip("_")]
+    compiled.update({name: jit(fn) for name, fn in _KERNELS.items()})
+    return compiled
+
+
+_PLAIN: dict[str, Callable] = {}
 
 
 def kernel(name: str) -> Callable:

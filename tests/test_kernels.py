@@ -279,3 +279,24 @@ def test_frame_generators_are_distinct_deterministic_and_uniform():
     counts = np.histogram(first, bins=20, range=(0, 1))[0]
     expected = first.size / 20
     assert float(((counts - expected) ** 2 / expected).sum()) < 43.8  # chi^2, 19 dof, p = 0.001
+
+
+def test_kernels_compile_without_a_writable_cache():
+    """Where numba can cache nowhere (it raises at decoration), the kernels compile uncached and still run."""
+    code = """
+import numba, zlib
+real = numba.njit
+def refusing(*a, **k):
+    if k.get("cache"):
+        raise RuntimeError("cannot cache function: no locator available")
+    return real(*a, **k)
+numba.njit = refusing
+from starnav import kernels
+assert kernels.enabled()
+assert zlib.decompress(kernels.huffman_zlib(b"stars " * 99)) == b"stars " * 99
+print("ok")
+"""
+    root = Path(__file__).resolve().parents[1]
+    env = {k: v for k, v in os.environ.items() if k != kernels.JIT_ENV}
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=root, timeout=300)
+    assert result.returncode == 0 and result.stdout.strip() == "ok", result.stderr[-2000:]
