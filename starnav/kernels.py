@@ -23,6 +23,10 @@ from typing import Any, Callable
 import numpy as np
 
 JIT_ENV = "STARNAV_JIT"
+SPLITMIX_GAMMA = 0x9E3779B97F4A7C15
+"""SplitMix64's increment (Steele, Lea and Flood 2014, the golden ratio in 64 bits): word k of a key is mix(key + (k + 1) x gamma)."""
+SPLITMIX_MIX = (0xBF58476D1CE4E5B9, 0x94D049BB133111EB)
+"""SplitMix64's two multipliers of its output function (after shifts of 30 and 27; a last shift of 31)."""
 _STATE: dict[str, Any] = {}
 
 
@@ -78,11 +82,11 @@ def kernel(name: str) -> Callable:
 
 def _splitmix_words(key: np.uint64, out: np.ndarray) -> None:
     """out[k] = SplitMix64's word k of ``key``: :func:`starnav.sensor.splitmix_words`, compiled."""
-    gamma = np.uint64(0x9E3779B97F4A7C15)
+    gamma, m1, m2 = np.uint64(SPLITMIX_GAMMA), np.uint64(SPLITMIX_MIX[0]), np.uint64(SPLITMIX_MIX[1])
     for k in range(out.size):
         z = key + np.uint64(k + 1) * gamma
-        z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
-        z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+        z = (z ^ (z >> np.uint64(30))) * m1
+        z = (z ^ (z >> np.uint64(27))) * m2
         out[k] = z ^ (z >> np.uint64(31))
 
 

@@ -395,8 +395,8 @@ _MASK64 = (1 << 64) - 1
 
 def _mix64(z: int) -> int:
     """SplitMix64's output function on a 64-bit integer (Python ints)."""
-    z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & _MASK64
-    z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & _MASK64
+    z = ((z ^ (z >> 30)) * SPLITMIX_MIX[0]) & _MASK64
+    z = ((z ^ (z >> 27)) * SPLITMIX_MIX[1]) & _MASK64
     return z ^ (z >> 31)
 
 
@@ -1012,8 +1012,7 @@ def normal_bits(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarra
     return raw, tail, outer_bin_values(rng, raw, tail)
 
 
-SPLITMIX_GAMMA = 0x9E3779B97F4A7C15
-"""SplitMix64's increment (Steele, Lea and Flood 2014, the golden ratio in 64 bits): word k of a key is mix(key + (k + 1) x gamma)."""
+SPLITMIX_GAMMA, SPLITMIX_MIX = kernels.SPLITMIX_GAMMA, kernels.SPLITMIX_MIX  # SplitMix64's constants (one copy)
 
 
 def splitmix_words(key: int, count: int) -> np.ndarray:
@@ -1022,9 +1021,9 @@ def splitmix_words(key: int, count: int) -> np.ndarray:
     z *= np.uint64(SPLITMIX_GAMMA)  # modulo 2^64, as every uint64 operation here
     z += np.uint64(key)
     z ^= z >> np.uint64(30)
-    z *= np.uint64(0xBF58476D1CE4E5B9)
+    z *= np.uint64(SPLITMIX_MIX[0])
     z ^= z >> np.uint64(27)
-    z *= np.uint64(0x94D049BB133111EB)
+    z *= np.uint64(SPLITMIX_MIX[1])
     z ^= z >> np.uint64(31)
     return z
 
