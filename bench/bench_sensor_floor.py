@@ -12,7 +12,9 @@ This measures, in one process and side by side:
 - encoding a noisy 8-bit frame (``png_from_codes``), which replaces the ideal PNG (timed too);
 - with numba installed, the compiled passes (``starnav.kernels``): the SplitMix64 bits, the
   background's codes, the Huffman-only PNG, and the star tracker's whole sensor model
-  (``sensor_frame`` on the generator's lit pixels) and PNG per frame.
+  (``sensor_frame`` on the generator's lit pixels) and PNG per frame, that PNG also on the
+  stdlib's zlib and on ISA-L (with their mean sizes);
+- the frame's generator (``sensor.frame_rng``) beside a SeedSequence-seeded one.
 
 Every row is timed in every repeat, in turn (a slow spell of a shared machine hits them all).
 
@@ -67,6 +69,18 @@ def _zlib_png(codes: np.ndarray) -> bytes:
         pngio.set_deflate(previous)
 
 
+def _isal_png(codes: np.ndarray) -> bytes:
+    """png_from_codes on ISA-L's own deflate (level 1), as without numba: the compiled Huffman encoder off."""
+    from starnav import kernels
+    from starnav.sensor_render import png_from_codes
+
+    kernels.set_enabled(False)
+    try:
+        return png_from_codes(codes)
+    finally:
+        kernels.set_enabled(True)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Print the table."""
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -74,10 +88,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--resolution", type=int, default=512)
     p.add_argument("--repeats", type=int, default=5)
     a = p.parse_args(argv)
-    from starnav import kernels
+    from starnav import kernels, pngio
     from starnav.poses import pose_of
     from starnav.reference import ReferenceRenderer
-    from starnav.sensor import BUILTIN, clamped_normal_table
+    from starnav.sensor import BUILTIN, SENSOR_STREAM, clamped_normal_table, frame_rng
     from starnav.sensor_render import develop_table, png_from_codes, sensor_frame
     from starnav.sky import load_sky
 
@@ -139,7 +153,12 @@ def main(argv: list[str] | None = None) -> int:
             "noisy 8-bit frame to PNG, compiled Huffman": lambda i: png_from_codes(codes),
             "star tracker: sensor model (sensor_frame, compiled)": sensor_model,
             "star tracker: its PNG (png_from_codes, compiled)": sensor_png,
+            "star tracker: its PNG on the stdlib's zlib (Huffman only)": lambda i: _zlib_png(frames[i]),
         })
+        if pngio.DEFLATE == "isal":
+            rows["star tracker: its PNG on ISA-L, level 1 (no numba)"] = lambda i: _isal_png(frames[i])
+    rows["the frame's generator (sensor.frame_rng)"] = lambda i: frame_rng(config.seed, i, "top")
+    rows["a SeedSequence generator (np.random.default_rng)"] = lambda i: np.random.default_rng([SENSOR_STREAM, 0, i, 1])
     times = {name: float("inf") for name in rows}
     for _ in range(a.repeats):  # interleaved: every row in every repeat, so a slow spell of the machine hits all
         for name, fn in rows.items():
@@ -162,6 +181,11 @@ def main(argv: list[str] | None = None) -> int:
                  - times["  of which the ideal PNG (png_from_lit)"])
         print(f"star tracker, compiled: sensor model + its PNG - the ideal PNG = {extra:.3f} ms = {100 * extra / ideal_ms:.0f}% "
               "of the ideal frame (file writes not included)")
+        sizes = {"compiled Huffman": [len(png_from_codes(f)) for f in frames],
+                 "stdlib zlib, Huffman only": [len(_zlib_png(f)) for f in frames]}
+        if pngio.DEFLATE == "isal":
+            sizes["ISA-L level 1"] = [len(_isal_png(f)) for f in frames]
+        print("star tracker PNG, mean size: " + ", ".join(f"{k} {np.mean(v) / 1000:.1f} KB" for k, v in sizes.items()))
     return 0
 
 

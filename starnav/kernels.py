@@ -8,10 +8,10 @@ operations in the same order, so a frame is the same pixel for pixel either way
 (``tests/test_kernels.py`` compares them).  ``STARNAV_JIT=0`` in the environment (read
 at first use) turns the kernels off; :func:`set_enabled` does so at run time.
 
-numba compiles each kernel on its first call (a few seconds, once per machine: the
-machine code is cached next to this file, or in numba's user cache where the package is
-read-only) and is imported only when a kernel is first asked for, so commands that make
-no sensor frame never load it.
+numba compiles each kernel on its first call (about 13 s for all of them, once per machine:
+the machine code is cached next to this file, or in numba's user cache where the package is
+read-only, and loads in 0.5 s) and is imported only when a kernel is first asked for, so
+commands that make no sensor frame never load it.
 """
 
 from __future__ import annotations
