@@ -300,3 +300,14 @@ print("ok")
     env = {k: v for k, v in os.environ.items() if k != kernels.JIT_ENV}
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=root, timeout=300)
     assert result.returncode == 0 and result.stdout.strip() == "ok", result.stderr[-2000:]
+
+
+@pytest.mark.parametrize("args,named", [(["--kernels", "maybe"], "--kernels"), (["--deflate", "nope"], "--deflate"),
+                                        (["--strategies", "lz77"], "--strategies")])
+def test_bench_sensor_refuses_a_bad_option_in_one_line(args, named):
+    """bench/bench_sensor.py: an impossible --kernels, --deflate or --strategies is a usage error naming it (exit 2), no traceback."""
+    root = Path(__file__).resolve().parents[1]
+    result = subprocess.run([sys.executable, str(root / "bench" / "bench_sensor.py"), "--n", "1", *args], capture_output=True,
+                            text=True, cwd=root, timeout=300)
+    assert result.returncode == 2
+    assert "Traceback" not in result.stderr and named in result.stderr.strip().splitlines()[-1]
