@@ -346,14 +346,14 @@ def check_config(config: Any) -> None:
 
 
 def merge_lit(lit_a: np.ndarray, values_a: np.ndarray, lit_b: np.ndarray, values_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The sum of two sparse images (distinct flat indices, values (3, n)) as one."""
+    """The sum of two sparse images (distinct flat indices, values (C, n), the same C planes) as one."""
     if lit_b.size == 0:
         return lit_a, values_a
     if lit_a.size == 0:
         return lit_b, values_b
     lit, where = np.unique(np.concatenate([lit_a, lit_b]), return_inverse=True)
     both = np.concatenate([values_a, values_b], axis=1)
-    values = np.stack([np.bincount(where, weights=both[ch], minlength=lit.size) for ch in range(3)])
+    values = np.stack([np.bincount(where, weights=both[ch], minlength=lit.size) for ch in range(both.shape[0])])
     return lit, values
 
 

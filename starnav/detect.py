@@ -23,9 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from starnav.frames import project
-
-LUMA = np.array([0.2126, 0.7152, 0.0722])
-"""Rec.709 luminance weights (the star colours have unit luminance under them)."""
+from starnav.imaging import LUMA
 
 DEFAULT_THRESHOLD = 0.003
 """Linear-light detection threshold: about 10/255 in an 8-bit sRGB PNG, a fifth of a mag-6.5 star's peak."""

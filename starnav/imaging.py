@@ -11,6 +11,9 @@ from pathlib import Path
 
 import numpy as np
 
+LUMA = np.array([0.2126, 0.7152, 0.0722])
+"""Rec.709 luminance weights of linear RGB (the star colours have unit luminance under them)."""
+
 
 def srgb_encode(linear: np.ndarray) -> np.ndarray:
     """sRGB transfer function (IEC 61966-2-1) of linear values clipped to [0, 1]."""

@@ -19,7 +19,7 @@ from starnav import __version__
 from starnav.config import GenConfig
 from starnav.dataset import atomic_file
 from starnav.frames import aberrate, apparent_directions, project
-from starnav.imaging import quantise, srgb_encode, write_exr
+from starnav.imaging import LUMA, quantise, srgb_encode, write_exr
 from starnav.pngio import png_from_scanlines
 from starnav.poses import Pose, position_bounds
 from starnav.sky import Sky
@@ -90,9 +90,10 @@ def splat_sparse(
     col: np.ndarray, row: np.ndarray, flux: np.ndarray, rgb: np.ndarray, resolution: int, sigma: float,
     slot: np.ndarray | None = None, height: int | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`splat` on the covered pixels only: their distinct flat indices ``lit`` (unsorted) and values (3, len(lit)).
+    """:func:`splat` on the covered pixels only: their distinct flat indices ``lit`` (unsorted) and values (C, len(lit)).
 
-    Every pixel not in ``lit`` is 0.  The sums are accumulated in the same order as a
+    ``rgb``: each star's colour (N, C): C = 3 for RGB, or 1 (one value per star, e.g. its
+    luminance) for one plane.  Every pixel not in ``lit`` is 0.  The sums are accumulated in the same order as a
     dense ``bincount`` over W * W bins, so the values are bit-identical to :func:`splat`'s.
     ``slot``: optional scratch int array of W * H entries (contents ignored), reused between calls.
     ``resolution`` is the width W; ``height`` H defaults to it (square images).
@@ -124,9 +125,9 @@ def splat_sparse(
     lit = flat[slot[flat] == entry]  # one entry per covered pixel (unsorted)
     slot[lit] = np.arange(lit.size, dtype=np.int32)
     where = slot[flat]
-    values = np.empty((3, lit.size))
+    values = np.empty((rgb.shape[1], lit.size))
     scaled = np.empty_like(weight)
-    for ch in range(3):
+    for ch in range(rgb.shape[1]):
         np.multiply(weight, rgb[:, ch, None, None], out=scaled)
         values[ch] = np.bincount(where, weights=scaled.reshape(-1), minlength=lit.size)
     return lit, values
@@ -162,6 +163,7 @@ class ReferenceRenderer:
         self.candidates = {camera: self._cone(camera) for camera in self.cameras}
         self._slot: np.ndarray | None = None  # scratch pixel -> lit-slot map for splat_sparse
         self._scanlines: dict[tuple[int, int, int], np.ndarray] = {}  # all-zero scanline buffers, reused
+        self._star_luminance: np.ndarray | None = None
 
     def sigma(self, camera: str) -> float:
         """PSF sigma in px of one camera (its own, or --psf-sigma)."""
@@ -215,10 +217,13 @@ class ReferenceRenderer:
             return project(dirs, pose.yaw_deg, camera, c.resolution, c.fov_deg, margin=margin)
         return self.rig.camera(camera).project(dirs, pose.attitude, margin)
 
-    def render_lit(self, pose: Pose, camera: str) -> tuple[np.ndarray, np.ndarray]:
+    def render_lit(self, pose: Pose, camera: str, luminance: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """The distinct flat indices (unsorted) of the pixels any star reaches, and their unclipped linear values (3, n).
 
         The same numbers as :meth:`render_planes` at those pixels; every other pixel is 0.
+        ``luminance``: one plane (1, n) instead, the Rec.709 luminance (``imaging.LUMA``) of
+        the RGB values, splatted as each star's luminance (equal up to float64 rounding; a
+        third of the work, for monochrome sensors).
         """
         near = self.candidates[camera]
         sigma = self.sigma(camera)
@@ -227,12 +232,20 @@ class ReferenceRenderer:
         lit = near[inside]
         if self._slot is None or self._slot.shape[0] < w * h:
             self._slot = np.empty(w * h, dtype=np.int32)
-        stars = splat_sparse(col[inside], row[inside], self.sky.flux[lit], self.sky.rgb[lit], w, sigma, self._slot, height=h)
+        colour = self.star_luminance()[lit, None] if luminance else self.sky.rgb[lit]
+        stars = splat_sparse(col[inside], row[inside], self.sky.flux[lit], colour, w, sigma, self._slot, height=h)
         if self.config.bodies == "none":
             return stars
         from starnav.bodies import merge_lit, render_bodies  # the Sun, Moon and planets (starnav/bodies.py)
 
-        return merge_lit(*stars, *render_bodies(self, pose, camera))
+        body_lit, body_values = render_bodies(self, pose, camera)
+        return merge_lit(*stars, body_lit, (LUMA @ body_values)[None, :] if luminance else body_values)
+
+    def star_luminance(self) -> np.ndarray:
+        """Each sky star's colour as its Rec.709 luminance (N,) (``imaging.LUMA`` @ rgb; cached)."""
+        if self._star_luminance is None:
+            self._star_luminance = self.sky.rgb @ LUMA
+        return self._star_luminance
 
     def render_linear(self, pose: Pose, camera: str) -> np.ndarray:
         """Linear-light (H, W, 3) float image of one camera, clipped at 1.0."""

@@ -37,12 +37,12 @@ from typing import Any, Sequence
 import numpy as np
 
 from starnav.config import ConfigError, GenConfig
+from starnav.imaging import LUMA
 from starnav.sensor import (BUILTIN, Randomization, Sensor, apply_sensor, calibrated_linear, draw_sensor, effective_psf_sigma,
                             fixed_patterns, frame_rng, list_sensors, load_randomization, load_sensor, stray_light, centroid_crb_px,
                             stray_light_for, vignetting_for, vignetting_map, SparseImage,
                             MISSING_STREAM)
 
-LUMA = np.array([0.2126, 0.7152, 0.0722])
 NOISY_DEFLATE = "huffman"
 """The deflate strategy of sensor frames (:func:`starnav.pngio.deflate`): noise in every pixel leaves no runs to match."""
 
@@ -414,9 +414,9 @@ def _luminance_and_support(renderer: Any, pose: Any, camera: str, config: GenCon
     else:
         model = camera_model(config, camera)
         w, h = model.width, model.height
-    if hasattr(renderer, "render_lit"):  # the sparse pixels the stars reach, straight to luminance
-        lit, values = renderer.render_lit(pose, camera)
-        at = (LUMA @ values).astype(np.float32)
+    if hasattr(renderer, "render_lit"):  # the sparse pixels the stars reach, rendered as luminance (one plane)
+        lit, values = renderer.render_lit(pose, camera, luminance=True)
+        at = values[0].astype(np.float32)
         if sparse:
             return SparseImage((h, w), np.asarray(lit, dtype=np.int64), at), (np.asarray(lit), at)
         lum = np.zeros(w * h, dtype=np.float32)

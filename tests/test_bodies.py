@@ -223,6 +223,25 @@ def test_the_sun_flags_its_camera_saturates_it_and_leaves_the_opposite_camera_al
     assert np.all(near < 5.0)  # no glare away from the Sun: only the planets' own stamps differ
 
 
+def test_luminance_rendering_with_bodies_is_the_luminance_of_the_rgb_render():
+    """render_lit(luminance=True) with the Sun and planets in view: Rec.709 of the RGB render's values, at the same pixels."""
+    date = "2026-10-01"
+    config = resolve({"preset": "physical", "bodies": "all", "epoch": date, "attitude": "uniform", "resolution": 64,
+                      "mag_limit": 3.0, "n": 1})
+    probe = np.array([60.0, 70.0, 0.0])
+    pose = Pose(index=0, x=probe[0], z=probe[1], y=probe[2], yaw_deg=math.nan, quat=_pointing_at(-probe, (0.2, 0.1)),
+                epoch_tdb=format_epoch(parse_epoch(date)))
+    renderer = ReferenceRenderer(config, load_sky(config))
+    stars_only = ReferenceRenderer(resolve({**config.to_dict(), "bodies": "none", "epoch": None, "extra": {}}), renderer.sky)
+    for camera in ("top", "bottom"):
+        lit, lum = renderer.render_lit(pose, camera, luminance=True)
+        rgb_lit, rgb = renderer.render_lit(pose, camera)
+        assert np.array_equal(lit, rgb_lit) and lum.shape == (1, lit.size)
+        np.testing.assert_allclose(lum[0], np.array([0.2126, 0.7152, 0.0722]) @ rgb, rtol=1e-12, atol=0.0)
+    top_lit = renderer.render_lit(pose, "top", luminance=True)[0]
+    assert top_lit.size > 2 * stars_only.render_lit(pose, "top")[0].size  # the bodies are in the comparison (the Sun's glare)
+
+
 def test_solar_preset_writes_epochs_and_sun_flags_and_checks_clean(tmp_path: Path):
     from starnav.generate import main
     from starnav.validate import check_dataset

@@ -94,14 +94,20 @@ def dense_splat(col, row, flux, rgb, resolution, sigma):
     return planes
 
 
-def plain_pixels(renderer: ReferenceRenderer, pose, camera: str) -> np.ndarray:
-    """(W, W, 3) PNG pixels by the straightforward path: dense splat, clip, LUT encode of every pixel."""
+def plain_planes(renderer: ReferenceRenderer, pose, camera: str) -> np.ndarray:
+    """(3, W * W) linear planes by the straightforward path: the seed's projection, the dense splat."""
     c, sky = renderer.config, renderer.sky
     near = renderer.candidates[camera]
     dirs = apparent_directions(sky.unit[near], sky.distance[near], pose.position)
     col, row, inside = project(dirs, pose.yaw_deg, camera, c.resolution, c.fov_deg, margin=renderer.margin)
     lit = near[inside]
-    planes = dense_splat(col[inside], row[inside], sky.flux[lit], sky.rgb[lit], c.resolution, c.psf_sigma)
+    return dense_splat(col[inside], row[inside], sky.flux[lit], sky.rgb[lit], c.resolution, c.psf_sigma)
+
+
+def plain_pixels(renderer: ReferenceRenderer, pose, camera: str) -> np.ndarray:
+    """(W, W, 3) PNG pixels by the straightforward path: dense splat, clip, LUT encode of every pixel."""
+    c = renderer.config
+    planes = plain_planes(renderer, pose, camera)
     assert np.array_equal(renderer.render_planes(pose, camera), planes)  # bit-identical sums, not just close
     idx = (np.minimum(planes, 1.0) * (LUT_LEVELS - 1)).astype(np.int32)
     return renderer.lut[idx].T.reshape(c.resolution, c.resolution, 3)
@@ -205,6 +211,26 @@ def test_generated_sensor_frames_are_deflated_with_huffman_codes_only(tmp_path: 
         packer = zlib.compressobj(1, zlib.DEFLATED, 15, 9, zlib.Z_HUFFMAN_ONLY)
         (length,) = struct.unpack(">I", blob[33:37])
         assert blob[37:41] == b"IDAT" and blob[41:41 + length] == packer.compress(scan.tobytes()) + packer.flush(), path
+
+
+REC709 = np.array([0.2126, 0.7152, 0.0722])  # ITU-R BT.709's luminance weights, written out here
+
+
+@pytest.mark.parametrize("overrides,indices", CASES)
+def test_luminance_rendering_is_the_luminance_of_the_plain_rgb_planes(overrides, indices) -> None:
+    """render_lit(luminance=True), the sensor path's one plane: the RGB render's lit pixels, Rec.709 of the dense splat there."""
+    config = resolve({"n": 1, **overrides})
+    renderer = ReferenceRenderer(config, load_sky(config))
+    for index in indices:
+        pose = sample_pose(config.seed, index)
+        for camera in renderer.cameras:
+            lit, lum = renderer.render_lit(pose, camera, luminance=True)
+            rgb_lit, rgb = renderer.render_lit(pose, camera)
+            assert lum.shape == (1, lit.size) and np.array_equal(lit, rgb_lit) and lit.size > 0
+            expected = REC709 @ plain_planes(renderer, pose, camera)
+            np.testing.assert_allclose(lum[0], expected[lit], rtol=1e-12, atol=0.0)  # float64 rounding only
+            assert not np.delete(expected, lit).any()  # nothing lit elsewhere
+            assert np.array_equal(lum[0].astype(np.float32) != 0, (REC709 @ rgb).astype(np.float32) != 0)
 
 
 def test_splat_with_support_still_lists_the_covered_pixels_sorted() -> None:
