@@ -141,7 +141,8 @@ def _scene_codes(q: np.ndarray, lam: np.ndarray, mean: np.ndarray, sd: np.ndarra
     read stay in cache), ``stray`` this frame's stray
     light (e-, flat; empty without), ``stray_adu`` the ADU per e- of stray light (the PRNU
     over the gain; empty: 1 / gain everywhere).  The normal value is ``table[raw]``
-    (outer-bin pixels are exact pixels, written after this).  ``width``, ``stride``: the
+    (outer-bin pixels are exact pixels, written after this: the background pass's clamped
+    table serves, already in cache).  ``width``, ``stride``: the
     output's layout, as :func:`_background_codes`'.
     """
     g2 = inv_gain * inv_gain
@@ -171,6 +172,26 @@ def _scene_codes(q: np.ndarray, lam: np.ndarray, mean: np.ndarray, sd: np.ndarra
         s = min(max(s, zero), top)
         at = i + (i // np.uint64(width)) * np.uint64(stride - width) + np.uint64(stride - width)
         out[at] = develop[np.uint64(np.int64(s))]
+
+
+def _lit_electrons(q: np.ndarray, sig: np.ndarray, resp: np.ndarray, threshold: np.float32, lam: np.ndarray,
+                   over: np.ndarray) -> int:
+    """lam[k] = max(sig[k] x resp[q[k]], 0) in float32: the lit pixels' scene e- (``q`` their flat indices, ``sig`` their signal).
+
+    numpy's product and maximum (:func:`starnav.sensor.apply_sensor`), in one pass; the
+    pixels whose lam exceeds ``threshold`` (those that may reach the full well) go into
+    ``over``, in order.  Returns how many.
+    """
+    zero = np.float32(0.0)
+    n_over = 0
+    for k in range(q.size):
+        x = sig[k] * resp[np.uint64(q[k])]
+        x = max(x, zero)
+        lam[k] = x
+        if x > threshold:
+            over[n_over] = q[k]
+            n_over += 1
+    return n_over
 
 
 def _sparse_lookup(q: np.ndarray, lam: np.ndarray, idx: np.ndarray, marks: np.ndarray, out: np.ndarray) -> None:
@@ -609,7 +630,7 @@ def _huffman_deflate(data: np.ndarray, cl_order: np.ndarray, out: np.ndarray) ->
 
 
 _HELPERS = ("_sparse_lookup", "_bloom_column", "_charge", "_code_lengths", "_reversed_codes", "_write_pairs")
-_KERNELS = {"splitmix_words": _splitmix_words, "exact_codes": _exact_codes, "background_codes": _background_codes, "scene_codes": _scene_codes, "huffman_deflate": _huffman_deflate}
+_KERNELS = {"splitmix_words": _splitmix_words, "exact_codes": _exact_codes, "background_codes": _background_codes, "scene_codes": _scene_codes, "lit_electrons": _lit_electrons, "huffman_deflate": _huffman_deflate}
 
 
 def warm() -> bool:
@@ -630,6 +651,7 @@ def warm() -> bool:
         out = np.zeros(10, dtype=develop.dtype)
         kernel("background_codes")(raw, clamped_normal_table(), maps, maps, True, 255, develop, 4, 5, out, slots)
         kernel("scene_codes")(q, maps[:2], maps, maps, maps[:0], maps[:0], np.float32(1.0), 255, raw, table, develop, 4, 5, out)
+    kernel("lit_electrons")(q, maps[:2], maps, np.float32(1.0), np.empty(2, dtype=np.float32), np.empty(2, dtype=np.int64))
     kernel("splitmix_words")(np.uint64(1), np.empty(2, dtype=np.uint64))
     for develop in (np.zeros(65536, dtype=np.uint8), np.arange(65536, dtype=np.uint16)):
         kernel("exact_codes")(q, maps, maps[:0], maps[:0], q, maps[:2], np.zeros(1, dtype=np.uint64), maps[:0],

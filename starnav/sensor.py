@@ -1419,14 +1419,16 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
     # the scene, on its support: expected photo-electrons (through the vignetting and the PRNU; none on dead pixels)
     packed = _response(plan, sensor, zero_point_mag, fov_deg, camera, h, w)
     rows = None
-    if kernels.enabled() and n >= NORMAL_TABLE_MIN:  # per scene pixel: its electrons per unit (the kernels read the rest)
-        lam = sig * _response_map(packed).take(q)
+    full = np.float32(sensor.full_well_e)
+    may_fill = full - np.float32(plan["bg_max"] + stray_max)  # scene e- above which a pixel may reach the full well
+    if kernels.enabled() and n >= NORMAL_TABLE_MIN:  # per scene pixel: its electrons (the kernels read the rest)
+        lam, over = np.empty(q.size, dtype=np.float32), np.empty(q.size, dtype=np.int64)
+        exact_parts = [over[:kernels.kernel("lit_electrons")(q, sig, _response_map(packed), may_fill, lam, over)]]
     else:  # electrons per unit, the background's ADU mean and variance, the stray gain: one gather
         rows = _gather_rows(packed, q)
         lam = sig * rows[:, 0]
-    np.maximum(lam, 0.0, out=lam)
-    full = np.float32(sensor.full_well_e)
-    exact_parts = [q[np.flatnonzero(lam > full - np.float32(plan["bg_max"] + stray_max))]]  # may reach the full well
+        np.maximum(lam, 0.0, out=lam)
+        exact_parts = [q[np.flatnonzero(lam > may_fill)]]
     bright = shot_exact(lam, bg_at(q) + read2, float(read2)) if read2 < SHOT_EXACT_MIN_VAR else np.zeros(0, np.int64)
     # the scene's e- (mean, or the Poisson count) and its share of the Gaussian variance at any pixel: from the image
     # (no optics PSF, no count drawn), looked up in the sorted support (an optics PSF's) or from scratch maps (counts
@@ -1524,12 +1526,12 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
             flat_out = compiled.reshape(-1)
             kernels.kernel("scene_codes")(q, lam, plan["mean"], plan["sd"], _NO_STRAY if stray is None else stray_flat,
                                           _NO_STRAY if plan["stray_adu"] is None else plan["stray_adu"], inv_gain,
-                                          sensor.adc_max, raw, normal_table(), table_out, w, compiled.shape[1], flat_out)
+                                          sensor.adc_max, raw, clamped_normal_table(), table_out, w, compiled.shape[1], flat_out)
             kernels.kernel("exact_codes")(
                 uq, plan["bg"], _NO_STRAY if stray is None else stray_flat,
                 _NO_STRAY if stray is None or stray_gain is None else stray_gain, q, lam, _marks(n),
                 _NO_STRAY if cosmic_e is None else cosmic_e, read2, full, float(sensor.full_well_e), bool(sensor.blooming), h, w,
-                _NO_DEAD if plan["dead_mask"] is None else plan["dead_mask"], raw, normal_table(), tail, tail_values, inv_gain,
+                _NO_DEAD if plan["dead_mask"] is None else plan["dead_mask"], raw, clamped_normal_table(), tail, tail_values, inv_gain,
                 plan["offset_map"], sensor.adc_max, table_out, compiled.shape[1], flat_out)
             return compiled[:, compiled.shape[1] - w:]
         e, var = charge(uq)
@@ -1568,7 +1570,7 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
         table_out = compiled_table(develop)
         kernels.kernel("scene_codes")(q, lam, plan["mean"], plan["sd"], _NO_STRAY if stray is None else stray_flat,
                                       _NO_STRAY if plan["stray_adu"] is None else plan["stray_adu"], inv_gain,
-                                      sensor.adc_max, raw, normal_table(), table_out, w, compiled.shape[1],
+                                      sensor.adc_max, raw, clamped_normal_table(), table_out, w, compiled.shape[1],
                                       compiled.reshape(-1))
         pad = compiled.shape[1] - w  # 1 for scanlines, 0 for ADU
         compiled.reshape(-1)[uq + (uq // w + 1) * pad] = table_out.take(exact.astype(np.uint16), mode="wrap")

@@ -19,7 +19,8 @@ from starnav import kernels, pngio
 from starnav.config import resolve
 from starnav.poses import sample_pose
 from starnav.reference import ReferenceRenderer
-from starnav.sensor import BUILTIN, SparseImage, apply_sensor, fixed_patterns, frame_rng, normal_bins, splitmix_words
+from starnav.sensor import (BUILTIN, SparseImage, apply_sensor, cosmic_tracks, fixed_patterns, frame_rng, normal_bins,
+                            splitmix_words)
 from starnav.sensor_render import LUMA, develop_table, sensor_frame
 from starnav.sky import load_sky
 
@@ -126,6 +127,37 @@ def test_compiled_frames_equal_numpy_frames_where_pixels_clip_at_full_scale():
             kernels.set_enabled(None)
     assert frames[0].max() == sensor.adc_max  # the clipped pixels are there
     assert np.array_equal(frames[0], frames[1])
+
+
+@pytest.mark.parametrize("developed", [True, False], ids=["8-bit codes", "ADU"])
+def test_lit_pixels_under_cosmic_rays_and_blooming_equal_numpy_frames(developed):
+    """Half the frame lit (every even row), a star far over the full well, many cosmic rays: the compiled passes (the exact
+    pixels' scene looked up among the lit ones, whole columns bloomed) give numpy's frames."""
+    w = 256
+    sensor = dataclasses.replace(BUILTIN["startracker"], cosmic_rate_cm2_s=3000.0, hot_fraction=1e-3)
+    config = resolve({"n": 1, "resolution": w, "sensor": "startracker"})
+    develop = develop_table(sensor, config) if developed else None
+    lit = (np.arange(0, w, 2)[:, None] * w + np.arange(w)[None, :]).ravel()  # n / 2 pixels: the sparse path still
+    values = np.full(lit.size, 1e-4, dtype=np.float32)
+    values[(lit // w >= 120) & (lit // w < 130) & (lit % w >= 60) & (lit % w < 64)] = 50.0  # 3.5e6 e- a pixel: blooms
+    lit_hits = 0
+    for index in range(6):
+        pose = sample_pose(config.seed, index)
+        frames = []
+        for on in (False, True):
+            assert kernels.set_enabled(on) is on
+            try:
+                frames.append(sensor_frame(SparseImage((w, w), lit.astype(np.int64), values), config, sensor, pose, "top", None,
+                                           None, develop))
+            finally:
+                kernels.set_enabled(None)
+        assert np.array_equal(frames[0], frames[1]), (index, np.count_nonzero(frames[0] != frames[1]))
+        tracks = cosmic_tracks(frame_rng(config.seed, index, "top"), sensor, w, w)  # the frame's first draws (apply_sensor)
+        lit_hits += sum(int(np.count_nonzero((t[0] // w) % 2 == 0)) for t in tracks)
+    assert lit_hits >= 6  # cosmic-ray samples on lit pixels: the exact pass looks their scene up
+    full_adu = int(sensor.full_well_e / sensor.gain_e_per_adu + sensor.bias_adu) - 10
+    column = frames[1][:, 61]
+    assert (column >= (full_adu if develop is None else develop[full_adu])).sum() > 10  # bloomed beyond the block's rows
 
 
 def test_generated_datasets_are_the_same_with_and_without_the_kernels(tmp_path):
