@@ -14,7 +14,10 @@ This measures, in one process and side by side:
   background's codes, the Huffman-only PNG, and the star tracker's whole sensor model
   (``sensor_frame`` on the generator's lit pixels) and PNG per frame, that PNG also on the
   stdlib's zlib and on ISA-L (with their mean sizes);
-- the frame's generator (``sensor.frame_rng``) beside a SeedSequence-seeded one.
+- the frame's generator (``sensor.frame_rng``) beside a SeedSequence-seeded one;
+- the sensor frames' rendering: their one luminance plane (``render_lit(luminance=True)``,
+  as the generator hands it to the sensor model) beside the ideal frames' RGB planes, and
+  the whole star-tracker frame (that render, the model, its PNG) against the ideal frame.
 
 Every row is timed in every repeat, in turn (a slow spell of a shared machine hits them all).
 
@@ -134,6 +137,8 @@ def main(argv: list[str] | None = None) -> int:
     rows = {
         "ideal frame (render_lit + png_from_lit)": ideal,
         "  of which the ideal PNG (png_from_lit)": ideal_png,
+        "  of which the ideal render (render_lit, RGB)": lambda i: renderer.render_lit(poses[i], cameras[i % len(cameras)]),
+        "sensor frames' render (render_lit, luminance)": lambda i: _sparse(renderer, poses[i], cameras[i % len(cameras)]),
         "16 random bits a pixel, PCG64 random_raw": lambda i: pcg.random_raw(words),
         "16 random bits a pixel, SFC64 random_raw": lambda i: sfc.random_raw(words),
         "one uint16 -> uint8 table look-up pass": lambda i: table.take(raw, mode="wrap"),
@@ -181,6 +186,10 @@ def main(argv: list[str] | None = None) -> int:
                  - times["  of which the ideal PNG (png_from_lit)"])
         print(f"star tracker, compiled: sensor model + its PNG - the ideal PNG = {extra:.3f} ms = {100 * extra / ideal_ms:.0f}% "
               "of the ideal frame (file writes not included)")
+        saved = times["  of which the ideal render (render_lit, RGB)"] - times["sensor frames' render (render_lit, luminance)"]
+        print(f"the sensor frames' luminance render saves {saved:.3f} ms = {100 * saved / ideal_ms:.0f}% of the ideal frame "
+              f"against the RGB render: the whole star-tracker frame costs {100 * (extra - saved) / ideal_ms:+.0f}% "
+              "over the ideal frame (file writes not included)")
         sizes = {"compiled Huffman": [len(png_from_codes(f)) for f in frames],
                  "stdlib zlib, Huffman only": [len(_zlib_png(f)) for f in frames]}
         if pngio.DEFLATE == "isal":
