@@ -93,7 +93,8 @@ def splat_sparse(
     """:func:`splat` on the covered pixels only: their distinct flat indices ``lit`` (unsorted) and values (C, len(lit)).
 
     ``rgb``: each star's colour (N, C): C = 3 for RGB, or 1 (one value per star, e.g. its
-    luminance) for one plane.  Every pixel not in ``lit`` is 0.  The sums are accumulated in the same order as a
+    luminance) for one plane, whose value multiplies the star's flux before the stamp's
+    weights (equal up to float64 rounding).  Every pixel not in ``lit`` is 0.  The sums are accumulated in the same order as a
     dense ``bincount`` over W * W bins, so the values are bit-identical to :func:`splat`'s.
     ``slot``: optional scratch int array of W * H entries (contents ignored), reused between calls.
     ``resolution`` is the width W; ``height`` H defaults to it (square images).
@@ -111,7 +112,8 @@ def splat_sparse(
     rr = r0[:, None] + steps[None, :]
     wc[(cc < 0) | (cc >= width)] = 0.0
     wr[(rr < 0) | (rr >= height)] = 0.0
-    wr *= flux[:, None]
+    one_plane = rgb.shape[1] == 1
+    wr *= (flux * rgb[:, 0])[:, None] if one_plane else flux[:, None]  # one plane: its value joins the row weights
     np.clip(cc, 0, width - 1, out=cc)
     np.clip(rr, 0, height - 1, out=rr)
     rr *= width
@@ -125,6 +127,8 @@ def splat_sparse(
     lit = flat[slot[flat] == entry]  # one entry per covered pixel (unsorted)
     slot[lit] = np.arange(lit.size, dtype=np.int32)
     where = slot[flat]
+    if one_plane:
+        return lit, np.bincount(where, weights=weight.reshape(-1), minlength=lit.size)[None, :]
     values = np.empty((rgb.shape[1], lit.size))
     scaled = np.empty_like(weight)
     for ch in range(rgb.shape[1]):
