@@ -8,7 +8,8 @@ PNG encoding and atomic writes included) for ``--sensor ideal`` (today's sparse 
 repeats (ms/pair, pairs/s, overhead over ideal), with the command, the machine and the
 load average before and after (the machine may be shared: read the best as the cost, the
 median as what a busy machine gives).  "The reference renderer's time" is the ideal run's:
-the same command with ``--sensor ideal`` (setup, rendering, PNG encoding and writes).
+the same command with ``--sensor ideal`` (setup, rendering, PNG encoding and writes).  Each renders
+what its frames need: the ideal run RGB, the sensor runs one luminance plane (monochrome sensors).
 Every run() includes its own setup (catalogue, renderer); the sensor's per-process caches
 (fixed patterns, background maps, the normal table) are warm after the first repeat.
 ``--kernels on,off`` times the sensor frames with the compiled kernels (``starnav.kernels``, numba;
