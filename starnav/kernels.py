@@ -194,6 +194,72 @@ def _lit_electrons(q: np.ndarray, sig: np.ndarray, resp: np.ndarray, threshold: 
     return n_over
 
 
+def _convolve_lit(img: np.ndarray, height: int, width: int, dys: np.ndarray, dxs: np.ndarray, kvs: np.ndarray,
+                  mark: np.ndarray, out_q: np.ndarray, out_v: np.ndarray) -> int:
+    """:func:`starnav.sensor.convolve_sparse` compiled: the pixels a sparse image's light reaches through the taps, and their sums.
+
+    ``img``: the flat (H x W) float32 image; taps k: out[y, x] += kvs[k] img[y + dys[k], x + dxs[k]]
+    (inside the image).  The output pixels (every pixel a tap reaches a non-zero pixel
+    from) go into ``out_q`` in increasing order with their sums into ``out_v``: each the
+    float32 products added from 0 in tap order, as numpy's shifted adds (a tap off the
+    image adds numpy's 0 x k = 0, left out here).  ``mark``: an all-zero uint8 scratch of
+    H x W rounded up to 8 bytes, returned so; ``out_q``, ``out_v`` hold H x W.  Returns how
+    many output pixels.
+    """
+    taps = dys.size
+    off = np.empty(taps, dtype=np.int64)
+    y_lo, y_hi, x_lo, x_hi = 0, height, 0, width  # pixels whose every tap stays inside the image
+    for k in range(taps):
+        off[k] = dys[k] * width + dxs[k]
+        y_lo, y_hi = max(y_lo, -dys[k], dys[k]), min(y_hi, height - dys[k], height + dys[k])
+        x_lo, x_hi = max(x_lo, -dxs[k], dxs[k]), min(x_hi, width - dxs[k], width + dxs[k])
+    for y in range(height):
+        inner_row = y_lo <= y < y_hi
+        for x in range(width):
+            p = y * width + x
+            if img[p] != 0:
+                if inner_row and x_lo <= x < x_hi:
+                    for k in range(taps):
+                        mark[np.uint64(p - off[k])] = 1
+                else:
+                    for k in range(taps):
+                        oy = y - dys[k]
+                        ox = x - dxs[k]
+                        if 0 <= oy < height and 0 <= ox < width:
+                            mark[np.uint64(oy * width + ox)] = 1
+    words = mark.view(np.uint64)  # eight pixels' marks a word (little-endian: pixel 8 w + b in byte b)
+    n = 0
+    y = 0
+    row_end = width  # the pixels pass in increasing order: their row follows without a division
+    for wi in range(words.size):
+        word = words[wi]
+        if word == 0:
+            continue
+        words[wi] = np.uint64(0)  # the mark goes back to zero
+        for b in range(8):
+            if (word >> np.uint64(8 * b)) & np.uint64(0xFF) == 0:
+                continue
+            p = 8 * wi + b
+            while p >= row_end:
+                y += 1
+                row_end += width
+            x = p - (row_end - width)
+            v = np.float32(0.0)
+            if y_lo <= y < y_hi and x_lo <= x < x_hi:
+                for k in range(taps):
+                    v = v + img[np.uint64(p + off[k])] * kvs[k]
+            else:
+                for k in range(taps):
+                    yy = y + dys[k]
+                    xx = x + dxs[k]
+                    if 0 <= yy < height and 0 <= xx < width:
+                        v = v + img[np.uint64(yy * width + xx)] * kvs[k]
+            out_q[n] = p
+            out_v[n] = v
+            n += 1
+    return n
+
+
 def _sparse_lookup(q: np.ndarray, lam: np.ndarray, idx: np.ndarray, marks: np.ndarray, out: np.ndarray) -> None:
     """out[j] = lam[k] where q[k] == idx[j], 0 where idx[j] is not in q (q distinct; idx sorted, distinct).
 
@@ -630,7 +696,7 @@ def _huffman_deflate(data: np.ndarray, cl_order: np.ndarray, out: np.ndarray) ->
 
 
 _HELPERS = ("_sparse_lookup", "_bloom_column", "_charge", "_code_lengths", "_reversed_codes", "_write_pairs")
-_KERNELS = {"splitmix_words": _splitmix_words, "exact_codes": _exact_codes, "background_codes": _background_codes, "scene_codes": _scene_codes, "lit_electrons": _lit_electrons, "huffman_deflate": _huffman_deflate}
+_KERNELS = {"splitmix_words": _splitmix_words, "exact_codes": _exact_codes, "background_codes": _background_codes, "scene_codes": _scene_codes, "lit_electrons": _lit_electrons, "convolve_lit": _convolve_lit, "huffman_deflate": _huffman_deflate}
 
 
 def warm() -> bool:
@@ -652,6 +718,9 @@ def warm() -> bool:
         kernel("background_codes")(raw, clamped_normal_table(), maps, maps, True, 255, develop, 4, 5, out, slots)
         kernel("scene_codes")(q, maps[:2], maps, maps, maps[:0], maps[:0], np.float32(1.0), 255, raw, table, develop, 4, 5, out)
     kernel("lit_electrons")(q, maps[:2], maps, np.float32(1.0), np.empty(2, dtype=np.float32), np.empty(2, dtype=np.int64))
+    taps = np.zeros(1, dtype=np.int64)
+    kernel("convolve_lit")(maps, 2, 4, taps, taps, maps[:1], np.zeros(8, dtype=np.uint8), np.empty(8, dtype=np.int64),
+                           np.empty(8, dtype=np.float32))
     kernel("splitmix_words")(np.uint64(1), np.empty(2, dtype=np.uint64))
     for develop in (np.zeros(65536, dtype=np.uint8), np.arange(65536, dtype=np.uint16)):
         kernel("exact_codes")(q, maps, maps[:0], maps[:0], q, maps[:2], np.zeros(1, dtype=np.uint64), maps[:0],

@@ -645,6 +645,26 @@ def _kernel_taps(kernel: np.ndarray) -> tuple[list[tuple[int, int, np.float32]],
     return _TAPS[key]
 
 
+def convolve_lit(img: np.ndarray, kernel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`convolve_sparse`, by the compiled kernel where the kernels run (the same indices and values, bit for bit)."""
+    if not kernels.enabled():
+        return convolve_sparse(img, kernel)
+    h, w = img.shape
+    taps = _kernel_taps(kernel)[0]
+    dys = np.array([t[0] for t in taps], dtype=np.int64)
+    dxs = np.array([t[1] for t in taps], dtype=np.int64)
+    kvs = np.array([t[2] for t in taps], dtype=np.float32)
+    n = h * w
+    maps = _SCRATCH.__dict__
+    if maps.get("convolve_mark") is None or maps["convolve_mark"].size < n:  # all zero between calls (the kernel clears it)
+        maps["convolve_mark"] = np.zeros((n + 7) // 8 * 8, dtype=np.uint8)
+        maps["convolve_q"], maps["convolve_v"] = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.float32)
+    mark, out_q, out_v = maps["convolve_mark"][:(n + 7) // 8 * 8], maps["convolve_q"], maps["convolve_v"]
+    count = kernels.kernel("convolve_lit")(np.ascontiguousarray(img, dtype=np.float32).reshape(-1), h, w, dys, dxs, kvs,
+                                           mark, out_q, out_v)
+    return out_q[:count].copy(), out_v[:count].copy()
+
+
 def convolve_sparse(img: np.ndarray, kernel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """:func:`convolve` (direct) of a sparse (H, W) image, on its support only.
 
@@ -1377,7 +1397,7 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
     img = None if sparse else np.asarray(signal, dtype=np.float32)
     if not dense_scene:
         if kernel is not None:  # a small optics PSF, on the scene's support: the same sums as convolve()'s
-            q, sig = convolve_sparse(img, kernel)
+            q, sig = convolve_lit(img, kernel)
         else:
             flat = None if sparse else img.ravel()
             if isinstance(support, tuple):  # the indices and the values there

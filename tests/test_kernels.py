@@ -160,6 +160,45 @@ def test_lit_pixels_under_cosmic_rays_and_blooming_equal_numpy_frames(developed)
     assert (column >= (full_adu if develop is None else develop[full_adu])).sum() > 10  # bloomed beyond the block's rows
 
 
+def test_compiled_sparse_convolution_is_numpys_value_for_value():
+    """sensor.convolve_lit (compiled) gives convolve_sparse's indices and float32 sums bit for bit: every built-in optics
+    PSF kernel and a ragged one, stars on the borders and corners, an empty image, a non-square one."""
+    from starnav.sensor import DIRECT_CONVOLVE_TAPS, convolve, convolve_lit, convolve_sparse, psf_kernel
+
+    kernels_ = [psf_kernel(dataclasses.replace(BUILTIN["cheap"], psf=psf, psf_sigma_px=0.7)) for psf in ("defocus", "gaussian", "airy")]
+    ragged = np.zeros((5, 3), dtype=np.float32)
+    ragged[0, 0], ragged[2, 1], ragged[4, 2], ragged[1, 2] = 0.4, 0.3, 0.2, 0.1  # taps that fill no rectangle
+    kernels_.append(ragged)
+    rng = np.random.default_rng(11)
+    images = []
+    for shape in ((64, 64), (40, 70)):
+        img = np.zeros(shape, dtype=np.float32)
+        idx = rng.choice(img.size, 150, replace=False)
+        img.reshape(-1)[idx] = rng.random(150).astype(np.float32) * 3
+        img[0, 0] = img[-1, -1] = img[0, -1] = img[-1, 0] = 1.5  # the corners
+        images.append(img)
+    images.append(np.zeros((32, 32), dtype=np.float32))
+    checked = 0
+    assert kernels.set_enabled(True)
+    try:
+        for kernel in kernels_:
+            assert kernel is not None and np.count_nonzero(kernel) > 1
+            for img in images:
+                q, v = convolve_lit(img, kernel)
+                kernels.set_enabled(False)
+                q0, v0 = convolve_sparse(img, kernel)
+                assert kernels.set_enabled(True)
+                assert np.array_equal(q, q0) and np.array_equal(v, v0) and v.dtype == np.float32
+                assert (q.size > 0) == bool(img.any())
+                if np.count_nonzero(kernel) <= DIRECT_CONVOLVE_TAPS:  # the dense shifted adds: the same sums everywhere
+                    dense = convolve(img, kernel).reshape(-1)
+                    assert np.array_equal(v, dense[q]) and not np.delete(dense, q).any()
+                    checked += 1
+    finally:
+        kernels.set_enabled(None)
+    assert checked == 3 * len(images)  # defocus, gaussian and the ragged kernel against the dense convolution
+
+
 def test_generated_datasets_are_the_same_with_and_without_the_kernels(tmp_path):
     """starnav gen --sensor startracker: every PNG decodes to the same pixels with STARNAV_JIT on and off."""
     from starnav.generate import run
