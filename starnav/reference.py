@@ -92,10 +92,11 @@ def splat_sparse(
 ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`splat` on the covered pixels only: their distinct flat indices ``lit`` (unsorted) and values (C, len(lit)).
 
-    ``rgb``: each star's colour (N, C): C = 3 for RGB, or 1 (one value per star, e.g. its
-    luminance) for one plane, whose value multiplies the star's flux before the stamp's
-    weights (equal up to float64 rounding).  Every pixel not in ``lit`` is 0.  The sums are accumulated in the same order as a
-    dense ``bincount`` over W * W bins, so the values are bit-identical to :func:`splat`'s.
+    ``rgb``: each star's colour (N, C), C = 3 for RGB.  Every pixel not in ``lit`` is 0.  The
+    sums are accumulated in the same order as a dense ``bincount`` over W * W bins, so the
+    values are bit-identical to :func:`splat`'s.  C = 1 (one value per star, e.g. its
+    luminance) gives one plane, the value multiplying the star's flux before the stamp's
+    weights (equal to the same sums up to float64 rounding).
     ``slot``: optional scratch int array of W * H entries (contents ignored), reused between calls.
     ``resolution`` is the width W; ``height`` H defaults to it (square images).
     """
