@@ -1412,7 +1412,7 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
         adu = apply_sensor_dense(signal.dense() if sparse else np.asarray(signal, dtype=np.float32), sensor, zero_point_mag, fov_deg, rng, patterns, stray,
                                  cosmic, camera)
         return adu if develop is None else develop.take(adu, mode="wrap")
-    gain_map, inv_gain, read2, offset, dead = plan["gain_map"], plan["inv_gain"], plan["read2"], plan["offset"], plan["dead"]
+    inv_gain, read2, dead = plan["inv_gain"], plan["read2"], plan["dead"]
     if stray is None:
         bg_at = plan["bg"].take  # the background's e- at flat indices
         mean, sd, safe = plan["mean"], plan["sd"], plan["safe"]
