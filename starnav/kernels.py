@@ -260,6 +260,34 @@ def _convolve_lit(img: np.ndarray, height: int, width: int, dys: np.ndarray, dxs
     return n
 
 
+def _separable_stray(grad_x: np.ndarray, grad_y: np.ndarray, glow_x: np.ndarray, glow_y: np.ndarray,
+                     out: np.ndarray) -> None:
+    """out[y, x] = glow_y[y] x glow_x[x] + grad_x[x] + grad_y[y] in float32, in that order: :func:`starnav.sensor._separable_stray`."""
+    for y in range(glow_y.size):
+        gy, ay = glow_y[y], grad_y[y]
+        row = out[y]
+        for x in range(glow_x.size):
+            v = gy * glow_x[x]
+            v = v + grad_x[x]
+            row[x] = v + ay
+
+
+def _stray_background(stray: np.ndarray, stray_adu: np.ndarray, inv_gain: np.float32, var_adu: np.ndarray,
+                      base_mean: np.ndarray, mean: np.ndarray, sd: np.ndarray) -> None:
+    """This frame's background ADU maps with its stray light (e-, flat): :func:`starnav.sensor.apply_sensor`'s numpy passes in one.
+
+    mean = stray x (``stray_adu``, or ``inv_gain`` where it is empty) + ``base_mean``;
+    sd = sqrt(stray in ADU x inv_gain + ``var_adu``): float32 operation by operation.
+    """
+    per_pixel = stray_adu.size > 0
+    for i in range(stray.size):
+        m = stray[i] * (stray_adu[i] if per_pixel else inv_gain)
+        v = m * inv_gain
+        v = v + var_adu[i]
+        sd[i] = np.float32(np.sqrt(v))
+        mean[i] = m + base_mean[i]
+
+
 def _sparse_lookup(q: np.ndarray, lam: np.ndarray, idx: np.ndarray, marks: np.ndarray, out: np.ndarray) -> None:
     """out[j] = lam[k] where q[k] == idx[j], 0 where idx[j] is not in q (q distinct; idx sorted, distinct).
 
@@ -696,7 +724,7 @@ def _huffman_deflate(data: np.ndarray, cl_order: np.ndarray, out: np.ndarray) ->
 
 
 _HELPERS = ("_sparse_lookup", "_bloom_column", "_charge", "_code_lengths", "_reversed_codes", "_write_pairs")
-_KERNELS = {"splitmix_words": _splitmix_words, "exact_codes": _exact_codes, "background_codes": _background_codes, "scene_codes": _scene_codes, "lit_electrons": _lit_electrons, "convolve_lit": _convolve_lit, "huffman_deflate": _huffman_deflate}
+_KERNELS = {"splitmix_words": _splitmix_words, "exact_codes": _exact_codes, "background_codes": _background_codes, "scene_codes": _scene_codes, "lit_electrons": _lit_electrons, "convolve_lit": _convolve_lit, "separable_stray": _separable_stray, "stray_background": _stray_background, "huffman_deflate": _huffman_deflate}
 
 
 def warm() -> bool:
@@ -721,6 +749,9 @@ def warm() -> bool:
     taps = np.zeros(1, dtype=np.int64)
     kernel("convolve_lit")(maps, 2, 4, taps, taps, maps[:1], np.zeros(8, dtype=np.uint8), np.empty(8, dtype=np.int64),
                            np.empty(8, dtype=np.float32))
+    kernel("separable_stray")(maps[:2], maps[:2], maps[:2], maps[:2], np.empty((2, 2), dtype=np.float32))
+    kernel("stray_background")(maps, maps[:0], np.float32(1.0), maps, maps, np.empty(8, dtype=np.float32),
+                               np.empty(8, dtype=np.float32))
     kernel("splitmix_words")(np.uint64(1), np.empty(2, dtype=np.uint64))
     for develop in (np.zeros(65536, dtype=np.uint8), np.arange(65536, dtype=np.uint16)):
         kernel("exact_codes")(q, maps, maps[:0], maps[:0], q, maps[:2], np.zeros(1, dtype=np.uint64), maps[:0],

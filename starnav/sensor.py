@@ -830,7 +830,15 @@ def stray_light(sensor: Sensor, width: int, sun_image_dir: tuple[float, float] |
 
 
 def _separable_stray(grad_x: np.ndarray, grad_y: np.ndarray, glow_x: np.ndarray, glow_y: np.ndarray) -> np.ndarray:
-    """float32 (H, W) map grad_y[y] + grad_x[x] + glow_y[y] glow_x[x] (stray light: a linear gradient plus an exponential glow)."""
+    """float32 (H, W) map grad_y[y] + grad_x[x] + glow_y[y] glow_x[x] (stray light: a linear gradient plus an exponential glow).
+
+    In float32, (glow_y glow_x + grad_x) + grad_y: one compiled pass where the kernels run, the same values.
+    """
+    if kernels.enabled():
+        out = np.empty((glow_y.size, glow_x.size), dtype=np.float32)
+        kernels.kernel("separable_stray")(grad_x.astype(np.float32), grad_y.astype(np.float32), glow_x.astype(np.float32),
+                                          glow_y.astype(np.float32), out)
+        return out
     out = np.multiply.outer(glow_y.astype(np.float32), glow_x.astype(np.float32))
     out += grad_x.astype(np.float32)[None, :]
     out += grad_y.astype(np.float32)[:, None]
@@ -1427,11 +1435,16 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
             v += plan_bg[idx]
             return v
 
-        mean = stray_flat * (inv_gain if stray_gain is None else plan["stray_adu"])  # the stray light in ADU
-        sd = mean * inv_gain
-        sd += plan["var_adu"]
-        np.sqrt(sd, out=sd)
-        mean += plan["mean"]
+        if kernels.enabled():  # the passes below in one
+            mean, sd = np.empty(n, dtype=np.float32), np.empty(n, dtype=np.float32)
+            kernels.kernel("stray_background")(stray_flat, _NO_STRAY if stray_gain is None else plan["stray_adu"], inv_gain,
+                                               plan["var_adu"], plan["mean"], mean, sd)
+        else:
+            mean = stray_flat * (inv_gain if stray_gain is None else plan["stray_adu"])  # the stray light in ADU
+            sd = mean * inv_gain
+            sd += plan["var_adu"]
+            np.sqrt(sd, out=sd)
+            mean += plan["mean"]
         stray_adu = stray_max * float(inv_gain)
         sd_max = math.sqrt(plan["var_adu_max"] + stray_adu * float(inv_gain))
         zb = float(_NORMAL["body_max"])

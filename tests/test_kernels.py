@@ -199,6 +199,41 @@ def test_compiled_sparse_convolution_is_numpys_value_for_value():
     assert checked == 3 * len(images)  # defocus, gaussian and the ragged kernel against the dense convolution
 
 
+def test_compiled_stray_light_maps_are_numpys():
+    """The stray light's separable map (square and not) and the frame's background maps with it (kernels.stray_background)
+    are numpy's bit for bit; frames with stray light are compared whole in test_compiled_frames_equal_numpy_frames."""
+    from starnav.sensor import _separable_stray
+
+    rng = np.random.default_rng(5)
+    for h, w in ((64, 64), (48, 80)):
+        parts = (rng.random(w) * 900, rng.random(h) * 700, rng.random(w) * 3e4, np.exp(-rng.random(h)))
+        maps = []
+        for on in (False, True):
+            assert kernels.set_enabled(on) is on
+            try:
+                maps.append(_separable_stray(*parts))
+            finally:
+                kernels.set_enabled(None)
+        assert maps[0].dtype == maps[1].dtype == np.float32 and maps[0].shape == (h, w)
+        assert np.array_equal(maps[0], maps[1])
+        expected = (parts[3].astype(np.float32)[:, None] * parts[2].astype(np.float32)[None, :] + parts[0].astype(np.float32)) \
+            + parts[1].astype(np.float32)[:, None]
+        assert np.array_equal(maps[1], expected)
+    n = 5000  # this frame's background maps with stray light: the numpy passes of apply_sensor, written out here
+    stray, var_adu, base = (rng.random(n) * 2e4).astype(np.float32), (rng.random(n) * 4).astype(np.float32), \
+        (rng.random(n) * 300).astype(np.float32)
+    inv_gain = np.float32(1 / 2.13)
+    for stray_adu in (np.zeros(0, np.float32), (rng.random(n) * 0.5).astype(np.float32)):
+        mean, sd = np.empty(n, np.float32), np.empty(n, np.float32)
+        assert kernels.set_enabled(True)
+        try:
+            kernels.kernel("stray_background")(stray, stray_adu, inv_gain, var_adu, base, mean, sd)
+        finally:
+            kernels.set_enabled(None)
+        in_adu = stray * (stray_adu if stray_adu.size else inv_gain)
+        assert np.array_equal(mean, in_adu + base) and np.array_equal(sd, np.sqrt(in_adu * inv_gain + var_adu))
+
+
 def test_generated_datasets_are_the_same_with_and_without_the_kernels(tmp_path):
     """starnav gen --sensor startracker: every PNG decodes to the same pixels with STARNAV_JIT on and off."""
     from starnav.generate import run
