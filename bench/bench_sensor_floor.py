@@ -15,6 +15,8 @@ This measures, in one process and side by side:
   (``sensor_frame`` on the generator's lit pixels) and PNG per frame, that PNG also on the
   stdlib's zlib and on ISA-L (with their mean sizes);
 - the frame's generator (``sensor.frame_rng``) beside a SeedSequence-seeded one;
+- the ``cheap`` sensor's optics PSF on the lit pixels, compiled (``sensor.convolve_lit``) and numpy's
+  (``sensor.convolve_sparse``), on the default frames' luminance;
 - the sensor frames' rendering: their one luminance plane (``render_lit(luminance=True)``,
   as the generator hands it to the sensor model) beside the ideal frames' RGB planes, and
   the whole star-tracker frame (that render, the model, its PNG) against the ideal frame.
@@ -94,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
     from starnav import kernels, pngio
     from starnav.poses import pose_of
     from starnav.reference import ReferenceRenderer
-    from starnav.sensor import BUILTIN, SENSOR_STREAM, clamped_normal_table, frame_rng
+    from starnav.sensor import BUILTIN, SENSOR_STREAM, clamped_normal_table, convolve_lit, convolve_sparse, frame_rng, psf_kernel
     from starnav.sensor_render import develop_table, png_from_codes, sensor_frame
     from starnav.sky import load_sky
 
@@ -162,6 +164,10 @@ def main(argv: list[str] | None = None) -> int:
         })
         if pngio.DEFLATE == "isal":
             rows["star tracker: its PNG on ISA-L, level 1 (no numba)"] = lambda i: _isal_png(frames[i])
+        defocus = psf_kernel(BUILTIN["cheap"])
+        dense = [sparse[i].dense() for i in range(a.n)]
+        rows["cheap: optics PSF on the lit pixels, compiled (convolve_lit)"] = lambda i: convolve_lit(dense[i], defocus)
+        rows["cheap: optics PSF on the lit pixels, numpy (convolve_sparse)"] = lambda i: convolve_sparse(dense[i], defocus)
     rows["the frame's generator (sensor.frame_rng)"] = lambda i: frame_rng(config.seed, i, "top")
     rows["a SeedSequence generator (np.random.default_rng)"] = lambda i: np.random.default_rng([SENSOR_STREAM, 0, i, 1])
     times = {name: float("inf") for name in rows}
