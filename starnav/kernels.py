@@ -194,52 +194,96 @@ def _lit_electrons(q: np.ndarray, sig: np.ndarray, resp: np.ndarray, threshold: 
     return n_over
 
 
-def _convolve_lit(img: np.ndarray, height: int, width: int, dys: np.ndarray, dxs: np.ndarray, kvs: np.ndarray,
-                  mark: np.ndarray, out_q: np.ndarray, out_v: np.ndarray) -> int:
-    """:func:`starnav.sensor.convolve_sparse` compiled: the pixels a sparse image's light reaches through the taps, and their sums.
+_DEBRUIJN = np.uint64(0x03F79D71B4CB0A89)
+"""A de Bruijn sequence B(2, 6): (2^b x it) >> 58 is distinct for b = 0..63."""
+_DEBRUIJN_POSITION = np.zeros(64, dtype=np.int64)
+_DEBRUIJN_POSITION[[((int(_DEBRUIJN) << b) & 0xFFFFFFFFFFFFFFFF) >> 58 for b in range(64)]] = np.arange(64)
 
-    ``img``: the flat (H x W) float32 image; taps k: out[y, x] += kvs[k] img[y + dys[k], x + dxs[k]]
-    (inside the image).  The output pixels (every pixel a tap reaches a non-zero pixel
-    from) go into ``out_q`` in increasing order with their sums into ``out_v``: each the
-    float32 products added from 0 in tap order, as numpy's shifted adds (a tap off the
-    image adds numpy's 0 x k = 0, left out here).  ``mark``: an all-zero uint8 scratch of
-    H x W rounded up to 8 bytes, returned so; ``out_q``, ``out_v`` hold H x W.  Returns how
-    many output pixels.
+
+def _convolve_lit(index: np.ndarray, values: np.ndarray, removed: np.ndarray, removed_values: np.ndarray, added: np.ndarray,
+                  added_values: np.ndarray, height: int, width: int, dys: np.ndarray, dxs: np.ndarray, kvs: np.ndarray,
+                  column_masks: np.ndarray, src: np.ndarray, src_bits: np.ndarray, marks: np.ndarray, out_q: np.ndarray,
+                  out_v: np.ndarray) -> int:
+    """:func:`starnav.sensor.convolve_sparse` compiled, on a :class:`starnav.sensor.SparseImage`'s lists: the pixels its light
+    reaches through the taps, and their sums.
+
+    The image: ``values`` at the distinct flat indices ``index`` of H x W (any order), then
+    at ``removed`` (distinct) max(value - ``removed_values``, 0), then at ``added``
+    (distinct) + ``added_values``: float32, as :func:`starnav.sensor.apply_pixel_changes`.
+    Taps k: out[y, x] += kvs[k] img[y + dys[k], x + dxs[k]] (inside the image).  The output
+    pixels (every pixel a tap reaches a non-zero pixel from) go into ``out_q`` in increasing
+    order with their sums into ``out_v``: each the float32 products added from 0 in tap
+    order, as numpy's shifted adds (a tap off the image adds numpy's 0 x k = 0, left out
+    here).  One tap (0, 0, 1) gives the image's non-zero pixels and values.
+
+    The output pixels are the lit pixels' bitmap shifted by each tap's flat offset and
+    OR-ed, 64 pixels a word; ``column_masks[k]`` (a bitmap of H x W) keeps the pixels whose
+    tap k stays inside the image's width (:func:`starnav.sensor.tap_column_masks`).
+    ``src``: an all-zero float32 scratch of H x W; ``src_bits``, ``marks``: all-zero bitmaps
+    of H x W (uint64 words); all three returned so.  ``out_q``, ``out_v`` hold H x W.
+    Returns how many output pixels.
     """
+    one = np.uint64(1)
+    zero = np.float32(0.0)
+    for j in range(index.size):  # the image, on a dense scratch
+        src[np.uint64(index[j])] = values[j]
+    for j in range(removed.size):
+        i = np.uint64(removed[j])
+        src[i] = max(src[i] - removed_values[j], zero)
+    for j in range(added.size):
+        i = np.uint64(added[j])
+        src[i] = src[i] + added_values[j]
+    for part in range(3):  # its non-zero pixels' bitmap
+        lst = index if part == 0 else (removed if part == 1 else added)
+        for j in range(lst.size):
+            i = np.uint64(lst[j])
+            if src[i] != 0:
+                src_bits[i >> np.uint64(6)] |= one << (i & np.uint64(63))
+    nw = marks.size
     taps = dys.size
+    for k in range(taps):  # output o = pixel p - s: the bitmap shifted by s bits toward 0 (s < 0: away)
+        s = dys[k] * width + dxs[k]
+        cm = column_masks[k]
+        t = s if s >= 0 else -s
+        q = t >> 6
+        r = np.uint64(t & 63)
+        left = np.uint64(64) - r
+        if s >= 0:
+            for i in range(nw - q):
+                v = (src_bits[i + q] & cm[i + q]) >> r
+                if r and i + q + 1 < nw:
+                    v |= (src_bits[i + q + 1] & cm[i + q + 1]) << left
+                marks[i] |= v
+        else:
+            for i in range(q, nw):
+                v = (src_bits[i - q] & cm[i - q]) << r
+                if r and i - q >= 1:
+                    v |= (src_bits[i - q - 1] & cm[i - q - 1]) >> left
+                marks[i] |= v
+    tail = (height * width) & 63
+    if tail:  # no output beyond the last pixel
+        marks[nw - 1] &= (one << np.uint64(tail)) - one
+    for i in range(nw):
+        src_bits[i] = np.uint64(0)
     off = np.empty(taps, dtype=np.int64)
     y_lo, y_hi, x_lo, x_hi = 0, height, 0, width  # pixels whose every tap stays inside the image
     for k in range(taps):
         off[k] = dys[k] * width + dxs[k]
         y_lo, y_hi = max(y_lo, -dys[k], dys[k]), min(y_hi, height - dys[k], height + dys[k])
         x_lo, x_hi = max(x_lo, -dxs[k], dxs[k]), min(x_hi, width - dxs[k], width + dxs[k])
-    for y in range(height):
-        inner_row = y_lo <= y < y_hi
-        for x in range(width):
-            p = y * width + x
-            if img[p] != 0:
-                if inner_row and x_lo <= x < x_hi:
-                    for k in range(taps):
-                        mark[np.uint64(p - off[k])] = 1
-                else:
-                    for k in range(taps):
-                        oy = y - dys[k]
-                        ox = x - dxs[k]
-                        if 0 <= oy < height and 0 <= ox < width:
-                            mark[np.uint64(oy * width + ox)] = 1
-    words = mark.view(np.uint64)  # eight pixels' marks a word (little-endian: pixel 8 w + b in byte b)
     n = 0
     y = 0
     row_end = width  # the pixels pass in increasing order: their row follows without a division
-    for wi in range(words.size):
-        word = words[wi]
+    for wi in range(nw):
+        word = marks[wi]
         if word == 0:
             continue
-        words[wi] = np.uint64(0)  # the mark goes back to zero
-        for b in range(8):
-            if (word >> np.uint64(8 * b)) & np.uint64(0xFF) == 0:
-                continue
-            p = 8 * wi + b
+        marks[wi] = np.uint64(0)  # the mark goes back to zero
+        base = wi * 64
+        while word:
+            low = word & (~word + one)  # the lowest set bit; its position by a de Bruijn multiply
+            p = base + _DEBRUIJN_POSITION[(low * _DEBRUIJN) >> np.uint64(58)]
+            word ^= low
             while p >= row_end:
                 y += 1
                 row_end += width
@@ -247,16 +291,22 @@ def _convolve_lit(img: np.ndarray, height: int, width: int, dys: np.ndarray, dxs
             v = np.float32(0.0)
             if y_lo <= y < y_hi and x_lo <= x < x_hi:
                 for k in range(taps):
-                    v = v + img[np.uint64(p + off[k])] * kvs[k]
+                    v = v + src[np.uint64(p + off[k])] * kvs[k]
             else:
                 for k in range(taps):
                     yy = y + dys[k]
                     xx = x + dxs[k]
                     if 0 <= yy < height and 0 <= xx < width:
-                        v = v + img[np.uint64(yy * width + xx)] * kvs[k]
+                        v = v + src[np.uint64(yy * width + xx)] * kvs[k]
             out_q[n] = p
             out_v[n] = v
             n += 1
+    for j in range(index.size):  # the scratch back to zero
+        src[np.uint64(index[j])] = 0.0
+    for j in range(removed.size):
+        src[np.uint64(removed[j])] = 0.0
+    for j in range(added.size):
+        src[np.uint64(added[j])] = 0.0
     return n
 
 

@@ -645,24 +645,59 @@ def _kernel_taps(kernel: np.ndarray) -> tuple[list[tuple[int, int, np.float32]],
     return _TAPS[key]
 
 
-def convolve_lit(img: np.ndarray, kernel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`convolve_sparse`, by the compiled kernel where the kernels run (the same indices and values, bit for bit)."""
+def convolve_lit(img: "np.ndarray | SparseImage", kernel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`convolve_sparse` of a dense (H, W) image or a :class:`SparseImage`, by the compiled kernel where the kernels run
+    (the same indices and values, bit for bit; the sparse image's lists read as they are, no dense image)."""
     if not kernels.enabled():
-        return convolve_sparse(img, kernel)
+        return convolve_sparse(img.dense() if isinstance(img, SparseImage) else img, kernel)
     h, w = img.shape
+    if isinstance(img, SparseImage):
+        index, values = np.asarray(img.index, dtype=np.int64), np.asarray(img.values, dtype=np.float32)
+        (removed, removed_values), (added, added_values) = img.removed, img.added
+    else:
+        flat = np.ascontiguousarray(img, dtype=np.float32).reshape(-1)
+        index = np.flatnonzero(flat)
+        values = flat[index]
+        (removed, removed_values), (added, added_values) = NO_PIXELS, NO_PIXELS
     taps = _kernel_taps(kernel)[0]
     dys = np.array([t[0] for t in taps], dtype=np.int64)
     dxs = np.array([t[1] for t in taps], dtype=np.int64)
     kvs = np.array([t[2] for t in taps], dtype=np.float32)
-    n = h * w
+    n, words = h * w, (h * w + 63) // 64
     maps = _SCRATCH.__dict__
-    if maps.get("convolve_mark") is None or maps["convolve_mark"].size < n:  # all zero between calls (the kernel clears it)
-        maps["convolve_mark"] = np.zeros((n + 7) // 8 * 8, dtype=np.uint8)
+    if maps.get("convolve_src") is None or maps["convolve_src"].size < n:  # all zero between calls (the kernel clears them)
+        maps["convolve_src"] = np.zeros(n, dtype=np.float32)
+        maps["convolve_bits"] = np.zeros(words, dtype=np.uint64)
         maps["convolve_q"], maps["convolve_v"] = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.float32)
-    mark, out_q, out_v = maps["convolve_mark"][:(n + 7) // 8 * 8], maps["convolve_q"], maps["convolve_v"]
-    count = kernels.kernel("convolve_lit")(np.ascontiguousarray(img, dtype=np.float32).reshape(-1), h, w, dys, dxs, kvs,
-                                           mark, out_q, out_v)
+    out_q, out_v = maps["convolve_q"], maps["convolve_v"]
+    count = kernels.kernel("convolve_lit")(index, values, removed, removed_values, added, added_values, h, w, dys, dxs, kvs,
+                                           tap_column_masks(h, w, dxs), maps["convolve_src"], maps["convolve_bits"][:words],
+                                           _marks(n)[:words], out_q, out_v)
     return out_q[:count].copy(), out_v[:count].copy()
+
+
+_COLUMN_MASKS: dict[tuple[int, int, tuple[int, ...]], np.ndarray] = {}
+
+
+def tap_column_masks(h: int, w: int, dxs: np.ndarray) -> np.ndarray:
+    """Bitmaps (taps, H x W / 64) uint64 of the pixels (x, y) whose column x - dx is inside the width, one per tap's dx (cached).
+
+    Pixel p is bit p % 64 of word p // 64 (as :func:`starnav.kernels._convolve_lit`'s bitmaps).
+    """
+    key = (int(h), int(w), tuple(int(d) for d in dxs))
+    masks = _COLUMN_MASKS.get(key)
+    if masks is None:
+        words = (h * w + 63) // 64
+        x = np.arange(h * w, dtype=np.int64) % w
+        masks = np.zeros((len(dxs), words), dtype=np.uint64)
+        bits = np.zeros(words * 64, dtype=bool)
+        for k, dx in enumerate(key[2]):
+            bits[:h * w] = (x - dx >= 0) & (x - dx < w)
+            masks[k] = np.packbits(bits.reshape(-1, 8), axis=1, bitorder="little").reshape(-1).view("<u8")
+        if len(_COLUMN_MASKS) > 16:
+            _COLUMN_MASKS.clear()
+        _COLUMN_MASKS[key] = masks
+    return masks
 
 
 def convolve_sparse(img: np.ndarray, kernel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -1286,23 +1321,62 @@ def _developed_background(steps: tuple[np.ndarray, list[np.ndarray], np.ndarray]
     return out
 
 
+PixelValues = tuple[np.ndarray, np.ndarray]
+"""Distinct flat pixel indices (int64) and float32 values there."""
+
+NO_PIXELS: PixelValues = (np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.float32))
+
+
+def apply_pixel_changes(flat: np.ndarray, removed: PixelValues, added: PixelValues) -> np.ndarray:
+    """A flat float32 image with light removed (floored at 0) at ``removed``'s pixels, then added at ``added``'s; in place."""
+    lit, values = removed
+    if lit.size:
+        flat[lit] = np.maximum(flat[lit] - values, np.float32(0.0))
+    lit, values = added
+    if lit.size:
+        flat[lit] += values
+    return flat
+
+
 @dataclass(frozen=True)
 class SparseImage:
     """A linear image of ``shape`` (H, W) that is zero except at the distinct flat indices ``index``, float32 ``values`` there.
 
     What the reference renderer's lit pixels give; :func:`apply_sensor` takes it as it is with
-    the compiled kernels (no dense megabyte a frame) and densifies it otherwise.
+    the compiled kernels (no dense megabyte a frame) and densifies it otherwise.  ``removed``
+    and ``added``: light taken away (floored at 0) and then added on other lists of pixels
+    (the sensor's missing and false stars, :func:`starnav.sensor_render.sky_changes`), part
+    of the image (:func:`apply_pixel_changes`), read by the compiled passes as lists too.
     """
 
     shape: tuple[int, int]
     index: np.ndarray
     values: np.ndarray
+    removed: PixelValues = NO_PIXELS
+    added: PixelValues = NO_PIXELS
+
+    def changed(self) -> bool:
+        """Whether light is removed or added on top of ``index``'s values."""
+        return bool(self.removed[0].size or self.added[0].size)
 
     def dense(self) -> np.ndarray:
         """The (H, W) float32 image."""
         img = np.zeros(self.shape[0] * self.shape[1], dtype=np.float32)
         img[self.index] = self.values
-        return img.reshape(self.shape)
+        return apply_pixel_changes(img, self.removed, self.added).reshape(self.shape)
+
+    def lit(self) -> PixelValues:
+        """The image's non-zero pixels (distinct flat indices; sorted where light was removed or added) and their values."""
+        if not self.changed():
+            return np.asarray(self.index, dtype=np.int64), np.asarray(self.values, dtype=np.float32)
+        if kernels.enabled():
+            return convolve_lit(self, _IDENTITY_TAP)
+        flat = self.dense().reshape(-1)
+        q = np.flatnonzero(flat)
+        return q, flat[q]
+
+
+_IDENTITY_TAP = np.ones((1, 1), dtype=np.float32)
 
 
 _NO_STRAY = np.zeros(0, dtype=np.float32)
@@ -1399,13 +1473,15 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
     n = h * w
     sparse = isinstance(signal, SparseImage)
     if sparse:  # kept sparse only where the compiled passes read the lit pixels from their list
-        support = (signal.index, signal.values)
-        if kernel is not None or dense_scene or n < NORMAL_TABLE_MIN or not kernels.enabled():
+        if dense_scene or n < NORMAL_TABLE_MIN or not kernels.enabled():
+            support = None if signal.changed() else (signal.index, signal.values)
             signal, sparse = signal.dense(), False
+        elif kernel is None:
+            support = signal.lit()
     img = None if sparse else np.asarray(signal, dtype=np.float32)
     if not dense_scene:
         if kernel is not None:  # a small optics PSF, on the scene's support: the same sums as convolve()'s
-            q, sig = convolve_lit(img, kernel)
+            q, sig = convolve_lit(signal if sparse else img, kernel)
         else:
             flat = None if sparse else img.ravel()
             if isinstance(support, tuple):  # the indices and the values there

@@ -40,8 +40,8 @@ from starnav.config import ConfigError, GenConfig
 from starnav.imaging import LUMA
 from starnav.sensor import (BUILTIN, Randomization, Sensor, apply_sensor, calibrated_linear, draw_sensor, effective_psf_sigma,
                             fixed_patterns, frame_rng, list_sensors, load_randomization, load_sensor, stray_light, centroid_crb_px,
-                            stray_light_for, vignetting_for, vignetting_map, SparseImage,
-                            MISSING_STREAM)
+                            stray_light_for, vignetting_for, vignetting_map, SparseImage, MISSING_STREAM, NO_PIXELS,
+                            PixelValues, apply_pixel_changes)
 
 NOISY_DEFLATE = "huffman"
 """The deflate strategy of sensor frames (:func:`starnav.pngio.deflate`): noise in every pixel leaves no runs to match."""
@@ -179,54 +179,51 @@ def missing_stars(sky: Any, seed: int, fraction: float) -> np.ndarray:
     return _MISSING[key]
 
 
-def _splat_lum(col: np.ndarray, row: np.ndarray, flux: np.ndarray, rgb: np.ndarray, w: int, h: int, sigma: float) -> np.ndarray:
-    """Linear planes (3, H * W) of point sources on an H x W image (the reference renderer's splat)."""
-    from starnav.reference import splat_sparse
+def sky_changes(sensor: Sensor, config: GenConfig, sky: Any, pose: Any, camera: str, h: int, w: int,
+                rng: np.random.Generator) -> tuple[PixelValues, PixelValues]:
+    """The missing stars' light to remove and the false stars' (debris glints') to add: (pixels, luminance there) each.
 
-    lit, values = splat_sparse(col, row, flux, rgb, w, sigma, height=h)
-    planes = np.zeros((3, w * h))
-    planes[:, lit] = values
-    return planes
-
-
-def sky_effects(lum: np.ndarray, sensor: Sensor, config: GenConfig, sky: Any, pose: Any, camera: str,
-                rng: np.random.Generator) -> np.ndarray:
-    """Remove the missing stars' light and add false stars (debris glints) to a linear luminance image (H, W).
-
-    The seed rig under a yaw attitude projects the missing stars with starnav.frames' seed
-    functions (as before); any other rig or attitude through the rig camera's own model
-    (attitude, size, lens, PSF sigma and, when on, aberration: the reference renderer's projection).
+    The missing stars' luminance is removed from a frame and the result floored at 0; then
+    the glints' is added (:func:`starnav.sensor.apply_pixel_changes`).  The seed rig under a
+    yaw attitude projects the missing stars with starnav.frames' seed functions (as
+    before); any other rig or attitude through the rig camera's own model (attitude, size,
+    lens, PSF sigma and, when on, aberration: the reference renderer's projection).  Both
+    splatted as the reference renderer's stars (:func:`starnav.reference.splat_sparse`), in
+    one luminance plane (Rec.709 of a star's RGB, as the sensor frames' render).  Draws the
+    glints from ``rng`` (nothing when the sensor has none).
     """
-    from starnav.reference import splat_sparse
+    from starnav.reference import splat_sparse, stamp_radius
 
-    if not seed_geometry(config):
-        return _rig_sky_effects(lum, sensor, config, sky, pose, camera_model(config, camera), rng)
-    w = lum.shape[0]
-    given = lum
+    removed = added = NO_PIXELS
+    seed_rig = seed_geometry(config)
+    model = None if seed_rig else camera_model(config, camera)
+    sigma = config.psf_sigma if seed_rig else camera_psf_sigma(config, model)
     if sensor.missing_star_fraction > 0 and sky is not None:
-        from starnav.frames import apparent_directions, project
-
         idx = missing_stars(sky, config.seed, sensor.missing_star_fraction)
         if idx.size:
-            try:
-                dirs = apparent_directions(sky.unit[idx], sky.distance[idx], pose.position)
-                col, row, inside = project(dirs, pose.yaw_deg, camera, w, config.fov_deg, margin=4 * config.psf_sigma + 2)
-            except (ValueError, KeyError, TypeError):  # a rig camera the seed projection does not know
-                inside = np.zeros(0, dtype=bool)
-            if inside.any():  # on the stars' own pixels only (splat_sparse: splat's values there)
+            from starnav.frames import aberrate, apparent_directions, project
+
+            dirs = apparent_directions(sky.unit[idx], sky.distance[idx], pose.position)
+            if seed_rig:
+                try:
+                    col, row, inside = project(dirs, pose.yaw_deg, camera, w, config.fov_deg, margin=4 * config.psf_sigma + 2)
+                except (ValueError, KeyError, TypeError):  # a rig camera the seed projection does not know
+                    inside = np.zeros(0, dtype=bool)
+            else:
+                if getattr(config, "aberration", False) and pose.velocity is not None:
+                    dirs = aberrate(dirs, pose.velocity_kms)
+                col, row, inside = model.project(dirs, pose.attitude, margin=stamp_radius(sigma) + 1.0)
+            if inside.any():
                 sel = idx[inside]
-                lit, values = splat_sparse(col[inside], row[inside], sky.flux[sel], sky.rgb[sel], w, config.psf_sigma)
-                lum = lum.copy()
-                flat = lum.reshape(-1)
-                flat[lit] = np.maximum(flat[lit] - (LUMA @ values).astype(np.float32), 0.0)
-    glints = false_star_draw(sensor, config, rng, w, w)
+                luminance = (sky.rgb[sel] @ LUMA)[:, None]  # one plane, as the sensor frames' render
+                lit, values = splat_sparse(col[inside], row[inside], sky.flux[sel], luminance, w, sigma, height=h)
+                removed = (np.asarray(lit, dtype=np.int64), values[0].astype(np.float32))
+    glints = false_star_draw(sensor, config, rng, w, h)
     if glints is not None:
         col, row, flux = glints
-        lit, values = splat_sparse(col, row, flux, np.ones((flux.size, 3)), w, config.psf_sigma)
-        if lum is given:  # the caller's image stays as it was (one copy for both effects)
-            lum = lum.copy()
-        lum.reshape(-1)[lit] += values[0].astype(np.float32)
-    return lum
+        lit, values = splat_sparse(col, row, flux, np.ones((flux.size, 1)), w, sigma, height=h)
+        added = (np.asarray(lit, dtype=np.int64), values[0].astype(np.float32))
+    return removed, added
 
 
 def false_star_draw(sensor: Sensor, config: GenConfig, rng: np.random.Generator, w: int,
@@ -240,33 +237,6 @@ def false_star_draw(sensor: Sensor, config: GenConfig, rng: np.random.Generator,
     col, row = rng.uniform(0, w, n), rng.uniform(0, h, n)
     mag = rng.uniform(sensor.false_star_mag[0], sensor.false_star_mag[1], n)
     return col, row, 10.0 ** (-0.4 * (mag - config.zero_point_mag))
-
-
-def _rig_sky_effects(lum: np.ndarray, sensor: Sensor, config: GenConfig, sky: Any, pose: Any, model: Any,
-                     rng: np.random.Generator) -> np.ndarray:
-    """:func:`sky_effects` for any rig camera (H, W): its attitude, size, lens and PSF sigma."""
-    from starnav.frames import aberrate, apparent_directions
-    from starnav.reference import stamp_radius
-
-    h, w = lum.shape
-    sigma = camera_psf_sigma(config, model)
-    if sensor.missing_star_fraction > 0 and sky is not None:
-        idx = missing_stars(sky, config.seed, sensor.missing_star_fraction)
-        if idx.size:
-            dirs = apparent_directions(sky.unit[idx], sky.distance[idx], pose.position)
-            if getattr(config, "aberration", False) and pose.velocity is not None:
-                dirs = aberrate(dirs, pose.velocity_kms)
-            col, row, inside = model.project(dirs, pose.attitude, margin=stamp_radius(sigma) + 1.0)
-            if inside.any():
-                sel = idx[inside]
-                planes = _splat_lum(col[inside], row[inside], sky.flux[sel], sky.rgb[sel], w, h, sigma)
-                lum = np.clip(lum - (LUMA @ planes).reshape(h, w).astype(np.float32), 0.0, None)
-    glints = false_star_draw(sensor, config, rng, w, h)
-    if glints is not None:
-        col, row, flux = glints
-        planes = _splat_lum(col, row, flux, np.ones((flux.size, 3)), w, h, sigma)
-        lum = lum + planes[0].reshape(h, w).astype(np.float32)
-    return lum
 
 
 def sun_in_image(pose: Any, camera: str, model: Any = None) -> tuple[tuple[float, float] | None, float]:
@@ -312,22 +282,21 @@ def sensor_frame(lum: np.ndarray, config: GenConfig, sensor: Sensor, pose: Any, 
     its axes under the pose's attitude (the Sun's side), fixed patterns of its own size.
     """
     rng = frame_rng(config.seed, pose.index, camera)
-    if isinstance(lum, SparseImage) and (sensor.false_stars > 0 or (sensor.missing_star_fraction > 0 and sky is not None)):
-        lum = lum.dense()  # the sky effects change the image (without them, sky_effects returns it and draws nothing)
-    if not isinstance(lum, SparseImage):
-        given = np.asarray(lum, dtype=np.float32)
-        lum = sky_effects(given, sensor, config, sky, pose, camera, rng)
-        if lum is not given:
-            support = None
+    h, w = lum.shape
+    removed, added = sky_changes(sensor, config, sky, pose, camera, h, w, rng)
+    if removed[0].size or added[0].size:  # the image changes: its lit pixels too
+        support = None
+        if isinstance(lum, SparseImage):  # the changes go with it, as lists
+            lum = SparseImage(lum.shape, lum.index, lum.values, removed, added)
+        else:
+            lum = apply_pixel_changes(np.array(lum, dtype=np.float32).reshape(-1), removed, added).reshape(h, w)
     has_stray = sensor.stray_gradient_e_s > 0 or sensor.stray_glow_e_s > 0  # else no Sun direction to find (no draws)
     if seed_geometry(config):
-        w = lum.shape[0]
         direction, off = sun_in_image(pose, camera) if has_stray else (None, 0.0)
         stray = stray_light(sensor, w, direction, off, config.fov_deg)
         return apply_sensor(lum, sensor, config.zero_point_mag, config.fov_deg, rng, fixed_patterns(config.seed, camera, w), stray,
                             support=support, develop=develop)
     model = camera_model(config, camera)
-    h, w = lum.shape
     direction, off = sun_in_image(pose, camera, model) if has_stray else (None, 0.0)
     stray = stray_light_for(sensor, model, direction, off)
     return apply_sensor(lum, sensor, config.zero_point_mag, model.hfov_deg, rng, fixed_patterns(config.seed, camera, w, h), stray,
