@@ -322,6 +322,15 @@ def _separable_stray(grad_x: np.ndarray, grad_y: np.ndarray, glow_x: np.ndarray,
             row[x] = v + ay
 
 
+def _stray_pixel(stray: np.float32, adu_per_e: np.float32, inv_gain: np.float32, var_adu: np.float32,
+                 base_mean: np.float32) -> tuple[np.float32, np.float32]:
+    """One pixel's background ADU mean and sd with its stray light (e-): stray x ``adu_per_e`` + base mean, sqrt(that x inv_gain + var)."""
+    m = stray * adu_per_e
+    v = m * inv_gain
+    v = v + var_adu
+    return m + base_mean, np.float32(np.sqrt(v))
+
+
 def _stray_background(stray: np.ndarray, stray_adu: np.ndarray, inv_gain: np.float32, var_adu: np.ndarray,
                       base_mean: np.ndarray, mean: np.ndarray, sd: np.ndarray) -> None:
     """This frame's background ADU maps with its stray light (e-, flat): :func:`starnav.sensor.apply_sensor`'s numpy passes in one.
@@ -331,11 +340,29 @@ def _stray_background(stray: np.ndarray, stray_adu: np.ndarray, inv_gain: np.flo
     """
     per_pixel = stray_adu.size > 0
     for i in range(stray.size):
-        m = stray[i] * (stray_adu[i] if per_pixel else inv_gain)
-        v = m * inv_gain
-        v = v + var_adu[i]
-        sd[i] = np.float32(np.sqrt(v))
-        mean[i] = m + base_mean[i]
+        mean[i], sd[i] = _stray_pixel(stray[i], stray_adu[i] if per_pixel else inv_gain, inv_gain, var_adu[i], base_mean[i])
+
+
+def _stray_frame(grad_x: np.ndarray, grad_y: np.ndarray, glow_x: np.ndarray, glow_y: np.ndarray, stray_adu: np.ndarray,
+                 inv_gain: np.float32, var_adu: np.ndarray, base_mean: np.ndarray, stray: np.ndarray, mean: np.ndarray,
+                 sd: np.ndarray) -> None:
+    """:func:`_separable_stray` and :func:`_stray_background` in one pass: the stray map (flat) and the background maps with it.
+
+    The stray light from its factors (:class:`starnav.sensor.SeparableStray`): the same
+    float32 values as its map's.
+    """
+    width = glow_x.size
+    per_pixel = stray_adu.size > 0
+    for y in range(glow_y.size):
+        gy, ay = glow_y[y], grad_y[y]
+        row = y * width
+        for x in range(width):
+            v = gy * glow_x[x]
+            v = v + grad_x[x]
+            v = v + ay
+            i = row + x
+            stray[i] = v
+            mean[i], sd[i] = _stray_pixel(v, stray_adu[i] if per_pixel else inv_gain, inv_gain, var_adu[i], base_mean[i])
 
 
 def _sparse_lookup(q: np.ndarray, lam: np.ndarray, idx: np.ndarray, marks: np.ndarray, out: np.ndarray) -> None:
@@ -773,8 +800,8 @@ def _huffman_deflate(data: np.ndarray, cl_order: np.ndarray, out: np.ndarray) ->
     return pos
 
 
-_HELPERS = ("_sparse_lookup", "_bloom_column", "_charge", "_code_lengths", "_reversed_codes", "_write_pairs")
-_KERNELS = {"splitmix_words": _splitmix_words, "exact_codes": _exact_codes, "background_codes": _background_codes, "scene_codes": _scene_codes, "lit_electrons": _lit_electrons, "convolve_lit": _convolve_lit, "separable_stray": _separable_stray, "stray_background": _stray_background, "huffman_deflate": _huffman_deflate}
+_HELPERS = ("_stray_pixel", "_sparse_lookup", "_bloom_column", "_charge", "_code_lengths", "_reversed_codes", "_write_pairs")
+_KERNELS = {"splitmix_words": _splitmix_words, "exact_codes": _exact_codes, "background_codes": _background_codes, "scene_codes": _scene_codes, "lit_electrons": _lit_electrons, "convolve_lit": _convolve_lit, "separable_stray": _separable_stray, "stray_background": _stray_background, "stray_frame": _stray_frame, "huffman_deflate": _huffman_deflate}
 
 
 def warm() -> bool:
@@ -797,11 +824,14 @@ def warm() -> bool:
         kernel("scene_codes")(q, maps[:2], maps, maps, maps[:0], maps[:0], np.float32(1.0), 255, raw, table, develop, 4, 5, out)
     kernel("lit_electrons")(q, maps[:2], maps, np.float32(1.0), np.empty(2, dtype=np.float32), np.empty(2, dtype=np.int64))
     taps = np.zeros(1, dtype=np.int64)
-    kernel("convolve_lit")(maps, 2, 4, taps, taps, maps[:1], np.zeros(8, dtype=np.uint8), np.empty(8, dtype=np.int64),
-                           np.empty(8, dtype=np.float32))
+    kernel("convolve_lit")(q, maps[:2], q, maps[:2], q, maps[:2], 2, 4, taps, taps, maps[:1], np.full((1, 1), ~np.uint64(0)),
+                           np.zeros(8, dtype=np.float32), np.zeros(1, dtype=np.uint64), np.zeros(1, dtype=np.uint64),
+                           np.empty(8, dtype=np.int64), np.empty(8, dtype=np.float32))
     kernel("separable_stray")(maps[:2], maps[:2], maps[:2], maps[:2], np.empty((2, 2), dtype=np.float32))
     kernel("stray_background")(maps, maps[:0], np.float32(1.0), maps, maps, np.empty(8, dtype=np.float32),
                                np.empty(8, dtype=np.float32))
+    kernel("stray_frame")(maps[:2], maps[:2], maps[:2], maps[:2], maps[:0], np.float32(1.0), maps, maps,
+                          np.empty(4, dtype=np.float32), np.empty(4, dtype=np.float32), np.empty(4, dtype=np.float32))
     kernel("splitmix_words")(np.uint64(1), np.empty(2, dtype=np.uint64))
     for develop in (np.zeros(65536, dtype=np.uint8), np.arange(65536, dtype=np.uint16)):
         kernel("exact_codes")(q, maps, maps[:0], maps[:0], q, maps[:2], np.zeros(1, dtype=np.uint64), maps[:0],

@@ -843,9 +843,10 @@ def motion_smear(img: np.ndarray, rate_deg_s: tuple[float, float, float], exposu
     return out / steps
 
 
-def stray_light(sensor: Sensor, width: int, sun_image_dir: tuple[float, float] | None, sun_offaxis_deg: float,
-                fov_deg: float) -> np.ndarray | None:
-    """Stray light in e- per pixel over the exposure: a linear gradient and an exponential glow rising toward the Sun's side.
+def stray_factors(sensor: Sensor, width: int, sun_image_dir: tuple[float, float] | None, sun_offaxis_deg: float,
+                  fov_deg: float) -> "SeparableStray | None":
+    """Stray light in e- per pixel over the exposure (its separable factors): a linear gradient and an exponential glow rising
+    toward the Sun's side.
 
     ``sun_image_dir``: unit (d col, d row) toward the Sun's projection; the glow is
     ``stray_glow_e_s`` at the Sun-side edge when the Sun is at the field's edge and falls
@@ -860,8 +861,54 @@ def stray_light(sensor: Sensor, width: int, sun_image_dir: tuple[float, float] |
     half = fov_deg / 2.0
     falloff = min(1.0, (half / max(sun_offaxis_deg, 1e-6)) ** 2)
     g, b = sensor.stray_gradient_e_s * sensor.exposure_s, sensor.stray_glow_e_s * falloff * sensor.exposure_s
-    return _separable_stray(g * c * ux, g * (c * uy + 0.5), b * np.exp((c * ux - 0.5) / sensor.stray_glow_scale),
+    return SeparableStray.of(g * c * ux, g * (c * uy + 0.5), b * np.exp((c * ux - 0.5) / sensor.stray_glow_scale),
                             np.exp(c * uy / sensor.stray_glow_scale))
+
+
+def stray_light(sensor: Sensor, width: int, sun_image_dir: tuple[float, float] | None, sun_offaxis_deg: float,
+                fov_deg: float) -> np.ndarray | None:
+    """:func:`stray_factors`' map (W, W) float32, e- per pixel over the exposure, or None."""
+    factors = stray_factors(sensor, width, sun_image_dir, sun_offaxis_deg, fov_deg)
+    return None if factors is None else factors.dense()
+
+
+@dataclass(frozen=True)
+class SeparableStray:
+    """Stray light (H, W) in e-, glow_y[y] glow_x[x] + grad_x[x] + grad_y[y] in float32 (in that order), as its factors.
+
+    What :func:`stray_factors` gives; :func:`apply_sensor`'s compiled pass makes the map and
+    the frame's background maps from it in one pass, :meth:`dense` the map alone.
+    """
+
+    grad_x: np.ndarray
+    grad_y: np.ndarray
+    glow_x: np.ndarray
+    glow_y: np.ndarray
+
+    @classmethod
+    def of(cls, grad_x: np.ndarray, grad_y: np.ndarray, glow_x: np.ndarray, glow_y: np.ndarray) -> "SeparableStray":
+        """The factors in float32."""
+        return cls(*(np.ascontiguousarray(f, dtype=np.float32) for f in (grad_x, grad_y, glow_x, glow_y)))
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(H, W)."""
+        return self.glow_y.size, self.glow_x.size
+
+    def dense(self) -> np.ndarray:
+        """The (H, W) float32 map."""
+        return _separable_stray(self.grad_x, self.grad_y, self.glow_x, self.glow_y)
+
+    def bound(self) -> float:
+        """An upper bound of the map, from the factors: max glow_y x max glow_x + max grad_x + max grad_y, and a margin.
+
+        The glow factors are not negative (exponentials), so this is at least the exact map's
+        maximum; the margin, 1e-6 of the terms' magnitudes, covers the float32 rounding of the
+        map's three operations (each at most 2^-24 of those magnitudes).
+        """
+        glow = float(self.glow_y.max()) * float(self.glow_x.max())
+        top = glow + float(self.grad_x.max()) + float(self.grad_y.max())
+        return top + 1e-6 * (glow + float(np.abs(self.grad_x).max()) + float(np.abs(self.grad_y).max()))
 
 
 def _separable_stray(grad_x: np.ndarray, grad_y: np.ndarray, glow_x: np.ndarray, glow_y: np.ndarray) -> np.ndarray:
@@ -880,9 +927,10 @@ def _separable_stray(grad_x: np.ndarray, grad_y: np.ndarray, glow_x: np.ndarray,
     return out
 
 
-def stray_light_for(sensor: Sensor, camera: Any, sun_image_dir: tuple[float, float] | None,
-                    sun_offaxis_deg: float) -> np.ndarray | None:
-    """Stray light (H, W) in e- per pixel over the exposure of one rig camera: a gradient and a glow toward the Sun's side.
+def stray_factors_for(sensor: Sensor, camera: Any, sun_image_dir: tuple[float, float] | None,
+                      sun_offaxis_deg: float) -> SeparableStray | None:
+    """Stray light (H, W) in e- per pixel over the exposure of one rig camera (its separable factors): a gradient and a glow
+    toward the Sun's side.
 
     ``t`` = (pixel centre's offset from the image centre . Sun direction) / W.  The gradient
     rises linearly from 0 at the far edge to ``stray_gradient_e_s`` at the Sun-side edge (the
@@ -905,8 +953,15 @@ def stray_light_for(sensor: Sensor, camera: Any, sun_image_dir: tuple[float, flo
                                              uy * math.tan(math.radians(camera.vfov_deg) / 2.0))))
     falloff = min(1.0, (half / max(sun_offaxis_deg, 1e-6)) ** 2)
     g, b = sensor.stray_gradient_e_s * sensor.exposure_s, sensor.stray_glow_e_s * falloff * sensor.exposure_s
-    return _separable_stray(g * (tx - lo_x) / span, g * (ty - lo_y) / span, b * np.exp((tx - hi_x) / sensor.stray_glow_scale),
+    return SeparableStray.of(g * (tx - lo_x) / span, g * (ty - lo_y) / span, b * np.exp((tx - hi_x) / sensor.stray_glow_scale),
                             np.exp((ty - hi_y) / sensor.stray_glow_scale))
+
+
+def stray_light_for(sensor: Sensor, camera: Any, sun_image_dir: tuple[float, float] | None,
+                    sun_offaxis_deg: float) -> np.ndarray | None:
+    """:func:`stray_factors_for`' map (H, W) float32, e- per pixel over the exposure, or None."""
+    factors = stray_factors_for(sensor, camera, sun_image_dir, sun_offaxis_deg)
+    return None if factors is None else factors.dense()
 
 
 def cosmic_tracks(rng: np.random.Generator, sensor: Sensor, width: int, height: int | None = None) -> list[tuple[np.ndarray, float]]:
@@ -1212,7 +1267,8 @@ def _background_plan(sensor: Sensor, patterns: dict[str, np.ndarray] | None, h: 
     if dead is not None:
         stray_gain = np.ones(h * w, dtype=np.float32) if gain_map is None else gain_map.copy()
         stray_gain[dead] = 0.0
-    plan = {"patterns": patterns, "gain_map": gain_map, "bg": bg, "bg_max": bg_max, "dead": dead, "dead_mask": flat_dead,
+    plan = {"patterns": patterns, "gain_map": gain_map, "gain_max": 1.0 if gain_map is None else float(gain_map.max()),
+            "bg": bg, "bg_max": bg_max, "dead": dead, "dead_mask": flat_dead,
             "stray_gain": stray_gain, "stray_adu": None if stray_gain is None else stray_gain * inv_gain,
             "var_adu": sd * sd, "var_adu_max": float((sd * sd).max()) if sd.size else 0.0,
             "mean_min": float(mean.min()) if mean.size else 0.0, "mean_max": float(mean.max()) if mean.size else 0.0,
@@ -1425,7 +1481,7 @@ def _compiled_background(rng: np.random.Generator, h: int, w: int, mean: np.ndar
 
 
 def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_deg: float, rng: np.random.Generator,
-                 patterns: dict[str, np.ndarray] | None = None, stray: np.ndarray | None = None,
+                 patterns: dict[str, np.ndarray] | None = None, stray: "np.ndarray | SeparableStray | None" = None,
                  cosmic: np.ndarray | None = None, camera: Any = None, support: np.ndarray | None = None,
                  develop: np.ndarray | None = None) -> np.ndarray:
     """ADU frame (H, W) uint16 of a linear luminance image (H, W) in the renderers' unit (zero-point star = 1.0 total).
@@ -1491,7 +1547,23 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
                 sig = flat[q]
         dense_scene = q.size > n // 2
     plan = _background_plan(sensor, patterns, h, w)
-    stray_max = 0.0 if stray is None else float(stray.max()) * (1.0 if plan["gain_map"] is None else float(plan["gain_map"].max()))
+    stray_maps = None  # the stray map and this frame's background mean and sd with it, from its factors in one pass
+    if stray is None:
+        stray_max = 0.0
+    elif isinstance(stray, SeparableStray):  # its bound, from the factors
+        if stray.shape != (h, w):
+            raise ValueError(f"stray light is {stray.shape[1]}x{stray.shape[0]} px, the image {w}x{h}")
+        stray_max = stray.bound() * plan["gain_max"]
+        if kernels.enabled():
+            stray_maps = tuple(np.empty(n, dtype=np.float32) for _ in range(3))
+            kernels.kernel("stray_frame")(stray.grad_x, stray.grad_y, stray.glow_x, stray.glow_y,
+                                          _NO_STRAY if plan["stray_gain"] is None else plan["stray_adu"], plan["inv_gain"],
+                                          plan["var_adu"], plan["mean"], *stray_maps)
+            stray = stray_maps[0].reshape(h, w)
+        else:
+            stray = stray.dense()
+    else:
+        stray_max = float(stray.max()) * plan["gain_max"]
     if dense_scene or plan["bg_max"] + stray_max > sensor.full_well_e:
         adu = apply_sensor_dense(signal.dense() if sparse else np.asarray(signal, dtype=np.float32), sensor, zero_point_mag, fov_deg, rng, patterns, stray,
                                  cosmic, camera)
@@ -1511,7 +1583,9 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
             v += plan_bg[idx]
             return v
 
-        if kernels.enabled():  # the passes below in one
+        if stray_maps is not None:  # made with the stray map
+            mean, sd = stray_maps[1], stray_maps[2]
+        elif kernels.enabled():  # the passes below in one
             mean, sd = np.empty(n, dtype=np.float32), np.empty(n, dtype=np.float32)
             kernels.kernel("stray_background")(stray_flat, _NO_STRAY if stray_gain is None else plan["stray_adu"], inv_gain,
                                                plan["var_adu"], plan["mean"], mean, sd)
@@ -1794,9 +1868,11 @@ def _gather_rows(packed: np.ndarray, idx: np.ndarray) -> np.ndarray:
 
 
 def apply_sensor_dense(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_deg: float, rng: np.random.Generator,
-                       patterns: dict[str, np.ndarray] | None = None, stray: np.ndarray | None = None,
+                       patterns: dict[str, np.ndarray] | None = None, stray: "np.ndarray | SeparableStray | None" = None,
                        cosmic: np.ndarray | None = None, camera: Any = None) -> np.ndarray:
     """:func:`apply_sensor` pass by pass over the whole image (for dense scenes and backgrounds above the full well)."""
+    if isinstance(stray, SeparableStray):
+        stray = stray.dense()
     h, w = signal.shape
     if camera is not None and (camera.width, camera.height) != (w, h):
         raise ValueError(f"camera {camera.name} is {camera.width}x{camera.height} px, the image {w}x{h}")

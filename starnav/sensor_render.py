@@ -39,8 +39,8 @@ import numpy as np
 from starnav.config import ConfigError, GenConfig
 from starnav.imaging import LUMA
 from starnav.sensor import (BUILTIN, Randomization, Sensor, apply_sensor, calibrated_linear, draw_sensor, effective_psf_sigma,
-                            fixed_patterns, frame_rng, list_sensors, load_randomization, load_sensor, stray_light, centroid_crb_px,
-                            stray_light_for, vignetting_for, vignetting_map, SparseImage, MISSING_STREAM, NO_PIXELS,
+                            fixed_patterns, frame_rng, list_sensors, load_randomization, load_sensor, stray_factors, centroid_crb_px,
+                            stray_factors_for, vignetting_for, vignetting_map, SparseImage, MISSING_STREAM, NO_PIXELS,
                             PixelValues, apply_pixel_changes)
 
 NOISY_DEFLATE = "huffman"
@@ -293,12 +293,12 @@ def sensor_frame(lum: np.ndarray, config: GenConfig, sensor: Sensor, pose: Any, 
     has_stray = sensor.stray_gradient_e_s > 0 or sensor.stray_glow_e_s > 0  # else no Sun direction to find (no draws)
     if seed_geometry(config):
         direction, off = sun_in_image(pose, camera) if has_stray else (None, 0.0)
-        stray = stray_light(sensor, w, direction, off, config.fov_deg)
+        stray = stray_factors(sensor, w, direction, off, config.fov_deg)
         return apply_sensor(lum, sensor, config.zero_point_mag, config.fov_deg, rng, fixed_patterns(config.seed, camera, w), stray,
                             support=support, develop=develop)
     model = camera_model(config, camera)
     direction, off = sun_in_image(pose, camera, model) if has_stray else (None, 0.0)
-    stray = stray_light_for(sensor, model, direction, off)
+    stray = stray_factors_for(sensor, model, direction, off)
     return apply_sensor(lum, sensor, config.zero_point_mag, model.hfov_deg, rng, fixed_patterns(config.seed, camera, w, h), stray,
                         camera=model, support=support, develop=develop)
 

@@ -19,8 +19,8 @@ from starnav import kernels, pngio
 from starnav.config import resolve
 from starnav.poses import sample_pose
 from starnav.reference import ReferenceRenderer
-from starnav.sensor import (BUILTIN, SparseImage, apply_sensor, cosmic_tracks, fixed_patterns, frame_rng, normal_bins,
-                            splitmix_words)
+from starnav.sensor import (BUILTIN, SeparableStray, SparseImage, apply_sensor, cosmic_tracks, fixed_patterns, frame_rng,
+                            normal_bins, splitmix_words)
 from starnav.sensor_render import LUMA, develop_table, sensor_frame
 from starnav.sky import load_sky
 
@@ -200,8 +200,8 @@ def test_compiled_sparse_convolution_is_numpys_value_for_value():
 
 
 def test_compiled_stray_light_maps_are_numpys():
-    """The stray light's separable map (square and not) and the frame's background maps with it (kernels.stray_background)
-    are numpy's bit for bit; frames with stray light are compared whole in test_compiled_frames_equal_numpy_frames."""
+    """The stray light's separable map (square and not) and the frame's background maps with it (kernels.stray_background;
+    both at once from the factors, kernels.stray_frame) are numpy's bit for bit; frames with stray light are compared whole in test_compiled_frames_equal_numpy_frames."""
     from starnav.sensor import _separable_stray
 
     rng = np.random.default_rng(5)
@@ -232,6 +232,44 @@ def test_compiled_stray_light_maps_are_numpys():
             kernels.set_enabled(None)
         in_adu = stray * (stray_adu if stray_adu.size else inv_gain)
         assert np.array_equal(mean, in_adu + base) and np.array_equal(sd, np.sqrt(in_adu * inv_gain + var_adu))
+    h, w = 50, 100  # from the factors in one pass (kernels.stray_frame): the same map, the same background maps
+    factors = SeparableStray.of(rng.random(w) * 900, rng.random(h) * 700, rng.random(w) * 3e4, np.exp(-rng.random(h)))
+    var_adu, base = (rng.random(h * w) * 4).astype(np.float32), (rng.random(h * w) * 300).astype(np.float32)
+    for stray_adu in (np.zeros(0, np.float32), (rng.random(h * w) * 0.5).astype(np.float32)):
+        out = [np.empty(h * w, np.float32) for _ in range(3)]
+        assert kernels.set_enabled(True)
+        try:
+            kernels.kernel("stray_frame")(factors.grad_x, factors.grad_y, factors.glow_x, factors.glow_y, stray_adu, inv_gain,
+                                          var_adu, base, *out)
+        finally:
+            kernels.set_enabled(None)
+        expected = (factors.glow_y[:, None] * factors.glow_x[None, :] + factors.grad_x) + factors.grad_y[:, None]
+        assert np.array_equal(out[0], expected.reshape(-1))
+        in_adu = expected.reshape(-1) * (stray_adu if stray_adu.size else inv_gain)
+        assert np.array_equal(out[1], in_adu + base) and np.array_equal(out[2], np.sqrt(in_adu * inv_gain + var_adu))
+
+
+def test_stray_light_bound_is_above_its_map_and_close():
+    """SeparableStray.bound(): never below the float32 map's maximum (gradients of either sign, near-cancelling terms), at
+    most the factors' maxima combined and a 1e-5 margin; for the sensor's stray light within 1e-5 of the map's maximum."""
+    from starnav.sensor import stray_factors
+
+    rng = np.random.default_rng(8)
+    for trial in range(200):
+        h, w = rng.integers(2, 60, 2)
+        scale = 10.0 ** rng.uniform(-3, 5)
+        glow_x, glow_y = rng.random(w) * scale, np.exp(-3 * rng.random(h))
+        grad_x = (rng.random(w) - 0.5) * scale * (1.0 if trial % 2 else 1.0001)
+        grad_y = -glow_y * glow_x.max() * (trial % 3 == 0) + rng.random(h) * scale  # some rows cancel the glow
+        f = SeparableStray.of(grad_x, grad_y, glow_x, glow_y)
+        top, bound = float(f.dense().max()), f.bound()
+        maxima = float(f.glow_y.max()) * float(f.glow_x.max()) + float(f.grad_x.max()) + float(f.grad_y.max())
+        magnitude = float(f.glow_y.max()) * float(f.glow_x.max()) + float(np.abs(f.grad_x).max()) + float(np.abs(f.grad_y).max())
+        assert top <= bound <= maxima + 1e-5 * magnitude
+    sensor = BUILTIN["cheap"]
+    for direction in ((1.0, 0.0), (-0.6, 0.8), (0.0, -1.0)):
+        f = stray_factors(sensor, 128, direction, 35.0, 60.0)
+        assert float(f.dense().max()) <= f.bound() <= float(f.dense().max()) * (1 + 1e-5)
 
 
 def test_generated_datasets_are_the_same_with_and_without_the_kernels(tmp_path):
@@ -406,6 +444,20 @@ print("ok")
     env = {k: v for k, v in os.environ.items() if k != kernels.JIT_ENV}
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=root, timeout=300)
     assert result.returncode == 0 and result.stdout.strip() == "ok", result.stderr[-2000:]
+
+
+def test_warm_compiles_every_kernel():
+    """kernels.warm() (the Dockerfile's build step) runs every kernel once with the sensor model's types: none is left out
+    (a fresh process, so only warm() has called them)."""
+    code = """
+from starnav import kernels
+assert kernels.warm() is True
+print(",".join(name for name in kernels._KERNELS if not kernels.kernel(name).signatures) or "all")
+"""
+    root = Path(__file__).resolve().parents[1]
+    env = {k: v for k, v in os.environ.items() if k != kernels.JIT_ENV}
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=root, timeout=300)
+    assert result.returncode == 0 and result.stdout.strip() == "all", (result.stdout, result.stderr[-2000:])
 
 
 @pytest.mark.parametrize("args,named", [(["--kernels", "maybe"], "--kernels"), (["--deflate", "nope"], "--deflate"),
