@@ -222,15 +222,17 @@ class ReferenceRenderer:
             return project(dirs, pose.yaw_deg, camera, c.resolution, c.fov_deg, margin=margin)
         return self.rig.camera(camera).project(dirs, pose.attitude, margin)
 
-    def render_lit(self, pose: Pose, camera: str, luminance: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    def render_lit(self, pose: Pose, camera: str, luminance: bool = False,
+                   leave_out: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """The distinct flat indices (unsorted) of the pixels any star reaches, and their unclipped linear values (3, n).
 
         The same numbers as :meth:`render_planes` at those pixels; every other pixel is 0.
         ``luminance``: one plane (1, n) instead, the Rec.709 luminance (``imaging.LUMA``) of
         the RGB values, splatted as each star's luminance (equal up to float64 rounding; a
-        third of the work, for monochrome sensors).
+        third of the work, for monochrome sensors).  ``leave_out``: sky indices of stars not
+        rendered (a sensor's missing stars, :func:`starnav.sensor_render.missing_stars`).
         """
-        near = self.candidates[camera]
+        near = self.candidates[camera] if leave_out is None else self._candidates_without(camera, leave_out)
         sigma = self.sigma(camera)
         w, h = self.size(camera)
         col, row, inside = self.project(pose, camera, near, margin=stamp_radius(sigma) + 1.0)
@@ -245,6 +247,20 @@ class ReferenceRenderer:
 
         body_lit, body_values = render_bodies(self, pose, camera)
         return merge_lit(*stars, body_lit, (LUMA @ body_values)[None, :] if luminance else body_values)
+
+    def _candidates_without(self, camera: str, leave_out: np.ndarray) -> np.ndarray:
+        """The camera's candidate stars less ``leave_out`` (cached for the last few arrays given)."""
+        cache = self.__dict__.setdefault("_without", {})
+        key = (camera, id(leave_out))
+        hit = cache.get(key)
+        if hit is None or hit[0] is not leave_out:
+            out = np.zeros(len(self.sky), dtype=bool)
+            out[leave_out] = True
+            near = self.candidates[camera]
+            if len(cache) > 16:
+                cache.clear()
+            hit = cache[key] = (leave_out, near[~out[near]])
+        return hit[1]
 
     def star_luminance(self) -> np.ndarray:
         """Each sky star's colour as its Rec.709 luminance (N,) (``imaging.LUMA`` @ rgb; cached)."""

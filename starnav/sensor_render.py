@@ -272,6 +272,10 @@ def sensor_frame(lum: np.ndarray, config: GenConfig, sensor: Sensor, pose: Any, 
     ``develop``: an 8-bit development table (:func:`develop_table`); the frame's codes
     (H, W) uint8 are returned instead, ``develop[adu]`` bit for bit.
 
+    ``sky``: the catalogue whose missing stars' light is removed from ``lum`` (:func:`sky_changes`);
+    None where ``lum`` holds none of it (rendered without them, as the generator's reference
+    engine does: :func:`render_pair_with_sensor`).
+
     ``support``: flat indices outside which ``lum`` is zero (the renderer's lit pixels), or
     (those indices, ``lum``'s float32 values there), a hint that spares
     :func:`starnav.sensor.apply_sensor` a search; dropped when missing or false stars change the image.
@@ -372,11 +376,12 @@ def linear_luminance(renderer: Any, pose: Any, camera: str, config: GenConfig, t
     return _luminance_and_support(renderer, pose, camera, config)[0]
 
 
-def _luminance_and_support(renderer: Any, pose: Any, camera: str, config: GenConfig,
-                           sparse: bool = False) -> tuple[Any, Any]:
+def _luminance_and_support(renderer: Any, pose: Any, camera: str, config: GenConfig, sparse: bool = False,
+                           leave_out: np.ndarray | None = None) -> tuple[Any, Any]:
     """:func:`linear_luminance` and (the flat indices of its lit pixels, its values there) (None when the renderer gives planes).
 
     ``sparse``: the image as a :class:`starnav.sensor.SparseImage` where the renderer gives lit pixels.
+    ``leave_out``: sky stars the renderer leaves out (a sensor's missing stars; renderers with lit pixels only).
     """
     if hasattr(renderer, "size"):
         w, h = renderer.size(camera)
@@ -384,7 +389,7 @@ def _luminance_and_support(renderer: Any, pose: Any, camera: str, config: GenCon
         model = camera_model(config, camera)
         w, h = model.width, model.height
     if hasattr(renderer, "render_lit"):  # the sparse pixels the stars reach, rendered as luminance (one plane)
-        lit, values = renderer.render_lit(pose, camera, luminance=True)
+        lit, values = renderer.render_lit(pose, camera, luminance=True, leave_out=leave_out)
         at = values[0].astype(np.float32)
         if sparse:
             return SparseImage((h, w), np.asarray(lit, dtype=np.int64), at), (np.asarray(lit), at)
@@ -407,9 +412,12 @@ def render_pair_with_sensor(renderer: Any, config: GenConfig, pose: Any, paths: 
     sky = getattr(renderer, "sky", None)
     lums: dict[str, np.ndarray] = {}
     supports: dict[str, Any] = {}
+    missing = None  # the sensor's missing stars, left out by a renderer of lit pixels (not rendered, then nothing to remove)
+    if sky is not None and sensor.missing_star_fraction > 0 and hasattr(renderer, "render_lit"):
+        missing = missing_stars(sky, config.seed, sensor.missing_star_fraction)
     if hasattr(renderer, "render_planes"):
         for camera in cameras:
-            lums[camera], supports[camera] = _luminance_and_support(renderer, pose, camera, config, sparse=True)
+            lums[camera], supports[camera] = _luminance_and_support(renderer, pose, camera, config, sparse=True, leave_out=missing)
     else:  # a Blender engine: its linear output via temporary EXRs (Blender clips nothing in EXR)
         with tempfile.TemporaryDirectory(prefix="starnav-sensor-") as tmp:
             tmp_paths = {(camera, "exr"): Path(tmp) / f"{camera}.exr" for camera in cameras}
@@ -418,7 +426,8 @@ def render_pair_with_sensor(renderer: Any, config: GenConfig, pose: Any, paths: 
                 lums[camera] = (read_exr(tmp_paths[(camera, "exr")]).astype(np.float64) @ LUMA).astype(np.float32)
     develop = develop_table(sensor, config)
     for camera in cameras:
-        frame = sensor_frame(lums[camera], config, sensor, pose, camera, sky, supports.get(camera), develop)
+        frame = sensor_frame(lums[camera], config, sensor, pose, camera, None if missing is not None else sky, supports.get(camera),
+                             develop)
         png, exr = (png_from_codes(frame), None) if develop is not None else encode_frame(frame, sensor, config)
         with atomic_file(paths[(camera, "png")]) as tmp_file:
             tmp_file.write_bytes(png)

@@ -200,3 +200,30 @@ def test_apply_pixel_changes_is_in_place_and_floors_at_zero():
                               (np.array([0, 2]), np.array([0.25, 1.0], np.float32)))
     assert out is flat
     assert flat.tolist() == [0.25, 1.5, 1.0, 0.0]
+
+
+def test_generator_leaves_the_missing_stars_out_as_removing_them_would(tmp_path):
+    """The generator renders without the missing stars (render_lit's leave_out): the frame the removal path gives from the
+    full render, up to float rounding where a pixel's code sits on a boundary (the same draws)."""
+    from starnav.sensor_render import _luminance_and_support, develop_table, sensor_frame
+
+    config = _config(tmp_path, False)
+    sky = load_sky(config)
+    sensor = BUILTIN["cheap"]
+    renderer = ReferenceRenderer(config, sky)
+    missing = missing_stars(sky, config.seed, sensor.missing_star_fraction)
+    develop = develop_table(sensor, config)
+    differing = total = removed_pixels = 0
+    for index in range(4):
+        pose = pose_of(config, index)
+        for camera in renderer.cameras:
+            full = _luminance_and_support(renderer, pose, camera, config, sparse=True)[0]
+            without = _luminance_and_support(renderer, pose, camera, config, sparse=True, leave_out=missing)[0]
+            removed, _ = sky_changes(sensor, config, sky, pose, camera, 256, 256, frame_rng(config.seed, index, camera))
+            removed_pixels += removed[0].size
+            assert np.abs(without.dense() - SparseImage(full.shape, full.index, full.values, removed).dense()).max() < 1e-6
+            a = sensor_frame(full, config, sensor, pose, camera, sky, None, develop)
+            b = sensor_frame(without, config, sensor, pose, camera, None, None, develop)
+            differing += int(np.count_nonzero(a != b))
+            total += a.size
+    assert removed_pixels > 0 and differing <= 1e-4 * total
