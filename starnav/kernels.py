@@ -203,7 +203,7 @@ _DEBRUIJN_POSITION[[((int(_DEBRUIJN) << b) & 0xFFFFFFFFFFFFFFFF) >> 58 for b in 
 def _convolve_lit(index: np.ndarray, values: np.ndarray, removed: np.ndarray, removed_values: np.ndarray, added: np.ndarray,
                   added_values: np.ndarray, height: int, width: int, dys: np.ndarray, dxs: np.ndarray, kvs: np.ndarray,
                   column_masks: np.ndarray, src: np.ndarray, src_bits: np.ndarray, marks: np.ndarray, out_q: np.ndarray,
-                  out_v: np.ndarray) -> int:
+                  out_v: np.ndarray, resp: np.ndarray, threshold: np.float32, over: np.ndarray) -> tuple[int, int]:
     """:func:`starnav.sensor.convolve_sparse` compiled, on a :class:`starnav.sensor.SparseImage`'s lists: the pixels its light
     reaches through the taps, and their sums.
 
@@ -221,7 +221,11 @@ def _convolve_lit(index: np.ndarray, values: np.ndarray, removed: np.ndarray, re
     tap k stays inside the image's width (:func:`starnav.sensor.tap_column_masks`).
     ``src``: an all-zero float32 scratch of H x W; ``src_bits``, ``marks``: all-zero bitmaps
     of H x W (uint64 words); all three returned so.  ``out_q``, ``out_v`` hold H x W.
-    Returns how many output pixels.
+
+    ``resp`` (not empty): each output's sum becomes its scene electrons, max(sum x
+    ``resp[pixel]``, 0) in float32, as :func:`_lit_electrons` (fused), and the pixels above
+    ``threshold`` go into ``over`` (H x W), in order.  Returns (how many output pixels, how
+    many of them over).
     """
     one = np.uint64(1)
     zero = np.float32(0.0)
@@ -272,6 +276,8 @@ def _convolve_lit(index: np.ndarray, values: np.ndarray, removed: np.ndarray, re
         y_lo, y_hi = max(y_lo, -dys[k], dys[k]), min(y_hi, height - dys[k], height + dys[k])
         x_lo, x_hi = max(x_lo, -dxs[k], dxs[k]), min(x_hi, width - dxs[k], width + dxs[k])
     n = 0
+    n_over = 0
+    electrons = resp.size > 0
     y = 0
     row_end = width  # the pixels pass in increasing order: their row follows without a division
     for wi in range(nw):
@@ -299,6 +305,11 @@ def _convolve_lit(index: np.ndarray, values: np.ndarray, removed: np.ndarray, re
                     if 0 <= yy < height and 0 <= xx < width:
                         v = v + src[np.uint64(yy * width + xx)] * kvs[k]
             out_q[n] = p
+            if electrons:
+                v = max(v * resp[np.uint64(p)], zero)
+                if v > threshold:
+                    over[n_over] = p
+                    n_over += 1
             out_v[n] = v
             n += 1
     for j in range(index.size):  # the scratch back to zero
@@ -307,7 +318,7 @@ def _convolve_lit(index: np.ndarray, values: np.ndarray, removed: np.ndarray, re
         src[np.uint64(removed[j])] = 0.0
     for j in range(added.size):
         src[np.uint64(added[j])] = 0.0
-    return n
+    return n, n_over
 
 
 def _separable_stray(grad_x: np.ndarray, grad_y: np.ndarray, glow_x: np.ndarray, glow_y: np.ndarray,
@@ -826,7 +837,8 @@ def warm() -> bool:
     taps = np.zeros(1, dtype=np.int64)
     kernel("convolve_lit")(q, maps[:2], q, maps[:2], q, maps[:2], 2, 4, taps, taps, maps[:1], np.full((1, 1), ~np.uint64(0)),
                            np.zeros(8, dtype=np.float32), np.zeros(1, dtype=np.uint64), np.zeros(1, dtype=np.uint64),
-                           np.empty(8, dtype=np.int64), np.empty(8, dtype=np.float32))
+                           np.empty(8, dtype=np.int64), np.empty(8, dtype=np.float32), maps, np.float32(1.0),
+                           np.empty(8, dtype=np.int64))
     kernel("separable_stray")(maps[:2], maps[:2], maps[:2], maps[:2], np.empty((2, 2), dtype=np.float32))
     kernel("stray_background")(maps, maps[:0], np.float32(1.0), maps, maps, np.empty(8, dtype=np.float32),
                                np.empty(8, dtype=np.float32))

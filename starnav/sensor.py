@@ -650,6 +650,20 @@ def convolve_lit(img: "np.ndarray | SparseImage", kernel: np.ndarray) -> tuple[n
     (the same indices and values, bit for bit; the sparse image's lists read as they are, no dense image)."""
     if not kernels.enabled():
         return convolve_sparse(img.dense() if isinstance(img, SparseImage) else img, kernel)
+    q, v, _ = _convolve_compiled(img, kernel, _NO_STRAY, np.float32(0.0))
+    return q, v
+
+
+def convolve_electrons(img: "np.ndarray | SparseImage", kernel: np.ndarray, resp: np.ndarray,
+                       threshold: np.float32) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`convolve_lit` and the scene's electrons at once (compiled kernels only): the output pixels, max(sum x resp, 0)
+    there in float32 (``resp``: flat electrons per unit), and the pixels whose electrons exceed ``threshold``, in order."""
+    return _convolve_compiled(img, kernel, resp, threshold)
+
+
+def _convolve_compiled(img: "np.ndarray | SparseImage", kernel: np.ndarray, resp: np.ndarray,
+                       threshold: np.float32) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`starnav.kernels._convolve_lit` on an image's lists: (output pixels, values, pixels over ``threshold``)."""
     h, w = img.shape
     if isinstance(img, SparseImage):
         index, values = np.asarray(img.index, dtype=np.int64), np.asarray(img.values, dtype=np.float32)
@@ -669,11 +683,12 @@ def convolve_lit(img: "np.ndarray | SparseImage", kernel: np.ndarray) -> tuple[n
         maps["convolve_src"] = np.zeros(n, dtype=np.float32)
         maps["convolve_bits"] = np.zeros(words, dtype=np.uint64)
         maps["convolve_q"], maps["convolve_v"] = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.float32)
-    out_q, out_v = maps["convolve_q"], maps["convolve_v"]
-    count = kernels.kernel("convolve_lit")(index, values, removed, removed_values, added, added_values, h, w, dys, dxs, kvs,
-                                           tap_column_masks(h, w, dxs), maps["convolve_src"], maps["convolve_bits"][:words],
-                                           _marks(n)[:words], out_q, out_v)
-    return out_q[:count].copy(), out_v[:count].copy()
+        maps["convolve_over"] = np.empty(n, dtype=np.int64)
+    out_q, out_v, over = maps["convolve_q"], maps["convolve_v"], maps["convolve_over"]
+    count, n_over = kernels.kernel("convolve_lit")(
+        index, values, removed, removed_values, added, added_values, h, w, dys, dxs, kvs, tap_column_masks(h, w, dxs),
+        maps["convolve_src"], maps["convolve_bits"][:words], _marks(n)[:words], out_q, out_v, resp, np.float32(threshold), over)
+    return out_q[:count].copy(), out_v[:count].copy(), over[:n_over].copy()
 
 
 _COLUMN_MASKS: dict[tuple[int, int, tuple[int, ...]], np.ndarray] = {}
@@ -1535,8 +1550,25 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
         elif kernel is None:
             support = signal.lit()
     img = None if sparse else np.asarray(signal, dtype=np.float32)
+    plan = _background_plan(sensor, patterns, h, w)
+    if stray is None:
+        stray_max = 0.0
+    elif isinstance(stray, SeparableStray):  # its bound, from the factors
+        if stray.shape != (h, w):
+            raise ValueError(f"stray light is {stray.shape[1]}x{stray.shape[0]} px, the image {w}x{h}")
+        stray_max = stray.bound() * plan["gain_max"]
+    else:
+        stray_max = float(stray.max()) * plan["gain_max"]
+    # the scene, on its support: expected photo-electrons (through the vignetting and the PRNU; none on dead pixels)
+    packed = _response(plan, sensor, zero_point_mag, fov_deg, camera, h, w)
+    full = np.float32(sensor.full_well_e)
+    may_fill = full - np.float32(plan["bg_max"] + stray_max)  # scene e- above which a pixel may reach the full well
+    compiled_lit = kernels.enabled() and n >= NORMAL_TABLE_MIN  # the kernels read the scene pixels' electrons
+    lam = None
     if not dense_scene:
-        if kernel is not None:  # a small optics PSF, on the scene's support: the same sums as convolve()'s
+        if kernel is not None and compiled_lit:  # a small optics PSF on the scene's support, with the electrons there
+            q, lam, over = convolve_electrons(signal if sparse else img, kernel, _response_map(packed), may_fill)
+        elif kernel is not None:  # the same sums as convolve()'s
             q, sig = convolve_lit(signal if sparse else img, kernel)
         else:
             flat = None if sparse else img.ravel()
@@ -1546,14 +1578,12 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
                 q = np.flatnonzero(flat != 0) if support is None else np.asarray(support, dtype=np.int64)
                 sig = flat[q]
         dense_scene = q.size > n // 2
-    plan = _background_plan(sensor, patterns, h, w)
+    if dense_scene or plan["bg_max"] + stray_max > sensor.full_well_e:
+        adu = apply_sensor_dense(signal.dense() if sparse else np.asarray(signal, dtype=np.float32), sensor, zero_point_mag, fov_deg, rng, patterns, stray,
+                                 cosmic, camera)
+        return adu if develop is None else develop.take(adu, mode="wrap")
     stray_maps = None  # the stray map and this frame's background mean and sd with it, from its factors in one pass
-    if stray is None:
-        stray_max = 0.0
-    elif isinstance(stray, SeparableStray):  # its bound, from the factors
-        if stray.shape != (h, w):
-            raise ValueError(f"stray light is {stray.shape[1]}x{stray.shape[0]} px, the image {w}x{h}")
-        stray_max = stray.bound() * plan["gain_max"]
+    if isinstance(stray, SeparableStray):
         if kernels.enabled():
             stray_maps = tuple(np.empty(n, dtype=np.float32) for _ in range(3))
             kernels.kernel("stray_frame")(stray.grad_x, stray.grad_y, stray.glow_x, stray.glow_y,
@@ -1562,12 +1592,6 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
             stray = stray_maps[0].reshape(h, w)
         else:
             stray = stray.dense()
-    else:
-        stray_max = float(stray.max()) * plan["gain_max"]
-    if dense_scene or plan["bg_max"] + stray_max > sensor.full_well_e:
-        adu = apply_sensor_dense(signal.dense() if sparse else np.asarray(signal, dtype=np.float32), sensor, zero_point_mag, fov_deg, rng, patterns, stray,
-                                 cosmic, camera)
-        return adu if develop is None else develop.take(adu, mode="wrap")
     inv_gain, read2, dead = plan["inv_gain"], plan["read2"], plan["dead"]
     if stray is None:
         bg_at = plan["bg"].take  # the background's e- at flat indices
@@ -1599,12 +1623,10 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
         sd_max = math.sqrt(plan["var_adu_max"] + stray_adu * float(inv_gain))
         zb = float(_NORMAL["body_max"])
         safe = plan["mean_min"] - zb * sd_max >= 0.0 and plan["mean_max"] + stray_adu + zb * sd_max < sensor.adc_max + 1.0
-    # the scene, on its support: expected photo-electrons (through the vignetting and the PRNU; none on dead pixels)
-    packed = _response(plan, sensor, zero_point_mag, fov_deg, camera, h, w)
     rows = None
-    full = np.float32(sensor.full_well_e)
-    may_fill = full - np.float32(plan["bg_max"] + stray_max)  # scene e- above which a pixel may reach the full well
-    if kernels.enabled() and n >= NORMAL_TABLE_MIN:  # per scene pixel: its electrons (the kernels read the rest)
+    if lam is not None:  # from the convolution
+        exact_parts = [over]
+    elif compiled_lit:  # per scene pixel: its electrons
         lam, over = np.empty(q.size, dtype=np.float32), np.empty(q.size, dtype=np.int64)
         exact_parts = [over[:kernels.kernel("lit_electrons")(q, sig, _response_map(packed), may_fill, lam, over)]]
     else:  # electrons per unit, the background's ADU mean and variance, the stray gain: one gather

@@ -17,8 +17,8 @@ from starnav import kernels
 from starnav.config import resolve
 from starnav.poses import pose_of
 from starnav.reference import ReferenceRenderer
-from starnav.sensor import (BUILTIN, NO_PIXELS, SparseImage, apply_pixel_changes, convolve, convolve_lit, convolve_sparse,
-                            frame_rng, psf_kernel)
+from starnav.sensor import (BUILTIN, NO_PIXELS, SparseImage, apply_pixel_changes, convolve, convolve_electrons, convolve_lit,
+                            convolve_sparse, frame_rng, psf_kernel)
 from starnav.sensor_render import missing_stars, sky_changes
 from starnav.sky import load_sky
 
@@ -177,7 +177,8 @@ def test_sparse_image_with_changes_is_its_dense_image():
 
 
 def test_sparse_image_with_changes_convolves_as_its_dense_image():
-    """The compiled optics PSF on the lists (light removed and added) gives convolve_sparse's and convolve's sums bit for bit."""
+    """The compiled optics PSF on the lists (light removed and added) gives convolve_sparse's and convolve's sums bit for bit;
+    with the electrons fused in (convolve_electrons), numpy's max(sum x response, 0) and the pixels above the threshold."""
     psfs = [psf_kernel(dataclasses.replace(BUILTIN["cheap"], psf=psf, psf_sigma_px=0.7)) for psf in ("defocus", "gaussian")]
     for image in _changed_images():
         dense = image.dense()
@@ -191,6 +192,16 @@ def test_sparse_image_with_changes_convolves_as_its_dense_image():
             assert np.array_equal(q, q0) and np.array_equal(v, v0)
             full = convolve(dense, kernel).reshape(-1)
             assert np.array_equal(v, full[q]) and not np.delete(full, q).any()
+            resp = np.random.default_rng(q.size).normal(1.0, 1.0, dense.size).astype(np.float32)  # some negative: floored
+            threshold = np.float32(np.median(v))
+            assert kernels.set_enabled(True)
+            try:
+                q1, lam, over = convolve_electrons(image, kernel, resp, threshold)
+            finally:
+                kernels.set_enabled(None)
+            expected = np.maximum(v * resp[q], np.float32(0.0))
+            assert np.array_equal(q1, q) and np.array_equal(lam, expected) and np.array_equal(over, q[expected > threshold])
+            assert 0 < over.size < q.size and (lam == 0).any()
 
 
 def test_apply_pixel_changes_is_in_place_and_floors_at_zero():
