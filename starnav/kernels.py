@@ -90,6 +90,34 @@ def _splitmix_words(key: np.uint64, out: np.ndarray) -> None:
         out[k] = z ^ (z >> np.uint64(31))
 
 
+def _code_row(bins: np.ndarray, mu: np.ndarray, sigma: np.ndarray, table: np.ndarray, develop: np.ndarray, safe: bool,
+              top: np.float32, row: np.ndarray) -> None:
+    """row[c] = develop[ADU of mu[c] + sigma[c] x table[bins[c]]] for one row (the arithmetic of :func:`_background_codes`)."""
+    zero = np.float32(0.0)
+    if safe:  # no pixel leaves 0 .. adc_max
+        for c in range(row.size):  # on the row's own views: no index arithmetic to check
+            v = sigma[c] * table[bins[c]]
+            v = v + mu[c]
+            row[c] = develop[np.uint64(np.int64(v))]  # unsigned: no negative-index check
+    else:
+        for c in range(row.size):
+            v = sigma[c] * table[bins[c]]
+            v = v + mu[c]
+            v = min(max(v, zero), top)
+            row[c] = develop[np.uint64(np.int64(v))]
+
+
+def _outer_bins(raw: np.ndarray, tail: np.ndarray) -> int:
+    """How many pixels drew an outer bin (raw 0 or 65535); the first ``tail.size`` of their flat indices go into ``tail``."""
+    count = 0
+    for i in range(raw.size):
+        if raw[i] == 0 or raw[i] == 65535:
+            if count < tail.size:
+                tail[count] = i
+            count += 1
+    return count
+
+
 def _background_codes(raw: np.ndarray, table: np.ndarray, mean: np.ndarray, sd: np.ndarray, safe: bool, adc_max: int,
                       develop: np.ndarray, width: int, stride: int, out: np.ndarray, tail: np.ndarray) -> int:
     """out[i] = develop[ADU of mean[i] + sd[i] x table[raw[i]]] for every pixel; the flat indices of the outer bins into ``tail``.
@@ -105,29 +133,51 @@ def _background_codes(raw: np.ndarray, table: np.ndarray, mean: np.ndarray, sd: 
     in ``tail``.
     """
     top = np.float32(adc_max)
-    zero = np.float32(0.0)
     for r in range(raw.size // width):
         first = r * width
         to = r * stride + stride - width
-        bins, mu, sigma, row = raw[first:first + width], mean[first:first + width], sd[first:first + width], out[to:to + width]
-        if safe:  # no pixel leaves 0 .. adc_max
-            for c in range(width):  # on the row's own views: no index arithmetic to check
-                v = sigma[c] * table[bins[c]]
-                v = v + mu[c]
-                row[c] = develop[np.uint64(np.int64(v))]  # unsigned: no negative-index check
+        _code_row(raw[first:first + width], mean[first:first + width], sd[first:first + width], table, develop, safe, top,
+                  out[to:to + width])
+    return _outer_bins(raw, tail)
+
+
+def _stray_background_codes(raw: np.ndarray, table: np.ndarray, grad_x: np.ndarray, grad_y: np.ndarray, glow_x: np.ndarray,
+                            glow_y: np.ndarray, stray_adu: np.ndarray, inv_gain: np.float32, var_adu: np.ndarray,
+                            base_mean: np.ndarray, safe: bool, adc_max: int, develop: np.ndarray, stride: int, out: np.ndarray,
+                            tail: np.ndarray, stray: np.ndarray) -> int:
+    """:func:`_background_codes` with this frame's stray light from its factors (:class:`starnav.sensor.SeparableStray`).
+
+    Row by row: the stray light (glow_y glow_x + grad_x + grad_y, float32, into the flat map
+    ``stray``), the background's ADU mean and sd with it (:func:`_stray_pixel`: ``stray_adu``
+    per pixel, or ``inv_gain`` where it is empty, over ``var_adu`` and ``base_mean``), then
+    the row's codes, from a row's buffers: the same values as :func:`_stray_background`'s
+    maps and :func:`_background_codes` on them.
+    """
+    width = glow_x.size
+    top = np.float32(adc_max)
+    per_pixel = stray_adu.size > 0
+    mu = np.empty(width, dtype=np.float32)
+    sigma = np.empty(width, dtype=np.float32)
+    for r in range(glow_y.size):
+        first = r * width
+        gy, ay = glow_y[r], grad_y[r]
+        light = stray[first:first + width]
+        var_row, mean_row = var_adu[first:first + width], base_mean[first:first + width]
+        for c in range(width):
+            v = gy * glow_x[c]
+            v = v + grad_x[c]
+            v = v + ay
+            light[c] = v
+        if per_pixel:
+            adu_row = stray_adu[first:first + width]
+            for c in range(width):
+                mu[c], sigma[c] = _stray_pixel(light[c], adu_row[c], inv_gain, var_row[c], mean_row[c])
         else:
             for c in range(width):
-                v = sigma[c] * table[bins[c]]
-                v = v + mu[c]
-                v = min(max(v, zero), top)
-                row[c] = develop[np.uint64(np.int64(v))]
-    count = 0
-    for i in range(raw.size):
-        if raw[i] == 0 or raw[i] == 65535:
-            if count < tail.size:
-                tail[count] = i
-            count += 1
-    return count
+                mu[c], sigma[c] = _stray_pixel(light[c], inv_gain, inv_gain, var_row[c], mean_row[c])
+        to = r * stride + stride - width
+        _code_row(raw[first:first + width], mu, sigma, table, develop, safe, top, out[to:to + width])
+    return _outer_bins(raw, tail)
 
 
 def _scene_codes(q: np.ndarray, lam: np.ndarray, mean: np.ndarray, sd: np.ndarray, stray: np.ndarray,
@@ -352,28 +402,6 @@ def _stray_background(stray: np.ndarray, stray_adu: np.ndarray, inv_gain: np.flo
     per_pixel = stray_adu.size > 0
     for i in range(stray.size):
         mean[i], sd[i] = _stray_pixel(stray[i], stray_adu[i] if per_pixel else inv_gain, inv_gain, var_adu[i], base_mean[i])
-
-
-def _stray_frame(grad_x: np.ndarray, grad_y: np.ndarray, glow_x: np.ndarray, glow_y: np.ndarray, stray_adu: np.ndarray,
-                 inv_gain: np.float32, var_adu: np.ndarray, base_mean: np.ndarray, stray: np.ndarray, mean: np.ndarray,
-                 sd: np.ndarray) -> None:
-    """:func:`_separable_stray` and :func:`_stray_background` in one pass: the stray map (flat) and the background maps with it.
-
-    The stray light from its factors (:class:`starnav.sensor.SeparableStray`): the same
-    float32 values as its map's.
-    """
-    width = glow_x.size
-    per_pixel = stray_adu.size > 0
-    for y in range(glow_y.size):
-        gy, ay = glow_y[y], grad_y[y]
-        row = y * width
-        for x in range(width):
-            v = gy * glow_x[x]
-            v = v + grad_x[x]
-            v = v + ay
-            i = row + x
-            stray[i] = v
-            mean[i], sd[i] = _stray_pixel(v, stray_adu[i] if per_pixel else inv_gain, inv_gain, var_adu[i], base_mean[i])
 
 
 def _sparse_lookup(q: np.ndarray, lam: np.ndarray, idx: np.ndarray, marks: np.ndarray, out: np.ndarray) -> None:
@@ -811,8 +839,8 @@ def _huffman_deflate(data: np.ndarray, cl_order: np.ndarray, out: np.ndarray) ->
     return pos
 
 
-_HELPERS = ("_stray_pixel", "_sparse_lookup", "_bloom_column", "_charge", "_code_lengths", "_reversed_codes", "_write_pairs")
-_KERNELS = {"splitmix_words": _splitmix_words, "exact_codes": _exact_codes, "background_codes": _background_codes, "scene_codes": _scene_codes, "lit_electrons": _lit_electrons, "convolve_lit": _convolve_lit, "separable_stray": _separable_stray, "stray_background": _stray_background, "stray_frame": _stray_frame, "huffman_deflate": _huffman_deflate}
+_HELPERS = ("_code_row", "_outer_bins", "_stray_pixel", "_sparse_lookup", "_bloom_column", "_charge", "_code_lengths", "_reversed_codes", "_write_pairs")
+_KERNELS = {"splitmix_words": _splitmix_words, "exact_codes": _exact_codes, "background_codes": _background_codes, "scene_codes": _scene_codes, "lit_electrons": _lit_electrons, "convolve_lit": _convolve_lit, "separable_stray": _separable_stray, "stray_background": _stray_background, "stray_background_codes": _stray_background_codes, "huffman_deflate": _huffman_deflate}
 
 
 def warm() -> bool:
@@ -842,8 +870,10 @@ def warm() -> bool:
     kernel("separable_stray")(maps[:2], maps[:2], maps[:2], maps[:2], np.empty((2, 2), dtype=np.float32))
     kernel("stray_background")(maps, maps[:0], np.float32(1.0), maps, maps, np.empty(8, dtype=np.float32),
                                np.empty(8, dtype=np.float32))
-    kernel("stray_frame")(maps[:2], maps[:2], maps[:2], maps[:2], maps[:0], np.float32(1.0), maps, maps,
-                          np.empty(4, dtype=np.float32), np.empty(4, dtype=np.float32), np.empty(4, dtype=np.float32))
+    for develop in (np.zeros(65536, dtype=np.uint8), np.arange(65536, dtype=np.uint16)):
+        kernel("stray_background_codes")(raw, clamped_normal_table(), maps[:4], maps[:2], maps[:4], maps[:2], maps[:0],
+                                         np.float32(1.0), maps, maps, True, 255, develop, 5, np.zeros(10, dtype=develop.dtype),
+                                         slots, np.empty(8, dtype=np.float32))
     kernel("splitmix_words")(np.uint64(1), np.empty(2, dtype=np.uint64))
     for develop in (np.zeros(65536, dtype=np.uint8), np.arange(65536, dtype=np.uint16)):
         kernel("exact_codes")(q, maps, maps[:0], maps[:0], q, maps[:2], np.zeros(1, dtype=np.uint64), maps[:0],

@@ -914,6 +914,14 @@ class SeparableStray:
         """The (H, W) float32 map."""
         return _separable_stray(self.grad_x, self.grad_y, self.glow_x, self.glow_y)
 
+    def at(self, idx: np.ndarray) -> np.ndarray:
+        """The map's float32 values at flat indices (the same operations as :meth:`dense`'s)."""
+        y, x = np.divmod(np.asarray(idx, dtype=np.int64), self.glow_x.size)
+        v = self.glow_y[y] * self.glow_x[x]
+        v += self.grad_x[x]
+        v += self.grad_y[y]
+        return v
+
     def bound(self) -> float:
         """An upper bound of the map, from the factors: max glow_y x max glow_x + max grad_x + max grad_y, and a margin.
 
@@ -1471,15 +1479,20 @@ def clamped_normal_table() -> np.ndarray:
     return _NORMAL["clamped"]
 
 
-def _compiled_background(rng: np.random.Generator, h: int, w: int, mean: np.ndarray, sd: np.ndarray, safe: bool,
-                         adc_max: int, develop: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _compiled_background(rng: np.random.Generator, h: int, w: int, mean: np.ndarray | None, sd: np.ndarray | None, safe: bool,
+                         adc_max: int, develop: np.ndarray | None,
+                         stray: "tuple[SeparableStray, np.ndarray, np.ndarray, np.float32, np.ndarray, np.ndarray, np.ndarray] | None" = None
+                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(bins, frame, outer-bin pixels): :func:`normal_bins`' draw and every pixel's background code (or ADU) by the compiled kernel.
 
     The frame holds, at each pixel, what the dense pass (:func:`_background_adu`, then
     ``develop``) gives for its bin; the outer-bin pixels (``tail``, sorted) are left for the
     exact pass.  With ``develop``: uint8 codes laid out as PNG scanlines (H, 1 + W), each
     row after its filter byte 0 (what :func:`starnav.sensor_render.png_from_codes` writes
-    as it is); else uint16 ADU (H, W).
+    as it is); else uint16 ADU (H, W).  ``stray``: (its factors, ADU per e- of stray light
+    (empty: 1 / gain), 1 / gain, the plan's ``var_adu`` and ``mean``, the flat map to fill)
+    instead of ``mean`` and ``sd``: the background's maps with the stray light made row by
+    row in the same pass (:func:`starnav.kernels._stray_background_codes`), the map filled.
     """
     n = h * w
     raw = normal_bins(rng, n)
@@ -1489,8 +1502,14 @@ def _compiled_background(rng: np.random.Generator, h: int, w: int, mean: np.ndar
     if develop is not None:
         frame[:, 0] = 0  # filter type None
     slots = np.empty(TAIL_SLOTS, dtype=np.int64)
-    count = kernels.kernel("background_codes")(raw, clamped_normal_table(), mean, sd, bool(safe), int(adc_max), table_out,
-                                               w, stride, frame.reshape(-1), slots)
+    if stray is None:
+        count = kernels.kernel("background_codes")(raw, clamped_normal_table(), mean, sd, bool(safe), int(adc_max), table_out,
+                                                   w, stride, frame.reshape(-1), slots)
+    else:
+        factors, stray_adu, inv_gain, var_adu, base_mean, light = stray
+        count = kernels.kernel("stray_background_codes")(
+            raw, clamped_normal_table(), factors.grad_x, factors.grad_y, factors.glow_x, factors.glow_y, stray_adu, inv_gain,
+            var_adu, base_mean, bool(safe), int(adc_max), table_out, stride, frame.reshape(-1), slots, light)
     tail = slots[:count] if count <= TAIL_SLOTS else np.flatnonzero((raw + np.uint16(1)) <= np.uint16(1))
     return raw, frame, tail
 
@@ -1582,14 +1601,10 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
         adu = apply_sensor_dense(signal.dense() if sparse else np.asarray(signal, dtype=np.float32), sensor, zero_point_mag, fov_deg, rng, patterns, stray,
                                  cosmic, camera)
         return adu if develop is None else develop.take(adu, mode="wrap")
-    stray_maps = None  # the stray map and this frame's background mean and sd with it, from its factors in one pass
+    factors = None  # the stray light's factors, where the compiled background pass makes its map and maps with it
     if isinstance(stray, SeparableStray):
-        if kernels.enabled():
-            stray_maps = tuple(np.empty(n, dtype=np.float32) for _ in range(3))
-            kernels.kernel("stray_frame")(stray.grad_x, stray.grad_y, stray.glow_x, stray.glow_y,
-                                          _NO_STRAY if plan["stray_gain"] is None else plan["stray_adu"], plan["inv_gain"],
-                                          plan["var_adu"], plan["mean"], *stray_maps)
-            stray = stray_maps[0].reshape(h, w)
+        if compiled_lit:
+            factors, stray = stray, _buffer("stray", n)  # the map: filled by the background pass
         else:
             stray = stray.dense()
     inv_gain, read2, dead = plan["inv_gain"], plan["read2"], plan["dead"]
@@ -1599,16 +1614,17 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
     else:  # the stray light (through the PRNU, none on dead pixels) joins the background: its ADU mean and sd this frame
         stray_flat = np.asarray(stray, dtype=np.float32).ravel()
         stray_gain, plan_bg = plan["stray_gain"], plan["bg"]
+        stray_at = stray_flat.take if factors is None else factors.at  # the map is made after the first look-ups
 
         def bg_at(idx: np.ndarray) -> np.ndarray:
-            v = stray_flat[idx]
+            v = stray_at(idx)
             if stray_gain is not None:
                 v *= stray_gain[idx]
             v += plan_bg[idx]
             return v
 
-        if stray_maps is not None:  # made with the stray map
-            mean, sd = stray_maps[1], stray_maps[2]
+        if factors is not None:  # made in the background pass
+            mean = sd = None
         elif kernels.enabled():  # the passes below in one
             mean, sd = np.empty(n, dtype=np.float32), np.empty(n, dtype=np.float32)
             kernels.kernel("stray_background")(stray_flat, _NO_STRAY if stray_gain is None else plan["stray_adu"], inv_gain,
@@ -1696,7 +1712,9 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
         compiled = None  # the frame, background pixels done, from the compiled kernel
         if plan["noisy"] or stray is not None or bool(gauss_lam.max(initial=0.0) > 0):
             if n >= NORMAL_TABLE_MIN and kernels.enabled():  # the same bins and values, the background's codes in one pass
-                raw, compiled, tail = _compiled_background(rng, h, w, mean, sd, safe, sensor.adc_max, develop)
+                with_stray = None if factors is None else (factors, _NO_STRAY if stray_gain is None else plan["stray_adu"], inv_gain,
+                                                           plan["var_adu"], plan["mean"], stray_flat)
+                raw, compiled, tail = _compiled_background(rng, h, w, mean, sd, safe, sensor.adc_max, develop, with_stray)
                 tail_values = outer_bin_values(rng, raw, tail)
             elif develop is not None and stray is None:
                 steps = _code_steps(plan, sensor, develop)
@@ -1826,6 +1844,15 @@ def _marks(n: int) -> np.ndarray:
     if marks is None or marks.size * 64 < n:
         marks = maps["marks"] = np.zeros((n + 63) // 64, dtype=np.uint64)
     return marks
+
+
+def _buffer(name: str, n: int) -> np.ndarray:
+    """A reused float32 buffer of at least ``n`` pixels (its first ``n``; one per thread), contents left from its last use."""
+    maps = _SCRATCH.__dict__
+    buf = maps.get("buffer_" + name)
+    if buf is None or buf.size < n:
+        buf = maps["buffer_" + name] = np.empty(n, dtype=np.float32)
+    return buf[:n]
 
 
 def _scratch(name: str, n: int) -> np.ndarray:

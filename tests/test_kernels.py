@@ -19,8 +19,8 @@ from starnav import kernels, pngio
 from starnav.config import resolve
 from starnav.poses import sample_pose
 from starnav.reference import ReferenceRenderer
-from starnav.sensor import (BUILTIN, SeparableStray, SparseImage, apply_sensor, cosmic_tracks, fixed_patterns, frame_rng,
-                            normal_bins, splitmix_words)
+from starnav.sensor import (BUILTIN, TAIL_SLOTS, SeparableStray, SparseImage, apply_sensor, clamped_normal_table, cosmic_tracks,
+                            fixed_patterns, frame_rng, normal_bins, splitmix_words)
 from starnav.sensor_render import LUMA, develop_table, sensor_frame
 from starnav.sky import load_sky
 
@@ -201,7 +201,7 @@ def test_compiled_sparse_convolution_is_numpys_value_for_value():
 
 def test_compiled_stray_light_maps_are_numpys():
     """The stray light's separable map (square and not) and the frame's background maps with it (kernels.stray_background;
-    both at once from the factors, kernels.stray_frame) are numpy's bit for bit; frames with stray light are compared whole in test_compiled_frames_equal_numpy_frames."""
+    the background pass from the factors, kernels.stray_background_codes) are numpy's bit for bit; frames with stray light are compared whole in test_compiled_frames_equal_numpy_frames."""
     from starnav.sensor import _separable_stray
 
     rng = np.random.default_rng(5)
@@ -232,21 +232,32 @@ def test_compiled_stray_light_maps_are_numpys():
             kernels.set_enabled(None)
         in_adu = stray * (stray_adu if stray_adu.size else inv_gain)
         assert np.array_equal(mean, in_adu + base) and np.array_equal(sd, np.sqrt(in_adu * inv_gain + var_adu))
-    h, w = 50, 100  # from the factors in one pass (kernels.stray_frame): the same map, the same background maps
+    h, w = 50, 100  # the background pass with the stray light from its factors: the same map, the codes of the same maps
     factors = SeparableStray.of(rng.random(w) * 900, rng.random(h) * 700, rng.random(w) * 3e4, np.exp(-rng.random(h)))
     var_adu, base = (rng.random(h * w) * 4).astype(np.float32), (rng.random(h * w) * 300).astype(np.float32)
+    raw = rng.integers(0, 65536, h * w).astype(np.uint16)
+    develop = (np.arange(65536) // 300 % 256).astype(np.uint8)
+    table = clamped_normal_table()
     for stray_adu in (np.zeros(0, np.float32), (rng.random(h * w) * 0.5).astype(np.float32)):
-        out = [np.empty(h * w, np.float32) for _ in range(3)]
         assert kernels.set_enabled(True)
         try:
-            kernels.kernel("stray_frame")(factors.grad_x, factors.grad_y, factors.glow_x, factors.glow_y, stray_adu, inv_gain,
-                                          var_adu, base, *out)
+            light = np.empty(h * w, np.float32)
+            got = np.zeros((h, w + 1), np.uint8)
+            tail = np.empty(TAIL_SLOTS, np.int64)
+            count = kernels.kernel("stray_background_codes")(raw, table, factors.grad_x, factors.grad_y, factors.glow_x,
+                                                             factors.glow_y, stray_adu, inv_gain, var_adu, base, False, 65535,
+                                                             develop, w + 1, got.reshape(-1), tail, light)
+            mean, sd = np.empty(h * w, np.float32), np.empty(h * w, np.float32)
+            kernels.kernel("stray_background")(factors.dense().reshape(-1), stray_adu, inv_gain, var_adu, base, mean, sd)
+            want = np.zeros((h, w + 1), np.uint8)
+            tail0 = np.empty(TAIL_SLOTS, np.int64)
+            count0 = kernels.kernel("background_codes")(raw, table, mean, sd, False, 65535, develop, w, w + 1, want.reshape(-1), tail0)
         finally:
             kernels.set_enabled(None)
-        expected = (factors.glow_y[:, None] * factors.glow_x[None, :] + factors.grad_x) + factors.grad_y[:, None]
-        assert np.array_equal(out[0], expected.reshape(-1))
-        in_adu = expected.reshape(-1) * (stray_adu if stray_adu.size else inv_gain)
-        assert np.array_equal(out[1], in_adu + base) and np.array_equal(out[2], np.sqrt(in_adu * inv_gain + var_adu))
+        assert np.array_equal(light, factors.dense().reshape(-1)) and np.array_equal(factors.at(np.arange(h * w)), light)
+        assert np.array_equal(got, want) and count == count0 and np.array_equal(tail[:min(count, TAIL_SLOTS)], tail0[:min(count, TAIL_SLOTS)])
+        adu = np.clip(sd * table[raw] + mean, 0, 65535).astype(np.int64)  # numpy's arithmetic, written out
+        assert np.array_equal(got[:, 1:].reshape(-1), develop[adu]) and count == np.count_nonzero((raw == 0) | (raw == 65535))
 
 
 def test_stray_light_bound_is_above_its_map_and_close():
