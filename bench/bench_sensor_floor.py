@@ -15,8 +15,9 @@ This measures, in one process and side by side:
   (``sensor_frame`` on the generator's lit pixels) and PNG per frame, that PNG also on the
   stdlib's zlib and on ISA-L (with their mean sizes);
 - the frame's generator (``sensor.frame_rng``) beside a SeedSequence-seeded one;
-- the ``cheap`` sensor's optics PSF on the lit pixels, compiled (``sensor.convolve_lit``) and numpy's
-  (``sensor.convolve_sparse``), on the default frames' luminance;
+- the ``cheap`` sensor's whole frame as the generator makes it (the render without its missing
+  stars, the model, the PNG), and its optics PSF on the lit pixels, compiled (``sensor.convolve_lit``,
+  on the lit pixels' list) and numpy's (``sensor.convolve_sparse``, on the dense image);
 - the sensor frames' rendering: their one luminance plane (``render_lit(luminance=True)``,
   as the generator hands it to the sensor model) beside the ideal frames' RGB planes, and
   the whole star-tracker frame (that render, the model, its PNG) against the ideal frame.
@@ -54,11 +55,11 @@ def best_ms(fn, n: int, repeats: int) -> float:
     return best
 
 
-def _sparse(renderer, pose, camera):
-    """The camera's linear luminance as the generator hands it to the sensor model (its lit pixels)."""
+def _sparse(renderer, pose, camera, leave_out=None):
+    """The camera's linear luminance as the generator hands it to the sensor model (its lit pixels; ``leave_out``: missing stars)."""
     from starnav.sensor_render import _luminance_and_support
 
-    return _luminance_and_support(renderer, pose, camera, renderer.config, sparse=True)[0]
+    return _luminance_and_support(renderer, pose, camera, renderer.config, sparse=True, leave_out=leave_out)[0]
 
 
 def _zlib_png(codes: np.ndarray) -> bytes:
@@ -97,7 +98,7 @@ def main(argv: list[str] | None = None) -> int:
     from starnav.poses import pose_of
     from starnav.reference import ReferenceRenderer
     from starnav.sensor import BUILTIN, SENSOR_STREAM, clamped_normal_table, convolve_lit, convolve_sparse, frame_rng, psf_kernel
-    from starnav.sensor_render import develop_table, png_from_codes, sensor_frame
+    from starnav.sensor_render import develop_table, missing_stars, png_from_codes, sensor_frame
     from starnav.sky import load_sky
 
     load_before = os.getloadavg()
@@ -164,10 +165,27 @@ def main(argv: list[str] | None = None) -> int:
         })
         if pngio.DEFLATE == "isal":
             rows["star tracker: its PNG on ISA-L, level 1 (no numba)"] = lambda i: _isal_png(frames[i])
-        defocus = psf_kernel(BUILTIN["cheap"])
+        cheap = BUILTIN["cheap"]
+        cheap_config = resolve({"n": a.n, "resolution": a.resolution, "out": "unused", "sensor": "cheap"})
+        cheap_develop = develop_table(cheap, cheap_config)
+        missing = missing_stars(renderer.sky, cheap_config.seed, cheap.missing_star_fraction)
+        cheap_lit = [_sparse(renderer, poses[i], cameras[i % len(cameras)], missing) for i in range(a.n)]
+        cheap_frames = [None] * a.n
+
+        def cheap_model(i: int) -> None:  # as the generator: the missing stars left out of the render, the glints added
+            cheap_frames[i] = sensor_frame(cheap_lit[i], cheap_config, cheap, poses[i], cameras[i % len(cameras)], None, None,
+                                           cheap_develop)
+
+        defocus = psf_kernel(cheap)
         dense = [sparse[i].dense() for i in range(a.n)]
-        rows["cheap: optics PSF on the lit pixels, compiled (convolve_lit)"] = lambda i: convolve_lit(dense[i], defocus)
-        rows["cheap: optics PSF on the lit pixels, numpy (convolve_sparse)"] = lambda i: convolve_sparse(dense[i], defocus)
+        rows.update({
+            "cheap: sensor frames' render, missing stars left out": lambda i: _sparse(renderer, poses[i], cameras[i % len(cameras)],
+                                                                                      missing),
+            "cheap: sensor model (sensor_frame, compiled)": cheap_model,
+            "cheap: its PNG (png_from_codes, compiled)": lambda i: png_from_codes(cheap_frames[i]),
+            "cheap: optics PSF on the lit pixels, compiled (convolve_lit)": lambda i: convolve_lit(sparse[i], defocus),
+            "cheap: optics PSF on the lit pixels, numpy (convolve_sparse)": lambda i: convolve_sparse(dense[i], defocus),
+        })
     rows["the frame's generator (sensor.frame_rng)"] = lambda i: frame_rng(config.seed, i, "top")
     rows["a SeedSequence generator (np.random.default_rng)"] = lambda i: np.random.default_rng([SENSOR_STREAM, 0, i, 1])
     times = {name: float("inf") for name in rows}
@@ -195,6 +213,10 @@ def main(argv: list[str] | None = None) -> int:
         saved = times["  of which the ideal render (render_lit, RGB)"] - times["sensor frames' render (render_lit, luminance)"]
         print(f"the sensor frames' luminance render saves {saved:.3f} ms = {100 * saved / ideal_ms:.0f}% of the ideal frame "
               f"against the RGB render: the whole star-tracker frame costs {100 * (extra - saved) / ideal_ms:+.0f}% "
+              "over the ideal frame (file writes not included)")
+        cheap_frame = (times["cheap: sensor frames' render, missing stars left out"] + times["cheap: sensor model (sensor_frame, compiled)"]
+                       + times["cheap: its PNG (png_from_codes, compiled)"])
+        print(f"cheap, compiled: its render + sensor model + PNG = {cheap_frame:.3f} ms, {100 * (cheap_frame / ideal_ms - 1):+.0f}% "
               "over the ideal frame (file writes not included)")
         sizes = {"compiled Huffman": [len(png_from_codes(f)) for f in frames],
                  "stdlib zlib, Huffman only": [len(_zlib_png(f)) for f in frames]}
