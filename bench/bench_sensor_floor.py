@@ -97,7 +97,8 @@ def main(argv: list[str] | None = None) -> int:
     from starnav import kernels, pngio
     from starnav.poses import pose_of
     from starnav.reference import ReferenceRenderer
-    from starnav.sensor import BUILTIN, SENSOR_STREAM, clamped_normal_table, convolve_lit, convolve_sparse, frame_rng, psf_kernel
+    from starnav.sensor import (BUILTIN, SENSOR_STREAM, clamped_normal_table, convolve_lit, convolve_sparse, frame_rng, psf_kernel,
+                                stray_factors)
     from starnav.sensor_render import develop_table, missing_stars, png_from_codes, sensor_frame
     from starnav.sky import load_sky
 
@@ -178,11 +179,19 @@ def main(argv: list[str] | None = None) -> int:
 
         defocus = psf_kernel(cheap)
         dense = [sparse[i].dense() for i in range(a.n)]
+        glow = stray_factors(cheap, a.resolution, (0.6, 0.8), 35.0, 60.0)  # a Sun just outside the field, toward a corner
+        scanlines = np.zeros(a.resolution * (a.resolution + 1), dtype=np.uint8)
+        light = np.empty(pixels, dtype=np.float32)
+        lit_counts = {"star tracker": np.mean([f.index.size for f in sparse]),
+                      "cheap, through its optics PSF": np.mean([convolve_lit(f, defocus)[0].size for f in sparse])}
         rows.update({
             "cheap: sensor frames' render, missing stars left out": lambda i: _sparse(renderer, poses[i], cameras[i % len(cameras)],
                                                                                       missing),
             "cheap: sensor model (sensor_frame, compiled)": cheap_model,
             "cheap: its PNG (png_from_codes, compiled)": lambda i: png_from_codes(cheap_frames[i]),
+            "cheap: background codes with its stray light, one compiled pass": lambda i: kernels.kernel("stray_background_codes")(
+                raw, clamped, glow.grad_x, glow.grad_y, glow.glow_x, glow.glow_y, np.zeros(0, np.float32), np.float32(0.5), mean, mean,
+                True, 4095, develop, a.resolution + 1, scanlines, slots, light),
             "cheap: optics PSF on the lit pixels, compiled (convolve_lit)": lambda i: convolve_lit(sparse[i], defocus),
             "cheap: optics PSF on the lit pixels, numpy (convolve_sparse)": lambda i: convolve_sparse(dense[i], defocus),
         })
@@ -222,6 +231,7 @@ def main(argv: list[str] | None = None) -> int:
                  "stdlib zlib, Huffman only": [len(_zlib_png(f)) for f in frames]}
         if pngio.DEFLATE == "isal":
             sizes["ISA-L level 1"] = [len(_isal_png(f)) for f in frames]
+        print("lit pixels a frame, mean: " + ", ".join(f"{k} {v:,.0f}" for k, v in lit_counts.items()))
         print("star tracker PNG, mean size: " + ", ".join(f"{k} {np.mean(v) / 1000:.1f} KB" for k, v in sizes.items()))
     return 0
 
