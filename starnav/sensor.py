@@ -1530,7 +1530,10 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
     size, focal lengths and lens give the vignetting and the motion smear (default: a
     square pinhole image of ``fov_deg``, as the seed's cameras).  ``support``: flat indices
     outside which ``signal`` is zero, or (those indices, ``signal``'s float32 values there)
-    (a hint; default found from the image).
+    (a hint; default found from the image).  ``signal`` may be a :class:`SparseImage` (the
+    generator's lit pixels, with the sensor's missing and false stars as lists), read as
+    it is by the compiled passes; ``stray`` the stray light's map (H, W) in e- or its
+    :class:`SeparableStray` factors, which the compiled background pass reads row by row.
 
     Order: optics PSF, motion smear, vignetting, stray light, PRNU, dark current
     (DSNU, hot pixels), Poisson shot noise, cosmic rays, full well and blooming, dead
@@ -1544,10 +1547,10 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
 
     The model is computed where it differs from pixel to pixel within a frame: the
     background's mean and noise in ADU are fixed maps of the sensor and camera (cached;
-    stray light, separable in x and y, adds a few passes), so a frame is one dense pass
+    stray light, separable in x and y, joins them row by row), so a frame is one dense pass
     (mean + sd x normal draw, truncated), the scene's pixels by the same Gaussian with
     their light added (a small optics PSF convolved on them alone,
-    :func:`convolve_sparse`), and the exact model (cosmic rays, Poisson counts, the full
+    :func:`convolve_sparse`, :func:`convolve_electrons`), and the exact model (cosmic rays, Poisson counts, the full
     well, blooming along whole columns, dead pixels, clipping) on the pixels that may
     need it: those whose light may reach the full well, cosmic-ray samples, the normal
     draw's outer bins, Poisson-drawn pixels.  A scene lit on more than half of the
