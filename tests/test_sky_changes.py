@@ -21,32 +21,13 @@ from starnav.sensor import (BUILTIN, NO_PIXELS, SparseImage, apply_pixel_changes
                             convolve_sparse, frame_rng, psf_kernel)
 from starnav.sensor_render import missing_stars, sky_changes
 from starnav.sky import load_sky
-
-RIG = """
-name = "pair"
-[[camera]]
-name = "wide"
-forward = [0, 0, 1]
-up = [1, 0, 0]
-width = 160
-height = 96
-hfov_deg = 40.0
-psf_sigma = 0.9
-k1 = 0.04
-[[camera]]
-name = "tall"
-forward = [1, 0, 0]
-up = [0, 0, 1]
-width = 96
-height = 128
-hfov_deg = 24.0
-"""
+from tests.test_sensor_rig import RIG  # three cameras: two lensed 160 x 96, one pinhole 96 x 128
 
 
 def _config(tmp_path, rig: bool):
     opts = {"n": 8, "resolution": 256, "sensor": "cheap", "out": str(tmp_path)}
     if rig:
-        path = tmp_path / "pair.toml"
+        path = tmp_path / "trio.toml"
         path.write_text(RIG)
         opts.update({"rig": str(path), "attitude": "uniform", "preset": "physical"})
     return resolve(opts)
