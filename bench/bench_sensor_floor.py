@@ -155,10 +155,11 @@ def main(argv: list[str] | None = None) -> int:
         out = np.empty(pixels, dtype=np.uint8)
         slots = np.empty(256, dtype=np.int64)
         clamped = clamped_normal_table()
+        no_lit, no_lam = np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.float32)  # the background alone
         rows.update({
             "16 random bits a pixel, SplitMix64 (compiled)": lambda i: kernels.kernel("splitmix_words")(np.uint64(i), bins),
             "background codes, one compiled pass": lambda i: kernels.kernel("background_codes")(
-                raw, clamped, mean, sd, True, 4095, develop, a.resolution, a.resolution, out, slots),
+                raw, clamped, mean, sd, True, 4095, develop, a.resolution, a.resolution, out, slots, no_lit, no_lam, np.float32(0.5)),
             "noisy 8-bit frame to PNG, compiled Huffman": lambda i: png_from_codes(codes),
             "star tracker: sensor model (sensor_frame, compiled)": sensor_model,
             "star tracker: its PNG (png_from_codes, compiled)": sensor_png,
@@ -191,7 +192,7 @@ def main(argv: list[str] | None = None) -> int:
             "cheap: its PNG (png_from_codes, compiled)": lambda i: png_from_codes(cheap_frames[i]),
             "cheap: background codes with its stray light, one compiled pass": lambda i: kernels.kernel("stray_background_codes")(
                 raw, clamped, glow.grad_x, glow.grad_y, glow.glow_x, glow.glow_y, np.zeros(0, np.float32), np.float32(0.5), mean, mean,
-                True, 4095, develop, a.resolution + 1, scanlines, slots, light),
+                True, 4095, develop, a.resolution + 1, scanlines, slots, light, no_lit, no_lam),
             "cheap: optics PSF on the lit pixels, compiled (convolve_lit)": lambda i: convolve_lit(sparse[i], defocus),
             "cheap: optics PSF on the lit pixels, numpy (convolve_sparse)": lambda i: convolve_sparse(dense[i], defocus),
         })

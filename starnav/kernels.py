@@ -118,8 +118,25 @@ def _outer_bins(raw: np.ndarray, tail: np.ndarray) -> int:
     return count
 
 
+def _scene_adu(lam: np.float32, var: np.float32, mean: np.float32, z: np.float32, g2: np.float32, inv_gain: np.float32,
+               top: np.float32) -> np.float32:
+    """One lit pixel's ADU (before truncation): (sqrt(lam x g2 + var) x z + lam x inv_gain + mean), clipped to 0..top, float32 in that order.
+
+    ``var``, ``mean``: the background's ADU variance and mean at the pixel (with its stray
+    light), ``lam`` its scene electrons, ``z`` its normal value, ``g2`` = inv_gain x inv_gain.
+    """
+    s = lam * g2
+    s = s + var
+    s = np.float32(np.sqrt(s))
+    s = s * z
+    s = s + lam * inv_gain
+    s = s + mean
+    return min(max(s, np.float32(0.0)), top)
+
+
 def _background_codes(raw: np.ndarray, table: np.ndarray, mean: np.ndarray, sd: np.ndarray, safe: bool, adc_max: int,
-                      develop: np.ndarray, width: int, stride: int, out: np.ndarray, tail: np.ndarray) -> int:
+                      develop: np.ndarray, width: int, stride: int, out: np.ndarray, tail: np.ndarray, q: np.ndarray,
+                      lam: np.ndarray, inv_gain: np.float32) -> int:
     """out[i] = develop[ADU of mean[i] + sd[i] x table[raw[i]]] for every pixel; the flat indices of the outer bins into ``tail``.
 
     The arithmetic of :func:`starnav.sensor._background_adu` (float32 multiply, add,
@@ -131,37 +148,60 @@ def _background_codes(raw: np.ndarray, table: np.ndarray, mean: np.ndarray, sd: 
     (stride = width + 1: PNG scanlines, the filter byte left as it is).  Returns how many
     pixels drew an outer bin (raw 0 or 65535); the first ``tail.size`` of their indices are
     in ``tail``.
+
+    ``q`` (flat indices, increasing), ``lam`` (their scene e-): the lit pixels, coded after
+    their row with the scene's mean and shot noise added, as :func:`_scene_codes` (``mean``
+    and ``sd`` the background's maps without stray light; a row's maps are still in cache).
     """
     top = np.float32(adc_max)
+    g2 = inv_gain * inv_gain
+    k = 0
     for r in range(raw.size // width):
         first = r * width
         to = r * stride + stride - width
-        _code_row(raw[first:first + width], mean[first:first + width], sd[first:first + width], table, develop, safe, top,
-                  out[to:to + width])
+        row = out[to:to + width]
+        bins = raw[first:first + width]
+        mu, sigma = mean[first:first + width], sd[first:first + width]
+        _code_row(bins, mu, sigma, table, develop, safe, top, row)
+        end = first + width
+        while k < q.size and q[k] < end:
+            c = np.uint64(q[k] - first)
+            s = _scene_adu(lam[k], sigma[c] * sigma[c], mu[c], table[bins[c]], g2, inv_gain, top)
+            row[c] = develop[np.uint64(np.int64(s))]
+            k += 1
     return _outer_bins(raw, tail)
 
 
 def _stray_background_codes(raw: np.ndarray, table: np.ndarray, grad_x: np.ndarray, grad_y: np.ndarray, glow_x: np.ndarray,
                             glow_y: np.ndarray, stray_adu: np.ndarray, inv_gain: np.float32, var_adu: np.ndarray,
                             base_mean: np.ndarray, safe: bool, adc_max: int, develop: np.ndarray, stride: int, out: np.ndarray,
-                            tail: np.ndarray, stray: np.ndarray) -> int:
+                            tail: np.ndarray, stray: np.ndarray, q: np.ndarray, lam: np.ndarray) -> int:
     """:func:`_background_codes` with this frame's stray light from its factors (:class:`starnav.sensor.SeparableStray`).
 
     Row by row: the stray light (glow_y glow_x + grad_x + grad_y, float32, into the flat map
     ``stray``), the background's ADU mean and sd with it (:func:`_stray_pixel`: ``stray_adu``
     per pixel, or ``inv_gain`` where it is empty, over ``var_adu`` and ``base_mean``), then
     the row's codes, from a row's buffers: the same values as :func:`_stray_background`'s
-    maps and :func:`_background_codes` on them.
+    maps and :func:`_background_codes` on them.  ``q`` (increasing), ``lam``: the lit
+    pixels, coded after their row as :func:`_scene_codes` codes them.  ``stray`` empty: the
+    map is not kept (a row's buffer; the exact pass computes its pixels' stray light from
+    the factors, :func:`_stray_at`).
     """
     width = glow_x.size
     top = np.float32(adc_max)
+    g2 = inv_gain * inv_gain
     per_pixel = stray_adu.size > 0
     mu = np.empty(width, dtype=np.float32)
     sigma = np.empty(width, dtype=np.float32)
+    variance = np.empty(width, dtype=np.float32)
+    keep_map = stray.size > 0
+    light = np.empty(width, dtype=np.float32)
+    k = 0
     for r in range(glow_y.size):
         first = r * width
         gy, ay = glow_y[r], grad_y[r]
-        light = stray[first:first + width]
+        if keep_map:
+            light = stray[first:first + width]
         var_row, mean_row = var_adu[first:first + width], base_mean[first:first + width]
         for c in range(width):
             v = gy * glow_x[c]
@@ -171,12 +211,22 @@ def _stray_background_codes(raw: np.ndarray, table: np.ndarray, grad_x: np.ndarr
         if per_pixel:
             adu_row = stray_adu[first:first + width]
             for c in range(width):
-                mu[c], sigma[c] = _stray_pixel(light[c], adu_row[c], inv_gain, var_row[c], mean_row[c])
+                mu[c], variance[c] = _stray_pixel(light[c], adu_row[c], inv_gain, var_row[c], mean_row[c])
+                sigma[c] = np.float32(np.sqrt(variance[c]))
         else:
             for c in range(width):
-                mu[c], sigma[c] = _stray_pixel(light[c], inv_gain, inv_gain, var_row[c], mean_row[c])
+                mu[c], variance[c] = _stray_pixel(light[c], inv_gain, inv_gain, var_row[c], mean_row[c])
+                sigma[c] = np.float32(np.sqrt(variance[c]))
         to = r * stride + stride - width
-        _code_row(raw[first:first + width], mu, sigma, table, develop, safe, top, out[to:to + width])
+        row = out[to:to + width]
+        bins = raw[first:first + width]
+        _code_row(bins, mu, sigma, table, develop, safe, top, row)
+        end = first + width
+        while k < q.size and q[k] < end:
+            c = np.uint64(q[k] - first)
+            s = _scene_adu(lam[k], variance[c], mu[c], table[bins[c]], g2, inv_gain, top)
+            row[c] = develop[np.uint64(np.int64(s))]
+            k += 1
     return _outer_bins(raw, tail)
 
 
@@ -197,7 +247,6 @@ def _scene_codes(q: np.ndarray, lam: np.ndarray, mean: np.ndarray, sd: np.ndarra
     """
     g2 = inv_gain * inv_gain
     top = np.float32(adc_max)
-    zero = np.float32(0.0)
     with_stray = stray.size > 0
     per_pixel_gain = stray_adu.size > 0
     for k in range(q.size):
@@ -213,13 +262,7 @@ def _scene_codes(q: np.ndarray, lam: np.ndarray, mean: np.ndarray, sd: np.ndarra
                 sa = sa * inv_gain
             vq = sa * inv_gain + var
             mq = sa + mean[i]
-        s = lam[k] * g2
-        s = s + vq
-        s = np.float32(np.sqrt(s))
-        s = s * table[raw[i]]
-        s = s + lam[k] * inv_gain
-        s = s + mq
-        s = min(max(s, zero), top)
+        s = _scene_adu(lam[k], vq, mq, table[raw[i]], g2, inv_gain, top)
         at = i + (i // np.uint64(width)) * np.uint64(stride - width) + np.uint64(stride - width)
         out[at] = develop[np.uint64(np.int64(s))]
 
@@ -385,11 +428,11 @@ def _separable_stray(grad_x: np.ndarray, grad_y: np.ndarray, glow_x: np.ndarray,
 
 def _stray_pixel(stray: np.float32, adu_per_e: np.float32, inv_gain: np.float32, var_adu: np.float32,
                  base_mean: np.float32) -> tuple[np.float32, np.float32]:
-    """One pixel's background ADU mean and sd with its stray light (e-): stray x ``adu_per_e`` + base mean, sqrt(that x inv_gain + var)."""
+    """One pixel's background ADU mean and variance with its stray light (e-): stray x ``adu_per_e`` + base mean, that x inv_gain + var."""
     m = stray * adu_per_e
     v = m * inv_gain
     v = v + var_adu
-    return m + base_mean, np.float32(np.sqrt(v))
+    return m + base_mean, v
 
 
 def _stray_background(stray: np.ndarray, stray_adu: np.ndarray, inv_gain: np.float32, var_adu: np.ndarray,
@@ -401,7 +444,8 @@ def _stray_background(stray: np.ndarray, stray_adu: np.ndarray, inv_gain: np.flo
     """
     per_pixel = stray_adu.size > 0
     for i in range(stray.size):
-        mean[i], sd[i] = _stray_pixel(stray[i], stray_adu[i] if per_pixel else inv_gain, inv_gain, var_adu[i], base_mean[i])
+        mean[i], v = _stray_pixel(stray[i], stray_adu[i] if per_pixel else inv_gain, inv_gain, var_adu[i], base_mean[i])
+        sd[i] = np.float32(np.sqrt(v))
 
 
 def _sparse_lookup(q: np.ndarray, lam: np.ndarray, idx: np.ndarray, marks: np.ndarray, out: np.ndarray) -> None:
@@ -464,18 +508,35 @@ def _bloom_column(col: np.ndarray, full32: np.float32, full_well: float) -> None
         col[i] = np.float32(work[i])
 
 
+def _stray_at(i: int, width: int, grad_x: np.ndarray, grad_y: np.ndarray, glow_x: np.ndarray, glow_y: np.ndarray) -> np.float32:
+    """The stray light (e-) at flat pixel ``i`` from its factors: glow_y glow_x + grad_x + grad_y, float32 in that order (as the map)."""
+    r = i // width
+    c = i - r * width
+    v = glow_y[r] * glow_x[c]
+    v = v + grad_x[c]
+    return v + grad_y[r]
+
+
 def _charge(idx: np.ndarray, scene: np.ndarray, bg: np.ndarray, stray: np.ndarray, stray_gain: np.ndarray,
-            cosmic: np.ndarray, read2: np.float32, mean: np.ndarray, var: np.ndarray) -> None:
+            factors: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray], cosmic: np.ndarray, read2: np.float32,
+            mean: np.ndarray, var: np.ndarray) -> None:
     """Mean charge (e-) and its Gaussian variance (with the read noise) of pixels ``idx``: ``charge`` of :func:`starnav.sensor.apply_sensor`.
 
-    Background = dark signal ``bg`` (+ ``stray`` x ``stray_gain``, or + ``stray``, where given);
-    mean = background + ``scene`` (+ ``cosmic``, a map, or empty); variance = background + scene + read^2.
+    Background = dark signal ``bg`` (+ stray light x ``stray_gain``, or + stray light, where
+    given: the map ``stray``, or where it is empty the ``factors`` (grad_x, grad_y, glow_x,
+    glow_y; empty: none)); mean = background + ``scene`` (+ ``cosmic``, a map, or empty);
+    variance = background + scene + read^2.
     """
+    grad_x, grad_y, glow_x, glow_y = factors
+    with_map = stray.size > 0
+    with_light = with_map or glow_x.size > 0
+    width = glow_x.size
     for j in range(idx.size):
         i = idx[j]
         b = bg[i]
-        if stray.size > 0:
-            b = stray[i] * stray_gain[i] + bg[i] if stray_gain.size > 0 else stray[i] + bg[i]
+        if with_light:
+            light = stray[i] if with_map else _stray_at(i, width, grad_x, grad_y, glow_x, glow_y)
+            b = light * stray_gain[i] + bg[i] if stray_gain.size > 0 else light + bg[i]
         m = b + scene[j]
         if cosmic.size > 0:
             m = m + cosmic[i]
@@ -484,14 +545,16 @@ def _charge(idx: np.ndarray, scene: np.ndarray, bg: np.ndarray, stray: np.ndarra
         mean[j] = m
 
 
-def _exact_codes(uq: np.ndarray, bg: np.ndarray, stray: np.ndarray, stray_gain: np.ndarray, q: np.ndarray,
+def _exact_codes(uq: np.ndarray, bg: np.ndarray, stray: np.ndarray, stray_gain: np.ndarray,
+                 factors: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray], q: np.ndarray,
                  lam: np.ndarray, marks: np.ndarray, cosmic: np.ndarray, read2: np.float32, full: np.float32,
                  full_well: float, blooming: bool, height: int, width: int, dead: np.ndarray, raw: np.ndarray, table: np.ndarray,
                  tail: np.ndarray, tail_values: np.ndarray, inv_gain: np.float32, offset: np.ndarray, adc_max: int,
                  develop: np.ndarray, stride: int, out: np.ndarray) -> None:
     """The exact model on the pixels ``uq`` (sorted, distinct) and the columns they bloom: :func:`starnav.sensor.apply_sensor`'s.
 
-    Charge = background (dark signal, with ``stray`` x ``stray_gain`` where given) + the lit
+    Charge = background (dark signal, with the stray light x ``stray_gain`` where given: the
+    map ``stray``, or its ``factors`` where the map is empty, as :func:`_charge`) + the lit
     pixels' ``lam`` (looked up as :func:`_sparse_lookup`) + ``cosmic`` (a map, or empty);
     variance = background + lam + read^2.  With ``blooming``, every column holding an
     over-full pixel is taken whole and bloomed (:func:`_bloom_column`), else the charge is
@@ -507,7 +570,7 @@ def _exact_codes(uq: np.ndarray, bg: np.ndarray, stray: np.ndarray, stray_gain: 
     var = np.empty(m, dtype=np.float32)
     scene = np.empty(m, dtype=np.float32)
     _sparse_lookup(q, lam, uq, marks, scene)
-    _charge(uq, scene, bg, stray, stray_gain, cosmic, read2, e, var)
+    _charge(uq, scene, bg, stray, stray_gain, factors, cosmic, read2, e, var)
     any_over = False
     for j in range(m):
         if e[j] > full:
@@ -542,7 +605,7 @@ def _exact_codes(uq: np.ndarray, bg: np.ndarray, stray: np.ndarray, stray_gain: 
         block_scene = np.empty(block_idx.size, dtype=np.float32)
         _sparse_lookup(q, lam, block_idx, marks, block_scene)
         block = np.empty((height, nc), dtype=np.float32)
-        _charge(block_idx, block_scene, bg, stray, stray_gain, cosmic, read2, block.reshape(-1), var2[keep:])
+        _charge(block_idx, block_scene, bg, stray, stray_gain, factors, cosmic, read2, block.reshape(-1), var2[keep:])
         for c in range(nc):
             column = np.ascontiguousarray(block[:, c])
             _bloom_column(column, full, full_well)
@@ -839,7 +902,7 @@ def _huffman_deflate(data: np.ndarray, cl_order: np.ndarray, out: np.ndarray) ->
     return pos
 
 
-_HELPERS = ("_code_row", "_outer_bins", "_stray_pixel", "_sparse_lookup", "_bloom_column", "_charge", "_code_lengths", "_reversed_codes", "_write_pairs")
+_HELPERS = ("_scene_adu", "_code_row", "_stray_at", "_outer_bins", "_stray_pixel", "_sparse_lookup", "_bloom_column", "_charge", "_code_lengths", "_reversed_codes", "_write_pairs")
 _KERNELS = {"splitmix_words": _splitmix_words, "exact_codes": _exact_codes, "background_codes": _background_codes, "scene_codes": _scene_codes, "lit_electrons": _lit_electrons, "convolve_lit": _convolve_lit, "separable_stray": _separable_stray, "stray_background": _stray_background, "stray_background_codes": _stray_background_codes, "huffman_deflate": _huffman_deflate}
 
 
@@ -859,7 +922,8 @@ def warm() -> bool:
     q = np.arange(2, dtype=np.int64)
     for develop in (np.zeros(65536, dtype=np.uint8), np.arange(65536, dtype=np.uint16)):
         out = np.zeros(10, dtype=develop.dtype)
-        kernel("background_codes")(raw, clamped_normal_table(), maps, maps, True, 255, develop, 4, 5, out, slots)
+        kernel("background_codes")(raw, clamped_normal_table(), maps, maps, True, 255, develop, 4, 5, out, slots, q, maps[:2],
+                                   np.float32(1.0))
         kernel("scene_codes")(q, maps[:2], maps, maps, maps[:0], maps[:0], np.float32(1.0), 255, raw, table, develop, 4, 5, out)
     kernel("lit_electrons")(q, maps[:2], maps, np.float32(1.0), np.empty(2, dtype=np.float32), np.empty(2, dtype=np.int64))
     taps = np.zeros(1, dtype=np.int64)
@@ -873,10 +937,10 @@ def warm() -> bool:
     for develop in (np.zeros(65536, dtype=np.uint8), np.arange(65536, dtype=np.uint16)):
         kernel("stray_background_codes")(raw, clamped_normal_table(), maps[:4], maps[:2], maps[:4], maps[:2], maps[:0],
                                          np.float32(1.0), maps, maps, True, 255, develop, 5, np.zeros(10, dtype=develop.dtype),
-                                         slots, np.empty(8, dtype=np.float32))
+                                         slots, np.empty(8, dtype=np.float32), q, maps[:2])
     kernel("splitmix_words")(np.uint64(1), np.empty(2, dtype=np.uint64))
     for develop in (np.zeros(65536, dtype=np.uint8), np.arange(65536, dtype=np.uint16)):
-        kernel("exact_codes")(q, maps, maps[:0], maps[:0], q, maps[:2], np.zeros(1, dtype=np.uint64), maps[:0],
+        kernel("exact_codes")(q, maps, maps[:0], maps[:0], (maps[:0],) * 4, q, maps[:2], np.zeros(1, dtype=np.uint64), maps[:0],
                               np.float32(1.0), np.float32(10.0), 10.0, True, 2, 4, np.zeros(0, dtype=np.bool_), raw, table,
                               np.zeros(0, dtype=np.int64), maps[:0], np.float32(1.0), maps, 255, develop, 5,
                               np.zeros(10, dtype=develop.dtype))

@@ -1460,6 +1460,8 @@ _IDENTITY_TAP = np.ones((1, 1), dtype=np.float32)
 
 _NO_STRAY = np.zeros(0, dtype=np.float32)
 _NO_DEAD = np.zeros(0, dtype=bool)
+_NO_LIT = np.zeros(0, dtype=np.int64)
+_NO_FACTORS = (_NO_STRAY,) * 4
 _IDENTITY_ADU = np.arange(65536, dtype=np.uint16)
 TAIL_SLOTS = 256
 """Outer-bin pixels the compiled background pass lists itself (8 expected at 512 x 512); more are found again by numpy."""
@@ -1481,8 +1483,8 @@ def clamped_normal_table() -> np.ndarray:
 
 def _compiled_background(rng: np.random.Generator, h: int, w: int, mean: np.ndarray | None, sd: np.ndarray | None, safe: bool,
                          adc_max: int, develop: np.ndarray | None,
-                         stray: "tuple[SeparableStray, np.ndarray, np.ndarray, np.float32, np.ndarray, np.ndarray, np.ndarray] | None" = None
-                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                         stray: "tuple[SeparableStray, np.ndarray, np.ndarray, np.float32, np.ndarray, np.ndarray, np.ndarray] | None" = None,
+                         lit: tuple[np.ndarray, np.ndarray, np.float32] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(bins, frame, outer-bin pixels): :func:`normal_bins`' draw and every pixel's background code (or ADU) by the compiled kernel.
 
     The frame holds, at each pixel, what the dense pass (:func:`_background_adu`, then
@@ -1493,6 +1495,9 @@ def _compiled_background(rng: np.random.Generator, h: int, w: int, mean: np.ndar
     (empty: 1 / gain), 1 / gain, the plan's ``var_adu`` and ``mean``, the flat map to fill)
     instead of ``mean`` and ``sd``: the background's maps with the stray light made row by
     row in the same pass (:func:`starnav.kernels._stray_background_codes`), the map filled.
+    ``lit``: (flat indices in increasing order, their scene e-, 1 / gain): the lit pixels,
+    coded in the same pass after their row, as :func:`starnav.kernels._scene_codes` would
+    (``mean`` and ``sd`` then the background's maps without stray light).
     """
     n = h * w
     raw = normal_bins(rng, n)
@@ -1502,14 +1507,16 @@ def _compiled_background(rng: np.random.Generator, h: int, w: int, mean: np.ndar
     if develop is not None:
         frame[:, 0] = 0  # filter type None
     slots = np.empty(TAIL_SLOTS, dtype=np.int64)
+    q, lam = (_NO_LIT, _NO_STRAY) if lit is None else lit[:2]
     if stray is None:
         count = kernels.kernel("background_codes")(raw, clamped_normal_table(), mean, sd, bool(safe), int(adc_max), table_out,
-                                                   w, stride, frame.reshape(-1), slots)
+                                                   w, stride, frame.reshape(-1), slots, q, lam,
+                                                   np.float32(1.0) if lit is None else lit[2])
     else:
         factors, stray_adu, inv_gain, var_adu, base_mean, light = stray
         count = kernels.kernel("stray_background_codes")(
             raw, clamped_normal_table(), factors.grad_x, factors.grad_y, factors.glow_x, factors.glow_y, stray_adu, inv_gain,
-            var_adu, base_mean, bool(safe), int(adc_max), table_out, stride, frame.reshape(-1), slots, light)
+            var_adu, base_mean, bool(safe), int(adc_max), table_out, stride, frame.reshape(-1), slots, light, q, lam)
     tail = slots[:count] if count <= TAIL_SLOTS else np.flatnonzero((raw + np.uint16(1)) <= np.uint16(1))
     return raw, frame, tail
 
@@ -1587,9 +1594,11 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
     may_fill = full - np.float32(plan["bg_max"] + stray_max)  # scene e- above which a pixel may reach the full well
     compiled_lit = kernels.enabled() and n >= NORMAL_TABLE_MIN  # the kernels read the scene pixels' electrons
     lam = None
+    lit_sorted = False  # the lit pixels q in increasing order (the convolution's), coded by the background pass then
     if not dense_scene:
         if kernel is not None and compiled_lit:  # a small optics PSF on the scene's support, with the electrons there
             q, lam, over = convolve_electrons(signal if sparse else img, kernel, _response_map(packed), may_fill)
+            lit_sorted = True
         elif kernel is not None:  # the same sums as convolve()'s
             q, sig = convolve_lit(signal if sparse else img, kernel)
         else:
@@ -1713,11 +1722,15 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
         gauss_lam = np.delete(lam, bright) if bright.size else lam  # the scene's shot noise in the Gaussian
         steps = None
         compiled = None  # the frame, background pixels done, from the compiled kernel
+        lit_in_pass = False  # the lit pixels coded by that kernel too
         if plan["noisy"] or stray is not None or bool(gauss_lam.max(initial=0.0) > 0):
             if n >= NORMAL_TABLE_MIN and kernels.enabled():  # the same bins and values, the background's codes in one pass
+                lit_in_pass = lit_sorted and (stray is None or factors is not None)  # else the scene pass below codes them
+                # the stray light's map is kept where the scene pass reads it; else the exact pass computes it from the factors
                 with_stray = None if factors is None else (factors, _NO_STRAY if stray_gain is None else plan["stray_adu"], inv_gain,
-                                                           plan["var_adu"], plan["mean"], stray_flat)
-                raw, compiled, tail = _compiled_background(rng, h, w, mean, sd, safe, sensor.adc_max, develop, with_stray)
+                                                           plan["var_adu"], plan["mean"], _NO_STRAY if lit_in_pass else stray_flat)
+                raw, compiled, tail = _compiled_background(rng, h, w, mean, sd, safe, sensor.adc_max, develop, with_stray,
+                                                           (q, lam, inv_gain) if lit_in_pass else None)
                 tail_values = outer_bin_values(rng, raw, tail)
             elif develop is not None and stray is None:
                 steps = _code_steps(plan, sensor, develop)
@@ -1750,12 +1763,15 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
         if compiled is not None and sparse and signal_e is None:  # the lit pixels, then the exact ones, compiled
             table_out = compiled_table(develop)
             flat_out = compiled.reshape(-1)
-            kernels.kernel("scene_codes")(q, lam, plan["mean"], plan["sd"], _NO_STRAY if stray is None else stray_flat,
-                                          _NO_STRAY if plan["stray_adu"] is None else plan["stray_adu"], inv_gain,
-                                          sensor.adc_max, raw, clamped_normal_table(), table_out, w, compiled.shape[1], flat_out)
+            if not lit_in_pass:
+                kernels.kernel("scene_codes")(q, lam, plan["mean"], plan["sd"], _NO_STRAY if stray is None else stray_flat,
+                                              _NO_STRAY if plan["stray_adu"] is None else plan["stray_adu"], inv_gain,
+                                              sensor.adc_max, raw, clamped_normal_table(), table_out, w, compiled.shape[1], flat_out)
+            from_factors = factors is not None and lit_in_pass  # no map was made
             kernels.kernel("exact_codes")(
-                uq, plan["bg"], _NO_STRAY if stray is None else stray_flat,
-                _NO_STRAY if stray is None or stray_gain is None else stray_gain, q, lam, _marks(n),
+                uq, plan["bg"], _NO_STRAY if stray is None or from_factors else stray_flat,
+                _NO_STRAY if stray is None or stray_gain is None else stray_gain,
+                (factors.grad_x, factors.grad_y, factors.glow_x, factors.glow_y) if from_factors else _NO_FACTORS, q, lam, _marks(n),
                 _NO_STRAY if cosmic_e is None else cosmic_e, read2, full, float(sensor.full_well_e), bool(sensor.blooming), h, w,
                 _NO_DEAD if plan["dead_mask"] is None else plan["dead_mask"], raw, clamped_normal_table(), tail, tail_values, inv_gain,
                 plan["offset_map"], sensor.adc_max, table_out, compiled.shape[1], flat_out)
@@ -1794,10 +1810,11 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
     np.clip(exact, 0.0, np.float32(sensor.adc_max), out=exact)
     if compiled is not None:  # the scene's pixels by the compiled kernel (the arithmetic below), then the exact ones
         table_out = compiled_table(develop)
-        kernels.kernel("scene_codes")(q, lam, plan["mean"], plan["sd"], _NO_STRAY if stray is None else stray_flat,
-                                      _NO_STRAY if plan["stray_adu"] is None else plan["stray_adu"], inv_gain,
-                                      sensor.adc_max, raw, clamped_normal_table(), table_out, w, compiled.shape[1],
-                                      compiled.reshape(-1))
+        if not lit_in_pass:
+            kernels.kernel("scene_codes")(q, lam, plan["mean"], plan["sd"], _NO_STRAY if stray is None else stray_flat,
+                                          _NO_STRAY if plan["stray_adu"] is None else plan["stray_adu"], inv_gain,
+                                          sensor.adc_max, raw, clamped_normal_table(), table_out, w, compiled.shape[1],
+                                          compiled.reshape(-1))
         pad = compiled.shape[1] - w  # 1 for scanlines, 0 for ADU
         compiled.reshape(-1)[uq + (uq // w + 1) * pad] = table_out.take(exact.astype(np.uint16), mode="wrap")
         return compiled[:, pad:]

@@ -79,6 +79,8 @@ def _sensors() -> dict[str, object]:
         "stray light, PRNU, dead pixels and columns": dataclasses.replace(
             st, stray_gradient_e_s=4000.0, stray_glow_e_s=20000.0, dead_pixel_fraction=0.002, dead_columns=3, prnu=0.02),
         "stray light, no PRNU": dataclasses.replace(st, stray_gradient_e_s=4000.0, stray_glow_e_s=20000.0, prnu=0.0),
+        "optics PSF, stray light, no PRNU": dataclasses.replace(BUILTIN["cheap"], prnu=0.0),
+        "optics PSF, no stray light": dataclasses.replace(BUILTIN["cheap"], stray_gradient_e_s=0.0, stray_glow_e_s=0.0),
         "cosmic rays, hot pixels": dataclasses.replace(st, cosmic_rate_cm2_s=3000.0, hot_fraction=1e-3),
         "no blooming (capped at the full well), cosmic rays": dataclasses.replace(st, blooming=False, cosmic_rate_cm2_s=3000.0),
         "clipping at 0 (no bias), 8 bits": dataclasses.replace(st, bias_adu=0.0, bits=8, gain_e_per_adu=40.0, column_offset_adu=0.0),
@@ -130,14 +132,17 @@ def test_compiled_frames_equal_numpy_frames_where_pixels_clip_at_full_scale():
 
 
 @pytest.mark.parametrize("developed", [True, False], ids=["8-bit codes", "ADU"])
-def test_lit_pixels_under_cosmic_rays_and_blooming_equal_numpy_frames(developed):
-    """Half the frame lit (every even row), a star far over the full well, many cosmic rays: the compiled passes (the exact
-    pixels' scene looked up among the lit ones, whole columns bloomed) give numpy's frames."""
+@pytest.mark.parametrize("base, step, rate", [("startracker", 2, 3000.0), ("cheap", 8, 4e5)])  # ~70 tracks a frame either way
+def test_lit_pixels_under_cosmic_rays_and_blooming_equal_numpy_frames(developed, base, step, rate):
+    """Half the frame lit (every even row; for ``cheap``, every 8th row, which its optics PSF spreads over 3 of 8), a star far
+    over the full well, many cosmic rays: the compiled passes (the exact pixels' scene looked up among the lit ones, whole
+    columns bloomed; for ``cheap`` the lit pixels coded in the background pass and the exact pixels' stray light computed
+    from its factors) give numpy's frames."""
     w = 256
-    sensor = dataclasses.replace(BUILTIN["startracker"], cosmic_rate_cm2_s=3000.0, hot_fraction=1e-3)
-    config = resolve({"n": 1, "resolution": w, "sensor": "startracker"})
+    sensor = dataclasses.replace(BUILTIN[base], cosmic_rate_cm2_s=rate, hot_fraction=1e-3)
+    config = resolve({"n": 1, "resolution": w, "sensor": base})
     develop = develop_table(sensor, config) if developed else None
-    lit = (np.arange(0, w, 2)[:, None] * w + np.arange(w)[None, :]).ravel()  # n / 2 pixels: the sparse path still
+    lit = (np.arange(0, w, step)[:, None] * w + np.arange(w)[None, :]).ravel()  # at most n / 2 pixels: the sparse path still
     values = np.full(lit.size, 1e-4, dtype=np.float32)
     values[(lit // w >= 120) & (lit // w < 130) & (lit % w >= 60) & (lit % w < 64)] = 50.0  # 3.5e6 e- a pixel: blooms
     lit_hits = 0
@@ -153,7 +158,7 @@ def test_lit_pixels_under_cosmic_rays_and_blooming_equal_numpy_frames(developed)
                 kernels.set_enabled(None)
         assert np.array_equal(frames[0], frames[1]), (index, np.count_nonzero(frames[0] != frames[1]))
         tracks = cosmic_tracks(frame_rng(config.seed, index, "top"), sensor, w, w)  # the frame's first draws (apply_sensor)
-        lit_hits += sum(int(np.count_nonzero((t[0] // w) % 2 == 0)) for t in tracks)
+        lit_hits += sum(int(np.count_nonzero((t[0] // w) % step == 0)) for t in tracks)
     assert lit_hits >= 6  # cosmic-ray samples on lit pixels: the exact pass looks their scene up
     full_adu = int(sensor.full_well_e / sensor.gain_e_per_adu + sensor.bias_adu) - 10
     column = frames[1][:, 61]
@@ -197,6 +202,64 @@ def test_compiled_sparse_convolution_is_numpys_value_for_value():
     finally:
         kernels.set_enabled(None)
     assert checked == 3 * len(images)  # defocus, gaussian and the ragged kernel against the dense convolution
+
+
+NO_LIT, NO_LAM = np.zeros(0, np.int64), np.zeros(0, np.float32)
+
+
+def test_background_pass_codes_the_lit_pixels_as_the_scene_pass():
+    """The background passes (without and with stray light) code the lit pixels they are given after each row: the same codes
+    as the separate scene pass (kernels.scene_codes) after them, and as numpy's float32 arithmetic of the documented formula
+    (sqrt(lam/g^2 + var) z + lam/g + mean, clipped, truncated), both layouts (ADU and PNG scanlines)."""
+    from starnav.sensor import SeparableStray, TAIL_SLOTS, clamped_normal_table
+
+    rng = np.random.default_rng(11)
+    h, w = 40, 70
+    n = h * w
+    table = clamped_normal_table()
+    raw = rng.integers(0, 65536, n).astype(np.uint16)
+    base_sd = (rng.random(n) * 3 + 0.5).astype(np.float32)
+    base_mean = (rng.random(n) * 300 + 20).astype(np.float32)
+    var_adu = base_sd * base_sd
+    inv_gain = np.float32(1 / 2.13)
+    q = np.sort(rng.choice(n, 600, replace=False)).astype(np.int64)  # the first and last rows included, a bright tail
+    q = np.unique(np.concatenate([q, [0, w - 1, n - w, n - 1]])).astype(np.int64)
+    lam = (rng.exponential(800, q.size) * (rng.random(q.size) < 0.9)).astype(np.float32)
+    factors = SeparableStray.of(rng.random(w) * 900, rng.random(h) * 700, rng.random(w) * 3e4, np.exp(-rng.random(h)))
+    z = table[raw]
+    for develop, stride, top in ((np.arange(65536, dtype=np.uint16), w, 4095), ((np.arange(65536) // 7 % 256).astype(np.uint8), w + 1, 65535)):
+        for stray_adu in (None, np.zeros(0, np.float32), (rng.random(n) * 0.5).astype(np.float32)):
+            got, want = (np.zeros(h * stride, develop.dtype) for _ in range(2))
+            tails = [np.empty(TAIL_SLOTS, np.int64) for _ in range(2)]
+            assert kernels.set_enabled(True)
+            try:
+                if stray_adu is None:  # no stray light: the plan's maps
+                    mean, var = base_mean, var_adu
+                    counts = [kernels.kernel("background_codes")(raw, table, base_mean, base_sd, False, top, develop, w, stride,
+                                                                 out, tail, lit, lit_lam, inv_gain)
+                              for out, tail, lit, lit_lam in ((got, tails[0], q, lam), (want, tails[1], NO_LIT, NO_LAM))]
+                    stray, per_e = NO_LAM, NO_LAM
+                else:
+                    lights = [np.empty(n, np.float32) for _ in range(2)]
+                    counts = [kernels.kernel("stray_background_codes")(raw, table, factors.grad_x, factors.grad_y, factors.glow_x,
+                                                                       factors.glow_y, stray_adu, inv_gain, var_adu, base_mean,
+                                                                       False, top, develop, stride, out, tail, light, lit, lit_lam)
+                              for out, tail, light, lit, lit_lam in ((got, tails[0], lights[0], q, lam),
+                                                                      (want, tails[1], lights[1], NO_LIT, NO_LAM))]
+                    assert np.array_equal(lights[0], lights[1])
+                    stray, per_e = lights[0], stray_adu
+                    in_adu = stray * (stray_adu if stray_adu.size else inv_gain)
+                    mean, var = in_adu + base_mean, in_adu * inv_gain + var_adu
+                kernels.kernel("scene_codes")(q, lam, base_mean, base_sd, stray, per_e, inv_gain, top, raw, table, develop, w,
+                                              stride, want)
+            finally:
+                kernels.set_enabled(None)
+            assert counts[0] == counts[1] and np.array_equal(got, want)
+            s = np.sqrt(lam * (inv_gain * inv_gain) + var[q]) * z[q]
+            s = np.clip(s + lam * inv_gain + mean[q], np.float32(0), np.float32(top))
+            at = q + (q // w + 1) * (stride - w)
+            assert np.array_equal(got[at], develop[s.astype(np.int64)])
+            assert np.count_nonzero(got != np.zeros_like(got)) > n // 2  # the background was coded too
 
 
 def test_compiled_stray_light_maps_are_numpys():
@@ -246,12 +309,13 @@ def test_compiled_stray_light_maps_are_numpys():
             tail = np.empty(TAIL_SLOTS, np.int64)
             count = kernels.kernel("stray_background_codes")(raw, table, factors.grad_x, factors.grad_y, factors.glow_x,
                                                              factors.glow_y, stray_adu, inv_gain, var_adu, base, False, 65535,
-                                                             develop, w + 1, got.reshape(-1), tail, light)
+                                                             develop, w + 1, got.reshape(-1), tail, light, NO_LIT, NO_LAM)
             mean, sd = np.empty(h * w, np.float32), np.empty(h * w, np.float32)
             kernels.kernel("stray_background")(factors.dense().reshape(-1), stray_adu, inv_gain, var_adu, base, mean, sd)
             want = np.zeros((h, w + 1), np.uint8)
             tail0 = np.empty(TAIL_SLOTS, np.int64)
-            count0 = kernels.kernel("background_codes")(raw, table, mean, sd, False, 65535, develop, w, w + 1, want.reshape(-1), tail0)
+            count0 = kernels.kernel("background_codes")(raw, table, mean, sd, False, 65535, develop, w, w + 1, want.reshape(-1), tail0,
+                                                        NO_LIT, NO_LAM, inv_gain)
         finally:
             kernels.set_enabled(None)
         assert np.array_equal(light, factors.dense().reshape(-1)) and np.array_equal(factors.at(np.arange(h * w)), light)
