@@ -655,15 +655,19 @@ def convolve_lit(img: "np.ndarray | SparseImage", kernel: np.ndarray) -> tuple[n
 
 
 def convolve_electrons(img: "np.ndarray | SparseImage", kernel: np.ndarray, resp: np.ndarray,
-                       threshold: np.float32) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                       threshold: np.float32, views: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`convolve_lit` and the scene's electrons at once (compiled kernels only): the output pixels, max(sum x resp, 0)
-    there in float32 (``resp``: flat electrons per unit), and the pixels whose electrons exceed ``threshold``, in order."""
-    return _convolve_compiled(img, kernel, resp, threshold)
+    there in float32 (``resp``: flat electrons per unit), and the pixels whose electrons exceed ``threshold``, in order.
+
+    ``views``: the three arrays are views of this thread's scratch buffers, valid until its next convolution (no copies).
+    """
+    return _convolve_compiled(img, kernel, resp, threshold, views)
 
 
 def _convolve_compiled(img: "np.ndarray | SparseImage", kernel: np.ndarray, resp: np.ndarray,
-                       threshold: np.float32) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`starnav.kernels._convolve_lit` on an image's lists: (output pixels, values, pixels over ``threshold``)."""
+                       threshold: np.float32, views: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`starnav.kernels._convolve_lit` on an image's lists: (output pixels, values, pixels over ``threshold``); copies,
+    or with ``views`` views of this thread's scratch buffers (overwritten by its next call)."""
     h, w = img.shape
     if isinstance(img, SparseImage):
         index, values = np.asarray(img.index, dtype=np.int64), np.asarray(img.values, dtype=np.float32)
@@ -688,6 +692,8 @@ def _convolve_compiled(img: "np.ndarray | SparseImage", kernel: np.ndarray, resp
     count, n_over = kernels.kernel("convolve_lit")(
         index, values, removed, removed_values, added, added_values, h, w, dys, dxs, kvs, tap_column_masks(h, w, dxs),
         maps["convolve_src"], maps["convolve_bits"][:words], _marks(n)[:words], out_q, out_v, resp, np.float32(threshold), over)
+    if views:
+        return out_q[:count], out_v[:count], over[:n_over]
     return out_q[:count].copy(), out_v[:count].copy(), over[:n_over].copy()
 
 
@@ -1597,7 +1603,8 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
     lit_sorted = False  # the lit pixels q in increasing order (the convolution's), coded by the background pass then
     if not dense_scene:
         if kernel is not None and compiled_lit:  # a small optics PSF on the scene's support, with the electrons there
-            q, lam, over = convolve_electrons(signal if sparse else img, kernel, _response_map(packed), may_fill)
+            # views of the scratch buffers: no other convolution runs before this frame is done
+            q, lam, over = convolve_electrons(signal if sparse else img, kernel, _response_map(packed), may_fill, views=True)
             lit_sorted = True
         elif kernel is not None:  # the same sums as convolve()'s
             q, sig = convolve_lit(signal if sparse else img, kernel)
