@@ -132,7 +132,8 @@ def test_compiled_frames_equal_numpy_frames_where_pixels_clip_at_full_scale():
 
 
 @pytest.mark.parametrize("developed", [True, False], ids=["8-bit codes", "ADU"])
-@pytest.mark.parametrize("base, step, rate", [("startracker", 2, 3000.0), ("cheap", 8, 4e5)])  # ~70 tracks a frame either way
+# cosmic-ray rates for about 64 tracks a frame either way (rate x exposure x the 256 px frame's area in cm^2)
+@pytest.mark.parametrize("base, step, rate", [("startracker", 2, 3000.0), ("cheap", 8, 2e5)])
 def test_lit_pixels_under_cosmic_rays_and_blooming_equal_numpy_frames(developed, base, step, rate):
     """Half the frame lit (every even row; for ``cheap``, every 8th row, which its optics PSF spreads over 3 of 8), a star far
     over the full well, many cosmic rays: the compiled passes (the exact pixels' scene looked up among the lit ones, whole
