@@ -322,14 +322,7 @@ def _convolve_lit(index: np.ndarray, values: np.ndarray, removed: np.ndarray, re
     """
     one = np.uint64(1)
     zero = np.float32(0.0)
-    for j in range(index.size):  # the image, on a dense scratch
-        src[np.uint64(index[j])] = values[j]
-    for j in range(removed.size):
-        i = np.uint64(removed[j])
-        src[i] = max(src[i] - removed_values[j], zero)
-    for j in range(added.size):
-        i = np.uint64(added[j])
-        src[i] = src[i] + added_values[j]
+    _scatter_image(index, values, removed, removed_values, added, added_values, src)  # the image, on a dense scratch
     for part in range(3):  # its non-zero pixels' bitmap
         lst = index if part == 0 else (removed if part == 1 else added)
         for j in range(lst.size):
@@ -405,13 +398,161 @@ def _convolve_lit(index: np.ndarray, values: np.ndarray, removed: np.ndarray, re
                     n_over += 1
             out_v[n] = v
             n += 1
-    for j in range(index.size):  # the scratch back to zero
+    _clear_image(index, removed, added, src)
+    return n, n_over
+
+
+def _scatter_image(index: np.ndarray, values: np.ndarray, removed: np.ndarray, removed_values: np.ndarray, added: np.ndarray,
+                   added_values: np.ndarray, src: np.ndarray) -> None:
+    """A :class:`starnav.sensor.SparseImage`'s lists on the all-zero float32 scratch ``src`` (flat): ``values`` at ``index``,
+    then max(value - ``removed_values``, 0) at ``removed``, then + ``added_values`` at ``added`` (as
+    :func:`starnav.sensor.apply_pixel_changes`)."""
+    zero = np.float32(0.0)
+    for j in range(index.size):
+        src[np.uint64(index[j])] = values[j]
+    for j in range(removed.size):
+        i = np.uint64(removed[j])
+        src[i] = max(src[i] - removed_values[j], zero)
+    for j in range(added.size):
+        i = np.uint64(added[j])
+        src[i] = src[i] + added_values[j]
+
+
+def _clear_image(index: np.ndarray, removed: np.ndarray, added: np.ndarray, src: np.ndarray) -> None:
+    """:func:`_scatter_image`'s scratch back to all zero."""
+    for j in range(index.size):
         src[np.uint64(index[j])] = 0.0
     for j in range(removed.size):
         src[np.uint64(removed[j])] = 0.0
     for j in range(added.size):
         src[np.uint64(added[j])] = 0.0
-    return n, n_over
+
+
+def _psf_background_codes(raw: np.ndarray, table: np.ndarray, mean: np.ndarray, sd: np.ndarray, grad_x: np.ndarray,
+                          grad_y: np.ndarray, glow_x: np.ndarray, glow_y: np.ndarray, stray_adu: np.ndarray, var_adu: np.ndarray,
+                          base_mean: np.ndarray, inv_gain: np.float32, adc_max: int, develop: np.ndarray, width: int, stride: int,
+                          out: np.ndarray, tail: np.ndarray, src: np.ndarray, dys: np.ndarray, dxs: np.ndarray, kvs: np.ndarray,
+                          resp: np.ndarray, threshold: np.float32, over: np.ndarray) -> tuple[int, int]:
+    """Every pixel's code with the scene through a small optics PSF, row by row: :func:`_convolve_lit` and the background pass in one.
+
+    ``src``: the linear image (flat H x W float32, zero where unlit).  Each row's sums (taps k:
+    kvs[k] src[y + dys[k], x + dxs[k]] inside the image, float32 products added from 0 in tap
+    order, as :func:`_convolve_lit`), its scene electrons lam = max(sum x ``resp``, 0) and the
+    pixels above ``threshold`` (into ``over``, in order: those that may reach the full well),
+    then its codes: (sqrt(lam x g2 + var) x z + lam x inv_gain + mean), clipped, through
+    ``develop`` (:func:`_scene_adu`'s operations), where var and mean are the background's ADU
+    variance and mean.  Where lam is 0 that is the background pass's code exactly (sqrt(0 +
+    var) = sd, + 0 changes nothing, and a safe pixel needs no clipping), so the frame equals
+    :func:`_convolve_lit`'s outputs coded by :func:`_background_codes` or
+    :func:`_stray_background_codes`, pixel for pixel, without the list of outputs (a dense
+    convolution reads a row's 9 taps as vectors; the sparse one found each output's bit).
+
+    The background: ``glow_x`` not empty, the stray light from its factors with ``stray_adu``,
+    ``var_adu``, ``base_mean`` as :func:`_stray_background_codes` (``mean``, ``sd`` unused);
+    else the maps ``mean`` and ``sd`` (var = sd x sd where lam > 0, sd itself elsewhere, as
+    :func:`_background_codes`).  The outer bins' flat indices go into ``tail`` as
+    :func:`_outer_bins`.  Returns (how many outer-bin pixels, how many over ``threshold``).
+    """
+    height = raw.size // width
+    top = np.float32(adc_max)
+    zero = np.float32(0.0)
+    g2 = inv_gain * inv_gain
+    with_stray = glow_x.size > 0
+    per_pixel = stray_adu.size > 0
+    lam = np.empty(width, dtype=np.float32)
+    mu = np.empty(width, dtype=np.float32)
+    sigma = np.empty(width, dtype=np.float32)
+    light = np.empty(width, dtype=np.float32)
+    taps = dys.size
+    n_over = 0
+    for r in range(height):
+        first = r * width
+        for c in range(width):  # the row's sums, tap by tap (vectors)
+            lam[c] = zero
+        for k in range(taps):
+            yy = r + dys[k]
+            if yy < 0 or yy >= height:
+                continue
+            kv = kvs[k]
+            lo = max(0, -dxs[k])
+            hi = min(width, width - dxs[k])
+            at = np.uint64(yy * width + lo + dxs[k])  # the tap's first source pixel (>= 0)
+            start = np.uint64(lo)
+            for c in range(np.uint64(hi - lo)):
+                lam[start + c] = lam[start + c] + src[at + c] * kv
+        n_row = np.int32(0)
+        resp_row = resp[first:first + width]
+        for c in range(width):  # the scene's electrons
+            x = max(lam[c] * resp_row[c], zero)
+            lam[c] = x
+            n_row += np.int32(1) if x > threshold else np.int32(0)
+        if n_row:
+            for c in range(width):
+                if lam[c] > threshold:
+                    over[n_over] = first + c
+                    n_over += 1
+        if with_stray:
+            gy, ay = glow_y[r], grad_y[r]
+            var_row, mean_row = var_adu[first:first + width], base_mean[first:first + width]
+            for c in range(width):
+                v = gy * glow_x[c]
+                v = v + grad_x[c]
+                v = v + ay
+                light[c] = v
+            if per_pixel:
+                adu_row = stray_adu[first:first + width]
+                for c in range(width):
+                    m, var = _stray_pixel(light[c], adu_row[c], inv_gain, var_row[c], mean_row[c])
+                    mu[c] = m
+                    s = lam[c] * g2
+                    s = s + var
+                    sigma[c] = np.float32(np.sqrt(s))
+            else:
+                for c in range(width):
+                    m, var = _stray_pixel(light[c], inv_gain, inv_gain, var_row[c], mean_row[c])
+                    mu[c] = m
+                    s = lam[c] * g2
+                    s = s + var
+                    sigma[c] = np.float32(np.sqrt(s))
+        else:
+            mean_row, sd_row = mean[first:first + width], sd[first:first + width]
+            for c in range(width):
+                mu[c] = mean_row[c]
+                sg = sd_row[c]
+                s = lam[c] * g2
+                s = s + sg * sg
+                sigma[c] = np.float32(np.sqrt(s)) if lam[c] != zero else sg
+        to = r * stride + stride - width
+        row = out[to:to + width]
+        bins = raw[first:first + width]
+        for c in range(width):
+            v = sigma[c] * table[bins[c]]
+            v = v + lam[c] * inv_gain
+            v = v + mu[c]
+            v = min(max(v, zero), top)
+            row[c] = develop[np.uint64(np.int64(v))]
+    return _outer_bins(raw, tail), n_over
+
+
+def _psf_lookup(idx: np.ndarray, src: np.ndarray, height: int, width: int, dys: np.ndarray, dxs: np.ndarray, kvs: np.ndarray,
+                resp: np.ndarray, out: np.ndarray) -> None:
+    """out[j] = the scene electrons at flat pixel idx[j] through the optics PSF: :func:`_psf_background_codes`' lam there.
+
+    The same float32 operations (the products inside the image added from 0 in tap order,
+    times ``resp``, the maximum with 0), so the exact pass reads what the background pass coded.
+    """
+    zero = np.float32(0.0)
+    for j in range(idx.size):
+        i = idx[j]
+        y = i // width
+        x = i - y * width
+        v = zero
+        for k in range(dys.size):
+            yy = y + dys[k]
+            xx = x + dxs[k]
+            if 0 <= yy < height and 0 <= xx < width:
+                v = v + src[np.uint64(yy * width + xx)] * kvs[k]
+        out[j] = max(v * resp[i], zero)
 
 
 def _separable_stray(grad_x: np.ndarray, grad_y: np.ndarray, glow_x: np.ndarray, glow_y: np.ndarray,
@@ -466,6 +607,17 @@ def _sparse_lookup(q: np.ndarray, lam: np.ndarray, idx: np.ndarray, marks: np.nd
             out[np.searchsorted(idx, q[k])] = lam[k]
     for j in range(idx.size):
         marks[np.uint64(idx[j]) >> np.uint64(6)] = np.uint64(0)
+
+
+def _scene_lookup(q: np.ndarray, lam: np.ndarray, marks: np.ndarray,
+                  psf: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray], height: int, width: int, idx: np.ndarray,
+                  out: np.ndarray) -> None:
+    """out[j] = the scene e- at flat pixel idx[j] (sorted, distinct): through the optics PSF where ``psf``'s image is not empty
+    (:func:`_psf_lookup`), else from the lit pixels ``q``, ``lam`` (:func:`_sparse_lookup`)."""
+    if psf[0].size > 0:
+        _psf_lookup(idx, psf[0], height, width, psf[1], psf[2], psf[3], psf[4], out)
+    else:
+        _sparse_lookup(q, lam, idx, marks, out)
 
 
 def _bloom_column(col: np.ndarray, full32: np.float32, full_well: float) -> None:
@@ -547,7 +699,8 @@ def _charge(idx: np.ndarray, scene: np.ndarray, bg: np.ndarray, stray: np.ndarra
 
 def _exact_codes(uq: np.ndarray, bg: np.ndarray, stray: np.ndarray, stray_gain: np.ndarray,
                  factors: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray], q: np.ndarray,
-                 lam: np.ndarray, marks: np.ndarray, cosmic: np.ndarray, read2: np.float32, full: np.float32,
+                 lam: np.ndarray, marks: np.ndarray, psf: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+                 cosmic: np.ndarray, read2: np.float32, full: np.float32,
                  full_well: float, blooming: bool, height: int, width: int, dead: np.ndarray, raw: np.ndarray, table: np.ndarray,
                  tail: np.ndarray, tail_values: np.ndarray, inv_gain: np.float32, offset: np.ndarray, adc_max: int,
                  develop: np.ndarray, stride: int, out: np.ndarray) -> None:
@@ -555,7 +708,9 @@ def _exact_codes(uq: np.ndarray, bg: np.ndarray, stray: np.ndarray, stray_gain: 
 
     Charge = background (dark signal, with the stray light x ``stray_gain`` where given: the
     map ``stray``, or its ``factors`` where the map is empty, as :func:`_charge`) + the lit
-    pixels' ``lam`` (looked up as :func:`_sparse_lookup`) + ``cosmic`` (a map, or empty);
+    pixels' ``lam`` (looked up as :func:`_sparse_lookup`; or where ``psf`` = (image, dys, dxs,
+    kvs, resp) holds an image, its electrons through the optics PSF, :func:`_psf_lookup`, as
+    :func:`_psf_background_codes` coded them) + ``cosmic`` (a map, or empty);
     variance = background + lam + read^2.  With ``blooming``, every column holding an
     over-full pixel is taken whole and bloomed (:func:`_bloom_column`), else the charge is
     capped at the full well; dead pixels hold nothing but read noise; then
@@ -569,7 +724,7 @@ def _exact_codes(uq: np.ndarray, bg: np.ndarray, stray: np.ndarray, stray_gain: 
     e = np.empty(m, dtype=np.float32)
     var = np.empty(m, dtype=np.float32)
     scene = np.empty(m, dtype=np.float32)
-    _sparse_lookup(q, lam, uq, marks, scene)
+    _scene_lookup(q, lam, marks, psf, height, width, uq, scene)
     _charge(uq, scene, bg, stray, stray_gain, factors, cosmic, read2, e, var)
     any_over = False
     for j in range(m):
@@ -603,7 +758,7 @@ def _exact_codes(uq: np.ndarray, bg: np.ndarray, stray: np.ndarray, stray_gain: 
                 pixels[keep + r * nc + c] = r * width + cols[c]
         block_idx = pixels[keep:]
         block_scene = np.empty(block_idx.size, dtype=np.float32)
-        _sparse_lookup(q, lam, block_idx, marks, block_scene)
+        _scene_lookup(q, lam, marks, psf, height, width, block_idx, block_scene)
         block = np.empty((height, nc), dtype=np.float32)
         _charge(block_idx, block_scene, bg, stray, stray_gain, factors, cosmic, read2, block.reshape(-1), var2[keep:])
         for c in range(nc):
@@ -902,8 +1057,8 @@ def _huffman_deflate(data: np.ndarray, cl_order: np.ndarray, out: np.ndarray) ->
     return pos
 
 
-_HELPERS = ("_scene_adu", "_code_row", "_stray_at", "_outer_bins", "_stray_pixel", "_sparse_lookup", "_bloom_column", "_charge", "_code_lengths", "_reversed_codes", "_write_pairs")
-_KERNELS = {"splitmix_words": _splitmix_words, "exact_codes": _exact_codes, "background_codes": _background_codes, "scene_codes": _scene_codes, "lit_electrons": _lit_electrons, "convolve_lit": _convolve_lit, "separable_stray": _separable_stray, "stray_background": _stray_background, "stray_background_codes": _stray_background_codes, "huffman_deflate": _huffman_deflate}
+_HELPERS = ("_scatter_image", "_clear_image", "_psf_lookup", "_scene_lookup", "_scene_adu", "_code_row", "_stray_at", "_outer_bins", "_stray_pixel", "_sparse_lookup", "_bloom_column", "_charge", "_code_lengths", "_reversed_codes", "_write_pairs")
+_KERNELS = {"splitmix_words": _splitmix_words, "exact_codes": _exact_codes, "background_codes": _background_codes, "scene_codes": _scene_codes, "lit_electrons": _lit_electrons, "convolve_lit": _convolve_lit, "psf_background_codes": _psf_background_codes, "separable_stray": _separable_stray, "stray_background": _stray_background, "stray_background_codes": _stray_background_codes, "huffman_deflate": _huffman_deflate}
 
 
 def warm() -> bool:
@@ -938,9 +1093,15 @@ def warm() -> bool:
         kernel("stray_background_codes")(raw, clamped_normal_table(), maps[:4], maps[:2], maps[:4], maps[:2], maps[:0],
                                          np.float32(1.0), maps, maps, True, 255, develop, 5, np.zeros(10, dtype=develop.dtype),
                                          slots, np.empty(8, dtype=np.float32), q, maps[:2])
+        kernel("psf_background_codes")(raw, clamped_normal_table(), maps, maps, maps[:0], maps[:0], maps[:0], maps[:0], maps[:0],
+                                       maps[:0], maps[:0], np.float32(1.0), 255, develop, 4, 5, np.zeros(10, dtype=develop.dtype),
+                                       slots, maps, taps, taps, maps[:1], maps, np.float32(1.0), np.empty(8, dtype=np.int64))
+    kernel("scatter_image")(q, maps[:2], q, maps[:2], q, maps[:2], np.zeros(8, dtype=np.float32))
+    kernel("clear_image")(q, q, q, np.zeros(8, dtype=np.float32))
     kernel("splitmix_words")(np.uint64(1), np.empty(2, dtype=np.uint64))
     for develop in (np.zeros(65536, dtype=np.uint8), np.arange(65536, dtype=np.uint16)):
-        kernel("exact_codes")(q, maps, maps[:0], maps[:0], (maps[:0],) * 4, q, maps[:2], np.zeros(1, dtype=np.uint64), maps[:0],
+        kernel("exact_codes")(q, maps, maps[:0], maps[:0], (maps[:0],) * 4, q, maps[:2], np.zeros(1, dtype=np.uint64),
+                              (maps[:0], taps, taps, maps[:0], maps[:0]), maps[:0],
                               np.float32(1.0), np.float32(10.0), 10.0, True, 2, 4, np.zeros(0, dtype=np.bool_), raw, table,
                               np.zeros(0, dtype=np.int64), maps[:0], np.float32(1.0), maps, 255, develop, 5,
                               np.zeros(10, dtype=develop.dtype))

@@ -645,6 +645,23 @@ def _kernel_taps(kernel: np.ndarray) -> tuple[list[tuple[int, int, np.float32]],
     return _TAPS[key]
 
 
+_TAP_ARRAYS: dict[tuple[tuple[int, ...], bytes], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+
+
+def tap_arrays(kernel: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`_kernel_taps`' taps as the compiled kernels read them: (dys int64, dxs int64, weights float32), cached."""
+    key = (kernel.shape, kernel.tobytes())
+    arrays = _TAP_ARRAYS.get(key)
+    if arrays is None:
+        taps = _kernel_taps(kernel)[0]
+        arrays = (np.array([t[0] for t in taps], dtype=np.int64), np.array([t[1] for t in taps], dtype=np.int64),
+                  np.array([t[2] for t in taps], dtype=np.float32))
+        if len(_TAP_ARRAYS) > 64:
+            _TAP_ARRAYS.clear()
+        _TAP_ARRAYS[key] = arrays
+    return arrays
+
+
 def convolve_lit(img: "np.ndarray | SparseImage", kernel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """:func:`convolve_sparse` of a dense (H, W) image or a :class:`SparseImage`, by the compiled kernel where the kernels run
     (the same indices and values, bit for bit; the sparse image's lists read as they are, no dense image)."""
@@ -677,21 +694,17 @@ def _convolve_compiled(img: "np.ndarray | SparseImage", kernel: np.ndarray, resp
         index = np.flatnonzero(flat)
         values = flat[index]
         (removed, removed_values), (added, added_values) = NO_PIXELS, NO_PIXELS
-    taps = _kernel_taps(kernel)[0]
-    dys = np.array([t[0] for t in taps], dtype=np.int64)
-    dxs = np.array([t[1] for t in taps], dtype=np.int64)
-    kvs = np.array([t[2] for t in taps], dtype=np.float32)
+    dys, dxs, kvs = tap_arrays(kernel)
     n, words = h * w, (h * w + 63) // 64
     maps = _SCRATCH.__dict__
-    if maps.get("convolve_src") is None or maps["convolve_src"].size < n:  # all zero between calls (the kernel clears them)
-        maps["convolve_src"] = np.zeros(n, dtype=np.float32)
+    if maps.get("convolve_q") is None or maps["convolve_q"].size < n:  # the bitmap all zero between calls (the kernel clears it)
         maps["convolve_bits"] = np.zeros(words, dtype=np.uint64)
         maps["convolve_q"], maps["convolve_v"] = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.float32)
         maps["convolve_over"] = np.empty(n, dtype=np.int64)
     out_q, out_v, over = maps["convolve_q"], maps["convolve_v"], maps["convolve_over"]
     count, n_over = kernels.kernel("convolve_lit")(
         index, values, removed, removed_values, added, added_values, h, w, dys, dxs, kvs, tap_column_masks(h, w, dxs),
-        maps["convolve_src"], maps["convolve_bits"][:words], _marks(n)[:words], out_q, out_v, resp, np.float32(threshold), over)
+        _scratch(IMAGE_SCRATCH, n), maps["convolve_bits"][:words], _marks(n)[:words], out_q, out_v, resp, np.float32(threshold), over)
     if views:
         return out_q[:count], out_v[:count], over[:n_over]
     return out_q[:count].copy(), out_v[:count].copy(), over[:n_over].copy()
@@ -1468,6 +1481,8 @@ _NO_STRAY = np.zeros(0, dtype=np.float32)
 _NO_DEAD = np.zeros(0, dtype=bool)
 _NO_LIT = np.zeros(0, dtype=np.int64)
 _NO_FACTORS = (_NO_STRAY,) * 4
+_NO_PSF = (_NO_STRAY, _NO_LIT, _NO_LIT, _NO_STRAY, _NO_STRAY)
+"""No image for the exact pass's optics-PSF look-up (:func:`starnav.kernels._scene_lookup`): the lit pixels' list serves."""
 _IDENTITY_ADU = np.arange(65536, dtype=np.uint16)
 TAIL_SLOTS = 256
 """Outer-bin pixels the compiled background pass lists itself (8 expected at 512 x 512); more are found again by numpy."""
@@ -1490,8 +1505,11 @@ def clamped_normal_table() -> np.ndarray:
 def _compiled_background(rng: np.random.Generator, h: int, w: int, mean: np.ndarray | None, sd: np.ndarray | None, safe: bool,
                          adc_max: int, develop: np.ndarray | None,
                          stray: "tuple[SeparableStray, np.ndarray, np.ndarray, np.float32, np.ndarray, np.ndarray, np.ndarray] | None" = None,
-                         lit: tuple[np.ndarray, np.ndarray, np.float32] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(bins, frame, outer-bin pixels): :func:`normal_bins`' draw and every pixel's background code (or ADU) by the compiled kernel.
+                         lit: tuple[np.ndarray, np.ndarray, np.float32] | None = None,
+                         psf: "tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.float32, np.float32] | None" = None
+                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(bins, frame, outer-bin pixels, PSF pixels over the threshold): :func:`normal_bins`' draw and every pixel's background code
+    (or ADU) by the compiled kernel.
 
     The frame holds, at each pixel, what the dense pass (:func:`_background_adu`, then
     ``develop``) gives for its bin; the outer-bin pixels (``tail``, sorted) are left for the
@@ -1503,7 +1521,11 @@ def _compiled_background(rng: np.random.Generator, h: int, w: int, mean: np.ndar
     row in the same pass (:func:`starnav.kernels._stray_background_codes`), the map filled.
     ``lit``: (flat indices in increasing order, their scene e-, 1 / gain): the lit pixels,
     coded in the same pass after their row, as :func:`starnav.kernels._scene_codes` would
-    (``mean`` and ``sd`` then the background's maps without stray light).
+    (``mean`` and ``sd`` then the background's maps without stray light).  ``psf``: (the
+    linear image, flat; the optics PSF's dys, dxs, weights; the electrons per unit; the
+    threshold; 1 / gain): the scene convolved and coded in the same pass
+    (:func:`starnav.kernels._psf_background_codes`), its pixels above the threshold returned
+    (else none).
     """
     n = h * w
     raw = normal_bins(rng, n)
@@ -1514,7 +1536,23 @@ def _compiled_background(rng: np.random.Generator, h: int, w: int, mean: np.ndar
         frame[:, 0] = 0  # filter type None
     slots = np.empty(TAIL_SLOTS, dtype=np.int64)
     q, lam = (_NO_LIT, _NO_STRAY) if lit is None else lit[:2]
-    if stray is None:
+    over = _NO_LIT
+    if psf is not None:
+        image, dys, dxs, kvs, resp, threshold, lit_gain = psf
+        over = _buffer("psf_over", n, np.int64)
+        if stray is None:
+            count, n_over = kernels.kernel("psf_background_codes")(
+                raw, clamped_normal_table(), mean, sd, _NO_STRAY, _NO_STRAY, _NO_STRAY, _NO_STRAY, _NO_STRAY, _NO_STRAY, _NO_STRAY,
+                np.float32(lit_gain), int(adc_max), table_out, w, stride, frame.reshape(-1), slots, image, dys, dxs, kvs, resp,
+                np.float32(threshold), over)
+        else:
+            factors, stray_adu, inv_gain, var_adu, base_mean, _ = stray
+            count, n_over = kernels.kernel("psf_background_codes")(
+                raw, clamped_normal_table(), _NO_STRAY, _NO_STRAY, factors.grad_x, factors.grad_y, factors.glow_x, factors.glow_y,
+                stray_adu, var_adu, base_mean, inv_gain, int(adc_max), table_out, w, stride, frame.reshape(-1), slots, image, dys,
+                dxs, kvs, resp, np.float32(threshold), over)
+        over = over[:n_over]
+    elif stray is None:
         count = kernels.kernel("background_codes")(raw, clamped_normal_table(), mean, sd, bool(safe), int(adc_max), table_out,
                                                    w, stride, frame.reshape(-1), slots, q, lam,
                                                    np.float32(1.0) if lit is None else lit[2])
@@ -1524,7 +1562,7 @@ def _compiled_background(rng: np.random.Generator, h: int, w: int, mean: np.ndar
             raw, clamped_normal_table(), factors.grad_x, factors.grad_y, factors.glow_x, factors.glow_y, stray_adu, inv_gain,
             var_adu, base_mean, bool(safe), int(adc_max), table_out, stride, frame.reshape(-1), slots, light, q, lam)
     tail = slots[:count] if count <= TAIL_SLOTS else np.flatnonzero((raw + np.uint16(1)) <= np.uint16(1))
-    return raw, frame, tail
+    return raw, frame, tail, over
 
 
 def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_deg: float, rng: np.random.Generator,
@@ -1566,10 +1604,15 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
     :func:`convolve_sparse`, :func:`convolve_electrons`), and the exact model (cosmic rays, Poisson counts, the full
     well, blooming along whole columns, dead pixels, clipping) on the pixels that may
     need it: those whose light may reach the full well, cosmic-ray samples, the normal
-    draw's outer bins, Poisson-drawn pixels.  A scene lit on more than half of the
-    pixels, motion smear, an optics PSF of more than DIRECT_CONVOLVE_TAPS taps (FFT) or
-    a background above the full well takes :func:`apply_sensor_dense`, the same model
-    pass by pass (the same random draws in the same order: equal up to float rounding).
+    draw's outer bins, Poisson-drawn pixels.  With a small optics PSF, where no pixel needs
+    an exact Poisson count and every pixel goes through the background pass (a noisy sensor,
+    or stray light from its factors), the compiled kernels convolve the scene inside that
+    pass, row by row (:func:`starnav.kernels._psf_background_codes`: no list of lit pixels;
+    the same codes), and such a frame stays on this path however many pixels are lit.
+    Otherwise a scene lit on more than half of the pixels, and always motion smear, an
+    optics PSF of more than DIRECT_CONVOLVE_TAPS taps (FFT) or a background above the full
+    well, takes :func:`apply_sensor_dense`, the same model pass by pass (the same random
+    draws in the same order: equal up to float rounding).
     """
     h, w = signal.shape
     if camera is not None and (camera.width, camera.height) != (w, h):
@@ -1599,9 +1642,14 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
     full = np.float32(sensor.full_well_e)
     may_fill = full - np.float32(plan["bg_max"] + stray_max)  # scene e- above which a pixel may reach the full well
     compiled_lit = kernels.enabled() and n >= NORMAL_TABLE_MIN  # the kernels read the scene pixels' electrons
-    lam = None
+    # a frame whose scene needs no list of its lit pixels (no exact Poisson counts, a background pass that codes every pixel):
+    # compiled, its optics PSF is convolved inside the background pass; any path then codes it without the dense model's switch
+    psf_in_pass = (kernel is not None and not dense_scene and n >= NORMAL_TABLE_MIN and plan["read2"] >= SHOT_EXACT_MIN_VAR
+                   and (plan["noisy"] or stray is not None) and (stray is None or isinstance(stray, SeparableStray)))
+    psf_compiled = psf_in_pass and compiled_lit
+    q = lam = None
     lit_sorted = False  # the lit pixels q in increasing order (the convolution's), coded by the background pass then
-    if not dense_scene:
+    if not dense_scene and not psf_compiled:
         if kernel is not None and compiled_lit:  # a small optics PSF on the scene's support, with the electrons there
             # views of the scratch buffers: no other convolution runs before this frame is done
             q, lam, over = convolve_electrons(signal if sparse else img, kernel, _response_map(packed), may_fill, views=True)
@@ -1615,7 +1663,7 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
             else:
                 q = np.flatnonzero(flat != 0) if support is None else np.asarray(support, dtype=np.int64)
                 sig = flat[q]
-        dense_scene = q.size > n // 2
+        dense_scene = q.size > n // 2 and not psf_in_pass
     if dense_scene or plan["bg_max"] + stray_max > sensor.full_well_e:
         adu = apply_sensor_dense(signal.dense() if sparse else np.asarray(signal, dtype=np.float32), sensor, zero_point_mag, fov_deg, rng, patterns, stray,
                                  cosmic, camera)
@@ -1659,7 +1707,9 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
         zb = float(_NORMAL["body_max"])
         safe = plan["mean_min"] - zb * sd_max >= 0.0 and plan["mean_max"] + stray_adu + zb * sd_max < sensor.adc_max + 1.0
     rows = None
-    if lam is not None:  # from the convolution
+    if psf_compiled:  # those that may reach the full well come from the background pass
+        exact_parts = []
+    elif lam is not None:  # from the convolution
         exact_parts = [over]
     elif compiled_lit:  # per scene pixel: its electrons
         lam, over = np.empty(q.size, dtype=np.float32), np.empty(q.size, dtype=np.int64)
@@ -1669,7 +1719,7 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
         lam = sig * rows[:, 0]
         np.maximum(lam, 0.0, out=lam)
         exact_parts = [q[np.flatnonzero(lam > may_fill)]]
-    bright = shot_exact(lam, bg_at(q) + read2, float(read2)) if read2 < SHOT_EXACT_MIN_VAR else np.zeros(0, np.int64)
+    bright = shot_exact(lam, bg_at(q) + read2, float(read2)) if read2 < SHOT_EXACT_MIN_VAR else _NO_LIT
     # the scene's e- (mean, or the Poisson count) and its share of the Gaussian variance at any pixel: from the image
     # (no optics PSF, no count drawn), looked up in the sorted support (an optics PSF's) or from scratch maps (counts
     # drawn; zeroed again below)
@@ -1679,6 +1729,7 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
         var_e = signal_e
     cosmic_e = None
     cos_idx = np.zeros(0, dtype=np.int64)
+    psf_on_scratch = False  # the sparse image put on the image scratch (cleared below)
     try:
         if signal_e is not None:
             signal_e[q] = lam
@@ -1735,9 +1786,23 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
                 lit_in_pass = lit_sorted and (stray is None or factors is not None)  # else the scene pass below codes them
                 # the stray light's map is kept where the scene pass reads it; else the exact pass computes it from the factors
                 with_stray = None if factors is None else (factors, _NO_STRAY if stray_gain is None else plan["stray_adu"], inv_gain,
-                                                           plan["var_adu"], plan["mean"], _NO_STRAY if lit_in_pass else stray_flat)
-                raw, compiled, tail = _compiled_background(rng, h, w, mean, sd, safe, sensor.adc_max, develop, with_stray,
-                                                           (q, lam, inv_gain) if lit_in_pass else None)
+                                                           plan["var_adu"], plan["mean"],
+                                                           _NO_STRAY if lit_in_pass or psf_compiled else stray_flat)
+                psf = None
+                if psf_compiled:  # the linear image, flat, for the pass's convolution and the exact pass's look-ups
+                    if sparse:
+                        image = _scratch(IMAGE_SCRATCH, n)
+                        psf_on_scratch = True
+                        kernels.kernel("scatter_image")(np.asarray(signal.index, dtype=np.int64),
+                                                        np.asarray(signal.values, dtype=np.float32), *signal.removed, *signal.added,
+                                                        image)
+                    else:
+                        image = np.ascontiguousarray(img).reshape(-1)
+                    psf = (image, *tap_arrays(kernel), _response_map(packed), may_fill, inv_gain)
+                raw, compiled, tail, psf_over = _compiled_background(rng, h, w, mean, sd, safe, sensor.adc_max, develop, with_stray,
+                                                                     (q, lam, inv_gain) if lit_in_pass else None, psf)
+                if psf_compiled:
+                    exact_parts.append(psf_over)
                 tail_values = outer_bin_values(rng, raw, tail)
             elif develop is not None and stray is None:
                 steps = _code_steps(plan, sensor, develop)
@@ -1767,18 +1832,19 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
             return mean, v
 
         uq = np.unique(np.concatenate(exact_parts))
-        if compiled is not None and sparse and signal_e is None:  # the lit pixels, then the exact ones, compiled
+        if compiled is not None and (sparse or psf_compiled) and signal_e is None:  # the lit pixels, then the exact ones, compiled
             table_out = compiled_table(develop)
             flat_out = compiled.reshape(-1)
-            if not lit_in_pass:
+            if not lit_in_pass and not psf_compiled:
                 kernels.kernel("scene_codes")(q, lam, plan["mean"], plan["sd"], _NO_STRAY if stray is None else stray_flat,
                                               _NO_STRAY if plan["stray_adu"] is None else plan["stray_adu"], inv_gain,
                                               sensor.adc_max, raw, clamped_normal_table(), table_out, w, compiled.shape[1], flat_out)
-            from_factors = factors is not None and lit_in_pass  # no map was made
+            from_factors = factors is not None and (lit_in_pass or psf_compiled)  # no map was made
             kernels.kernel("exact_codes")(
                 uq, plan["bg"], _NO_STRAY if stray is None or from_factors else stray_flat,
                 _NO_STRAY if stray is None or stray_gain is None else stray_gain,
-                (factors.grad_x, factors.grad_y, factors.glow_x, factors.glow_y) if from_factors else _NO_FACTORS, q, lam, _marks(n),
+                (factors.grad_x, factors.grad_y, factors.glow_x, factors.glow_y) if from_factors else _NO_FACTORS,
+                _NO_LIT if psf_compiled else q, _NO_STRAY if psf_compiled else lam, _marks(n), psf[:5] if psf_compiled else _NO_PSF,
                 _NO_STRAY if cosmic_e is None else cosmic_e, read2, full, float(sensor.full_well_e), bool(sensor.blooming), h, w,
                 _NO_DEAD if plan["dead_mask"] is None else plan["dead_mask"], raw, clamped_normal_table(), tail, tail_values, inv_gain,
                 plan["offset_map"], sensor.adc_max, table_out, compiled.shape[1], flat_out)
@@ -1799,6 +1865,9 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
         else:
             np.minimum(e, full, out=e)
     finally:  # the scratch maps go back all zero
+        if psf_on_scratch:
+            kernels.kernel("clear_image")(np.asarray(signal.index, dtype=np.int64), signal.removed[0], signal.added[0],
+                                          _scratch(IMAGE_SCRATCH, n))
         if signal_e is not None:
             signal_e[q] = 0.0
         if var_e is not signal_e:
@@ -1862,6 +1931,8 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
 
 
 _SCRATCH = threading.local()
+IMAGE_SCRATCH = "image"
+"""The :func:`_scratch` map that the compiled convolutions put a sparse image on (all zero again after each frame)."""
 
 
 def _marks(n: int) -> np.ndarray:
@@ -1873,12 +1944,12 @@ def _marks(n: int) -> np.ndarray:
     return marks
 
 
-def _buffer(name: str, n: int) -> np.ndarray:
-    """A reused float32 buffer of at least ``n`` pixels (its first ``n``; one per thread), contents left from its last use."""
+def _buffer(name: str, n: int, dtype: Any = np.float32) -> np.ndarray:
+    """A reused buffer (float32, or ``dtype``) of at least ``n`` pixels (its first ``n``; one per thread), contents left from its last use."""
     maps = _SCRATCH.__dict__
     buf = maps.get("buffer_" + name)
-    if buf is None or buf.size < n:
-        buf = maps["buffer_" + name] = np.empty(n, dtype=np.float32)
+    if buf is None or buf.size < n or buf.dtype != dtype:
+        buf = maps["buffer_" + name] = np.empty(n, dtype=dtype)
     return buf[:n]
 
 

@@ -116,6 +116,34 @@ def test_compiled_frames_equal_numpy_frames(name, developed):
             assert np.array_equal(frames[0], other), (name, index, np.count_nonzero(frames[0] != other))
 
 
+@pytest.mark.parametrize("developed", [True, False], ids=["8-bit codes", "ADU"])
+def test_optics_psf_frames_lit_on_most_pixels_equal_numpy_frames(developed):
+    """A scene lit on most pixels through cheap's optics PSF: the compiled frame (its PSF convolved in the background pass)
+    is numpy's pixel for pixel, from the lit pixels' list and from the dense image (no path takes the dense model instead)."""
+    sensor = BUILTIN["cheap"]
+    config = resolve({"n": 1, "resolution": 256, "sensor": "cheap"})
+    develop = develop_table(sensor, config) if developed else None
+    rng = np.random.default_rng(3)
+    n = 256 * 256
+    index = rng.choice(n, int(0.6 * n), replace=False).astype(np.int64)
+    values = rng.exponential(2e-3, index.size).astype(np.float32)
+    values[:50] = 50.0  # a few pixels past the full well: blooming columns
+    sparse = SparseImage((256, 256), index, values)
+    pose = sample_pose(config.seed, 0)
+    frames = []
+    for on in (False, True):
+        assert kernels.set_enabled(on) is on
+        try:
+            frames.append(sensor_frame(sparse, config, sensor, pose, "top", None, None, develop))
+            frames.append(sensor_frame(sparse.dense(), config, sensor, pose, "top", None, None, develop))
+        finally:
+            kernels.set_enabled(None)
+    for other in frames[1:]:
+        assert np.array_equal(frames[0], other), np.count_nonzero(frames[0] != other)
+    full_scale = sensor.adc_max if develop is None else develop[sensor.adc_max]
+    assert np.count_nonzero(frames[0] == full_scale) > 50  # the saturated, bloomed columns are there
+
+
 def test_compiled_frames_equal_numpy_frames_where_pixels_clip_at_full_scale():
     """A background near the ADC's top (not 'safe'): the compiled pass clips as numpy does."""
     sensor = dataclasses.replace(BUILTIN["startracker"], bias_adu=4090.0, column_offset_adu=0.0)
@@ -261,6 +289,89 @@ def test_background_pass_codes_the_lit_pixels_as_the_scene_pass():
             at = q + (q // w + 1) * (stride - w)
             assert np.array_equal(got[at], develop[s.astype(np.int64)])
             assert np.count_nonzero(got != np.zeros_like(got)) > n // 2  # the background was coded too
+
+
+def test_psf_in_the_background_pass_codes_as_the_sparse_convolution_and_its_passes():
+    """kernels.psf_background_codes (the optics PSF convolved row by row inside the background pass) gives the frame of the
+    sparse convolution (convolve_lit) coded by the background passes after it, code for code, with the same pixels over the
+    threshold, and kernels.psf_lookup the sparse list's electrons at any pixel (0 where unlit): with and without stray light,
+    both layouts, dead pixels, the defocus PSF and a ragged one, an odd-sized image lit on more than half its pixels."""
+    from starnav.sensor import apply_pixel_changes, psf_kernel, tap_arrays, tap_column_masks
+
+    rng = np.random.default_rng(5)
+    h, w = 37, 53
+    n = h * w
+    table = clamped_normal_table()
+    raw = rng.integers(0, 65536, n).astype(np.uint16)
+    base_sd = (rng.random(n) * 3 + 0.5).astype(np.float32)
+    base_mean = (rng.random(n) * 300 + 20).astype(np.float32)
+    var_adu = base_sd * base_sd
+    inv_gain = np.float32(1 / 2.13)
+    factors = SeparableStray.of(rng.random(w) * 900, rng.random(h) * 700, rng.random(w) * 3e4, np.exp(-rng.random(h)))
+    index = rng.choice(n, int(0.3 * n), replace=False).astype(np.int64)  # dilated by the PSF: more than half the pixels
+    index = np.unique(np.concatenate([index, [0, w - 1, n - w, n - 1, 5 * w, 6 * w - 1]])).astype(np.int64)
+    rng.shuffle(index)  # the renderer's order
+    values = (rng.exponential(0.3, index.size) * (rng.random(index.size) < 0.95)).astype(np.float32)  # some exact zeros
+    removed = rng.choice(index, 40, replace=False).astype(np.int64)
+    removed_values = (rng.random(40) * 0.4).astype(np.float32)
+    added = rng.choice(n, 30, replace=False).astype(np.int64)
+    added_values = (rng.random(30) * 2).astype(np.float32)
+    resp = (rng.random(n) * 3000 + 500).astype(np.float32)
+    resp[rng.choice(n, 25, replace=False)] = 0.0  # dead pixels
+    threshold = np.float32(1200.0)
+    ragged = np.zeros((5, 3), dtype=np.float32)
+    ragged[0, 0], ragged[2, 1], ragged[4, 2], ragged[1, 2] = 0.4, 0.3, 0.2, 0.1
+    dense = np.zeros(n, np.float32)
+    dense[index] = values
+    dense = apply_pixel_changes(dense, (removed, removed_values), (added, added_values))
+    checked = 0
+    assert kernels.set_enabled(True)
+    try:
+        image = np.zeros(n, np.float32)
+        kernels.kernel("scatter_image")(index, values, removed, removed_values, added, added_values, image)
+        assert np.array_equal(image, dense)  # the lists on the scratch: the sparse image's dense()
+        for kernel in (psf_kernel(BUILTIN["cheap"]), ragged):
+            dys, dxs, kvs = tap_arrays(kernel)
+            q, lam, over = (np.empty(n, np.int64), np.empty(n, np.float32), np.empty(n, np.int64))
+            count, n_over = kernels.kernel("convolve_lit")(
+                index, values, removed, removed_values, added, added_values, h, w, dys, dxs, kvs, tap_column_masks(h, w, dxs),
+                np.zeros(n, np.float32), np.zeros((n + 63) // 64, np.uint64), np.zeros((n + 63) // 64, np.uint64), q, lam, resp,
+                threshold, over)
+            q, lam, over = q[:count], lam[:count], over[:n_over]
+            assert n // 2 < count < n and 0 < n_over < count and (lam == 0).any()
+            idx = np.sort(rng.choice(n, 300, replace=False)).astype(np.int64)
+            looked = np.empty(idx.size, np.float32)
+            kernels.kernel("psf_lookup")(idx, image, h, w, dys, dxs, kvs, resp, looked)
+            want_at = np.zeros(n, np.float32)
+            want_at[q] = lam
+            assert np.array_equal(looked, want_at[idx]) and np.count_nonzero(looked) > 100
+            for develop, stride, top in ((np.arange(65536, dtype=np.uint16), w, 4095),
+                                         ((np.arange(65536) // 7 % 256).astype(np.uint8), w + 1, 65535)):
+                for stray_adu in (None, np.zeros(0, np.float32), (rng.random(n) * 0.5).astype(np.float32)):
+                    got, want = (np.zeros(h * stride, develop.dtype) for _ in range(2))
+                    tails = [np.empty(TAIL_SLOTS, np.int64) for _ in range(2)]
+                    got_over = np.empty(n, np.int64)
+                    if stray_adu is None:
+                        count_want = kernels.kernel("background_codes")(raw, table, base_mean, base_sd, False, top, develop, w,
+                                                                        stride, want, tails[1], q, lam, inv_gain)
+                        count_got, got_n = kernels.kernel("psf_background_codes")(
+                            raw, table, base_mean, base_sd, NO_LAM, NO_LAM, NO_LAM, NO_LAM, NO_LAM, NO_LAM, NO_LAM, inv_gain, top,
+                            develop, w, stride, got, tails[0], image, dys, dxs, kvs, resp, threshold, got_over)
+                    else:
+                        count_want = kernels.kernel("stray_background_codes")(
+                            raw, table, factors.grad_x, factors.grad_y, factors.glow_x, factors.glow_y, stray_adu, inv_gain,
+                            var_adu, base_mean, False, top, develop, stride, want, tails[1], NO_LAM, q, lam)
+                        count_got, got_n = kernels.kernel("psf_background_codes")(
+                            raw, table, NO_LAM, NO_LAM, factors.grad_x, factors.grad_y, factors.glow_x, factors.glow_y, stray_adu,
+                            var_adu, base_mean, inv_gain, top, develop, w, stride, got, tails[0], image, dys, dxs, kvs, resp,
+                            threshold, got_over)
+                    assert count_got == count_want and np.array_equal(tails[0][:count_got], tails[1][:count_want])
+                    assert np.array_equal(got_over[:got_n], over)
+                    assert np.array_equal(got, want), np.count_nonzero(got != want)
+                    checked += 1
+    finally:
+        kernels.set_enabled(None)
+    assert checked == 2 * 2 * 3
 
 
 def test_compiled_stray_light_maps_are_numpys():
