@@ -16,8 +16,10 @@ This measures, in one process and side by side:
   stdlib's zlib and on ISA-L (with their mean sizes);
 - the frame's generator (``sensor.frame_rng``) beside a SeedSequence-seeded one;
 - the ``cheap`` sensor's whole frame as the generator makes it (the render without its missing
-  stars, the model, the PNG), and its optics PSF on the lit pixels, compiled (``sensor.convolve_lit``,
-  on the lit pixels' list) and numpy's (``sensor.convolve_sparse``, on the dense image);
+  stars, the model, the PNG), its background pass with the optics PSF convolved in it
+  (``kernels.psf_background_codes``, the generator's path for it), and its optics PSF on the lit
+  pixels alone, compiled (``sensor.convolve_lit``, on the lit pixels' list) and numpy's
+  (``sensor.convolve_sparse``, on the dense image);
 - the sensor frames' rendering: their one luminance plane (``render_lit(luminance=True)``,
   as the generator hands it to the sensor model) beside the ideal frames' RGB planes, and
   the whole star-tracker frame (that render, the model, its PNG) against the ideal frame.
@@ -98,7 +100,7 @@ def main(argv: list[str] | None = None) -> int:
     from starnav.poses import pose_of
     from starnav.reference import ReferenceRenderer
     from starnav.sensor import (BUILTIN, SENSOR_STREAM, clamped_normal_table, convolve_lit, convolve_sparse, frame_rng, psf_kernel,
-                                stray_factors)
+                                stray_factors, tap_arrays)
     from starnav.sensor_render import develop_table, missing_stars, png_from_codes, sensor_frame
     from starnav.sky import load_sky
 
@@ -180,6 +182,10 @@ def main(argv: list[str] | None = None) -> int:
 
         defocus = psf_kernel(cheap)
         dense = [sparse[i].dense() for i in range(a.n)]
+        dense_flat = [np.ascontiguousarray(d, dtype=np.float32).reshape(-1) for d in dense]
+        taps = tap_arrays(defocus)
+        electrons = np.full(pixels, 9500.0, dtype=np.float32)  # about cheap's e- per unit of linear light
+        over = np.empty(pixels, dtype=np.int64)
         glow = stray_factors(cheap, a.resolution, (0.6, 0.8), 35.0, 60.0)  # a Sun just outside the field, toward a corner
         scanlines = np.zeros(a.resolution * (a.resolution + 1), dtype=np.uint8)
         light = np.empty(pixels, dtype=np.float32)
@@ -193,6 +199,11 @@ def main(argv: list[str] | None = None) -> int:
             "cheap: background codes with its stray light, one compiled pass": lambda i: kernels.kernel("stray_background_codes")(
                 raw, clamped, glow.grad_x, glow.grad_y, glow.glow_x, glow.glow_y, np.zeros(0, np.float32), np.float32(0.5), mean, mean,
                 True, 4095, develop, a.resolution + 1, scanlines, slots, light, no_lit, no_lam),
+            "cheap: background codes with its optics PSF and stray light, one compiled pass": lambda i: kernels.kernel(
+                "psf_background_codes")(raw, clamped, no_lam, no_lam, glow.grad_x, glow.grad_y, glow.glow_x, glow.glow_y,
+                                        np.zeros(0, np.float32), mean, mean, np.float32(0.5), 4095, develop, a.resolution,
+                                        a.resolution + 1, scanlines, slots, dense_flat[i], *taps, electrons, np.float32(8000.0),
+                                        over),
             "cheap: optics PSF on the lit pixels, compiled (convolve_lit)": lambda i: convolve_lit(sparse[i], defocus),
             "cheap: optics PSF on the lit pixels, numpy (convolve_sparse)": lambda i: convolve_sparse(dense[i], defocus),
         })

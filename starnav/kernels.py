@@ -465,21 +465,55 @@ def _psf_background_codes(raw: np.ndarray, table: np.ndarray, mean: np.ndarray, 
     light = np.empty(width, dtype=np.float32)
     taps = dys.size
     n_over = 0
+    y_lo, y_hi, x_lo, x_hi = 0, height, 0, width  # the pixels whose every tap stays inside the image
+    for k in range(taps):
+        y_lo, y_hi = max(y_lo, -dys[k]), min(y_hi, height - dys[k])
+        x_lo, x_hi = max(x_lo, -dxs[k]), min(x_hi, width - dxs[k])
+    nine = taps == 9 and x_lo < x_hi  # a 3 x 3 PSF (cheap's defocus): its taps written out, one pass over the row
+    k0, k1, k2, k3, k4, k5, k6, k7, k8 = (kvs[0], kvs[1], kvs[2], kvs[3], kvs[4], kvs[5], kvs[6], kvs[7], kvs[8]) if nine \
+        else (zero, zero, zero, zero, zero, zero, zero, zero, zero)
     for r in range(height):
         first = r * width
-        for c in range(width):  # the row's sums, tap by tap (vectors)
-            lam[c] = zero
-        for k in range(taps):
-            yy = r + dys[k]
-            if yy < 0 or yy >= height:
-                continue
-            kv = kvs[k]
-            lo = max(0, -dxs[k])
-            hi = min(width, width - dxs[k])
-            at = np.uint64(yy * width + lo + dxs[k])  # the tap's first source pixel (>= 0)
-            start = np.uint64(lo)
-            for c in range(np.uint64(hi - lo)):
-                lam[start + c] = lam[start + c] + src[at + c] * kv
+        if nine and y_lo <= r < y_hi:  # the inner pixels' nine products added in tap order (vectors), then the edges'
+            b = first + x_lo
+            b0, b1, b2 = np.uint64(b + dys[0] * width + dxs[0]), np.uint64(b + dys[1] * width + dxs[1]), np.uint64(b + dys[2] * width + dxs[2])
+            b3, b4, b5 = np.uint64(b + dys[3] * width + dxs[3]), np.uint64(b + dys[4] * width + dxs[4]), np.uint64(b + dys[5] * width + dxs[5])
+            b6, b7, b8 = np.uint64(b + dys[6] * width + dxs[6]), np.uint64(b + dys[7] * width + dxs[7]), np.uint64(b + dys[8] * width + dxs[8])
+            start = np.uint64(x_lo)
+            for c in range(np.uint64(x_hi - x_lo)):
+                v = zero
+                v = v + src[b0 + c] * k0
+                v = v + src[b1 + c] * k1
+                v = v + src[b2 + c] * k2
+                v = v + src[b3 + c] * k3
+                v = v + src[b4 + c] * k4
+                v = v + src[b5 + c] * k5
+                v = v + src[b6 + c] * k6
+                v = v + src[b7 + c] * k7
+                v = v + src[b8 + c] * k8
+                lam[start + c] = v
+            for part in range(2):  # the columns left and right of the inner ones: the taps inside the image, in order
+                for c in range(0 if part == 0 else x_hi, x_lo if part == 0 else width):
+                    v = zero
+                    for k in range(taps):
+                        xx = c + dxs[k]
+                        if 0 <= xx < width:
+                            v = v + src[np.uint64((r + dys[k]) * width + xx)] * kvs[k]
+                    lam[c] = v
+        else:
+            for c in range(width):  # the row's sums, tap by tap (vectors)
+                lam[c] = zero
+            for k in range(taps):
+                yy = r + dys[k]
+                if yy < 0 or yy >= height:
+                    continue
+                kv = kvs[k]
+                lo = max(0, -dxs[k])
+                hi = min(width, width - dxs[k])
+                at = np.uint64(yy * width + lo + dxs[k])  # the tap's first source pixel (>= 0)
+                start = np.uint64(lo)
+                for c in range(np.uint64(hi - lo)):
+                    lam[start + c] = lam[start + c] + src[at + c] * kv
         n_row = np.int32(0)
         resp_row = resp[first:first + width]
         for c in range(width):  # the scene's electrons

@@ -295,7 +295,8 @@ def test_psf_in_the_background_pass_codes_as_the_sparse_convolution_and_its_pass
     """kernels.psf_background_codes (the optics PSF convolved row by row inside the background pass) gives the frame of the
     sparse convolution (convolve_lit) coded by the background passes after it, code for code, with the same pixels over the
     threshold, and kernels.psf_lookup the sparse list's electrons at any pixel (0 where unlit): with and without stray light,
-    both layouts, dead pixels, the defocus PSF and a ragged one, an odd-sized image lit on more than half its pixels."""
+    both layouts, dead pixels, the defocus PSF (nine taps, written out) and two ragged ones (four taps; nine over five rows),
+    an odd-sized image lit on more than half its pixels."""
     from starnav.sensor import apply_pixel_changes, psf_kernel, tap_arrays, tap_column_masks
 
     rng = np.random.default_rng(5)
@@ -321,6 +322,8 @@ def test_psf_in_the_background_pass_codes_as_the_sparse_convolution_and_its_pass
     threshold = np.float32(1200.0)
     ragged = np.zeros((5, 3), dtype=np.float32)
     ragged[0, 0], ragged[2, 1], ragged[4, 2], ragged[1, 2] = 0.4, 0.3, 0.2, 0.1
+    ragged_nine = np.zeros((5, 4), dtype=np.float32)  # nine taps (the written-out pass) over five rows and four columns
+    ragged_nine.reshape(-1)[[0, 3, 5, 6, 9, 10, 13, 16, 19]] = np.arange(1, 10, dtype=np.float32) / 45
     dense = np.zeros(n, np.float32)
     dense[index] = values
     dense = apply_pixel_changes(dense, (removed, removed_values), (added, added_values))
@@ -330,8 +333,9 @@ def test_psf_in_the_background_pass_codes_as_the_sparse_convolution_and_its_pass
         image = np.zeros(n, np.float32)
         kernels.kernel("scatter_image")(index, values, removed, removed_values, added, added_values, image)
         assert np.array_equal(image, dense)  # the lists on the scratch: the sparse image's dense()
-        for kernel in (psf_kernel(BUILTIN["cheap"]), ragged):
+        for kernel in (psf_kernel(BUILTIN["cheap"]), ragged, ragged_nine):
             dys, dxs, kvs = tap_arrays(kernel)
+            assert dys.size == (4 if kernel is ragged else 9)
             q, lam, over = (np.empty(n, np.int64), np.empty(n, np.float32), np.empty(n, np.int64))
             count, n_over = kernels.kernel("convolve_lit")(
                 index, values, removed, removed_values, added, added_values, h, w, dys, dxs, kvs, tap_column_masks(h, w, dxs),
@@ -371,7 +375,7 @@ def test_psf_in_the_background_pass_codes_as_the_sparse_convolution_and_its_pass
                     checked += 1
     finally:
         kernels.set_enabled(None)
-    assert checked == 2 * 2 * 3
+    assert checked == 3 * 2 * 3
 
 
 def test_compiled_stray_light_maps_are_numpys():
