@@ -287,6 +287,9 @@ def _lit_electrons(q: np.ndarray, sig: np.ndarray, resp: np.ndarray, threshold: 
     return n_over
 
 
+BLOOM_WINDOW_MARGIN = 16
+"""Rows above and below a column's over-full pixels that blooming first takes (x 4 each time its spill reaches the edge)."""
+
 _DEBRUIJN = np.uint64(0x03F79D71B4CB0A89)
 """A de Bruijn sequence B(2, 6): (2^b x it) >> 58 is distinct for b = 0..63."""
 _DEBRUIJN_POSITION = np.zeros(64, dtype=np.int64)
@@ -746,8 +749,10 @@ def _exact_codes(uq: np.ndarray, bg: np.ndarray, stray: np.ndarray, stray_gain: 
     kvs, resp) holds an image, its electrons through the optics PSF, :func:`_psf_lookup`, as
     :func:`_psf_background_codes` coded them) + ``cosmic`` (a map, or empty);
     variance = background + lam + read^2.  With ``blooming``, every column holding an
-    over-full pixel is taken whole and bloomed (:func:`_bloom_column`), else the charge is
-    capped at the full well; dead pixels hold nothing but read noise; then
+    over-full pixel is bloomed (:func:`_bloom_column`) on a window of its rows around them,
+    grown until the spill stays inside (:func:`starnav.sensor.bloom_windows`: the pixels it
+    changes, the same values as the whole column's), else the charge is capped at the full
+    well; dead pixels hold nothing but read noise; then
     (sqrt(variance) x z + charge) / gain + offset, clipped, through ``develop`` into ``out``
     (``width``, ``stride`` as :func:`_background_codes`').  z: ``table[raw]``, or the exact
     draw ``tail_values`` of an outer-bin pixel (``tail``, sorted).  Float32 operation by
@@ -765,41 +770,91 @@ def _exact_codes(uq: np.ndarray, bg: np.ndarray, stray: np.ndarray, stray_gain: 
         if e[j] > full:
             any_over = True
     pixels = uq
-    if blooming and any_over:
-        in_col = np.zeros(width, dtype=np.bool_)
+    if blooming and any_over:  # each over-full column's window of rows, grown until its spill stays inside (bloom_windows)
+        first = np.full(width, height, dtype=np.int64)
+        last = np.full(width, -1, dtype=np.int64)
         for j in range(m):
             if e[j] > full:
-                in_col[uq[j] % width] = True
-        cols = np.flatnonzero(in_col)
+                r = uq[j] // width
+                c = uq[j] - r * width
+                first[c] = min(first[c], r)
+                last[c] = max(last[c], r)
+        cols = np.flatnonzero(last >= 0)
         nc = cols.size
-        keep = 0
+        margin = np.full(nc, BLOOM_WINDOW_MARGIN, dtype=np.int64)
+        lo = np.empty(nc, dtype=np.int64)
+        hi = np.empty(nc, dtype=np.int64)
+        done = np.zeros(nc, dtype=np.bool_)
+        win_e = np.empty((nc, height), dtype=np.float32)
+        win_v = np.empty((nc, height), dtype=np.float32)
+        pending = nc
+        while pending:
+            count = 0
+            for j in range(nc):
+                if not done[j]:
+                    lo[j] = max(first[cols[j]] - margin[j], 0)
+                    hi[j] = min(last[cols[j]] + 1 + margin[j], height)
+                    count += hi[j] - lo[j]
+            idx = np.empty(count, dtype=np.int64)
+            k = 0
+            for j in range(nc):
+                if not done[j]:
+                    for r in range(lo[j], hi[j]):
+                        idx[k] = r * width + cols[j]
+                        k += 1
+            order = np.argsort(idx)  # the look-up takes sorted pixels
+            sorted_scene = np.empty(count, dtype=np.float32)
+            _scene_lookup(q, lam, marks, psf, height, width, idx[order], sorted_scene)
+            scene_w = np.empty(count, dtype=np.float32)
+            scene_w[order] = sorted_scene
+            be = np.empty(count, dtype=np.float32)
+            bv = np.empty(count, dtype=np.float32)
+            _charge(idx, scene_w, bg, stray, stray_gain, factors, cosmic, read2, be, bv)
+            k = 0
+            for j in range(nc):
+                if done[j]:
+                    continue
+                n_rows = hi[j] - lo[j]
+                column = be[k:k + n_rows].copy()
+                _bloom_column(column, full, full_well)
+                if ((lo[j] == 0 or np.float64(column[0]) < full_well)
+                        and (hi[j] == height or np.float64(column[n_rows - 1]) < full_well)):
+                    win_e[j, :n_rows] = column
+                    win_v[j, :n_rows] = bv[k:k + n_rows]
+                    done[j] = True
+                    pending -= 1
+                else:
+                    margin[j] *= 4
+                k += n_rows
+        slot = np.full(width, -1, dtype=np.int64)
+        total = 0
+        for j in range(nc):
+            slot[cols[j]] = j
+            total += hi[j] - lo[j]
+        inside = np.zeros(m, dtype=np.bool_)
         for j in range(m):
-            if not in_col[uq[j] % width]:
-                keep += 1
-        total = keep + height * nc
+            r = uq[j] // width
+            s = slot[uq[j] - r * width]
+            if s >= 0 and lo[s] <= r < hi[s]:
+                inside[j] = True
+            else:
+                total += 1
         pixels = np.empty(total, dtype=np.int64)
         e2 = np.empty(total, dtype=np.float32)
         var2 = np.empty(total, dtype=np.float32)
         k = 0
-        for j in range(m):
-            if not in_col[uq[j] % width]:
+        for j in range(m):  # the exact pixels outside the windows (none of them over-full), then the windows' rows
+            if not inside[j]:
                 pixels[k] = uq[j]
                 e2[k] = e[j]
                 var2[k] = var[j]
                 k += 1
-        for r in range(height):
-            for c in range(nc):
-                pixels[keep + r * nc + c] = r * width + cols[c]
-        block_idx = pixels[keep:]
-        block_scene = np.empty(block_idx.size, dtype=np.float32)
-        _scene_lookup(q, lam, marks, psf, height, width, block_idx, block_scene)
-        block = np.empty((height, nc), dtype=np.float32)
-        _charge(block_idx, block_scene, bg, stray, stray_gain, factors, cosmic, read2, block.reshape(-1), var2[keep:])
-        for c in range(nc):
-            column = np.ascontiguousarray(block[:, c])
-            _bloom_column(column, full, full_well)
-            for r in range(height):
-                e2[keep + r * nc + c] = column[r]
+        for j in range(nc):
+            for r in range(lo[j], hi[j]):
+                pixels[k] = r * width + cols[j]
+                e2[k] = win_e[j, r - lo[j]]
+                var2[k] = win_v[j, r - lo[j]]
+                k += 1
         e, var = e2, var2
     else:
         for j in range(m):

@@ -52,7 +52,7 @@ import tomllib
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -1057,6 +1057,60 @@ def cosmic_rays(rng: np.random.Generator, sensor: Sensor, width: int, height: in
     return img.reshape(height, width)
 
 
+def bloom_windows(idx: np.ndarray, e: np.ndarray, var: np.ndarray, charge: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
+                  h: int, w: int, full_well: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Blooming on windows of rows: the exact pixels ``idx`` (flat, distinct; charge ``e``, variance ``var``, float32) with
+    every column holding an over-full one bloomed, as (pixels, charge, variance).
+
+    Each such column is taken from BLOOM_WINDOW_MARGIN rows above its first over-full pixel
+    to as many below its last (``charge`` gives the charge and variance at sorted flat
+    pixels), bloomed (:func:`bloom`), and taken again with the margin x 4 while a window's
+    end row (not the image's) is left at the full well, where the spill may have gone on:
+    so the spill stays inside, and the window's values are those of the whole column
+    bloomed, the rows beyond it unchanged.  The exact pixels inside a window are replaced by
+    its rows; the others are kept as they are (none is over-full: every over-full pixel is in
+    a window).  :func:`starnav.kernels._exact_codes` computes the same windows.
+    """
+    over = e > np.float32(full_well)
+    rows, cols_of = np.divmod(idx[over], w)
+    cols = np.unique(cols_of)
+    first = np.full(w, h, dtype=np.int64)
+    last = np.full(w, -1, dtype=np.int64)
+    np.minimum.at(first, cols_of, rows)
+    np.maximum.at(last, cols_of, rows)
+    margin = np.full(cols.size, kernels.BLOOM_WINDOW_MARGIN, dtype=np.int64)
+    lo, hi = np.empty(cols.size, dtype=np.int64), np.empty(cols.size, dtype=np.int64)
+    windows: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+    pending = list(range(cols.size))
+    while pending:
+        for j in pending:
+            lo[j] = max(first[cols[j]] - margin[j], 0)
+            hi[j] = min(last[cols[j]] + 1 + margin[j], h)
+        window_idx = np.concatenate([np.arange(lo[j], hi[j], dtype=np.int64) * w + cols[j] for j in pending])
+        order = np.argsort(window_idx)
+        be, bv = np.empty(window_idx.size, dtype=np.float32), np.empty(window_idx.size, dtype=np.float32)
+        be[order], bv[order] = charge(window_idx[order])
+        at, still = 0, []
+        for j in pending:
+            n_rows = int(hi[j] - lo[j])
+            column = bloom(be[at:at + n_rows].reshape(n_rows, 1).copy(), full_well)[:, 0]
+            if (lo[j] == 0 or float(column[0]) < full_well) and (hi[j] == h or float(column[-1]) < full_well):
+                windows.append((window_idx[at:at + n_rows], column, bv[at:at + n_rows]))
+            else:
+                margin[j] *= 4
+                still.append(j)
+            at += n_rows
+        pending = still
+    slot = np.full(w, -1, dtype=np.int64)
+    slot[cols] = np.arange(cols.size)
+    r, c = np.divmod(idx, w)
+    s = slot[c]
+    inside = (s >= 0) & (lo[np.maximum(s, 0)] <= r) & (r < hi[np.maximum(s, 0)])
+    keep = ~inside
+    return (np.concatenate([idx[keep]] + [x[0] for x in windows]), np.concatenate([e[keep]] + [x[1] for x in windows]),
+            np.concatenate([var[keep]] + [x[2] for x in windows]))
+
+
 def bloom(e: np.ndarray, full_well: float) -> np.ndarray:
     """Charge above the full well spills along its column, half up and half down, filling the nearest pixels with room.
 
@@ -1851,17 +1905,8 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
             return compiled[:, compiled.shape[1] - w:]
         e, var = charge(uq)
         over = e > full
-        if sensor.blooming and over.any():  # whole columns of over-full pixels, bloomed, join the exact pixels
-            cols = np.unique(uq[over] % w)
-            col_idx = (np.arange(h, dtype=np.int64)[:, None] * w + cols[None, :]).ravel()
-            block, vblock = charge(col_idx)
-            block = bloom(block.reshape(h, cols.size), sensor.full_well_e)
-            in_col = np.zeros(w, dtype=bool)
-            in_col[cols] = True
-            keep = ~in_col[uq % w]
-            uq = np.concatenate([uq[keep], col_idx])
-            e = np.concatenate([e[keep], block.ravel()])
-            var = np.concatenate([var[keep], vblock])
+        if sensor.blooming and over.any():  # the over-full columns' rows that their spill reaches, bloomed, join the exact pixels
+            uq, e, var = bloom_windows(uq, e, var, charge, h, w, float(sensor.full_well_e))
         else:
             np.minimum(e, full, out=e)
     finally:  # the scratch maps go back all zero

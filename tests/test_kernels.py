@@ -164,9 +164,9 @@ def test_compiled_frames_equal_numpy_frames_where_pixels_clip_at_full_scale():
 @pytest.mark.parametrize("base, step, rate", [("startracker", 2, 3000.0), ("cheap", 8, 2e5)])
 def test_lit_pixels_under_cosmic_rays_and_blooming_equal_numpy_frames(developed, base, step, rate):
     """Half the frame lit (every even row; for ``cheap``, every 8th row, which its optics PSF spreads over 3 of 8), a star far
-    over the full well, many cosmic rays: the compiled passes (the exact pixels' scene looked up among the lit ones, whole
-    columns bloomed; for ``cheap`` the lit pixels coded in the background pass and the exact pixels' stray light computed
-    from its factors) give numpy's frames."""
+    over the full well, many cosmic rays: the compiled passes (the exact pixels' scene looked up among the lit ones, the
+    columns bloomed on windows grown to the whole column; for ``cheap`` its optics PSF convolved in the background pass and
+    the exact pixels' stray light computed from its factors) give numpy's frames."""
     w = 256
     sensor = dataclasses.replace(BUILTIN[base], cosmic_rate_cm2_s=rate, hot_fraction=1e-3)
     config = resolve({"n": 1, "resolution": w, "sensor": base})

@@ -305,6 +305,48 @@ def test_full_well_blooms_along_the_column_and_keeps_the_charge():
     assert np.count_nonzero(out[:, 4]) == 11 and np.count_nonzero(out[:, [3, 5]]) == 0  # a vertical trail, nothing sideways
 
 
+def test_blooming_on_windows_gives_the_whole_columns_bloomed():
+    """bloom_windows (the over-full columns' rows around their over-full pixels, grown x 4 while the spill reaches a window's
+    end) gives every pixel that whole-column blooming changes, with its value, and keeps the other exact pixels as they
+    are: short and long spills (windows grown once and twice), two runs in a column, a run at the top row, a pixel at
+    exactly the full well where a window ends."""
+    from starnav import kernels
+    from starnav.sensor import bloom, bloom_windows
+
+    h, w, fw = 700, 12, 1000.0
+    rng = np.random.default_rng(8)
+    img = (rng.random((h, w)) * 600).astype(np.float32)
+    var = (rng.random((h, w)) * 50 + 1).astype(np.float32)
+    margin = kernels.BLOOM_WINDOW_MARGIN
+    img[100, 1] = 5_000.0  # a short spill: inside the first window
+    img[150, 3] = fw * (2 * margin + 8)  # spills past 16 rows each way: the window grows once
+    img[350, 5] = fw * 2 * (4 * margin + 20)  # past 64 rows: it grows twice
+    img[40, 7], img[60:63, 7] = 3_000.0, 9_000.0  # two runs in one column
+    img[0, 9] = 4_000.0  # a run at the top row
+    img[200, 11] = 2_500.0
+    img[200 + margin, 11] = fw  # exactly full where the first window ends: it grows, the spill passing through
+    over = np.flatnonzero(img.reshape(-1) > fw)
+    others = rng.choice(h * w, 60, replace=False)  # other exact pixels (outer bins, cosmic rays), some inside windows
+    idx = np.unique(np.concatenate([over, others])).astype(np.int64)
+    calls = []
+
+    def charge(at: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        calls.append(at.copy())
+        assert np.all(np.diff(at) > 0)  # sorted, distinct
+        return img.reshape(-1)[at].copy(), var.reshape(-1)[at].copy()
+
+    pixels, e, v = bloom_windows(idx, img.reshape(-1)[idx].copy(), var.reshape(-1)[idx].copy(), charge, h, w, fw)
+    whole = bloom(img.copy(), fw).reshape(-1)
+    assert np.unique(pixels).size == pixels.size and set(idx.tolist()) <= set(pixels.tolist())
+    assert np.array_equal(e, whole[pixels]) and np.array_equal(v, var.reshape(-1)[pixels])
+    changed = np.flatnonzero(whole != img.reshape(-1))
+    assert set(changed.tolist()) <= set(pixels.tolist())  # every pixel the spill reaches is an exact pixel
+    assert changed.size > 300 and len(calls) == 3  # the windows grew twice
+    rows = pixels[pixels % w == 5] // w
+    assert rows.min() > 0 and rows.max() < h - 1 and np.isin(np.flatnonzero(whole.reshape(h, w)[:, 5] != img[:, 5]), rows).all()
+    assert pixels.size < h * 6  # not whole columns
+
+
 def test_psf_fit_centroids_reach_the_bound_on_star_tracker_frames():
     """Issue 13: the solver path's centroids (detect_for_config: calibrated frame, PSF fit) on synthetic star-tracker
     frames err by what their own sigma and the observability bound (centroid_crb_px, vignetting included) say."""
