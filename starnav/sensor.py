@@ -1656,7 +1656,7 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
     (mean + sd x normal draw, truncated), the scene's pixels by the same Gaussian with
     their light added (a small optics PSF convolved on them alone,
     :func:`convolve_sparse`, :func:`convolve_electrons`), and the exact model (cosmic rays, Poisson counts, the full
-    well, blooming along whole columns, dead pixels, clipping) on the pixels that may
+    well, blooming along the columns (on windows of rows its spill reaches), dead pixels, clipping) on the pixels that may
     need it: those whose light may reach the full well, cosmic-ray samples, the normal
     draw's outer bins, Poisson-drawn pixels.  With a small optics PSF, where no pixel needs
     an exact Poisson count and every pixel goes through the background pass (a noisy sensor,
