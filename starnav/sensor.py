@@ -1057,6 +1057,17 @@ def cosmic_rays(rng: np.random.Generator, sensor: Sensor, width: int, height: in
     return img.reshape(height, width)
 
 
+def sorted_distinct(parts: list[np.ndarray]) -> np.ndarray:
+    """np.unique of the concatenated integer arrays ``parts`` (int64, sorted, distinct); a few dozen values by a Python set
+    (a frame's exact pixels: np.unique's fixed cost is most of the work there)."""
+    if sum(p.size for p in parts) > 256:
+        return np.unique(np.concatenate(parts)).astype(np.int64, copy=False)
+    values: set[int] = set()
+    for p in parts:
+        values.update(p.tolist())
+    return np.array(sorted(values), dtype=np.int64)
+
+
 def bloom_windows(idx: np.ndarray, e: np.ndarray, var: np.ndarray, charge: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
                   h: int, w: int, full_well: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Blooming on windows of rows: the exact pixels ``idx`` (flat, distinct; charge ``e``, variance ``var``, float32) with
@@ -1885,7 +1896,7 @@ def apply_sensor(signal: np.ndarray, sensor: Sensor, zero_point_mag: float, fov_
             v += read2
             return mean, v
 
-        uq = np.unique(np.concatenate(exact_parts))
+        uq = sorted_distinct(exact_parts)
         if compiled is not None and (sparse or psf_compiled) and signal_e is None:  # the lit pixels, then the exact ones, compiled
             table_out = compiled_table(develop)
             flat_out = compiled.reshape(-1)

@@ -305,6 +305,18 @@ def test_full_well_blooms_along_the_column_and_keeps_the_charge():
     assert np.count_nonzero(out[:, 4]) == 11 and np.count_nonzero(out[:, [3, 5]]) == 0  # a vertical trail, nothing sideways
 
 
+def test_sorted_distinct_is_numpys_unique():
+    """sensor.sorted_distinct (a frame's exact pixels, by a set when few) is np.unique of the parts concatenated: int64,
+    sorted, distinct, for a few values with repeats across parts, none, and more than its set path takes."""
+    from starnav.sensor import sorted_distinct
+
+    rng = np.random.default_rng(2)
+    for sizes in ([10, 8, 3], [0, 0], [0], [200, 200], [5, 40]):
+        parts = [rng.integers(0, 300, size).astype(np.int64) for size in sizes]
+        got = sorted_distinct(parts)
+        assert got.dtype == np.int64 and np.array_equal(got, np.unique(np.concatenate(parts)))
+
+
 def test_blooming_on_windows_gives_the_whole_columns_bloomed():
     """bloom_windows (the over-full columns' rows around their over-full pixels, grown x 4 while the spill reaches a window's
     end) gives every pixel that whole-column blooming changes, with its value, and keeps the other exact pixels as they
