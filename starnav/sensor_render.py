@@ -247,21 +247,22 @@ def sun_in_image(pose: Any, camera: str, model: Any = None) -> tuple[tuple[float
     """
     from starnav.frames import camera_axes
 
-    p = np.asarray(pose.position, dtype=np.float64)
-    r = float(np.linalg.norm(p))
+    px, py, pz = (float(v) for v in np.asarray(pose.position, dtype=np.float64).reshape(3))  # Python floats: a few
+    r = math.sqrt(px * px + py * py + pz * pz)  # operations, not a dozen numpy calls a frame
     if r == 0.0:
         return None, 0.0
-    s = -p / r
+    sx, sy, sz = -px / r, -py / r, -pz / r
     if model is not None:
-        right, up, fwd = model.axes(pose.attitude)
+        right, up, fwd = model.axes(pose.attitude).tolist()
     else:
         try:
-            right, up, fwd = camera_axes(pose.yaw_deg, camera)
+            right, up, fwd = (a.tolist() for a in camera_axes(pose.yaw_deg, camera))
         except (ValueError, KeyError, TypeError):
             return None, 90.0
-    dc, dr = float(s @ right), float(-(s @ up))
+    dc = sx * right[0] + sy * right[1] + sz * right[2]
+    dr = -(sx * up[0] + sy * up[1] + sz * up[2])
     norm = math.hypot(dc, dr)
-    off = math.degrees(math.acos(max(-1.0, min(1.0, float(s @ fwd)))))
+    off = math.degrees(math.acos(max(-1.0, min(1.0, sx * fwd[0] + sy * fwd[1] + sz * fwd[2]))))
     return ((dc / norm, dr / norm) if norm > 0 else None), off
 
 
