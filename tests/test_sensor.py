@@ -305,6 +305,27 @@ def test_full_well_blooms_along_the_column_and_keeps_the_charge():
     assert np.count_nonzero(out[:, 4]) == 11 and np.count_nonzero(out[:, [3, 5]]) == 0  # a vertical trail, nothing sideways
 
 
+def test_the_sun_side_of_seed_images_is_where_the_seed_projection_puts_it():
+    """sun_in_image on the seed rig: the Sun's angle from the boresight, and its image direction where starnav.frames'
+    projection puts a direction just off the boresight toward the Sun, on 40 frames."""
+    from starnav.frames import camera_axes
+    from starnav.sensor_render import sun_in_image
+
+    config = resolve({"n": 1, "sensor": "cheap"})
+    for index in range(20):
+        pose = sample_pose(config.seed, index)
+        sun = -np.asarray(pose.position) / np.linalg.norm(pose.position)
+        for camera in ("top", "bottom"):
+            direction, off = sun_in_image(pose, camera)
+            right, up, fwd = camera_axes(pose.yaw_deg, camera)
+            assert off == pytest.approx(math.degrees(math.acos(sun @ fwd)), abs=1e-9)
+            toward = sun - (sun @ fwd) * fwd
+            col, row, _ = project((fwd + 1e-3 * toward / np.linalg.norm(toward))[None, :], pose.yaw_deg, camera, 512,
+                                  config.fov_deg)
+            step = np.array([col[0] - 256.0, row[0] - 256.0])
+            assert direction is not None and np.allclose(direction, step / np.linalg.norm(step), atol=1e-3)
+
+
 def test_sorted_distinct_is_numpys_unique():
     """sensor.sorted_distinct (a frame's exact pixels, by a set when few) is np.unique of the parts concatenated: int64,
     sorted, distinct, for a few values with repeats across parts, none, and more than its set path takes."""
