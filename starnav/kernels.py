@@ -203,11 +203,7 @@ def _stray_background_codes(raw: np.ndarray, table: np.ndarray, grad_x: np.ndarr
         if keep_map:
             light = stray[first:first + width]
         var_row, mean_row = var_adu[first:first + width], base_mean[first:first + width]
-        for c in range(width):
-            v = gy * glow_x[c]
-            v = v + grad_x[c]
-            v = v + ay
-            light[c] = v
+        _stray_row(gy, ay, glow_x, grad_x, light)
         if per_pixel:
             adu_row = stray_adu[first:first + width]
             for c in range(width):
@@ -531,11 +527,7 @@ def _psf_background_codes(raw: np.ndarray, table: np.ndarray, mean: np.ndarray, 
         if with_stray:
             gy, ay = glow_y[r], grad_y[r]
             var_row, mean_row = var_adu[first:first + width], base_mean[first:first + width]
-            for c in range(width):
-                v = gy * glow_x[c]
-                v = v + grad_x[c]
-                v = v + ay
-                light[c] = v
+            _stray_row(gy, ay, glow_x, grad_x, light)
             if per_pixel:
                 adu_row = stray_adu[first:first + width]
                 for c in range(width):
@@ -596,12 +588,7 @@ def _separable_stray(grad_x: np.ndarray, grad_y: np.ndarray, glow_x: np.ndarray,
                      out: np.ndarray) -> None:
     """out[y, x] = glow_y[y] x glow_x[x] + grad_x[x] + grad_y[y] in float32, in that order: :func:`starnav.sensor._separable_stray`."""
     for y in range(glow_y.size):
-        gy, ay = glow_y[y], grad_y[y]
-        row = out[y]
-        for x in range(glow_x.size):
-            v = gy * glow_x[x]
-            v = v + grad_x[x]
-            row[x] = v + ay
+        _stray_row(glow_y[y], grad_y[y], glow_x, grad_x, out[y])
 
 
 def _stray_pixel(stray: np.float32, adu_per_e: np.float32, inv_gain: np.float32, var_adu: np.float32,
@@ -695,6 +682,14 @@ def _bloom_column(col: np.ndarray, full32: np.float32, full_well: float) -> None
                 i += step
     for i in range(n):
         col[i] = np.float32(work[i])
+
+
+def _stray_row(glow_y: np.float32, grad_y: np.float32, glow_x: np.ndarray, grad_x: np.ndarray, out: np.ndarray) -> None:
+    """out[x] = glow_y glow_x[x] + grad_x[x] + grad_y, float32 in that order: one row of the stray light's map from its factors."""
+    for c in range(out.size):
+        v = glow_y * glow_x[c]
+        v = v + grad_x[c]
+        out[c] = v + grad_y
 
 
 def _stray_at(i: int, width: int, grad_x: np.ndarray, grad_y: np.ndarray, glow_x: np.ndarray, glow_y: np.ndarray) -> np.float32:
@@ -1146,7 +1141,7 @@ def _huffman_deflate(data: np.ndarray, cl_order: np.ndarray, out: np.ndarray) ->
     return pos
 
 
-_HELPERS = ("_scatter_image", "_clear_image", "_psf_lookup", "_scene_lookup", "_scene_adu", "_code_row", "_stray_at", "_outer_bins", "_stray_pixel", "_sparse_lookup", "_bloom_column", "_charge", "_code_lengths", "_reversed_codes", "_write_pairs")
+_HELPERS = ("_stray_row", "_scatter_image", "_clear_image", "_psf_lookup", "_scene_lookup", "_scene_adu", "_code_row", "_stray_at", "_outer_bins", "_stray_pixel", "_sparse_lookup", "_bloom_column", "_charge", "_code_lengths", "_reversed_codes", "_write_pairs")
 _KERNELS = {"splitmix_words": _splitmix_words, "exact_codes": _exact_codes, "background_codes": _background_codes, "scene_codes": _scene_codes, "lit_electrons": _lit_electrons, "convolve_lit": _convolve_lit, "psf_background_codes": _psf_background_codes, "separable_stray": _separable_stray, "stray_background": _stray_background, "stray_background_codes": _stray_background_codes, "huffman_deflate": _huffman_deflate}
 
 

@@ -236,21 +236,25 @@ def test_compiled_sparse_convolution_is_numpys_value_for_value():
 NO_LIT, NO_LAM = np.zeros(0, np.int64), np.zeros(0, np.float32)
 
 
-def test_background_pass_codes_the_lit_pixels_as_the_scene_pass():
-    """The background passes (without and with stray light) code the lit pixels they are given after each row: the same codes
-    as the separate scene pass (kernels.scene_codes) after them, and as numpy's float32 arithmetic of the documented formula
-    (sqrt(lam/g^2 + var) z + lam/g + mean, clipped, truncated), both layouts (ADU and PNG scanlines)."""
-    from starnav.sensor import SeparableStray, TAIL_SLOTS, clamped_normal_table
-
-    rng = np.random.default_rng(11)
-    h, w = 40, 70
-    n = h * w
+def _background_pass_inputs(rng: np.random.Generator, n: int) -> tuple[np.ndarray, ...]:
+    """A background pass's inputs for n pixels: the clamped normal table, random 16-bit bins, ADU sd and mean maps, the
+    variance map (sd x sd in float32) and 1 / gain."""
     table = clamped_normal_table()
     raw = rng.integers(0, 65536, n).astype(np.uint16)
     base_sd = (rng.random(n) * 3 + 0.5).astype(np.float32)
     base_mean = (rng.random(n) * 300 + 20).astype(np.float32)
-    var_adu = base_sd * base_sd
-    inv_gain = np.float32(1 / 2.13)
+    return table, raw, base_sd, base_mean, base_sd * base_sd, np.float32(1 / 2.13)
+
+
+def test_background_pass_codes_the_lit_pixels_as_the_scene_pass():
+    """The background passes (without and with stray light) code the lit pixels they are given after each row: the same codes
+    as the separate scene pass (kernels.scene_codes) after them, and as numpy's float32 arithmetic of the documented formula
+    (sqrt(lam/g^2 + var) z + lam/g + mean, clipped, truncated), both layouts (ADU and PNG scanlines)."""
+
+    rng = np.random.default_rng(11)
+    h, w = 40, 70
+    n = h * w
+    table, raw, base_sd, base_mean, var_adu, inv_gain = _background_pass_inputs(rng, n)
     q = np.sort(rng.choice(n, 600, replace=False)).astype(np.int64)  # the first and last rows included, a bright tail
     q = np.unique(np.concatenate([q, [0, w - 1, n - w, n - 1]])).astype(np.int64)
     lam = (rng.exponential(800, q.size) * (rng.random(q.size) < 0.9)).astype(np.float32)
@@ -302,12 +306,7 @@ def test_psf_in_the_background_pass_codes_as_the_sparse_convolution_and_its_pass
     rng = np.random.default_rng(5)
     h, w = 37, 53
     n = h * w
-    table = clamped_normal_table()
-    raw = rng.integers(0, 65536, n).astype(np.uint16)
-    base_sd = (rng.random(n) * 3 + 0.5).astype(np.float32)
-    base_mean = (rng.random(n) * 300 + 20).astype(np.float32)
-    var_adu = base_sd * base_sd
-    inv_gain = np.float32(1 / 2.13)
+    table, raw, base_sd, base_mean, var_adu, inv_gain = _background_pass_inputs(rng, n)
     factors = SeparableStray.of(rng.random(w) * 900, rng.random(h) * 700, rng.random(w) * 3e4, np.exp(-rng.random(h)))
     index = rng.choice(n, int(0.3 * n), replace=False).astype(np.int64)  # dilated by the PSF: more than half the pixels
     index = np.unique(np.concatenate([index, [0, w - 1, n - w, n - 1, 5 * w, 6 * w - 1]])).astype(np.int64)
