@@ -443,8 +443,10 @@ def _psf_background_codes(raw: np.ndarray, table: np.ndarray, mean: np.ndarray, 
     variance and mean.  Where lam is 0 that is the background pass's code exactly (sqrt(0 +
     var) = sd, + 0 changes nothing, and a safe pixel needs no clipping), so the frame equals
     :func:`_convolve_lit`'s outputs coded by :func:`_background_codes` or
-    :func:`_stray_background_codes`, pixel for pixel, without the list of outputs (a dense
-    convolution reads a row's 9 taps as vectors; the sparse one found each output's bit).
+    :func:`_stray_background_codes`, pixel for pixel, without the list of outputs (the sparse
+    convolution found each output's bit; here a row's sums are vectors: tap by tap, or for a
+    nine-tap PSF, as cheap's 3 x 3 defocus, its nine products written out over the inner
+    pixels and the edge pixels' taps one by one).
 
     The background: ``glow_x`` not empty, the stray light from its factors with ``stray_adu``,
     ``var_adu``, ``base_mean`` as :func:`_stray_background_codes` (``mean``, ``sd`` unused);
