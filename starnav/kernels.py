@@ -588,7 +588,7 @@ def _psf_lookup(idx: np.ndarray, src: np.ndarray, height: int, width: int, dys: 
 
 def _separable_stray(grad_x: np.ndarray, grad_y: np.ndarray, glow_x: np.ndarray, glow_y: np.ndarray,
                      out: np.ndarray) -> None:
-    """out[y, x] = glow_y[y] x glow_x[x] + grad_x[x] + grad_y[y] in float32, in that order: :func:`starnav.sensor._separable_stray`."""
+    """out[y, x] = max(glow_y[y] x glow_x[x] + grad_x[x] + grad_y[y], 0) in float32, in that order: :func:`starnav.sensor._separable_stray`."""
     for y in range(glow_y.size):
         _stray_row(glow_y[y], grad_y[y], glow_x, grad_x, out[y])
 
@@ -687,20 +687,23 @@ def _bloom_column(col: np.ndarray, full32: np.float32, full_well: float) -> None
 
 
 def _stray_row(glow_y: np.float32, grad_y: np.float32, glow_x: np.ndarray, grad_x: np.ndarray, out: np.ndarray) -> None:
-    """out[x] = glow_y glow_x[x] + grad_x[x] + grad_y, float32 in that order: one row of the stray light's map from its factors."""
+    """out[x] = max(glow_y glow_x[x] + grad_x[x] + grad_y, 0), float32 in that order: one row of the stray light's map from its
+    factors (light is not negative: :class:`starnav.sensor.SeparableStray`)."""
+    zero = np.float32(0.0)
     for c in range(out.size):
         v = glow_y * glow_x[c]
         v = v + grad_x[c]
-        out[c] = v + grad_y
+        out[c] = max(v + grad_y, zero)
 
 
 def _stray_at(i: int, width: int, grad_x: np.ndarray, grad_y: np.ndarray, glow_x: np.ndarray, glow_y: np.ndarray) -> np.float32:
-    """The stray light (e-) at flat pixel ``i`` from its factors: glow_y glow_x + grad_x + grad_y, float32 in that order (as the map)."""
+    """The stray light (e-) at flat pixel ``i`` from its factors: max(glow_y glow_x + grad_x + grad_y, 0), float32 in that order (as
+    the map)."""
     r = i // width
     c = i - r * width
     v = glow_y[r] * glow_x[c]
     v = v + grad_x[c]
-    return v + grad_y[r]
+    return max(v + grad_y[r], np.float32(0.0))
 
 
 def _charge(idx: np.ndarray, scene: np.ndarray, bg: np.ndarray, stray: np.ndarray, stray_gain: np.ndarray,

@@ -908,7 +908,10 @@ def stray_light(sensor: Sensor, width: int, sun_image_dir: tuple[float, float] |
 
 @dataclass(frozen=True)
 class SeparableStray:
-    """Stray light (H, W) in e-, glow_y[y] glow_x[x] + grad_x[x] + grad_y[y] in float32 (in that order), as its factors.
+    """Stray light (H, W) in e-, max(glow_y[y] glow_x[x] + grad_x[x] + grad_y[y], 0) in float32 (in that order), as its factors.
+
+    Floored at 0: light is not negative, and the seed rig's gradient (:func:`stray_factors`,
+    ``t + 0.5``) falls below 0 in the far corner when the Sun is off the image's axes.
 
     What :func:`stray_factors` gives; :func:`apply_sensor`'s compiled pass makes the map and
     the frame's background maps from it in one pass, :meth:`dense` the map alone.
@@ -939,22 +942,23 @@ class SeparableStray:
         v = self.glow_y[y] * self.glow_x[x]
         v += self.grad_x[x]
         v += self.grad_y[y]
-        return v
+        return np.maximum(v, np.float32(0.0), out=v)
 
     def bound(self) -> float:
         """An upper bound of the map, from the factors: max glow_y x max glow_x + max grad_x + max grad_y, and a margin.
 
         The glow factors are not negative (exponentials), so this is at least the exact map's
         maximum; the margin, 1e-6 of the terms' magnitudes, covers the float32 rounding of the
-        map's three operations (each at most 2^-24 of those magnitudes).
+        map's three operations (each at most 2^-24 of those magnitudes).  Not below 0, as the map.
         """
         glow = float(self.glow_y.max()) * float(self.glow_x.max())
         top = glow + float(self.grad_x.max()) + float(self.grad_y.max())
-        return top + 1e-6 * (glow + float(np.abs(self.grad_x).max()) + float(np.abs(self.grad_y).max()))
+        return max(top + 1e-6 * (glow + float(np.abs(self.grad_x).max()) + float(np.abs(self.grad_y).max())), 0.0)
 
 
 def _separable_stray(grad_x: np.ndarray, grad_y: np.ndarray, glow_x: np.ndarray, glow_y: np.ndarray) -> np.ndarray:
-    """float32 (H, W) map grad_y[y] + grad_x[x] + glow_y[y] glow_x[x] (stray light: a linear gradient plus an exponential glow).
+    """float32 (H, W) map max(grad_y[y] + grad_x[x] + glow_y[y] glow_x[x], 0) (stray light: a linear gradient plus an exponential
+    glow, not negative).
 
     In float32, (glow_y glow_x + grad_x) + grad_y: one compiled pass where the kernels run, the same values.
     """
@@ -966,7 +970,7 @@ def _separable_stray(grad_x: np.ndarray, grad_y: np.ndarray, glow_x: np.ndarray,
     out = np.multiply.outer(glow_y.astype(np.float32), glow_x.astype(np.float32))
     out += grad_x.astype(np.float32)[None, :]
     out += grad_y.astype(np.float32)[:, None]
-    return out
+    return np.maximum(out, np.float32(0.0), out=out)
 
 
 def stray_factors_for(sensor: Sensor, camera: Any, sun_image_dir: tuple[float, float] | None,

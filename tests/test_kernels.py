@@ -81,6 +81,9 @@ def _sensors() -> dict[str, object]:
         "stray light, no PRNU": dataclasses.replace(st, stray_gradient_e_s=4000.0, stray_glow_e_s=20000.0, prnu=0.0),
         "optics PSF, stray light, no PRNU": dataclasses.replace(BUILTIN["cheap"], prnu=0.0),
         "optics PSF, no stray light": dataclasses.replace(BUILTIN["cheap"], stray_gradient_e_s=0.0, stray_glow_e_s=0.0),
+        # read noise^2 < 7.41 e^2: exact Poisson counts beside an optics PSF and stray light floored at 0 (at 256 px the frame
+        # is mostly lit: the pass-by-pass model, whose variance the floor keeps from going negative)
+        "optics PSF, stray light, poisson pixels": dataclasses.replace(BUILTIN["cheap"], read_noise_e=1.0),
         "cosmic rays, hot pixels": dataclasses.replace(st, cosmic_rate_cm2_s=3000.0, hot_fraction=1e-3),
         "no blooming (capped at the full well), cosmic rays": dataclasses.replace(st, blooming=False, cosmic_rate_cm2_s=3000.0),
         "clipping at 0 (no bias), 8 bits": dataclasses.replace(st, bias_adu=0.0, bits=8, gain_e_per_adu=40.0, column_offset_adu=0.0),

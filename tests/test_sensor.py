@@ -326,6 +326,39 @@ def test_the_sun_side_of_seed_images_is_where_the_seed_projection_puts_it():
             assert direction is not None and np.allclose(direction, step / np.linalg.norm(step), atol=1e-3)
 
 
+def test_stray_light_is_never_negative_for_a_sun_off_the_image_axes():
+    """The seed rig's stray gradient (t + 0.5) falls below 0 in the far corner when the Sun is off the image's axes: the map
+    is floored at 0 there and equals the factors' formula elsewhere, from its factors (dense, at, the compiled passes' rows)
+    and numpy alike, and the bound stays above it; a low-noise sensor's frame then has no NaN (it had, from a negative
+    variance)."""
+    import warnings
+
+    from starnav import kernels
+    from starnav.sensor import stray_factors
+
+    cheap = BUILTIN["cheap"]
+    factors = stray_factors(cheap, 64, (-0.6, 0.8), 35.0, 60.0)
+    raw = np.multiply.outer(factors.glow_y, factors.glow_x) + factors.grad_x[None, :] + factors.grad_y[:, None]
+    assert raw.min() < -1.0  # the formula itself goes negative here
+    maps = []
+    for on in (False, True):
+        assert kernels.set_enabled(on) is on
+        try:
+            maps.append(factors.dense())
+        finally:
+            kernels.set_enabled(None)
+    for m in maps:
+        assert m.min() == 0.0 and np.array_equal(m[raw > 0], raw.astype(np.float32)[raw > 0])
+    assert np.array_equal(maps[0], maps[1]) and np.array_equal(factors.at(np.arange(64 * 64)), maps[0].reshape(-1))
+    assert factors.bound() >= maps[0].max()
+    quiet = dataclasses.replace(cheap, read_noise_e=0.5, dark_e_s=0.0, dsnu=0.0, hot_fraction=0.0, psf="none",
+                                false_stars=0.0, missing_star_fraction=0.0, cosmic_rate_cm2_s=0.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # an invalid sqrt or cast would raise
+        adu = apply_sensor(np.zeros((64, 64), np.float32), quiet, 3.0, 60.0, np.random.default_rng(1), None, factors)
+    assert adu.dtype == np.uint16 and adu.max() < quiet.adc_max
+
+
 def test_sorted_distinct_is_numpys_unique():
     """sensor.sorted_distinct (a frame's exact pixels, by a set when few) is np.unique of the parts concatenated: int64,
     sorted, distinct, for a few values with repeats across parts, none, and more than its set path takes."""
