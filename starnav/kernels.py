@@ -107,14 +107,24 @@ def _code_row(bins: np.ndarray, mu: np.ndarray, sigma: np.ndarray, table: np.nda
             row[c] = develop[np.uint64(np.int64(v))]
 
 
-def _outer_bins(raw: np.ndarray, tail: np.ndarray) -> int:
-    """How many pixels drew an outer bin (raw 0 or 65535); the first ``tail.size`` of their flat indices go into ``tail``."""
-    count = 0
-    for i in range(raw.size):
-        if raw[i] == 0 or raw[i] == 65535:
-            if count < tail.size:
-                tail[count] = i
-            count += 1
+def _outer_bins_row(bins: np.ndarray, first: int, tail: np.ndarray, count: int) -> int:
+    """One row's outer-bin pixels (raw 0 or 65535) after the ``count`` found before it: their flat indices (``first`` + column)
+    into ``tail`` while it has room; returns the new count.
+
+    Called on each row just after its codes, while its bins are in cache: a vector test of
+    the whole row (an outer bin is 2 in 65,536), and a scan only of a row that holds one.
+    A separate pass over the frame's bins after the codes read them again from memory.
+    """
+    hit = False
+    for c in range(bins.size):
+        b = bins[c]
+        hit |= (b == 0) | (b == 65535)
+    if hit:
+        for c in range(bins.size):
+            if bins[c] == 0 or bins[c] == 65535:
+                if count < tail.size:
+                    tail[count] = first + c
+                count += 1
     return count
 
 
@@ -156,6 +166,7 @@ def _background_codes(raw: np.ndarray, table: np.ndarray, mean: np.ndarray, sd: 
     top = np.float32(adc_max)
     g2 = inv_gain * inv_gain
     k = 0
+    n_tail = 0
     for r in range(raw.size // width):
         first = r * width
         to = r * stride + stride - width
@@ -169,7 +180,8 @@ def _background_codes(raw: np.ndarray, table: np.ndarray, mean: np.ndarray, sd: 
             s = _scene_adu(lam[k], sigma[c] * sigma[c], mu[c], table[bins[c]], g2, inv_gain, top)
             row[c] = develop[np.uint64(np.int64(s))]
             k += 1
-    return _outer_bins(raw, tail)
+        n_tail = _outer_bins_row(bins, first, tail, n_tail)
+    return n_tail
 
 
 def _stray_background_codes(raw: np.ndarray, table: np.ndarray, grad_x: np.ndarray, grad_y: np.ndarray, glow_x: np.ndarray,
@@ -197,6 +209,7 @@ def _stray_background_codes(raw: np.ndarray, table: np.ndarray, grad_x: np.ndarr
     keep_map = stray.size > 0
     light = np.empty(width, dtype=np.float32)
     k = 0
+    n_tail = 0
     for r in range(glow_y.size):
         first = r * width
         gy, ay = glow_y[r], grad_y[r]
@@ -223,7 +236,8 @@ def _stray_background_codes(raw: np.ndarray, table: np.ndarray, grad_x: np.ndarr
             s = _scene_adu(lam[k], variance[c], mu[c], table[bins[c]], g2, inv_gain, top)
             row[c] = develop[np.uint64(np.int64(s))]
             k += 1
-    return _outer_bins(raw, tail)
+        n_tail = _outer_bins_row(bins, first, tail, n_tail)
+    return n_tail
 
 
 def _scene_codes(q: np.ndarray, lam: np.ndarray, mean: np.ndarray, sd: np.ndarray, stray: np.ndarray,
@@ -452,7 +466,7 @@ def _psf_background_codes(raw: np.ndarray, table: np.ndarray, mean: np.ndarray, 
     ``var_adu``, ``base_mean`` as :func:`_stray_background_codes` (``mean``, ``sd`` unused);
     else the maps ``mean`` and ``sd`` (var = sd x sd where lam > 0, sd itself elsewhere, as
     :func:`_background_codes`).  The outer bins' flat indices go into ``tail`` as
-    :func:`_outer_bins`.  Returns (how many outer-bin pixels, how many over ``threshold``).
+    :func:`_outer_bins_row` finds them.  Returns (how many outer-bin pixels, how many over ``threshold``).
     """
     height = raw.size // width
     top = np.float32(adc_max)
@@ -466,6 +480,7 @@ def _psf_background_codes(raw: np.ndarray, table: np.ndarray, mean: np.ndarray, 
     light = np.empty(width, dtype=np.float32)
     taps = dys.size
     n_over = 0
+    n_tail = 0
     y_lo, y_hi, x_lo, x_hi = 0, height, 0, width  # the pixels whose every tap stays inside the image
     for k in range(taps):
         y_lo, y_hi = max(y_lo, -dys[k]), min(y_hi, height - dys[k])
@@ -562,7 +577,8 @@ def _psf_background_codes(raw: np.ndarray, table: np.ndarray, mean: np.ndarray, 
             v = v + mu[c]
             v = min(max(v, zero), top)
             row[c] = develop[np.uint64(np.int64(v))]
-    return _outer_bins(raw, tail), n_over
+        n_tail = _outer_bins_row(bins, first, tail, n_tail)
+    return n_tail, n_over
 
 
 def _psf_lookup(idx: np.ndarray, src: np.ndarray, height: int, width: int, dys: np.ndarray, dxs: np.ndarray, kvs: np.ndarray,
@@ -1146,7 +1162,7 @@ def _huffman_deflate(data: np.ndarray, cl_order: np.ndarray, out: np.ndarray) ->
     return pos
 
 
-_HELPERS = ("_stray_row", "_scatter_image", "_clear_image", "_psf_lookup", "_scene_lookup", "_scene_adu", "_code_row", "_stray_at", "_outer_bins", "_stray_pixel", "_sparse_lookup", "_bloom_column", "_charge", "_code_lengths", "_reversed_codes", "_write_pairs")
+_HELPERS = ("_stray_row", "_scatter_image", "_clear_image", "_psf_lookup", "_scene_lookup", "_scene_adu", "_code_row", "_stray_at", "_outer_bins_row", "_stray_pixel", "_sparse_lookup", "_bloom_column", "_charge", "_code_lengths", "_reversed_codes", "_write_pairs")
 _KERNELS = {"splitmix_words": _splitmix_words, "exact_codes": _exact_codes, "background_codes": _background_codes, "scene_codes": _scene_codes, "lit_electrons": _lit_electrons, "convolve_lit": _convolve_lit, "psf_background_codes": _psf_background_codes, "separable_stray": _separable_stray, "stray_background": _stray_background, "stray_background_codes": _stray_background_codes, "huffman_deflate": _huffman_deflate}
 
 

@@ -249,6 +249,53 @@ def _background_pass_inputs(rng: np.random.Generator, n: int) -> tuple[np.ndarra
     return table, raw, base_sd, base_mean, base_sd * base_sd, np.float32(1 / 2.13)
 
 
+def test_every_background_pass_lists_the_outer_bins_in_order():
+    """The three background passes (plain, stray light from its factors, the optics PSF in the pass) return how many pixels
+    drew an outer bin (raw 0 or 65535) and the first TAIL_SLOTS of their flat indices in increasing order: numpy's
+    flatnonzero of the bins, for outer bins at the frame's first and last pixels, at both ends of a row, a whole row of them,
+    fewer and more than TAIL_SLOTS in all, and none."""
+    from starnav.sensor import psf_kernel, tap_arrays
+
+    rng = np.random.default_rng(23)
+    h, w = 31, 45
+    n = h * w
+    table, raw0, base_sd, base_mean, var_adu, inv_gain = _background_pass_inputs(rng, n)
+    raw0[(raw0 == 0) | (raw0 == 65535)] = 1
+    factors = SeparableStray.of(rng.random(w) * 900, rng.random(h) * 700, rng.random(w) * 3e4, np.exp(-rng.random(h)))
+    dys, dxs, kvs = tap_arrays(psf_kernel(BUILTIN["cheap"]))
+    image, resp = np.zeros(n, np.float32), np.full(n, 1000.0, np.float32)
+    develop = (np.arange(65536) // 7 % 256).astype(np.uint8)
+    few = np.array([0, w - 1, w, 3 * w + 17, n - w, n - 1])
+    cases = {"none": np.zeros(0, np.int64), "few": few, "a whole row": np.concatenate([few, np.arange(7 * w, 8 * w)]),
+             "more than the slots": np.sort(rng.choice(n, TAIL_SLOTS + 40, replace=False))}
+    assert kernels.set_enabled(True)
+    try:
+        for name, at in cases.items():
+            raw = raw0.copy()
+            raw[at] = np.where(rng.random(at.size) < 0.5, 0, 65535)
+            want = np.flatnonzero((raw == 0) | (raw == 65535))
+            assert want.size == at.size
+            for which in ("plain", "stray", "psf"):
+                tail = np.full(TAIL_SLOTS, -1, np.int64)
+                out = np.zeros(h * (w + 1), np.uint8)
+                if which == "plain":
+                    count = kernels.kernel("background_codes")(raw, table, base_mean, base_sd, False, 65535, develop, w, w + 1, out,
+                                                               tail, NO_LIT, NO_LAM, inv_gain)
+                elif which == "stray":
+                    count = kernels.kernel("stray_background_codes")(
+                        raw, table, factors.grad_x, factors.grad_y, factors.glow_x, factors.glow_y, NO_LAM, inv_gain, var_adu,
+                        base_mean, False, 65535, develop, w + 1, out, tail, NO_LAM, NO_LIT, NO_LAM)
+                else:
+                    count, _ = kernels.kernel("psf_background_codes")(
+                        raw, table, base_mean, base_sd, NO_LAM, NO_LAM, NO_LAM, NO_LAM, NO_LAM, NO_LAM, NO_LAM, inv_gain, 65535,
+                        develop, w, w + 1, out, tail, image, dys, dxs, kvs, resp, np.float32(1e9), np.empty(n, np.int64))
+                kept = min(count, TAIL_SLOTS)
+                assert count == want.size, (name, which)
+                assert np.array_equal(tail[:kept], want[:kept]) and (tail[kept:] == -1).all(), (name, which)
+    finally:
+        kernels.set_enabled(None)
+
+
 def test_background_pass_codes_the_lit_pixels_as_the_scene_pass():
     """The background passes (without and with stray light) code the lit pixels they are given after each row: the same codes
     as the separate scene pass (kernels.scene_codes) after them, and as numpy's float32 arithmetic of the documented formula
