@@ -91,20 +91,29 @@ def _splitmix_words(key: np.uint64, out: np.ndarray) -> None:
 
 
 def _code_row(bins: np.ndarray, mu: np.ndarray, sigma: np.ndarray, table: np.ndarray, develop: np.ndarray, safe: bool,
-              top: np.float32, row: np.ndarray) -> None:
-    """row[c] = develop[ADU of mu[c] + sigma[c] x table[bins[c]]] for one row (the arithmetic of :func:`_background_codes`)."""
+              top: np.float32, row: np.ndarray, z: np.ndarray, adu: np.ndarray) -> None:
+    """row[c] = develop[ADU of mu[c] + sigma[c] x table[bins[c]]] for one row (the arithmetic of :func:`_background_codes`).
+
+    In three loops over the row's buffers ``z`` (float32) and ``adu`` (int32), each of the
+    row's size: the normal values gathered from the table, the arithmetic (vector
+    instructions: the gathers kept out of it), the development table's look-ups.
+    """
     zero = np.float32(0.0)
+    for c in range(row.size):  # on the row's own views: no index arithmetic to check
+        z[c] = table[bins[c]]
     if safe:  # no pixel leaves 0 .. adc_max
-        for c in range(row.size):  # on the row's own views: no index arithmetic to check
-            v = sigma[c] * table[bins[c]]
+        for c in range(row.size):
+            v = sigma[c] * z[c]
             v = v + mu[c]
-            row[c] = develop[np.uint64(np.int64(v))]  # unsigned: no negative-index check
+            adu[c] = np.int32(v)
     else:
         for c in range(row.size):
-            v = sigma[c] * table[bins[c]]
+            v = sigma[c] * z[c]
             v = v + mu[c]
             v = min(max(v, zero), top)
-            row[c] = develop[np.uint64(np.int64(v))]
+            adu[c] = np.int32(v)
+    for c in range(row.size):
+        row[c] = develop[np.uint64(adu[c])]  # unsigned: no negative-index check
 
 
 def _outer_bins_row(bins: np.ndarray, first: int, tail: np.ndarray, count: int) -> int:
@@ -165,6 +174,8 @@ def _background_codes(raw: np.ndarray, table: np.ndarray, mean: np.ndarray, sd: 
     """
     top = np.float32(adc_max)
     g2 = inv_gain * inv_gain
+    z = np.empty(width, dtype=np.float32)
+    adu = np.empty(width, dtype=np.int32)
     k = 0
     n_tail = 0
     for r in range(raw.size // width):
@@ -173,7 +184,7 @@ def _background_codes(raw: np.ndarray, table: np.ndarray, mean: np.ndarray, sd: 
         row = out[to:to + width]
         bins = raw[first:first + width]
         mu, sigma = mean[first:first + width], sd[first:first + width]
-        _code_row(bins, mu, sigma, table, develop, safe, top, row)
+        _code_row(bins, mu, sigma, table, develop, safe, top, row, z, adu)
         end = first + width
         while k < q.size and q[k] < end:
             c = np.uint64(q[k] - first)
@@ -208,6 +219,8 @@ def _stray_background_codes(raw: np.ndarray, table: np.ndarray, grad_x: np.ndarr
     variance = np.empty(width, dtype=np.float32)
     keep_map = stray.size > 0
     light = np.empty(width, dtype=np.float32)
+    z = np.empty(width, dtype=np.float32)
+    adu = np.empty(width, dtype=np.int32)
     k = 0
     n_tail = 0
     for r in range(glow_y.size):
@@ -229,7 +242,7 @@ def _stray_background_codes(raw: np.ndarray, table: np.ndarray, grad_x: np.ndarr
         to = r * stride + stride - width
         row = out[to:to + width]
         bins = raw[first:first + width]
-        _code_row(bins, mu, sigma, table, develop, safe, top, row)
+        _code_row(bins, mu, sigma, table, develop, safe, top, row, z, adu)
         end = first + width
         while k < q.size and q[k] < end:
             c = np.uint64(q[k] - first)
@@ -475,8 +488,8 @@ def _psf_background_codes(raw: np.ndarray, table: np.ndarray, mean: np.ndarray, 
     with_stray = glow_x.size > 0
     per_pixel = stray_adu.size > 0
     lam = np.empty(width, dtype=np.float32)
-    mu = np.empty(width, dtype=np.float32)
-    sigma = np.empty(width, dtype=np.float32)
+    z = np.empty(width, dtype=np.float32)
+    adu = np.empty(width, dtype=np.int32)
     light = np.empty(width, dtype=np.float32)
     taps = dys.size
     n_over = 0
@@ -541,6 +554,9 @@ def _psf_background_codes(raw: np.ndarray, table: np.ndarray, mean: np.ndarray, 
                 if lam[c] > threshold:
                     over[n_over] = first + c
                     n_over += 1
+        bins = raw[first:first + width]
+        for c in range(width):  # the normal values, gathered (kept out of the vector loops below)
+            z[c] = table[bins[c]]
         if with_stray:
             gy, ay = glow_y[r], grad_y[r]
             var_row, mean_row = var_adu[first:first + width], base_mean[first:first + width]
@@ -549,34 +565,35 @@ def _psf_background_codes(raw: np.ndarray, table: np.ndarray, mean: np.ndarray, 
                 adu_row = stray_adu[first:first + width]
                 for c in range(width):
                     m, var = _stray_pixel(light[c], adu_row[c], inv_gain, var_row[c], mean_row[c])
-                    mu[c] = m
                     s = lam[c] * g2
                     s = s + var
-                    sigma[c] = np.float32(np.sqrt(s))
+                    v = np.float32(np.sqrt(s)) * z[c]
+                    v = v + lam[c] * inv_gain
+                    v = v + m
+                    adu[c] = np.int32(min(max(v, zero), top))
             else:
                 for c in range(width):
                     m, var = _stray_pixel(light[c], inv_gain, inv_gain, var_row[c], mean_row[c])
-                    mu[c] = m
                     s = lam[c] * g2
                     s = s + var
-                    sigma[c] = np.float32(np.sqrt(s))
+                    v = np.float32(np.sqrt(s)) * z[c]
+                    v = v + lam[c] * inv_gain
+                    v = v + m
+                    adu[c] = np.int32(min(max(v, zero), top))
         else:
             mean_row, sd_row = mean[first:first + width], sd[first:first + width]
             for c in range(width):
-                mu[c] = mean_row[c]
                 sg = sd_row[c]
                 s = lam[c] * g2
                 s = s + sg * sg
-                sigma[c] = np.float32(np.sqrt(s)) if lam[c] != zero else sg
+                v = (np.float32(np.sqrt(s)) if lam[c] != zero else sg) * z[c]
+                v = v + lam[c] * inv_gain
+                v = v + mean_row[c]
+                adu[c] = np.int32(min(max(v, zero), top))
         to = r * stride + stride - width
         row = out[to:to + width]
-        bins = raw[first:first + width]
         for c in range(width):
-            v = sigma[c] * table[bins[c]]
-            v = v + lam[c] * inv_gain
-            v = v + mu[c]
-            v = min(max(v, zero), top)
-            row[c] = develop[np.uint64(np.int64(v))]
+            row[c] = develop[np.uint64(adu[c])]
         n_tail = _outer_bins_row(bins, first, tail, n_tail)
     return n_tail, n_over
 
