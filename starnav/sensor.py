@@ -45,6 +45,7 @@ cached maps) is the same arithmetic as before, equal up to float32 rounding.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import statistics
 import threading
@@ -877,6 +878,14 @@ def motion_smear(img: np.ndarray, rate_deg_s: tuple[float, float, float], exposu
     return out / steps
 
 
+@functools.lru_cache(maxsize=8)
+def _centred_grid(width: int) -> np.ndarray:
+    """Pixel centres across an image of ``width`` px in image widths from its centre, -0.5 .. 0.5 (float64, read-only; cached)."""
+    c = (np.arange(width, dtype=np.float64) + 0.5) / width - 0.5
+    c.setflags(write=False)
+    return c
+
+
 def stray_factors(sensor: Sensor, width: int, sun_image_dir: tuple[float, float] | None, sun_offaxis_deg: float,
                   fov_deg: float) -> "SeparableStray | None":
     """Stray light in e- per pixel over the exposure (its separable factors): a linear gradient and an exponential glow rising
@@ -890,7 +899,7 @@ def stray_factors(sensor: Sensor, width: int, sun_image_dir: tuple[float, float]
     if (sensor.stray_gradient_e_s <= 0 and sensor.stray_glow_e_s <= 0) or sun_image_dir is None:
         return None
     ux, uy = sun_image_dir
-    c = (np.arange(width, dtype=np.float64) + 0.5) / width - 0.5
+    c = _centred_grid(width)
     # t = c_x ux + c_y uy: -0.5..0.5 across the image toward the Sun (edge at 0.5); both terms separate in x and y
     half = fov_deg / 2.0
     falloff = min(1.0, (half / max(sun_offaxis_deg, 1e-6)) ** 2)
