@@ -15,7 +15,8 @@ Every run() includes its own setup (catalogue, renderer); the sensor's per-proce
 ``--kernels on,off`` times the sensor frames with the compiled kernels (``starnav.kernels``, numba;
 the README install's) and with numpy's passes, in the same repeats.  ``--deflate`` names the PNG deflate backends to time (``starnav.pngio.set_deflate``; default
 ``auto``, the fastest installed: isal with the README's install), each with its own ideal
-baseline, all interleaved in the same repeats; ``--strategies rle,huffman`` times each sensor's
+baseline, all interleaved in the same repeats (the last column: each repeat's run over that
+repeat's baseline run, paired, its median and quartiles over the repeats); ``--strategies rle,huffman`` times each sensor's
 frames under both deflate strategies (``starnav.sensor_render.NOISY_DEFLATE``; huffman is the
 product's).
 """
@@ -151,15 +152,29 @@ def main(argv: list[str] | None = None) -> int:
     print(f"machine: {describe_machine()}")
     print(f"load average (1, 5, 15 min): before {load_before}, after {load_after}")
     first = sensors[0][0]
-    print(f"| deflate | sensor | ms/pair best | ms/pair median | pairs/s (best) | overhead over {first}: best | median |")
-    print("| --- | --- | --- | --- | --- | --- | --- |")
+    print(f"| deflate | sensor | ms/pair best | ms/pair median | pairs/s (best) | overhead over {first}: best | median "
+          "| paired (median, quartiles) |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
     for b in backends:
         best0, med0 = min(times[(b, first)]) / a.n, statistics.median(times[(b, first)]) / a.n
         for s, _, _, _ in sensors:
             best, med = min(times[(b, s)]) / a.n, statistics.median(times[(b, s)]) / a.n
             print(f"| {b} | {s} | {1000 * best:.1f} | {1000 * med:.1f} | {1 / best:.1f} | {100 * (best / best0 - 1):+.0f}% "
-                  f"| {100 * (med / med0 - 1):+.0f}% |")
+                  f"| {100 * (med / med0 - 1):+.0f}% | {paired_overhead(times[(b, s)], times[(b, first)])} |")
     return 0
+
+
+def paired_overhead(times: list[float], baseline: list[float]) -> str:
+    """Each repeat's overhead over the baseline run of the same repeat (run just before it), as "median (lower, upper quartile)".
+
+    A slow spell of a shared machine that lasts a repeat hits both runs of the pair, where
+    the best and the median of each row come from different moments.
+    """
+    ratios = [100 * (t / t0 - 1) for t, t0 in zip(times, baseline)]
+    if len(ratios) < 2:
+        return f"{ratios[0]:+.0f}%"
+    q1, q2, q3 = statistics.quantiles(ratios, n=4, method="inclusive")
+    return f"{q2:+.0f}% ({q1:+.0f}%, {q3:+.0f}%)"
 
 
 def _load() -> str:
