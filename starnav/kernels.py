@@ -561,25 +561,10 @@ def _psf_background_codes(raw: np.ndarray, table: np.ndarray, mean: np.ndarray, 
             gy, ay = glow_y[r], grad_y[r]
             var_row, mean_row = var_adu[first:first + width], base_mean[first:first + width]
             _stray_row(gy, ay, glow_x, grad_x, light)
-            if per_pixel:
-                adu_row = stray_adu[first:first + width]
-                for c in range(width):
-                    m, var = _stray_pixel(light[c], adu_row[c], inv_gain, var_row[c], mean_row[c])
-                    s = lam[c] * g2
-                    s = s + var
-                    v = np.float32(np.sqrt(s)) * z[c]
-                    v = v + lam[c] * inv_gain
-                    v = v + m
-                    adu[c] = np.int32(min(max(v, zero), top))
-            else:
-                for c in range(width):
-                    m, var = _stray_pixel(light[c], inv_gain, inv_gain, var_row[c], mean_row[c])
-                    s = lam[c] * g2
-                    s = s + var
-                    v = np.float32(np.sqrt(s)) * z[c]
-                    v = v + lam[c] * inv_gain
-                    v = v + m
-                    adu[c] = np.int32(min(max(v, zero), top))
+            adu_row = stray_adu[first:first + width]  # empty without a per-pixel stray gain: 1 / gain everywhere
+            for c in range(width):
+                m, var = _stray_pixel(light[c], adu_row[c] if per_pixel else inv_gain, inv_gain, var_row[c], mean_row[c])
+                adu[c] = np.int32(_scene_adu(lam[c], var, m, z[c], g2, inv_gain, top))
         else:
             mean_row, sd_row = mean[first:first + width], sd[first:first + width]
             for c in range(width):
