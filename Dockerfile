@@ -27,7 +27,7 @@ RUN pip install -e ".[all]"
 
 USER starnav
 # The sensor model's compiled kernels (numba), compiled once into the image's cache:
-RUN python -c "from starnav.kernels import warm; assert warm()"
+RUN python -c "from starnav.sensor.warm import warm; assert warm()"
 VOLUME ["/data"]
 # Default: one Cycles shard of 500 pairs, its index from the batch scheduler (0 when unset).
 ENV JOB_COMPLETION_INDEX=0

@@ -3,7 +3,7 @@
     python bench/bench_accuracy.py [--resolution 256] [--samples 16] [--poses 2] [--engines cycles,eevee]
 
 For each engine, renders --poses pairs of the default sky through the real generator
-(8-bit PNG), detects stars with starnav.detect and matches them to the catalogue
+(8-bit PNG), detects stars with starnav.solve.detect and matches them to the catalogue
 projection (isolated, unsaturated stars away from the edge).  Prints the command and
 the machine with the medians over all images.
 """
@@ -19,14 +19,14 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from starnav.config import resolve  # noqa: E402
-from starnav.detect import compare_to_reference  # noqa: E402
-from starnav.generate import run  # noqa: E402
-from starnav.imaging import linear_from_png_pixels  # noqa: E402
-from starnav.machine import describe_machine  # noqa: E402
-from starnav.pngio import read_png  # noqa: E402
-from starnav.poses import sample_pose  # noqa: E402
-from starnav.sky import load_sky  # noqa: E402
+from starnav.options import resolve  # noqa: F401
+from starnav.solve.detect import compare_to_reference  # noqa: F401
+from starnav.generate import run  # noqa: F401
+from starnav.io.imaging import linear_from_png_pixels  # noqa: F401
+from starnav.machine import describe_machine  # noqa: F401
+from starnav.io.png import read_png  # noqa: F401
+from starnav.probe.poses import sample_pose  # noqa: F401
+from starnav.sky.stars import load_sky  # noqa: F401
 
 
 def main() -> None:

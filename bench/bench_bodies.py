@@ -19,10 +19,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from starnav.config import resolve  # noqa: E402
-from starnav.observe import observability  # noqa: E402
-from starnav.poses import pose_of  # noqa: E402
-from starnav.sky import load_sky  # noqa: E402
+from starnav.options import resolve  # noqa: F401
+from starnav.observe import observability  # noqa: F401
+from starnav.probe.poses import pose_of  # noqa: F401
+from starnav.sky.stars import load_sky  # noqa: F401
 
 
 def bound_rows(poses: int, sigmas: list[float], resolutions: list[int], rig: str | None = None) -> None:
@@ -33,7 +33,7 @@ def bound_rows(poses: int, sigmas: list[float], resolutions: list[int], rig: str
         config = resolve({"preset": "solar", "resolution": res, **extra})
         sky = load_sky(config)
         if names is None:
-            from starnav.rigs import load_rig
+            from starnav.geometry.rigs import load_rig
 
             names = [c.name for c in load_rig(config.rig, config.resolution, config.fov_deg).cameras]
             print(f"rig: {config.rig}")
@@ -52,7 +52,7 @@ def bound_rows(poses: int, sigmas: list[float], resolutions: list[int], rig: str
 
 def render_seconds(n: int, resolution: int = 512, rig: str | None = None) -> None:
     """Seconds per sample (all the rig's cameras) of the solar preset, with and without bodies."""
-    from starnav.reference import ReferenceRenderer
+    from starnav.render.reference import ReferenceRenderer
 
     for bodies in ("all", "none"):
         config = resolve({"preset": "solar", "resolution": resolution, "bodies": bodies, **({"rig": rig} if rig else {})})

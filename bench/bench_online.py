@@ -6,7 +6,7 @@ Online loader: samples/s of `trainer.online.OnlineDataset` through a DataLoader 
 for renders at 128 and 256 px, and at 512 px pooled to 128/256; training: samples/s of one
 Adam step of ResNet-18 (paper stem) and coord_resnet18 at that input, batch 12.  Training waits
 on rendering only where the loader is slower than the step.  Star lists: detection of both
-512 px cameras (starnav.detect.detect_stars) plus the network's forward pass, per sample,
+512 px cameras (starnav.solve.detect.detect_stars) plus the network's forward pass, per sample,
 beside the CNNs' forward pass per sample.
 """
 
@@ -95,7 +95,7 @@ def main(argv: list[str] | None = None) -> int:
         results.append({"render": render, "size": size, "loader": rates, "resnet18": r18, "coord_resnet18": c18})
         table.append(f"| {render} | {size} | {rates[0]:.0f} / {rates[1]:.0f} / {rates[2]:.0f} | {r18:.1f} | {c18:.1f} | {waits} |")
 
-    from starnav.poses import sample_pose
+    from starnav.probe.poses import sample_pose
     from trainer.stars import pair_tables
 
     cfg = parse_online("--resolution 512")

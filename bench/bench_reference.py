@@ -36,7 +36,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from catalogs import load_catalog  # noqa: E402
-from starnav.machine import describe_machine  # noqa: E402
+from starnav.machine import describe_machine  # noqa: F401
 
 DEFAULT_BASELINE = "f57442e"
 
@@ -46,7 +46,7 @@ sys.path.insert(0, sys.argv[1])
 from starnav.config import resolve
 from starnav.generate import run
 try:
-    from starnav.pngio import DEFLATE
+    from starnav.io.png import DEFLATE
 except ImportError:
     DEFLATE = "zlib"
 out = tempfile.mkdtemp(prefix="starnav-bench-")

@@ -27,7 +27,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from starnav.machine import describe_machine  # noqa: E402
+from starnav.machine import describe_machine  # noqa: F401
 
 
 def cpu_seconds() -> float:
@@ -37,10 +37,10 @@ def cpu_seconds() -> float:
 
 def worker(engine: str, n: int, resolution: int, samples: int, image: str | None) -> dict:
     """Runs in the child process: build one renderer, render warm-up + n pairs, return figures."""
-    from starnav.config import resolve
+    from starnav.options import resolve
     from starnav.generate import make_renderer
-    from starnav.poses import sample_pose
-    from starnav.sky import load_sky
+    from starnav.probe.poses import sample_pose
+    from starnav.sky.stars import load_sky
 
     config = resolve({"engine": engine, "resolution": resolution, "samples": samples})
     sky = load_sky(config)
@@ -69,8 +69,8 @@ def combine(top: Path, bottom: Path, final: Path) -> None:
     """Write top above bottom, separated by a grey line, as one PNG."""
     import numpy as np
 
-    from starnav.dataset import atomic_file
-    from starnav.pngio import read_png, write_png
+    from starnav.io.atomic import atomic_file
+    from starnav.io.png import read_png, write_png
 
     a, b = read_png(top)[..., :3], read_png(bottom)[..., :3]
     sep = np.full((4, a.shape[1], 3), 96, dtype=a.dtype)

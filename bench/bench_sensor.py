@@ -12,12 +12,12 @@ the same command with ``--sensor ideal`` (setup, rendering, PNG encoding and wri
 what its frames need: the ideal run RGB, the sensor runs one luminance plane (monochrome sensors).
 Every run() includes its own setup (catalogue, renderer); the sensor's per-process caches
 (fixed patterns, background maps, the normal table) are warm after the first repeat.
-``--kernels on,off`` times the sensor frames with the compiled kernels (``starnav.kernels``, numba;
-the README install's) and with numpy's passes, in the same repeats.  ``--deflate`` names the PNG deflate backends to time (``starnav.pngio.set_deflate``; default
+``--kernels on,off`` times the sensor frames with the compiled kernels (``starnav.sensor.kernels``, numba;
+the README install's) and with numpy's passes, in the same repeats.  ``--deflate`` names the PNG deflate backends to time (``starnav.io.png.set_deflate``; default
 ``auto``, the fastest installed: isal with the README's install), each with its own ideal
 baseline, all interleaved in the same repeats (the last column: each repeat's run over that
 repeat's baseline run, paired, its median and quartiles over the repeats); ``--strategies rle,huffman`` times each sensor's
-frames under both deflate strategies (``starnav.sensor_render.NOISY_DEFLATE``; huffman is the
+frames under both deflate strategies (``starnav.sensor.render.NOISY_DEFLATE``; huffman is the
 product's).
 """
 
@@ -34,9 +34,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from starnav.config import resolve  # noqa: E402
-from starnav.generate import run  # noqa: E402
-from starnav.machine import describe_machine  # noqa: E402
+from starnav.options import resolve  # noqa: F401
+from starnav.generate import run  # noqa: F401
+from starnav.machine import describe_machine  # noqa: F401
 
 
 def time_sensor(sensor: str, n: int, resolution: int) -> float:
@@ -59,11 +59,11 @@ def picture(path: Path, resolution: int = 512) -> None:
     import matplotlib.pyplot as plt
     import numpy as np
 
-    from starnav.poses import sample_pose
-    from starnav.reference import ReferenceRenderer
-    from starnav.sensor import BUILTIN, calibrated_linear
-    from starnav.sensor_render import sensor_frame
-    from starnav.sky import load_sky
+    from starnav.probe.poses import sample_pose
+    from starnav.render.reference import ReferenceRenderer
+    from starnav.sensor.model import BUILTIN, calibrated_linear
+    from starnav.sensor.render import sensor_frame
+    from starnav.sky.stars import load_sky
 
     fig, axes = plt.subplots(1, 3, figsize=(12, 4.3))
     pose = sample_pose(0, 0)
@@ -97,24 +97,25 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--strategies", default="huffman",
                    help="comma-separated deflate strategies of the sensor frames (rle, huffman; isal ignores them)")
     p.add_argument("--kernels", default="on",
-                   help="comma-separated: on (starnav.kernels compiled, the README install's), off (numpy), or both")
+                   help="comma-separated: on (starnav.sensor.kernels compiled, the README install's), off (numpy), or both")
     p.add_argument("--image", type=Path, default=None, help="draw docs/images/sensors.png instead")
     a = p.parse_args(argv)
     if a.image is not None:
         picture(a.image)
         return 0
-    from starnav import pngio, sensor_render
+    from starnav.io import png as pngio
+    from starnav.sensor import render as sensor_render
 
     strategies = a.strategies.split(",")
     bad = [name for name in strategies if name not in pngio.STRATEGIES]
     if bad:
         p.error(f"--strategies: {bad[0]!r} is not one of {', '.join(pngio.STRATEGIES)}")
-    from starnav import kernels
+    from starnav import jit
 
     modes = a.kernels.split(",")
     if any(m not in ("on", "off") for m in modes):
         p.error(f"--kernels: expected on, off or on,off, got {a.kernels!r}")
-    if "on" in modes and not kernels.set_enabled(True):
+    if "on" in modes and not jit.set_enabled(True):
         p.error("--kernels on: numba is not installed (pip install -e '.[fast]')")
     sensors = []  # (row label, sensor, strategy of its noisy frames, compiled kernels on)
     for name in a.sensors.split(","):
@@ -137,12 +138,12 @@ def main(argv: list[str] | None = None) -> int:
                 pngio.set_deflate(b)
                 for label, name, strategy, compiled in sensors:
                     sensor_render.NOISY_DEFLATE = strategy
-                    kernels.set_enabled(compiled)
+                    jit.set_enabled(compiled)
                     times[(b, label)].append(time_sensor(name, a.n, a.resolution))
     finally:
         pngio.set_deflate("auto")
         sensor_render.NOISY_DEFLATE = default_strategy
-        kernels.set_enabled(None)
+        jit.set_enabled(None)
     load_after = _load()
     print(f"command: python bench/bench_sensor.py --n {a.n} --resolution {a.resolution} --repeats {a.repeats}"
           + ("" if a.sensors == "ideal,startracker,cheap" else f" --sensors {a.sensors}")

@@ -10,7 +10,7 @@ This measures, in one process and side by side:
   bits a pixel from numpy's bit generators (``random_raw``: PCG64, the generator's, and the
   faster SFC64), and one table look-up from those bits to an 8-bit code;
 - encoding a noisy 8-bit frame (``png_from_codes``), which replaces the ideal PNG (timed too);
-- with numba installed, the compiled passes (``starnav.kernels``): the SplitMix64 bits, the
+- with numba installed, the compiled passes (``starnav.sensor.kernels``): the SplitMix64 bits, the
   background's codes, the Huffman-only PNG, and the star tracker's whole sensor model
   (``sensor_frame`` on the generator's lit pixels) and PNG per frame, that PNG also on the
   stdlib's zlib and on ISA-L (with their mean sizes);
@@ -42,8 +42,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from starnav.config import resolve  # noqa: E402
-from starnav.machine import describe_machine  # noqa: E402
+from starnav.options import resolve  # noqa: F401
+from starnav.machine import describe_machine  # noqa: F401
 
 
 def best_ms(fn, n: int, repeats: int) -> float:
@@ -59,15 +59,15 @@ def best_ms(fn, n: int, repeats: int) -> float:
 
 def _sparse(renderer, pose, camera, leave_out=None):
     """The camera's linear luminance as the generator hands it to the sensor model (its lit pixels; ``leave_out``: missing stars)."""
-    from starnav.sensor_render import _luminance_and_support
+    from starnav.sensor.render import _luminance_and_support
 
     return _luminance_and_support(renderer, pose, camera, renderer.config, sparse=True, leave_out=leave_out)[0]
 
 
 def _zlib_png(codes: np.ndarray) -> bytes:
     """png_from_codes on the stdlib's zlib (Z_HUFFMAN_ONLY), whatever backend is installed."""
-    from starnav import pngio
-    from starnav.sensor_render import png_from_codes
+    from starnav.io import png as pngio
+    from starnav.sensor.render import png_from_codes
 
     previous = pngio.DEFLATE
     pngio.set_deflate("zlib")
@@ -79,14 +79,14 @@ def _zlib_png(codes: np.ndarray) -> bytes:
 
 def _isal_png(codes: np.ndarray) -> bytes:
     """png_from_codes on ISA-L's own deflate (level 1), as without numba: the compiled Huffman encoder off."""
-    from starnav import kernels
-    from starnav.sensor_render import png_from_codes
+    from starnav import jit
+    from starnav.sensor.render import png_from_codes
 
-    kernels.set_enabled(False)
+    jit.set_enabled(False)
     try:
         return png_from_codes(codes)
     finally:
-        kernels.set_enabled(True)
+        jit.set_enabled(True)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -96,13 +96,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--resolution", type=int, default=512)
     p.add_argument("--repeats", type=int, default=5)
     a = p.parse_args(argv)
-    from starnav import kernels, pngio
-    from starnav.poses import pose_of
-    from starnav.reference import ReferenceRenderer
-    from starnav.sensor import (BUILTIN, SENSOR_STREAM, clamped_normal_table, convolve_lit, convolve_sparse, frame_rng, psf_kernel,
-                                stray_factors, tap_arrays)
-    from starnav.sensor_render import develop_table, missing_stars, png_from_codes, sensor_frame
-    from starnav.sky import load_sky
+    from starnav import jit
+    from starnav.sensor import kernels
+    from starnav.io import png as pngio
+    from starnav.probe.poses import pose_of
+    from starnav.render.reference import ReferenceRenderer
+    from starnav.sensor.model import BUILTIN, SENSOR_STREAM, clamped_normal_table, convolve_lit, convolve_sparse, frame_rng, psf_kernel, stray_factors, tap_arrays
+    from starnav.sensor.render import develop_table, missing_stars, png_from_codes, sensor_frame
+    from starnav.sky.stars import load_sky
 
     load_before = os.getloadavg()
     config = resolve({"n": a.n, "resolution": a.resolution, "out": "unused"})
@@ -139,7 +140,7 @@ def main(argv: list[str] | None = None) -> int:
     def sensor_png(i: int) -> None:
         png_from_codes(frames[i])
 
-    compiled = kernels.set_enabled(True)
+    compiled = jit.set_enabled(True)
     rows = {
         "ideal frame (render_lit + png_from_lit)": ideal,
         "  of which the ideal PNG (png_from_lit)": ideal_png,

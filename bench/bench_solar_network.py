@@ -8,7 +8,7 @@ auto = rot6d), once without and once with `--time-input`, each under `--time-lim
 on the test split (`starnav eval --split test`) and compares the position RMSE with the mean
 baseline (the goal of issue 12: position RMSE <= 0.5 x baseline).
 
-It also says what the test images hold (from the labels and `starnav.bodies`: how often the Sun is
+It also says what the test images hold (from the labels and `starnav.sky.bodies`: how often the Sun is
 in a camera, how many planets and the Moon are drawn) and splits each arm's position error by
 whether the Sun is in view.
 
@@ -34,7 +34,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from starnav.machine import describe_machine  # noqa: E402
+from starnav.machine import describe_machine  # noqa: F401
 
 from bench_fullpose import sh  # noqa: E402  (bench/ is on sys.path when this runs as a script)
 
@@ -55,14 +55,15 @@ def load() -> str:
 def test_views(data: Path) -> dict[int, dict]:
     """Per test sample: Sun in an image (its camera blinded), and the Moon and planets drawn, brighter than the mag limit.
 
-    From the labels and the product's own body geometry (`starnav.bodies.body_view` / `camera_bodies`,
+    From the labels and the product's own body geometry (`starnav.sky.bodies.body_view` / `camera_bodies`,
     what the reference renderer draws); bodies in a blinded camera are counted apart (the glare covers them).
     """
-    from starnav.bodies import body_view, camera_bodies, sun_in_view
-    from starnav.rigs import load_rig
-    from starnav.solve_dataset import _pose, solver_for
-    from starnav.split import assign
-    from starnav.validate import check_dataset
+    from starnav.sky.bodies import body_view, sun_in_view
+    from starnav.render.bodies import camera_bodies
+    from starnav.geometry.rigs import load_rig
+    from starnav.solve.dataset import _pose, solver_for
+    from starnav.data.split import assign
+    from starnav.data.check import check_dataset
 
     check = check_dataset(data, decode=False)
     config, _ = solver_for(check.config, data)
@@ -214,7 +215,7 @@ def markdown(res: dict) -> str:
     freq = ", ".join(f"{k} {100 * v / vs['n_test']:.0f}%" for k, v in vs["clear_body_frequency"].items())
     dist = ", ".join(f"{k}: {100 * v:.0f}%" for k, v in vs["clear_bodies_fraction"].items())
     lines += [
-        "", "What the test images hold (labels and `starnav.bodies`' geometry, what the reference renderer draws):", "",
+        "", "What the test images hold (labels and `starnav.sky.bodies`' geometry, what the reference renderer draws):", "",
         f"- The Sun is in a camera's field (that camera flagged `sun_in_view_*` and blinded by glare) in "
         f"{100 * vs['sun_in_view_fraction']:.0f}% of the test samples (its disc drawn in {100 * vs['sun_drawn_fraction']:.0f}%); "
         f"median distance to the Sun {vs['sun_distance_1e6km_median']:.0f} × 10⁶ km.",

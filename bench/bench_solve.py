@@ -13,7 +13,7 @@ process may run on and the load average.
 ``--cpu N`` pins the benchmark (and its subprocesses) to logical CPU N, like
 ``taskset -c N``.  ``--baseline REV`` adds a side-by-side speed comparison on the
 default-preset reference dataset: the starnav package of git revision REV
-(extracted with ``git archive``; with ``--baseline-only starnav/detect.py`` the working
+(extracted with ``git archive``; with ``--baseline-only starnav/solve/detect.py`` the working
 tree with just that file from REV) and the working tree's solve the same pairs, each
 in a fresh subprocess, alternating, ``--repeat`` times; it prints each one's
 accuracy and its best and median pairs/s (other jobs on a shared machine only
@@ -35,10 +35,10 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from starnav.config import resolve  # noqa: E402
-from starnav.generate import run as generate  # noqa: E402
-from starnav.machine import describe_machine  # noqa: E402
-from starnav.solve_dataset import build_parser, run as solve  # noqa: E402
+from starnav.options import resolve  # noqa: F401
+from starnav.generate import run as generate  # noqa: F401
+from starnav.machine import describe_machine  # noqa: F401
+from starnav.solve.dataset import build_parser, run as solve  # noqa: F401
 
 
 def _dataset(root: Path, n: int, resolution: int, preset: str, engine: str = "reference") -> Path:
@@ -63,7 +63,7 @@ ROOT = Path(__file__).resolve().parents[1]
 _SOLVE_SNIPPET = """
 import json, sys
 sys.path.insert(0, sys.argv[1])
-from starnav.solve_dataset import build_parser, run
+from starnav.solve.dataset import build_parser, run
 args = vars(build_parser("bench").parse_args([sys.argv[2], "--prior", sys.argv[3], "--quiet", "--bound-poses", "100",
                                                "--out", sys.argv[4] + ".csv", "--json", sys.argv[4] + ".json"]))
 s = run(args, log=lambda *_: None)
@@ -81,7 +81,7 @@ def _solve_with(code: Path, data: Path, prior: str, scratch: Path) -> dict:
 def _extract(rev: str, dest: Path, only: list[str]) -> str:
     """The starnav package of git revision ``rev`` under ``dest``; returns the revision's short hash.
 
-    With ``only`` (paths such as ``starnav/detect.py``): the working tree's package with just
+    With ``only`` (paths such as ``starnav/solve/detect.py``): the working tree's package with just
     those files taken from ``rev``, so that the comparison isolates them from other changes.
     """
     short = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", rev], capture_output=True, text=True,
@@ -144,7 +144,7 @@ def main() -> None:
     ap.add_argument("--priors", default="none,labels", help="comma-separated: none (lost in space), labels")
     ap.add_argument("--cpu", type=int, default=None, help="pin to this logical CPU (one core, like taskset -c N)")
     ap.add_argument("--baseline", default=None, help="git revision to compare speed with on the default-preset dataset")
-    ap.add_argument("--baseline-only", default="", help="comma-separated paths (e.g. starnav/detect.py): the baseline "
+    ap.add_argument("--baseline-only", default="", help="comma-separated paths (e.g. starnav/solve/detect.py): the baseline "
                     "is the working tree with only these files from --baseline")
     ap.add_argument("--repeat", type=int, default=3, help="runs per code and prior in the --baseline comparison (>= 1)")
     ap.add_argument("--no-table", action="store_true", help="with --baseline: only the side-by-side comparison")

@@ -9,7 +9,7 @@ cameras left out) at the centroid noise the solver measured.  Prints the command
 one summary row per prior, the breakdown by how many bodies the bound sees, and the poses.
 ``--calibrate`` measures instead the bodies' centroid errors at the true poses by kind of blob
 (unsaturated, saturated by pixel count, blended with another body, crowded by a star), the
-figures behind ``starnav.solve.BODY_SIGMA_SATURATED_PX``.
+figures behind ``starnav.solve.solver.BODY_SIGMA_SATURATED_PX``.
 """
 
 from __future__ import annotations
@@ -26,13 +26,13 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from starnav.config import resolve  # noqa: E402
-from starnav.frames import UNITS_KM  # noqa: E402
-from starnav.generate import run as generate  # noqa: E402
-from starnav.machine import describe_machine  # noqa: E402
-from starnav.observe import general_observability  # noqa: E402
-from starnav.solve_dataset import _label_prior, _pose, solve_samples, solver_for, summarise  # noqa: E402
-from starnav.validate import check_dataset  # noqa: E402
+from starnav.options import resolve  # noqa: F401
+from starnav.geometry.frames import UNITS_KM  # noqa: F401
+from starnav.generate import run as generate  # noqa: F401
+from starnav.machine import describe_machine  # noqa: F401
+from starnav.observe import general_observability  # noqa: F401
+from starnav.solve.dataset import _label_prior, _pose, solve_samples, solver_for, summarise  # noqa: F401
+from starnav.data.check import check_dataset  # noqa: F401
 
 
 def run(n: int, resolution: int, priors: list[str], root: Path, show_poses: bool) -> None:
@@ -91,10 +91,10 @@ def run(n: int, resolution: int, priors: list[str], root: Path, show_poses: bool
 
 def calibrate(n: int, resolution: int, root: Path) -> None:
     """Per-axis centroid errors of the bodies' candidate detections at the true poses, by kind of blob."""
-    from starnav.bodies import body_view
-    from starnav.identify import body_candidates
-    from starnav.posefit import Beacons
-    from starnav.solve import BLEND_PX, CROWD_CONTRAST, CROWD_PX, load_linear
+    from starnav.sky.bodies import body_view
+    from starnav.solve.identify import body_candidates
+    from starnav.solve.fit import Beacons
+    from starnav.solve.solver import BLEND_PX, CROWD_CONTRAST, CROWD_PX, load_linear
 
     data = root / f"solar_{resolution}"
     if not (data / "labels").exists():

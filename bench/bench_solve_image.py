@@ -3,7 +3,7 @@
     python bench/bench_solve_image.py [--n 30] [--fov 20] [--size 1024] [--bits 12] [--k1 0.03] [--seed 0]
                                       [--epoch YEAR] [--render-mag 8]
 
-Renders --n frames of the Hipparcos sky (:mod:`starnav.synthframe`: vignetting,
+Renders --n frames of the Hipparcos sky (:mod:`starnav.render.synthframe`: vignetting,
 sky gradient, photon + read noise, hot pixels, an ADC of --bits, radial
 distortion |k1| <= --k1) at random pointings and rolls; the solvers are told the
 FOV 4% wrong (alternately high and low).
@@ -45,11 +45,11 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from catalogs import at_epoch, expected_star_count, load_catalog  # noqa: E402
-from starnav.detect import detect_stars_robust  # noqa: E402
-from starnav.machine import describe_machine  # noqa: E402
-from starnav.synthframe import FrameSpec, render_frame  # noqa: E402
-from starnav.solve_image import epoch_database  # noqa: E402
-from starnav.tracker import load_database, solve  # noqa: E402
+from starnav.solve.detect import detect_stars_robust  # noqa: F401
+from starnav.machine import describe_machine  # noqa: F401
+from starnav.render.synthframe import FrameSpec, render_frame  # noqa: F401
+from starnav.solve.image import epoch_database  # noqa: F401
+from starnav.solve.tracker import load_database, solve  # noqa: F401
 
 SKY_DEG2 = 4 * math.pi * (180 / math.pi) ** 2
 

@@ -23,7 +23,7 @@ import torch
 
 from starnav.generate import main as generate
 from starnav.machine import describe_machine
-from starnav.validate import load_checked
+from starnav.data.check import load_checked
 from trainer.data import InputSpec, PairDataset
 from trainer.model import build_model
 from trainer.targets import yaw_error_deg

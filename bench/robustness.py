@@ -28,7 +28,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from starnav.machine import describe_machine  # noqa: E402
+from starnav.machine import describe_machine  # noqa: F401
 
 RANDOMIZE = """# drawn per sample around the star tracker
 exposure_s = {loguniform = [0.03, 0.3]}
@@ -103,10 +103,10 @@ def main(argv: list[str] | None = None) -> int:
                 rep = evaluate(run, data, log)
                 nets[(rname, tname)] = {k: rep.get(k) for k in ("yaw_mae_deg", "position_rmse_km", "baseline_yaw_mae_deg", "n")}
     solver = []
-    from starnav.config import resolve
+    from starnav.options import resolve
     from starnav.observe import observability
-    from starnav.sensor_render import star_sigma_for
-    from starnav.sky import load_sky
+    from starnav.sensor.render import star_sigma_for
+    from starnav.sky.stars import load_sky
 
     for exp in [float(x) for x in a.exposures.split(",")]:
         toml = a.out / f"st_{exp:g}.toml"

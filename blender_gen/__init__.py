@@ -1,13 +1,13 @@
 """Blender engines for starnav: the bpy scene (``scene``) and the ``make.py`` entry point.
 
 Importing this package registers the ``cycles`` and ``eevee`` engines with
-:mod:`starnav.engines`; it does not import bpy (``blender_gen.scene`` does, when
+:mod:`starnav.render.engines`; it does not import bpy (``blender_gen.scene`` does, when
 an engine is first used).
 """
 
 from __future__ import annotations
 
-from starnav.engines import register_engine
+from starnav.render.engines import register_engine
 
 BLENDER_ENGINES = ("cycles", "eevee")
 

@@ -35,7 +35,7 @@ def run(argv: list[str] | None = None) -> int:
     if ROOT not in sys.path:
         sys.path.insert(0, ROOT)
     import blender_gen  # noqa: F401  registers the cycles and eevee engines
-    from starnav.generate import main  # stdlib + numpy only: no click, no starnav.cli
+    from starnav.generate import main  # stdlib + numpy only: no click, no starnav.cli.main
 
     return main(script_args(sys.argv if argv is None else argv), prog="make.py", default_engine="cycles")
 

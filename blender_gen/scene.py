@@ -1,6 +1,6 @@
 """The Blender scene: every camera of the probe's rig and the whole sky as one star mesh.
 
-Geometry (all of it from :mod:`starnav.frames` and :mod:`starnav.rigs`, nothing re-derived here):
+Geometry (all of it from :mod:`starnav.geometry.frames` and :mod:`starnav.geometry.rigs`, nothing re-derived here):
 
 * The cameras stay at the world origin.  Before each camera renders, the star mesh's
   vertices move to ``apparent_direction * RENDER_RADIUS``, the directions coming from
@@ -38,7 +38,7 @@ image).  For a moved (distorted) star the cosine is that of its moved direction,
 its image is a round Gaussian of ``s`` px at its distorted pixel, as the
 reference's.
 
-Bodies (``--bodies``; docs/blender_bodies.md): every number comes from :mod:`starnav.bodies`
+Bodies (``--bodies``; docs/blender_bodies.md): every number comes from :mod:`starnav.sky.bodies`
 (``body_view``: directions with light time and aberration, magnitudes, angular radii;
 ``camera_bodies``: which bodies a camera draws, resolved or not, by the reference renderer's rule;
 ``disc_profile``; ``camera_glare``).  Unresolved bodies are vertices of a second mesh through the
@@ -71,12 +71,13 @@ from typing import Any
 
 import numpy as np
 
-from starnav.config import ConfigError, GenConfig
-from starnav.dataset import atomic_file
-from starnav.frames import CameraModel
-from starnav.poses import Pose
-from starnav.rigs import Rig, load_rig
-from starnav.sky import Sky
+from starnav.errors import ConfigError
+from starnav.config import GenConfig
+from starnav.io.atomic import atomic_file
+from starnav.geometry.frames import CameraModel
+from starnav.probe.poses import Pose
+from starnav.geometry.rigs import Rig, load_rig
+from starnav.sky.stars import Sky
 
 RENDER_RADIUS = 100.0
 """Distance (Blender units) at which star emitters are placed around the camera rig."""
@@ -103,7 +104,7 @@ DISC_DISTANCE = 0.5 * RENDER_RADIUS
 """Distance (Blender units) of resolved bodies' emissive spheres."""
 
 DISC_PROFILE_SAMPLES = 1024
-"""Samples of a resolved body's radial profile table (starnav.bodies.disc_profile)."""
+"""Samples of a resolved body's radial profile table (starnav.render.bodies.disc_profile)."""
 
 GLARE_DISTANCE = 0.3 * RENDER_RADIUS
 """Distance (Blender units) of the glare screen: in front of the bodies and stars, which add over it.  (Behind the
@@ -558,12 +559,12 @@ class BlenderRenderer:
         self._format = ext
 
     # ---------------------------------------------------------------- bodies
-    # The Sun, Moon and planets (--bodies): every number from starnav.bodies (directions with light time and
+    # The Sun, Moon and planets (--bodies): every number from starnav.sky.bodies (directions with light time and
     # aberration, magnitudes, angular radii, the disc profile, the glare); here they are only placed.
 
     def _bodies_setup(self, scene: Any) -> None:
         """Body point sources (a second mesh through the stars' node group and material) and the glare world."""
-        from starnav.bodies import body_names
+        from starnav.sky.bodies import body_names
 
         bpy = self.bpy
         n = len(body_names(self.config.bodies))
@@ -578,7 +579,7 @@ class BlenderRenderer:
         mod = obj.modifiers.new("points", "NODES")
         mod.node_group = self.star_object.modifiers["points"].node_group
         self.body_points = obj
-        # The glare: the core's per-pixel image (starnav.bodies.camera_glare) on a transparent screen that fills
+        # The glare: the core's per-pixel image (starnav.render.bodies.camera_glare) on a transparent screen that fills
         # the camera's view, looked up in window coordinates, so each pixel gets exactly its own value; stars and
         # bodies add over it.  (Not the world: Cycles 5.0 showed no world through the stars' transparent quads.)
         mesh = bpy.data.meshes.new(f"{PREFIX}_glare")
@@ -681,8 +682,8 @@ class BlenderRenderer:
         return self._discs[name]
 
     def body_view(self, pose: Pose) -> Any:
-        """starnav.bodies.body_view of the pose (cached per pose)."""
-        from starnav.bodies import body_view
+        """starnav.sky.bodies.body_view of the pose (cached per pose)."""
+        from starnav.sky.bodies import body_view
 
         key = (pose.index, pose.epoch_tdb, pose.x, pose.z, pose.y, pose.velocity)
         if key != self._body_key:
@@ -691,8 +692,8 @@ class BlenderRenderer:
         return self._body_view
 
     def _set_bodies(self, pose: Pose, camera: str, axes: np.ndarray) -> None:
-        """Place the bodies one camera draws (starnav.bodies.camera_bodies) and its glare image."""
-        from starnav.bodies import PixelDirections, camera_bodies, camera_glare, disc_profile
+        """Place the bodies one camera draws (starnav.render.bodies.camera_bodies) and its glare image."""
+        from starnav.render.bodies import PixelDirections, camera_bodies, camera_glare, disc_profile
 
         cam = self.rig.camera(camera)
         sigma = self.sigma(camera)

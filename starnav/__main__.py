@@ -1,5 +1,5 @@
 """`python -m starnav` runs the `starnav` command."""
 
-from starnav.cli import main
+from starnav.cli.main import main
 
 main()

@@ -2,7 +2,7 @@
 
 For a configuration and sampled poses, the Jacobian of every visible star's pixel
 position (both cameras) with respect to (x, z, yaw) is taken by central
-differences of :func:`starnav.frames.project` (the renderers' own geometry).
+differences of :func:`starnav.geometry.frames.project` (the renderers' own geometry).
 With centroid noise sigma px on each coordinate, the Fisher information is
 ``J^T J / sigma^2`` and the bound on each parameter's standard deviation is the
 square root of the diagonal of its inverse.
@@ -19,10 +19,11 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from starnav.config import ConfigError, GenConfig
-from starnav.frames import CAMERAS, UNITS_KM, project
-from starnav.poses import Pose, pose_of
-from starnav.sky import Sky
+from starnav.errors import ConfigError
+from starnav.config import GenConfig
+from starnav.geometry.frames import CAMERAS, UNITS_KM, project
+from starnav.probe.poses import Pose, pose_of
+from starnav.sky.stars import Sky
 
 POSITION_STEP = 0.5
 """Finite-difference half-step for x and z in 1e6 km (motion is linear over far larger steps)."""
@@ -57,7 +58,7 @@ def pose_observability(sky: Sky, pose: Pose, config: GenConfig, sigma_px: float,
     """Visible stars, mean pixel motion and the Cramer-Rao bound for one pose.
 
     ``star_sigma``: optional per-catalogue-star centroid sigma in px (inf: not detected), e.g.
-    from a sensor's SNR (:func:`starnav.sensor_render.star_sigma_for`); it replaces ``sigma_px``.
+    from a sensor's SNR (:func:`starnav.sensor.render.star_sigma_for`); it replaces ``sigma_px``.
     """
     base = _pixels(sky, pose, config)
     masks = [inside for _, inside in base]
@@ -102,11 +103,11 @@ def general_observability(sky: Sky, pose: Pose, config: GenConfig, sigma_px: flo
     configuration has aberration on and the pose a velocity.  Attitude perturbations are
     ``R = R0 exp([d]x)`` with ``d`` in the body frame; the bounds come back in km, arcsec
     and km/s.  ``star_sigma``: optional per-catalogue-star centroid sigma in px (a sensor's,
-    :func:`starnav.sensor_render.star_sigma_for`: each camera's own PSF and vignetting at the
+    :func:`starnav.sensor.render.star_sigma_for`: each camera's own PSF and vignetting at the
     star's pixel); it replaces ``sigma_px`` for the stars (inf: not detected, no information).
     """
-    from starnav.frames import aberrate, apparent_directions, rotation_vector_matrix
-    from starnav.rigs import load_rig
+    from starnav.geometry.frames import aberrate, apparent_directions, rotation_vector_matrix
+    from starnav.geometry.rigs import load_rig
 
     rig = load_rig(config.rig, config.resolution, config.fov_deg)
     with_velocity = bool(config.aberration and pose.velocity is not None)
@@ -123,7 +124,7 @@ def general_observability(sky: Sky, pose: Pose, config: GenConfig, sigma_px: flo
     masks = [cam.project(sky.directions_from(p0, v0), r0)[2] for cam in rig.cameras]
     bodies = None
     if config.bodies != "none" and pose.epoch_tdb is not None:  # the Sun, Moon and planets as beacons
-        from starnav.bodies import beacons
+        from starnav.sky.bodies import beacons
 
         bodies = beacons(config, pose, rig.cameras, v0)
         masks = [m & (not off) for m, off in zip(masks, bodies.blinded)]  # a camera that sees the Sun is blinded
@@ -294,9 +295,9 @@ def format_table(result: dict[str, Any]) -> str:
 def main(argv: Sequence[str] | None = None, prog: str = "starnav observe") -> int:
     """Command line: the generator's options plus --sigma, --poses, --json."""
     from catalogs import CatalogError
-    from starnav.config import resolve
-    from starnav.generate import UsageError, build_parser
-    from starnav.sky import load_sky
+    from starnav.options import resolve
+    from starnav.options import UsageError, build_parser
+    from starnav.sky.stars import load_sky
 
     parser = build_parser(prog)
     parser.description = "Observability of the probe pose from star images: pixel motion and the Cramer-Rao bound."
@@ -311,7 +312,7 @@ def main(argv: Sequence[str] | None = None, prog: str = "starnav observe") -> in
         if poses <= 0:
             raise ConfigError(f"--poses must be positive, got {poses}")
         config = resolve(args)
-        from starnav.sensor_render import star_sigma_for
+        from starnav.sensor.render import star_sigma_for
 
         sky = load_sky(config)
         star_sigma = star_sigma_for(config, sky)  # --sensor: each star's centroid sigma from its SNR

@@ -19,9 +19,9 @@ import pytest  # noqa: E402
 
 @pytest.fixture(params=[False, True], ids=["numpy", "compiled"])
 def kernel_mode(request):
-    """Runs a test with starnav.kernels off (numpy) and on (numba); numba is part of the [all] install, so its absence fails."""
-    from starnav import kernels
+    """Runs a test with starnav.sensor.kernels off (numpy) and on (numba); numba is part of the [all] install, so its absence fails."""
+    from starnav import jit
 
-    assert kernels.set_enabled(request.param) is request.param, "numba is not installed (pip install -e '.[all]')"
+    assert jit.set_enabled(request.param) is request.param, "numba is not installed (pip install -e '.[all]')"
     yield request.param
-    kernels.set_enabled(None)
+    jit.set_enabled(None)

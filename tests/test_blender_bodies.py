@@ -1,7 +1,7 @@
 """Cycles and EEVEE render the Sun, the Moon and the planets as the reference renderer does (issue 12, item 3).
 
 Real pip-bpy renders of a 48 x 40, 6 degree camera (fx = 458 px), 8 samples, at 2030-01-01 TDB, with the
-attitude chosen from the core's own body directions (``starnav.bodies.body_view``, light time included):
+attitude chosen from the core's own body directions (``starnav.sky.bodies.body_view``, light time included):
 
 * Jupiter from 3.6e6 km beyond the Earth: an unresolved point (0.036 px radius) about 6 px right and 4 px
   down of the centre: the centroid of each engine's EXR must lie within 0.25 px of the reference's;
@@ -32,15 +32,16 @@ import pytest
 
 import bpy  # noqa: F401  (the render extra: missing bpy is a failure, not a skip)
 
-from starnav.bodies import body_view, camera_bodies, camera_glare, heliocentric_positions, sun_in_view
-from starnav.config import resolve
-from starnav.frames import matrix_to_quaternion
+from starnav.sky.bodies import body_view, heliocentric_positions, sun_in_view
+from starnav.render.bodies import camera_bodies, camera_glare
+from starnav.options import resolve
+from starnav.geometry.frames import matrix_to_quaternion
 from starnav.generate import run
-from starnav.imaging import linear_from_png_pixels, read_exr
-from starnav.pngio import read_png
-from starnav.poses import Pose
-from starnav.reference import ReferenceRenderer
-from starnav.sky import load_sky
+from starnav.io.imaging import linear_from_png_pixels, read_exr
+from starnav.io.png import read_png
+from starnav.probe.poses import Pose
+from starnav.render.reference import ReferenceRenderer
+from starnav.sky.stars import load_sky
 
 EPOCH = "2030-01-01T00:00:00.000000"
 RIG = """name = "narrow"

@@ -22,15 +22,16 @@ import pytest
 
 import bpy  # noqa: F401  (the render extra: missing bpy is a failure, not a skip)
 
-from starnav.config import ConfigError, resolve
-from starnav.detect import detect_stars, match, triangle_orientation
-from starnav.imaging import linear_from_png_pixels, read_exr
-from starnav.pngio import read_png
-from starnav.poses import Pose, pose_of
-from starnav.reference import ReferenceRenderer
-from starnav.rigs import load_rig
-from starnav.sky import Sky, load_sky
-from starnav.validate import check_dataset
+from starnav.errors import ConfigError
+from starnav.options import resolve
+from starnav.solve.detect import detect_stars, match, triangle_orientation
+from starnav.io.imaging import linear_from_png_pixels, read_exr
+from starnav.io.png import read_png
+from starnav.probe.poses import Pose, pose_of
+from starnav.render.reference import ReferenceRenderer
+from starnav.geometry.rigs import load_rig
+from starnav.sky.stars import Sky, load_sky
+from starnav.data.check import check_dataset
 
 REPO = Path(__file__).resolve().parents[1]
 MAKE = REPO / "blender_gen" / "make.py"

@@ -7,7 +7,7 @@ import pytest
 
 from catalogs import load_catalog
 from catalogs.hipparcos import propagate
-from starnav.frames import ecliptic_lonlat, star_unit_vectors
+from starnav.geometry.frames import ecliptic_lonlat, star_unit_vectors
 
 # SIMBAD, ICRS, epoch J2000 (Hipparcos new reduction propagated): HIP -> (RA h m s, Dec d m s).
 SIMBAD = {

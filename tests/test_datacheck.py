@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from starnav.pngio import write_png
+from starnav.io.png import write_png
 
 REPO = Path(__file__).resolve().parents[1]
 

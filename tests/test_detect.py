@@ -5,17 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from starnav.detect import (
-    detect_stars,
-    grow_labels,
-    isolated,
-    label_components,
-    match,
-    rankdata,
-    spearman,
-    triangle_orientation,
-)
-from starnav.reference import splat
+from starnav.solve.detect import detect_stars, grow_labels, isolated, label_components, match, rankdata, spearman, triangle_orientation
+from starnav.render.psf import splat
 
 
 def image_of(col, row, flux, w=96, sigma=0.8):
@@ -123,7 +114,7 @@ def test_detect_stars_robust_rejects_hot_pixels_and_follows_the_background() -> 
     """12-bit data on a steep gradient: Gaussian stars are found to 0.15 px, single hot pixels are not stars.
 
     The faintest star has a matched-filter SNR of ~45, so its centroid scatter is ~0.04 px per axis."""
-    from starnav.detect import detect_stars_robust
+    from starnav.solve.detect import detect_stars_robust
 
     rng = np.random.default_rng(3)
     w = 256
@@ -146,7 +137,7 @@ def test_detect_stars_robust_rejects_hot_pixels_and_follows_the_background() -> 
 
 
 def test_detect_stars_robust_blank_and_tiny_frames() -> None:
-    from starnav.detect import detect_stars_robust
+    from starnav.solve.detect import detect_stars_robust
 
     assert len(detect_stars_robust(np.zeros((100, 120), dtype=np.uint8))) == 0
     assert len(detect_stars_robust(np.full((64, 64, 3), 200, dtype=np.uint16))) == 0

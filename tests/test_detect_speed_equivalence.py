@@ -13,23 +13,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from starnav.config import resolve
-from starnav.detect import (
-    DEFAULT_THRESHOLD,
-    SATURATION,
-    Detections,
-    background_level,
-    deblend,
-    detect_stars,
-    grow_labels,
-    label_components,
-    _label_sparse,
-    luminance,
-)
-from starnav.imaging import linear_from_png_pixels
-from starnav.poses import sample_pose
-from starnav.reference import ReferenceRenderer
-from starnav.sky import load_sky
+from starnav.options import resolve
+from starnav.solve.detect import DEFAULT_THRESHOLD, SATURATION, Detections, background_level, deblend, detect_stars, grow_labels, label_components, _label_sparse, luminance
+from starnav.io.imaging import linear_from_png_pixels
+from starnav.probe.poses import sample_pose
+from starnav.render.reference import ReferenceRenderer
+from starnav.sky.stars import load_sky
 
 
 def _detect_stars_dense(image, threshold=None, nsigma=5.0, min_pixels=1, grow=1, connectivity=8, split=True) -> Detections:
@@ -194,7 +183,7 @@ def test_run_labelling_numbers_components_as_scipy(connectivity) -> None:
 
 
 def test_frame_beyond_the_label_rounds_falls_back_to_dense_labelling(renders, monkeypatch) -> None:
-    import starnav.detect as detect
+    import starnav.solve.detect as detect
 
     img = renders[3]
     pix = np.flatnonzero(luminance(img) > DEFAULT_THRESHOLD)

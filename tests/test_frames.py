@@ -9,7 +9,7 @@ import pytest
 from astropy import units as u
 from astropy.coordinates import BarycentricMeanEcliptic, SkyCoord
 
-from starnav import frames
+from starnav.geometry import frames
 
 W, FOV = 512, 60.0
 F = (W / 2) / math.tan(math.radians(FOV / 2))
@@ -101,7 +101,7 @@ def _triple(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> float:
 def test_star_triangles_keep_their_handedness(camera: str, names: list[str]) -> None:
     """Seen from inside the sky, an unmirrored image (x right, y up) has orientation -sign(u1 . (u2 x u3)).
 
-    The triple product is computed by astropy in ICRS Cartesian axes, independent of starnav.frames.
+    The triple product is computed by astropy in ICRS Cartesian axes, independent of starnav.geometry.frames.
     """
     icrs = [SkyCoord(ra=NEAR_NEP.get(n, NEAR_SEP.get(n))[0] * u.deg, dec=NEAR_NEP.get(n, NEAR_SEP.get(n))[1] * u.deg).cartesian.xyz.value for n in names]
     expected = -np.sign(_triple(*icrs))

@@ -14,8 +14,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from starnav.dataset import LABEL_COLUMNS
-from starnav.pngio import read_png
+from starnav.data.layout import LABEL_COLUMNS
+from starnav.io.png import read_png
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -156,7 +156,7 @@ def test_unwritable_output_is_one_line(tmp_path: Path) -> None:
 
 
 def test_png16_and_exr_outputs_agree(tmp_path: Path) -> None:
-    from starnav.imaging import linear_from_png_pixels, read_exr
+    from starnav.io.imaging import linear_from_png_pixels, read_exr
 
     d = tmp_path / "d"
     gen("--n", "1", "--out", str(d), "--resolution", "64", "--png16", "--exr", "--quiet")

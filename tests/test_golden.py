@@ -29,7 +29,7 @@ CASES: dict[str, list[str]] = {
 def capture(case: str, out: Path) -> dict:
     """Generate one case into ``out``; the labels CSV's text and each image's decoded-pixel SHA-256."""
     from starnav.generate import main as generate
-    from starnav.pngio import read_png
+    from starnav.io.png import read_png
 
     assert generate(CASES[case] + ["--out", str(out), "--quiet"]) == 0
     labels = "".join(p.read_text() for p in sorted((out / "labels").glob("*.csv")))

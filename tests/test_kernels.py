@@ -1,4 +1,4 @@
-"""starnav.kernels: the compiled passes give numpy's frames bit for bit; the Huffman-only deflate is a valid, optimal code."""
+"""starnav.sensor.kernels: the compiled passes give numpy's frames bit for bit; the Huffman-only deflate is a valid, optimal code."""
 
 from __future__ import annotations
 
@@ -15,14 +15,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from starnav import kernels, pngio
-from starnav.config import resolve
-from starnav.poses import sample_pose
-from starnav.reference import ReferenceRenderer
-from starnav.sensor import (BUILTIN, TAIL_SLOTS, SeparableStray, SparseImage, apply_sensor, clamped_normal_table, cosmic_tracks,
-                            fixed_patterns, frame_rng, normal_bins, splitmix_words)
-from starnav.sensor_render import LUMA, develop_table, sensor_frame
-from starnav.sky import load_sky
+from starnav import jit
+
+from starnav.io import deflate
+from starnav.sensor import kernels
+from starnav.io import png as pngio
+from starnav.options import resolve
+from starnav.probe.poses import sample_pose
+from starnav.render.reference import ReferenceRenderer
+from starnav.sensor.model import BUILTIN, TAIL_SLOTS, SeparableStray, SparseImage, apply_sensor, clamped_normal_table, cosmic_tracks, fixed_patterns, frame_rng, normal_bins, splitmix_words
+from starnav.io.imaging import LUMA
+from starnav.sensor.render import develop_table, sensor_frame
+from starnav.sky.stars import load_sky
 
 MASK64 = (1 << 64) - 1
 
@@ -55,11 +59,11 @@ def test_normal_bins_are_uniform_and_the_same_either_way():
     n = 1 << 22
     bins = {}
     for on in (False, True):
-        assert kernels.set_enabled(on) is on
+        assert jit.set_enabled(on) is on
         try:
             bins[on] = normal_bins(np.random.default_rng(5), n)
         finally:
-            kernels.set_enabled(None)
+            jit.set_enabled(None)
     assert np.array_equal(bins[False], bins[True])
     key = int(np.random.default_rng(5).bit_generator.random_raw())
     words = np.array(splitmix64_reference(key, 3), dtype=np.uint64)
@@ -107,13 +111,13 @@ def test_compiled_frames_equal_numpy_frames(name, developed):
         lum[lit] = at
         frames = []
         for on in (False, True):
-            assert kernels.set_enabled(on) is on
+            assert jit.set_enabled(on) is on
             try:
                 frames.append(sensor_frame(lum.reshape(256, 256), config, sensor, pose, "top", renderer.sky, (lit, at), develop))
                 sparse = SparseImage((256, 256), np.asarray(lit, dtype=np.int64), at)  # the generator's input: lit pixels only
                 frames.append(sensor_frame(sparse, config, sensor, pose, "top", renderer.sky, None, develop))
             finally:
-                kernels.set_enabled(None)
+                jit.set_enabled(None)
         assert all(f.dtype == (np.uint8 if developed else np.uint16) for f in frames)
         for other in frames[1:]:
             assert np.array_equal(frames[0], other), (name, index, np.count_nonzero(frames[0] != other))
@@ -135,12 +139,12 @@ def test_optics_psf_frames_lit_on_most_pixels_equal_numpy_frames(developed):
     pose = sample_pose(config.seed, 0)
     frames = []
     for on in (False, True):
-        assert kernels.set_enabled(on) is on
+        assert jit.set_enabled(on) is on
         try:
             frames.append(sensor_frame(sparse, config, sensor, pose, "top", None, None, develop))
             frames.append(sensor_frame(sparse.dense(), config, sensor, pose, "top", None, None, develop))
         finally:
-            kernels.set_enabled(None)
+            jit.set_enabled(None)
     for other in frames[1:]:
         assert np.array_equal(frames[0], other), np.count_nonzero(frames[0] != other)
     full_scale = sensor.adc_max if develop is None else develop[sensor.adc_max]
@@ -152,12 +156,12 @@ def test_compiled_frames_equal_numpy_frames_where_pixels_clip_at_full_scale():
     sensor = dataclasses.replace(BUILTIN["startracker"], bias_adu=4090.0, column_offset_adu=0.0)
     frames = []
     for on in (False, True):
-        assert kernels.set_enabled(on) is on
+        assert jit.set_enabled(on) is on
         try:
             rng = frame_rng(7, 0, "top")
             frames.append(apply_sensor(np.zeros((256, 256), np.float32), sensor, 3.0, 60.0, rng, fixed_patterns(7, "top", 256)))
         finally:
-            kernels.set_enabled(None)
+            jit.set_enabled(None)
     assert frames[0].max() == sensor.adc_max  # the clipped pixels are there
     assert np.array_equal(frames[0], frames[1])
 
@@ -182,12 +186,12 @@ def test_lit_pixels_under_cosmic_rays_and_blooming_equal_numpy_frames(developed,
         pose = sample_pose(config.seed, index)
         frames = []
         for on in (False, True):
-            assert kernels.set_enabled(on) is on
+            assert jit.set_enabled(on) is on
             try:
                 frames.append(sensor_frame(SparseImage((w, w), lit.astype(np.int64), values), config, sensor, pose, "top", None,
                                            None, develop))
             finally:
-                kernels.set_enabled(None)
+                jit.set_enabled(None)
         assert np.array_equal(frames[0], frames[1]), (index, np.count_nonzero(frames[0] != frames[1]))
         tracks = cosmic_tracks(frame_rng(config.seed, index, "top"), sensor, w, w)  # the frame's first draws (apply_sensor)
         lit_hits += sum(int(np.count_nonzero((t[0] // w) % step == 0)) for t in tracks)
@@ -200,7 +204,7 @@ def test_lit_pixels_under_cosmic_rays_and_blooming_equal_numpy_frames(developed,
 def test_compiled_sparse_convolution_is_numpys_value_for_value():
     """sensor.convolve_lit (compiled) gives convolve_sparse's indices and float32 sums bit for bit: every built-in optics
     PSF kernel and a ragged one, stars on the borders and corners, an empty image, a non-square one."""
-    from starnav.sensor import DIRECT_CONVOLVE_TAPS, convolve, convolve_lit, convolve_sparse, psf_kernel
+    from starnav.sensor.model import DIRECT_CONVOLVE_TAPS, convolve, convolve_lit, convolve_sparse, psf_kernel
 
     kernels_ = [psf_kernel(dataclasses.replace(BUILTIN["cheap"], psf=psf, psf_sigma_px=0.7)) for psf in ("defocus", "gaussian", "airy")]
     ragged = np.zeros((5, 3), dtype=np.float32)
@@ -216,15 +220,15 @@ def test_compiled_sparse_convolution_is_numpys_value_for_value():
         images.append(img)
     images.append(np.zeros((32, 32), dtype=np.float32))
     checked = 0
-    assert kernels.set_enabled(True)
+    assert jit.set_enabled(True)
     try:
         for kernel in kernels_:
             assert kernel is not None and np.count_nonzero(kernel) > 1
             for img in images:
                 q, v = convolve_lit(img, kernel)
-                kernels.set_enabled(False)
+                jit.set_enabled(False)
                 q0, v0 = convolve_sparse(img, kernel)
-                assert kernels.set_enabled(True)
+                assert jit.set_enabled(True)
                 assert np.array_equal(q, q0) and np.array_equal(v, v0) and v.dtype == np.float32
                 assert (q.size > 0) == bool(img.any())
                 if np.count_nonzero(kernel) <= DIRECT_CONVOLVE_TAPS:  # the dense shifted adds: the same sums everywhere
@@ -232,7 +236,7 @@ def test_compiled_sparse_convolution_is_numpys_value_for_value():
                     assert np.array_equal(v, dense[q]) and not np.delete(dense, q).any()
                     checked += 1
     finally:
-        kernels.set_enabled(None)
+        jit.set_enabled(None)
     assert checked == 3 * len(images)  # defocus, gaussian and the ragged kernel against the dense convolution
 
 
@@ -254,7 +258,7 @@ def test_every_background_pass_lists_the_outer_bins_in_order():
     drew an outer bin (raw 0 or 65535) and the first TAIL_SLOTS of their flat indices in increasing order: numpy's
     flatnonzero of the bins, for outer bins at the frame's first and last pixels, at both ends of a row, a whole row of them,
     fewer and more than TAIL_SLOTS in all, and none."""
-    from starnav.sensor import psf_kernel, tap_arrays
+    from starnav.sensor.model import psf_kernel, tap_arrays
 
     rng = np.random.default_rng(23)
     h, w = 31, 45
@@ -268,7 +272,7 @@ def test_every_background_pass_lists_the_outer_bins_in_order():
     few = np.array([0, w - 1, w, 3 * w + 17, n - w, n - 1])
     cases = {"none": np.zeros(0, np.int64), "few": few, "a whole row": np.concatenate([few, np.arange(7 * w, 8 * w)]),
              "more than the slots": np.sort(rng.choice(n, TAIL_SLOTS + 40, replace=False))}
-    assert kernels.set_enabled(True)
+    assert jit.set_enabled(True)
     try:
         for name, at in cases.items():
             raw = raw0.copy()
@@ -293,7 +297,7 @@ def test_every_background_pass_lists_the_outer_bins_in_order():
                 assert count == want.size, (name, which)
                 assert np.array_equal(tail[:kept], want[:kept]) and (tail[kept:] == -1).all(), (name, which)
     finally:
-        kernels.set_enabled(None)
+        jit.set_enabled(None)
 
 
 def test_background_pass_codes_the_lit_pixels_as_the_scene_pass():
@@ -314,7 +318,7 @@ def test_background_pass_codes_the_lit_pixels_as_the_scene_pass():
         for stray_adu in (None, np.zeros(0, np.float32), (rng.random(n) * 0.5).astype(np.float32)):
             got, want = (np.zeros(h * stride, develop.dtype) for _ in range(2))
             tails = [np.empty(TAIL_SLOTS, np.int64) for _ in range(2)]
-            assert kernels.set_enabled(True)
+            assert jit.set_enabled(True)
             try:
                 if stray_adu is None:  # no stray light: the plan's maps
                     mean, var = base_mean, var_adu
@@ -336,7 +340,7 @@ def test_background_pass_codes_the_lit_pixels_as_the_scene_pass():
                 kernels.kernel("scene_codes")(q, lam, base_mean, base_sd, stray, per_e, inv_gain, top, raw, table, develop, w,
                                               stride, want)
             finally:
-                kernels.set_enabled(None)
+                jit.set_enabled(None)
             assert counts[0] == counts[1] and np.array_equal(got, want)
             s = np.sqrt(lam * (inv_gain * inv_gain) + var[q]) * z[q]
             s = np.clip(s + lam * inv_gain + mean[q], np.float32(0), np.float32(top))
@@ -351,7 +355,7 @@ def test_psf_in_the_background_pass_codes_as_the_sparse_convolution_and_its_pass
     threshold, and kernels.psf_lookup the sparse list's electrons at any pixel (0 where unlit): with and without stray light,
     both layouts, dead pixels, the defocus PSF (nine taps, written out) and two ragged ones (four taps; nine over five rows),
     an odd-sized image lit on more than half its pixels."""
-    from starnav.sensor import apply_pixel_changes, psf_kernel, tap_arrays, tap_column_masks
+    from starnav.sensor.model import apply_pixel_changes, psf_kernel, tap_arrays, tap_column_masks
 
     rng = np.random.default_rng(5)
     h, w = 37, 53
@@ -377,7 +381,7 @@ def test_psf_in_the_background_pass_codes_as_the_sparse_convolution_and_its_pass
     dense[index] = values
     dense = apply_pixel_changes(dense, (removed, removed_values), (added, added_values))
     checked = 0
-    assert kernels.set_enabled(True)
+    assert jit.set_enabled(True)
     try:
         image = np.zeros(n, np.float32)
         kernels.kernel("scatter_image")(index, values, removed, removed_values, added, added_values, image)
@@ -423,25 +427,25 @@ def test_psf_in_the_background_pass_codes_as_the_sparse_convolution_and_its_pass
                     assert np.array_equal(got, want), np.count_nonzero(got != want)
                     checked += 1
     finally:
-        kernels.set_enabled(None)
+        jit.set_enabled(None)
     assert checked == 3 * 2 * 3
 
 
 def test_compiled_stray_light_maps_are_numpys():
     """The stray light's separable map (square and not) and the frame's background maps with it (kernels.stray_background;
     the background pass from the factors, kernels.stray_background_codes) are numpy's bit for bit; frames with stray light are compared whole in test_compiled_frames_equal_numpy_frames."""
-    from starnav.sensor import _separable_stray
+    from starnav.sensor.model import _separable_stray
 
     rng = np.random.default_rng(5)
     for h, w in ((64, 64), (48, 80)):
         parts = (rng.random(w) * 900, rng.random(h) * 700, rng.random(w) * 3e4, np.exp(-rng.random(h)))
         maps = []
         for on in (False, True):
-            assert kernels.set_enabled(on) is on
+            assert jit.set_enabled(on) is on
             try:
                 maps.append(_separable_stray(*parts))
             finally:
-                kernels.set_enabled(None)
+                jit.set_enabled(None)
         assert maps[0].dtype == maps[1].dtype == np.float32 and maps[0].shape == (h, w)
         assert np.array_equal(maps[0], maps[1])
         expected = (parts[3].astype(np.float32)[:, None] * parts[2].astype(np.float32)[None, :] + parts[0].astype(np.float32)) \
@@ -453,11 +457,11 @@ def test_compiled_stray_light_maps_are_numpys():
     inv_gain = np.float32(1 / 2.13)
     for stray_adu in (np.zeros(0, np.float32), (rng.random(n) * 0.5).astype(np.float32)):
         mean, sd = np.empty(n, np.float32), np.empty(n, np.float32)
-        assert kernels.set_enabled(True)
+        assert jit.set_enabled(True)
         try:
             kernels.kernel("stray_background")(stray, stray_adu, inv_gain, var_adu, base, mean, sd)
         finally:
-            kernels.set_enabled(None)
+            jit.set_enabled(None)
         in_adu = stray * (stray_adu if stray_adu.size else inv_gain)
         assert np.array_equal(mean, in_adu + base) and np.array_equal(sd, np.sqrt(in_adu * inv_gain + var_adu))
     h, w = 50, 100  # the background pass with the stray light from its factors: the same map, the codes of the same maps
@@ -467,7 +471,7 @@ def test_compiled_stray_light_maps_are_numpys():
     develop = (np.arange(65536) // 300 % 256).astype(np.uint8)
     table = clamped_normal_table()
     for stray_adu in (np.zeros(0, np.float32), (rng.random(h * w) * 0.5).astype(np.float32)):
-        assert kernels.set_enabled(True)
+        assert jit.set_enabled(True)
         try:
             light = np.empty(h * w, np.float32)
             got = np.zeros((h, w + 1), np.uint8)
@@ -482,7 +486,7 @@ def test_compiled_stray_light_maps_are_numpys():
             count0 = kernels.kernel("background_codes")(raw, table, mean, sd, False, 65535, develop, w, w + 1, want.reshape(-1), tail0,
                                                         NO_LIT, NO_LAM, inv_gain)
         finally:
-            kernels.set_enabled(None)
+            jit.set_enabled(None)
         assert np.array_equal(light, factors.dense().reshape(-1)) and np.array_equal(factors.at(np.arange(h * w)), light)
         assert np.array_equal(got, want) and count == count0 and np.array_equal(tail[:min(count, TAIL_SLOTS)], tail0[:min(count, TAIL_SLOTS)])
         adu = np.clip(sd * table[raw] + mean, 0, 65535).astype(np.int64)  # numpy's arithmetic, written out
@@ -492,7 +496,7 @@ def test_compiled_stray_light_maps_are_numpys():
 def test_stray_light_bound_is_above_its_map_and_close():
     """SeparableStray.bound(): never below the float32 map's maximum (gradients of either sign, near-cancelling terms), at
     most the factors' maxima combined and a 1e-5 margin; for the sensor's stray light within 1e-5 of the map's maximum."""
-    from starnav.sensor import stray_factors
+    from starnav.sensor.model import stray_factors
 
     rng = np.random.default_rng(8)
     for trial in range(200):
@@ -518,13 +522,13 @@ def test_generated_datasets_are_the_same_with_and_without_the_kernels(tmp_path):
 
     images = {}
     for on in (False, True):
-        assert kernels.set_enabled(on) is on
+        assert jit.set_enabled(on) is on
         try:
             out = tmp_path / str(on)
             run(resolve({"n": 3, "out": str(out), "resolution": 256, "quiet": True, "sensor": "startracker"}), log=lambda *_: None)
             images[on] = {p.name: pngio.read_png(p) for p in sorted((out / "images").glob("*.png"))}
         finally:
-            kernels.set_enabled(None)
+            jit.set_enabled(None)
     assert len(images[True]) == 6 and images[True].keys() == images[False].keys()
     for name in images[True]:
         assert np.array_equal(images[True][name], images[False][name]), name
@@ -532,12 +536,12 @@ def test_generated_datasets_are_the_same_with_and_without_the_kernels(tmp_path):
 
 def test_jit_environment_variable_turns_the_kernels_off():
     """STARNAV_JIT=0 runs numpy's passes; unset, the kernels run (numba is installed)."""
-    code = "from starnav import kernels; print(kernels.enabled())"
+    code = "from starnav import jit; print(jit.enabled())"
     root = Path(__file__).resolve().parents[1]
     for value, expected in (("0", "False"), (None, "True")):
-        env = {k: v for k, v in os.environ.items() if k != kernels.JIT_ENV}
+        env = {k: v for k, v in os.environ.items() if k != jit.JIT_ENV}
         if value is not None:
-            env[kernels.JIT_ENV] = value
+            env[jit.JIT_ENV] = value
         result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=root, check=True)
         assert result.stdout.strip() == expected
 
@@ -563,23 +567,23 @@ def _samples() -> list[tuple[str, np.ndarray]]:
 @pytest.mark.parametrize("name,data", _samples(), ids=[n for n, _ in _samples()])
 def test_huffman_stream_decodes_to_the_data(name, data):
     """zlib inflates the stream to the data, whose adler32 closes it."""
-    assert kernels.set_enabled(True)
-    stream = kernels.huffman_zlib(data.tobytes())
+    assert jit.set_enabled(True)
+    stream = deflate.huffman_zlib(data.tobytes())
     assert zlib.decompress(stream) == data.tobytes()
     assert stream[:2] == b"\x78\x01" and int.from_bytes(stream[-4:], "big") == zlib.adler32(data.tobytes())
 
 
 def test_pngs_of_noisy_frames_use_the_compiled_encoder_on_isal():
-    """On the isal backend the huffman strategy is kernels.huffman_zlib; Pillow and our reader decode the PNG."""
+    """On the isal backend the huffman strategy is deflate.huffman_zlib; Pillow and our reader decode the PNG."""
     from PIL import Image
 
-    assert kernels.set_enabled(True)
+    assert jit.set_enabled(True)
     rng = np.random.default_rng(8)
     img = np.clip(np.rint(30 + 2 * rng.standard_normal((300, 301))), 0, 255).astype(np.uint8)
     scan = np.concatenate([np.zeros((300, 1), np.uint8), img], axis=1)
     assert pngio.set_deflate("isal") == "isal"
     try:
-        assert pngio.deflate(scan.tobytes(), 1, "huffman") == kernels.huffman_zlib(scan.tobytes())
+        assert pngio.deflate(scan.tobytes(), 1, "huffman") == deflate.huffman_zlib(scan.tobytes())
         blob = pngio.png_from_scanlines(scan, 301, 8, colour_type=0, strategy="huffman")
     finally:
         pngio.set_deflate("auto")
@@ -602,7 +606,7 @@ def _huffman_cost(freq: list[int]) -> int:
 @pytest.mark.parametrize("seed", range(12))
 def test_code_lengths_are_complete_limited_and_optimal(seed):
     """Kraft sum exactly 1, no length over the limit, and where the limit binds nothing, the optimal Huffman cost."""
-    assert kernels.set_enabled(True)
+    assert jit.set_enabled(True)
     rng = np.random.default_rng(seed)
     size = int(rng.integers(2, 287))
     if seed % 3 == 0:
@@ -613,7 +617,7 @@ def test_code_lengths_are_complete_limited_and_optimal(seed):
     for max_len in (7, 15):
         if np.count_nonzero(freq) > 2 ** max_len:
             continue
-        lengths = kernels.kernel("code_lengths")(freq, max_len)
+        lengths = deflate.kernel("code_lengths")(freq, max_len)
         used = lengths[lengths > 0]
         assert used.size >= 2 and used.max() <= max_len
         assert sum(Fraction(1, 2 ** int(n)) for n in used) == 1  # complete: zlib inflates it
@@ -627,7 +631,7 @@ def test_code_lengths_are_complete_limited_and_optimal(seed):
 
 def test_huffman_frames_are_as_small_as_zlibs_huffman_only():
     """On a star-tracker frame the sampled counts cost at most 1% over zlib's Z_HUFFMAN_ONLY (exact counts) and beat ISA-L's level 1."""
-    assert kernels.set_enabled(True)
+    assert jit.set_enabled(True)
     config = resolve({"n": 1, "resolution": 512, "sensor": "startracker"})
     renderer = ReferenceRenderer(config, load_sky(config))
     pose = sample_pose(config.seed, 0)
@@ -640,7 +644,7 @@ def test_huffman_frames_are_as_small_as_zlibs_huffman_only():
     scan = np.concatenate([np.zeros((512, 1), np.uint8), codes], axis=1).tobytes()
     packer = zlib.compressobj(1, zlib.DEFLATED, 15, 9, zlib.Z_HUFFMAN_ONLY)
     reference = len(packer.compress(scan) + packer.flush())
-    ours = len(kernels.huffman_zlib(scan))
+    ours = len(deflate.huffman_zlib(scan))
     assert ours <= 1.01 * reference, (ours, reference)
     try:
         from isal import isal_zlib
@@ -651,7 +655,7 @@ def test_huffman_frames_are_as_small_as_zlibs_huffman_only():
 
 def test_frame_generators_are_distinct_deterministic_and_uniform():
     """frame_rng: PCG64 seeded by key_words(stream, seed, index, camera); 4,000 frames' first draws are distinct and uniform."""
-    from starnav.sensor import SENSOR_STREAM, camera_code, frame_rng, key_words
+    from starnav.sensor.model import SENSOR_STREAM, camera_code, frame_rng, key_words
 
     assert frame_rng(3, 7, "top").random(5).tolist() == frame_rng(3, 7, "top").random(5).tolist()
     words = key_words(SENSOR_STREAM, 3, 7, camera_code("top"))
@@ -675,27 +679,30 @@ def refusing(*a, **k):
         raise RuntimeError("cannot cache function: no locator available")
     return real(*a, **k)
 numba.njit = refusing
-from starnav import kernels
-assert kernels.enabled()
-assert zlib.decompress(kernels.huffman_zlib(b"stars " * 99)) == b"stars " * 99
+from starnav import jit
+from starnav.io import deflate
+assert jit.enabled()
+assert zlib.decompress(deflate.huffman_zlib(b"stars " * 99)) == b"stars " * 99
 print("ok")
 """
     root = Path(__file__).resolve().parents[1]
-    env = {k: v for k, v in os.environ.items() if k != kernels.JIT_ENV}
+    env = {k: v for k, v in os.environ.items() if k != jit.JIT_ENV}
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=root, timeout=300)
     assert result.returncode == 0 and result.stdout.strip() == "ok", result.stderr[-2000:]
 
 
 def test_warm_compiles_every_kernel():
-    """kernels.warm() (the Dockerfile's build step) runs every kernel once with the sensor model's types: none is left out
+    """warm() (the Dockerfile's build step) runs every kernel once with the sensor model's types: none is left out
     (a fresh process, so only warm() has called them)."""
     code = """
-from starnav import kernels
-assert kernels.warm() is True
-print(",".join(name for name in kernels._KERNELS if not kernels.kernel(name).signatures) or "all")
+from starnav.io import deflate
+from starnav.sensor import kernels
+from starnav.sensor.warm import warm
+assert warm() is True
+print(",".join(name for ks in (kernels.kernel, deflate.kernel) for name in ks.kernels if not ks(name).signatures) or "all")
 """
     root = Path(__file__).resolve().parents[1]
-    env = {k: v for k, v in os.environ.items() if k != kernels.JIT_ENV}
+    env = {k: v for k, v in os.environ.items() if k != jit.JIT_ENV}
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=root, timeout=300)
     assert result.returncode == 0 and result.stdout.strip() == "all", (result.stdout, result.stderr[-2000:])
 

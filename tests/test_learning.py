@@ -11,9 +11,9 @@ import pytest
 import torch
 from click.testing import CliRunner
 
-from starnav.cli import cli
+from starnav.cli.main import cli
 from starnav.generate import main as generate
-from starnav.poses import Pose, sample_pose
+from starnav.probe.poses import Pose, sample_pose
 from trainer import targets
 from trainer.data import InputSpec, PairDataset, StarnavDataset, read_labels
 from trainer.model import build_model
@@ -35,7 +35,7 @@ def data64(tmp_path_factory) -> Path:
 
 
 def _samples(root: Path):
-    from starnav.validate import load_checked
+    from starnav.data.check import load_checked
 
     return load_checked(root, log=lambda _m: None).samples
 
@@ -178,8 +178,8 @@ def test_yaw90_is_exact_for_images_and_star_lists():
         rt, rb = rotate_images(top, bottom, q)
         assert int((rt - t2).abs().max()) <= 1 and int((rb - b2).abs().max()) <= 1
         # star lists: turning the list = the list of the turned probe (exact on the catalogue's projection) ...
-        from starnav.detect import project_catalogue
-        from starnav.sky import load_sky
+        from starnav.solve.detect import project_catalogue
+        from starnav.sky.stars import load_sky
         from trainer.stars import table_from_detections
 
         sky = load_sky(cfg)

@@ -11,10 +11,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from starnav.config import resolve
+from starnav.options import resolve
 from starnav.observe import pose_observability
-from starnav.poses import Pose
-from starnav.sky import Sky
+from starnav.probe.poses import Pose
+from starnav.sky.stars import Sky
 
 REPO = Path(__file__).resolve().parents[1]
 W, FOV = 512, 60.0
@@ -58,7 +58,7 @@ def test_yaw_bound_for_a_ring_of_stars(n: int, alpha_deg: float) -> None:
 def test_physical_distances_make_position_unobservable() -> None:
     """The real sky: position motion is ~1e-7 px per 1e6 km, while yaw stays sharp."""
     from starnav.observe import observability
-    from starnav.sky import load_sky
+    from starnav.sky.stars import load_sky
 
     seed_like = resolve({"preset": "default"})
     physical = resolve({"preset": "physical"})

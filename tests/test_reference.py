@@ -8,11 +8,13 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from starnav.config import ConfigError, resolve
-from starnav.pngio import PNGError, decode_png, encode_png
-from starnav.poses import sample_pose
-from starnav.reference import ReferenceRenderer, erf, splat
-from starnav.sky import load_sky
+from starnav.errors import ConfigError
+from starnav.options import resolve
+from starnav.io.png import PNGError, decode_png, encode_png
+from starnav.probe.poses import sample_pose
+from starnav.render.reference import ReferenceRenderer
+from starnav.render.psf import erf, splat
+from starnav.sky.stars import load_sky
 
 
 def test_erf_matches_math_erf() -> None:
@@ -47,7 +49,7 @@ def test_rendered_star_flux_follows_pogson() -> None:
     sky = load_sky(config)
     renderer = ReferenceRenderer(config, sky)
     pose = sample_pose(0, 3)
-    from starnav.frames import project
+    from starnav.geometry.frames import project
 
     image = renderer.render_linear(pose, "top")
     lum = image @ np.array([0.2126, 0.7152, 0.0722])

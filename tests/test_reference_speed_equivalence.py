@@ -4,7 +4,7 @@ The plain path is written out here as it was before the speed work: a dense
 ``bincount`` splat over all W * W pixels, the LUT encode of the whole image and
 the stdlib's run-length zlib.  Every PNG the generator writes must decode to
 exactly those pixels, for 8 and 16 bits and for every deflate backend installed
-(``STARNAV_DEFLATE`` / :func:`starnav.pngio.set_deflate` forces one).
+(``STARNAV_DEFLATE`` / :func:`starnav.io.png.set_deflate` forces one).
 """
 
 from __future__ import annotations
@@ -22,13 +22,14 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from starnav import pngio
-from starnav.config import resolve
-from starnav.dataset import LABEL_COLUMNS, ShardWriter, label_row, labels_path
-from starnav.frames import apparent_directions, project
-from starnav.poses import sample_pose
-from starnav.reference import LUT_LEVELS, ReferenceRenderer, erf, pixel_weights, splat_with_support, stamp_radius
-from starnav.sky import load_sky
+from starnav.io import png as pngio
+from starnav.options import resolve
+from starnav.data.layout import LABEL_COLUMNS, ShardWriter, label_row, labels_path
+from starnav.geometry.frames import apparent_directions, project
+from starnav.probe.poses import sample_pose
+from starnav.render.reference import LUT_LEVELS, ReferenceRenderer
+from starnav.render.psf import erf, pixel_weights, splat_with_support, stamp_radius
+from starnav.sky.stars import load_sky
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -63,7 +64,7 @@ def backend(request):
 
 
 def test_in_place_erf_is_bit_identical_to_the_textbook_expression() -> None:
-    from starnav.reference import _ERF_A, _ERF_P
+    from starnav.render.psf import _ERF_A, _ERF_P
 
     x = np.random.default_rng(1).normal(0.0, 3.0, 200_000)
     x[:6] = [0.0, -0.0, 1e-300, -5.0, 40.0, -40.0]
@@ -252,7 +253,7 @@ def _import_pngio(env: dict[str, str], block: tuple[str, ...] = ()) -> subproces
         "        if name.split('.')[0] in blocked: raise ImportError(name)\n"
         "sys.meta_path.insert(0, Block())\n"
         "import numpy as np\n"
-        "from starnav import pngio\n"
+        "from starnav.io import png as pngio\n"
         "img = np.arange(300, dtype=np.uint8).reshape(10, 10, 3)\n"
         "assert np.array_equal(pngio.decode_png(pngio.encode_png(img)), img)\n"
         "print(pngio.DEFLATE)\n"

@@ -12,16 +12,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from starnav.config import ConfigError, resolve
-from starnav.detect import detect_stars, match, triangle_orientation
-from starnav.frames import CameraModel, aberrate, mount_from, project, quaternion_to_matrix, yaw_rotation
+from starnav.errors import ConfigError
+from starnav.options import resolve
+from starnav.solve.detect import detect_stars, match, triangle_orientation
+from starnav.geometry.frames import CameraModel, aberrate, mount_from, project, quaternion_to_matrix, yaw_rotation
 from starnav.generate import main as generate
-from starnav.pngio import read_png
-from starnav.poses import sample_pose
-from starnav.reference import ReferenceRenderer
-from starnav.rigs import BUILTIN_RIGS, builtin_rig, load_rig_file
-from starnav.sky import load_sky
-from starnav.validate import check_dataset
+from starnav.io.png import read_png
+from starnav.probe.poses import sample_pose
+from starnav.render.reference import ReferenceRenderer
+from starnav.geometry.rigs import BUILTIN_RIGS, builtin_rig, load_rig_file
+from starnav.sky.stars import load_sky
+from starnav.data.check import check_dataset
 
 REPO = Path(__file__).resolve().parents[1]
 GOLDEN = json.loads((REPO / "tests" / "fixtures" / "golden_v0_1.json").read_text())
@@ -200,7 +201,7 @@ def test_label_problems_are_reported(tmp_path):
 
 def test_solver_fits_the_full_pose_and_velocity_on_tracker3(tmp_path):
     """Lost in space on three star trackers at a uniform attitude: attitude near its bound, velocity from aberration."""
-    from starnav.solve_dataset import attitude_error_arcsec, solve_samples, solver_for
+    from starnav.solve.dataset import attitude_error_arcsec, solve_samples, solver_for
 
     out = tmp_path / "t3"
     assert generate(["--rig", "tracker3", "--attitude", "uniform", "--velocity", "orbital", "--preset", "physical",

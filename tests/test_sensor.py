@@ -10,17 +10,19 @@ import math
 import numpy as np
 import pytest
 
-from starnav.config import ConfigError, resolve
-from starnav.detect import detect_stars_robust
-from starnav.frames import project, apparent_directions
+from starnav.errors import ConfigError
+from starnav.options import resolve
+from starnav.solve.detect import detect_stars_robust
+from starnav.geometry.frames import project, apparent_directions
 from starnav.generate import main as gen_main, run
-from starnav.poses import sample_pose
-from starnav.pngio import read_png
-from starnav.reference import ReferenceRenderer, splat
-from starnav.sensor import (BUILTIN, Sensor, apply_sensor, calibrated_linear, cosmic_rays, fixed_patterns, frame_rng, load_sensor,
-                            make_sensor, motion_smear, smear_displacements)
-from starnav.sensor_render import detect_for_config, sensor_frame, star_sigma_for
-from starnav.sky import load_sky
+from starnav.probe.poses import sample_pose
+from starnav.io.png import read_png
+from starnav.render.reference import ReferenceRenderer
+from starnav.render.psf import splat
+from starnav.sensor.model import BUILTIN, Sensor, apply_sensor, calibrated_linear, cosmic_rays, fixed_patterns, frame_rng, load_sensor, make_sensor, motion_smear, smear_displacements
+from starnav.solve.sensor_detect import detect_for_config
+from starnav.sensor.render import sensor_frame, star_sigma_for
+from starnav.sky.stars import load_sky
 
 QUIET = lambda *_: None  # noqa: E731
 
@@ -137,12 +139,12 @@ def test_developed_pngs_are_the_raw_frames_developed(tmp_path, kernel_mode):
 
     256 px frames draw through the normal table.  With numpy, every camera's frames after
     its first develop the background straight from the bins (sensor._code_steps); with the
-    compiled kernels (starnav.kernels) the background is coded in one pass and the bisection
+    compiled kernels (starnav.sensor.kernels) the background is coded in one pass and the bisection
     tables are never built.  This checks each path end to end, through the generator and
     the files, against the ADU path.
     """
-    from starnav.sensor import _PLANS
-    from starnav.sensor_render import _encode_table
+    from starnav.sensor.model import _PLANS
+    from starnav.sensor.render import _encode_table
 
     _PLANS.clear()
     frames = {}
@@ -186,7 +188,7 @@ def test_motion_smear_follows_the_pinhole_model():
 
 
 def test_motion_smear_matches_frames_yaw_for_the_top_camera():
-    """The top camera's boresight is +Z, so a roll about it is a yaw change: compare with starnav.frames.project."""
+    """The top camera's boresight is +Z, so a roll about it is a yaw change: compare with starnav.geometry.frames.project."""
     config = resolve({"n": 1, "resolution": 128})
     sky = load_sky(config)
     pose = sample_pose(0, 3)
@@ -258,7 +260,7 @@ def test_randomize_draws_per_sample_into_a_sidecar(tmp_path):
     assert all(5 <= float(r["read_noise_e"]) <= 50 for r in rows)
     manifest = json.loads((tmp_path / "d" / "shards" / "0000000.json").read_text())
     assert manifest["run"]["sensor"]["randomize"]["ranges"]["exposure_s"] == {"uniform": [0.05, 0.2]}
-    from starnav.validate import check_dataset
+    from starnav.data.check import check_dataset
 
     check_dataset(tmp_path / "d")  # the sidecar is not mistaken for a label CSV
 
@@ -281,7 +283,7 @@ def test_solver_uses_the_robust_detector_and_solves_star_tracker_frames(tmp_path
     config = resolve({"n": 3, "out": str(tmp_path / "s"), "resolution": 256, "quiet": True, "sensor": "startracker",
                       "preset": "physical"})
     run(config, log=QUIET)
-    from starnav.solve_dataset import run as solve_run
+    from starnav.solve.dataset import run as solve_run
 
     summary = solve_run({"data_dir": tmp_path / "s", "split": "all", "fractions": "0.7,0.15,0.15", "prior": "none",
                          "out": None, "json_path": None, "workers": 1, "limit": None, "bound_poses": 3, "quiet": True},
@@ -296,7 +298,7 @@ def test_solver_uses_the_robust_detector_and_solves_star_tracker_frames(tmp_path
 
 
 def test_full_well_blooms_along_the_column_and_keeps_the_charge():
-    from starnav.sensor import bloom
+    from starnav.sensor.model import bloom
 
     e = np.zeros((40, 9), np.float32)
     e[20, 4] = 10_500.0  # ten and a half full wells in one pixel
@@ -306,10 +308,10 @@ def test_full_well_blooms_along_the_column_and_keeps_the_charge():
 
 
 def test_the_sun_side_of_seed_images_is_where_the_seed_projection_puts_it():
-    """sun_in_image on the seed rig: the Sun's angle from the boresight, and its image direction where starnav.frames'
+    """sun_in_image on the seed rig: the Sun's angle from the boresight, and its image direction where starnav.geometry.frames'
     projection puts a direction just off the boresight toward the Sun, on 40 frames."""
-    from starnav.frames import camera_axes
-    from starnav.sensor_render import sun_in_image
+    from starnav.geometry.frames import camera_axes
+    from starnav.sensor.render import sun_in_image
 
     config = resolve({"n": 1, "sensor": "cheap"})
     for index in range(20):
@@ -333,8 +335,9 @@ def test_stray_light_is_never_negative_for_a_sun_off_the_image_axes():
     variance)."""
     import warnings
 
-    from starnav import kernels
-    from starnav.sensor import stray_factors
+    from starnav import jit
+
+    from starnav.sensor.model import stray_factors
 
     cheap = BUILTIN["cheap"]
     factors = stray_factors(cheap, 64, (-0.6, 0.8), 35.0, 60.0)
@@ -342,11 +345,11 @@ def test_stray_light_is_never_negative_for_a_sun_off_the_image_axes():
     assert raw.min() < -1.0  # the formula itself goes negative here
     maps = []
     for on in (False, True):
-        assert kernels.set_enabled(on) is on
+        assert jit.set_enabled(on) is on
         try:
             maps.append(factors.dense())
         finally:
-            kernels.set_enabled(None)
+            jit.set_enabled(None)
     for m in maps:
         assert m.min() == 0.0 and np.array_equal(m[raw > 0], raw.astype(np.float32)[raw > 0])
     assert np.array_equal(maps[0], maps[1]) and np.array_equal(factors.at(np.arange(64 * 64)), maps[0].reshape(-1))
@@ -362,7 +365,7 @@ def test_stray_light_is_never_negative_for_a_sun_off_the_image_axes():
 def test_sorted_distinct_is_numpys_unique():
     """sensor.sorted_distinct (a frame's exact pixels, by a set when few) is np.unique of the parts concatenated: int64,
     sorted, distinct, for a few values with repeats across parts, none, and more than its set path takes."""
-    from starnav.sensor import sorted_distinct
+    from starnav.sensor.model import sorted_distinct
 
     rng = np.random.default_rng(2)
     for sizes in ([10, 8, 3], [0, 0], [0], [200, 200], [5, 40]):
@@ -376,8 +379,8 @@ def test_blooming_on_windows_gives_the_whole_columns_bloomed():
     end) gives every pixel that whole-column blooming changes, with its value, and keeps the other exact pixels as they
     are: short and long spills (windows grown once and twice), two runs in a column, a run at the top row, a pixel at
     exactly the full well where a window ends."""
-    from starnav import kernels
-    from starnav.sensor import bloom, bloom_windows
+    from starnav.sensor import kernels
+    from starnav.sensor.model import bloom, bloom_windows
 
     h, w, fw = 700, 12, 1000.0
     rng = np.random.default_rng(8)
@@ -418,11 +421,11 @@ def test_psf_fit_centroids_reach_the_bound_on_star_tracker_frames():
     frames err by what their own sigma and the observability bound (centroid_crb_px, vignetting included) say."""
     from scipy.spatial import cKDTree
 
-    from starnav.poses import pose_of
-    from starnav.reference import ReferenceRenderer
-    from starnav.sensor import centroid_crb_px, vignetting_map
-    from starnav.sensor_render import linear_luminance
-    from starnav.sky import load_sky
+    from starnav.probe.poses import pose_of
+    from starnav.render.reference import ReferenceRenderer
+    from starnav.sensor.model import centroid_crb_px, vignetting_map
+    from starnav.sensor.render import linear_luminance
+    from starnav.sky.stars import load_sky
 
     config = resolve({"n": 1, "resolution": 256, "sensor": "startracker"})
     sky = load_sky(config)
@@ -461,8 +464,8 @@ def test_psf_fit_centroids_reach_the_bound_on_star_tracker_frames():
 
 def test_fit_weights_stars_by_their_sigma_only_when_given():
     """posefit: matches without sigma fit as before (uniform Huber); with per-star sigma each star counts 1/sigma^2."""
-    from starnav.posefit import CameraMatches, PoseModel, fit_pose, star_scales
-    from starnav.sky import load_sky
+    from starnav.solve.fit import CameraMatches, PoseModel, fit_pose, star_scales
+    from starnav.sky.stars import load_sky
 
     config = resolve({"n": 1, "resolution": 256})
     sky = load_sky(config)

@@ -14,14 +14,16 @@ import math
 import numpy as np
 import pytest
 
-from starnav.config import ConfigError, resolve
-from starnav.frames import rotation_vector_matrix
+from starnav.errors import ConfigError
+from starnav.options import resolve
+from starnav.geometry.frames import rotation_vector_matrix
 from starnav.generate import main as gen_main, run
-from starnav.pngio import read_png
-from starnav.poses import pose_of
-from starnav.rigs import load_rig
-from starnav.sensor import BUILTIN, camera_smear_displacements, fixed_patterns, stray_light_for, vignetting_for
-from starnav.sensor_render import detect_for_config, frame_camera, sensor_frame, star_sigma_for, sun_in_image
+from starnav.io.png import read_png
+from starnav.probe.poses import pose_of
+from starnav.geometry.rigs import load_rig
+from starnav.sensor.model import BUILTIN, camera_smear_displacements, fixed_patterns, stray_light_for, vignetting_for
+from starnav.solve.sensor_detect import detect_for_config
+from starnav.sensor.render import frame_camera, sensor_frame, star_sigma_for, sun_in_image
 
 QUIET = lambda *_: None  # noqa: E731
 
@@ -229,7 +231,7 @@ def test_detector_calibrates_each_camera_and_refuses_ambiguity(tmp_path, rig_fil
 def test_observe_bound_follows_each_camera(rig_file):
     """star_sigma_for per camera: the camera's own PSF sigma; vignetting at the star's pixel; the full-pose bound uses it."""
     from starnav.observe import general_observability
-    from starnav.sky import load_sky
+    from starnav.sky.stars import load_sky
 
     config = resolve({"n": 1, "rig": rig_file, "attitude": "uniform", "sensor": "startracker", "preset": "physical"})
     sky = load_sky(config)
@@ -254,8 +256,8 @@ def test_observe_bound_follows_each_camera(rig_file):
 def test_solve_a_rig_sensor_dataset_near_its_bound(tmp_path, rig_file):
     """`starnav solve` on the rig with the star-tracker sensor: every pair solved, attitude within 3x the noise-aware bound."""
     from starnav.observe import general_observability
-    from starnav.sky import load_sky
-    from starnav.solve_dataset import run as solve_run
+    from starnav.sky.stars import load_sky
+    from starnav.solve.dataset import run as solve_run
 
     config = _gen(tmp_path / "s", rig_file, n=4, png16=True)  # 8-bit development steps ~7 ADU on the dark sky: not the bound's
     summary = solve_run({"data_dir": tmp_path / "s", "split": "all", "fractions": "0.7,0.15,0.15", "prior": "none",
@@ -272,7 +274,7 @@ def test_solve_a_rig_sensor_dataset_near_its_bound(tmp_path, rig_file):
 def test_raw_frames_of_a_rig_solve_too(tmp_path, rig_file):
     """--raw on a rig: uint16 ADU in each camera's size, and the detector reads them back."""
     config = _gen(tmp_path / "r", rig_file, n=1, raw=True)
-    from starnav.solve import load_linear
+    from starnav.solve.solver import load_linear
 
     for name, shape in (("wide", (96, 160)), ("tall", (128, 96))):
         png = read_png(tmp_path / "r" / "images" / f"0000000_{name}.png")
@@ -293,7 +295,7 @@ def test_seed_rig_under_any_attitude_takes_the_camera_model():
     s = dataclasses.replace(BUILTIN["cheap"], stray_gradient_e_s=5000.0, stray_glow_e_s=0.0, hot_fraction=0.0, dsnu=0.0,
                             cosmic_rate_cm2_s=0.0, false_stars=0.0)
     pose = pose_of(config, 1)
-    from starnav.sensor_render import camera_model
+    from starnav.sensor.render import camera_model
 
     direction, _ = sun_in_image(pose, "top", camera_model(config, "top"))
     assert direction is not None

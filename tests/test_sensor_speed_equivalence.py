@@ -1,5 +1,5 @@
 """The fast sensor path (cached background maps, exact model on the scene's pixels, table-driven normal draw)
-against the pass-by-pass model (:func:`starnav.sensor.apply_sensor_dense`) and against the normal distribution."""
+against the pass-by-pass model (:func:`starnav.sensor.model.apply_sensor_dense`) and against the normal distribution."""
 
 from __future__ import annotations
 
@@ -9,9 +9,8 @@ import math
 import numpy as np
 import pytest
 
-from starnav.reference import splat
-from starnav.sensor import (BUILTIN, NORMAL_BINS, NORMAL_TABLE_MIN, apply_sensor, apply_sensor_dense, convolve, fixed_patterns,
-                            normal_field, normal_table, psf_kernel, stray_light)
+from starnav.render.psf import splat
+from starnav.sensor.model import BUILTIN, NORMAL_BINS, NORMAL_TABLE_MIN, apply_sensor, apply_sensor_dense, convolve, fixed_patterns, normal_field, normal_table, psf_kernel, stray_light
 
 
 def test_normal_field_is_a_standard_normal():
@@ -100,7 +99,7 @@ def test_shot_noise_is_poisson_where_skewed_and_gaussian_from_the_threshold():
     the Gaussian of the same mean and variance, within the documented CDF distance of Poisson(50.5); both paths alike."""
     from scipy import stats
 
-    from starnav.sensor import SHOT_EXACT_MIN_VAR, SKEW_MAX, shot_exact
+    from starnav.sensor.model import SHOT_EXACT_MIN_VAR, SKEW_MAX, shot_exact
 
     assert SKEW_MAX == pytest.approx(1 / math.sqrt(50)) and SHOT_EXACT_MIN_VAR == pytest.approx(7.407, abs=1e-3)
     lam = np.array([0.5, 5.0, 49.5, 50.5, 500.0], np.float32)
@@ -138,7 +137,7 @@ def test_shot_noise_is_poisson_where_skewed_and_gaussian_from_the_threshold():
 @pytest.mark.parametrize("psf", [{}, {"psf": "gaussian", "psf_sigma_px": 0.8}, {"defocus_radius_px": 2.0}])  # 3x3, 7x7, a disc
 def test_sparse_convolution_is_convolve_value_for_value(psf):
     """The sparse path's optics PSF (convolve_sparse, on the scene's support) equals convolve(), edges included."""
-    from starnav.sensor import convolve_sparse
+    from starnav.sensor.model import convolve_sparse
 
     k = psf_kernel(dataclasses.replace(BUILTIN["cheap"], **psf))
     img = _scene(128, 3.0)[:100]  # not square
@@ -156,10 +155,10 @@ def test_developed_frames_equal_developing_the_adu(variant, kernel_mode):
 
     ``clipping``: a bias of 2 ADU, so the dark sky is clipped at 0 (the dense pass's unsafe branch), with dead and hot
     pixels, cosmic rays and saturating stars; with numpy the second and later frames of a camera take the bins' code
-    steps, with the compiled kernels (starnav.kernels) every frame codes its background in one pass.
+    steps, with the compiled kernels (starnav.sensor.kernels) every frame codes its background in one pass.
     """
-    from starnav.sensor import _PLANS, _background_plan
-    from starnav.sensor_render import _encode_table
+    from starnav.sensor.model import _PLANS, _background_plan
+    from starnav.sensor.render import _encode_table
 
     w, zp = 512, 3.0
     s = dataclasses.replace(BUILTIN["startracker"], cosmic_rate_cm2_s=200.0, dead_pixel_fraction=1e-3, dead_columns=1,

@@ -2,7 +2,7 @@
 
 The missing stars are checked against the reference renderer run on the catalogue without
 them, the false stars (debris glints) against their own draws (count, flux, position), and
-a :class:`starnav.sensor.SparseImage` with light removed and added against its dense image,
+a :class:`starnav.sensor.model.SparseImage` with light removed and added against its dense image,
 through the compiled optics PSF and without it.
 """
 
@@ -13,14 +13,14 @@ import dataclasses
 import numpy as np
 import pytest
 
-from starnav import kernels
-from starnav.config import resolve
-from starnav.poses import pose_of
-from starnav.reference import ReferenceRenderer
-from starnav.sensor import (BUILTIN, NO_PIXELS, SparseImage, apply_pixel_changes, convolve, convolve_electrons, convolve_lit,
-                            convolve_sparse, frame_rng, psf_kernel)
-from starnav.sensor_render import missing_stars, sky_changes
-from starnav.sky import load_sky
+from starnav import jit
+
+from starnav.options import resolve
+from starnav.probe.poses import pose_of
+from starnav.render.reference import ReferenceRenderer
+from starnav.sensor.model import BUILTIN, NO_PIXELS, SparseImage, apply_pixel_changes, convolve, convolve_electrons, convolve_lit, convolve_sparse, frame_rng, psf_kernel
+from starnav.sensor.render import missing_stars, sky_changes
+from starnav.sky.stars import load_sky
 from tests.test_sensor_rig import RIG  # three cameras: two lensed 160 x 96, one pinhole 96 x 128
 
 
@@ -148,11 +148,11 @@ def test_sparse_image_with_changes_is_its_dense_image():
         assert np.array_equal(image.dense().reshape(-1), expected)
         assert np.count_nonzero(expected) < image.index.size + image.added[0].size  # some pixels were floored to 0
         for on in (False, True):
-            assert kernels.set_enabled(on) is on
+            assert jit.set_enabled(on) is on
             try:
                 q, v = image.lit()
             finally:
-                kernels.set_enabled(None)
+                jit.set_enabled(None)
             order = np.argsort(q)
             assert np.array_equal(q[order], np.flatnonzero(expected)) and np.array_equal(v[order], expected[q[order]])
 
@@ -164,22 +164,22 @@ def test_sparse_image_with_changes_convolves_as_its_dense_image():
     for image in _changed_images():
         dense = image.dense()
         for kernel in psfs:
-            assert kernels.set_enabled(True)
+            assert jit.set_enabled(True)
             try:
                 q, v = convolve_lit(image, kernel)
             finally:
-                kernels.set_enabled(None)
+                jit.set_enabled(None)
             q0, v0 = convolve_sparse(dense, kernel)
             assert np.array_equal(q, q0) and np.array_equal(v, v0)
             full = convolve(dense, kernel).reshape(-1)
             assert np.array_equal(v, full[q]) and not np.delete(full, q).any()
             resp = np.random.default_rng(q.size).normal(1.0, 1.0, dense.size).astype(np.float32)  # some negative: floored
             threshold = np.float32(np.median(v))
-            assert kernels.set_enabled(True)
+            assert jit.set_enabled(True)
             try:
                 q1, lam, over = convolve_electrons(image, kernel, resp, threshold)
             finally:
-                kernels.set_enabled(None)
+                jit.set_enabled(None)
             expected = np.maximum(v * resp[q], np.float32(0.0))
             assert np.array_equal(q1, q) and np.array_equal(lam, expected) and np.array_equal(over, q[expected > threshold])
             assert 0 < over.size < q.size and (lam == 0).any()
@@ -197,7 +197,7 @@ def test_apply_pixel_changes_is_in_place_and_floors_at_zero():
 def test_generator_leaves_the_missing_stars_out_as_removing_them_would(tmp_path):
     """The generator renders without the missing stars (render_lit's leave_out): the frame the removal path gives from the
     full render, up to float rounding where a pixel's code sits on a boundary (the same draws)."""
-    from starnav.sensor_render import _luminance_and_support, develop_table, sensor_frame
+    from starnav.sensor.render import _luminance_and_support, develop_table, sensor_frame
 
     config = _config(tmp_path, False)
     sky = load_sky(config)

@@ -10,16 +10,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from starnav.config import resolve
-from starnav.detect import Detections, _label_components_numpy, label_components
-from starnav.frames import CAMERAS
+from starnav.options import resolve
+from starnav.solve.detect import Detections, _label_components_numpy, label_components
+from starnav.geometry.frames import CAMERAS
 from starnav.generate import main as generate
-from starnav.imaging import linear_from_png_pixels
+from starnav.io.imaging import linear_from_png_pixels
 from starnav.observe import pose_observability
-from starnav.poses import sample_pose
-from starnav.reference import ReferenceRenderer
-from starnav.sky import load_sky
-from starnav.solve import MIN_STARS, PoseSolver
+from starnav.probe.poses import sample_pose
+from starnav.render.reference import ReferenceRenderer
+from starnav.sky.stars import load_sky
+from starnav.solve.solver import MIN_STARS, PoseSolver
 
 RES = 256
 
@@ -235,7 +235,7 @@ def test_png_with_paeth_rows_decodes_the_same_through_pillow(tmp_path: Path):
 
     from PIL import Image
 
-    from starnav import pngio
+    from starnav.io import png as pngio
 
     rng = np.random.default_rng(5)
     img = (np.cumsum(rng.integers(0, 3, size=(64, 80, 3)), axis=1) % 256).astype(np.uint8)
@@ -253,7 +253,7 @@ def test_png_with_paeth_rows_decodes_the_same_through_pillow(tmp_path: Path):
 
 def test_analytic_jacobian_matches_central_differences(setup):
     """The seed geometry's analytic derivatives equal central differences of the camera model's projection."""
-    from starnav.posefit import CameraMatches, PoseModel
+    from starnav.solve.fit import CameraMatches, PoseModel
 
     config, sky, _ = setup
     model = PoseModel(sky, config.resolution, config.fov_deg)

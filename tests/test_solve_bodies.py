@@ -17,16 +17,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from starnav.config import resolve
-from starnav.ephemeris import format_epoch, parse_epoch
+from starnav.options import resolve
+from starnav.sky.ephemeris import format_epoch, parse_epoch
 from starnav.generate import main as generate
-from starnav.identify import body_position_hypotheses
-from starnav.imaging import linear_from_png_pixels
+from starnav.solve.identify import body_position_hypotheses
+from starnav.io.imaging import linear_from_png_pixels
 from starnav.observe import general_observability
-from starnav.poses import pose_of
-from starnav.reference import ReferenceRenderer
-from starnav.sky import load_sky
-from starnav.solve import PoseSolver
+from starnav.probe.poses import pose_of
+from starnav.render.reference import ReferenceRenderer
+from starnav.sky.stars import load_sky
+from starnav.solve.solver import PoseSolver
 
 
 @pytest.fixture(scope="module")
@@ -127,7 +127,7 @@ def test_one_body_and_an_uncertain_prior_fix_the_position_across_its_line_of_sig
     Saturn, Mars and Venus are told from stars by their flux; Uranus (mag 5.7) by its place, the only candidate in
     the window a 3 x 30e6 km prior allows at 19 AU.
     """
-    from starnav.bodies import body_view
+    from starnav.sky.bodies import body_view
 
     config, _, renderer, solver = solar
     pose = pose_of(config, index)
@@ -155,9 +155,9 @@ def test_one_body_and_an_uncertain_prior_fix_the_position_across_its_line_of_sig
 
 
 def test_a_prior_csv_gives_the_attitude_as_a_yaw_or_a_quaternion(solar, tmp_path):
-    from starnav.dataset import DatasetError
-    from starnav.frames import matrix_to_quaternion, nearest_yaw_deg, quaternion_to_matrix, yaw_rotation
-    from starnav.solve_dataset import read_prior_csv
+    from starnav.errors import DatasetError
+    from starnav.geometry.frames import matrix_to_quaternion, nearest_yaw_deg, quaternion_to_matrix, yaw_rotation
+    from starnav.solve.dataset import read_prior_csv
 
     _, _, _, solver = solar
     assert solver.yaw_only

@@ -1,7 +1,7 @@
 """`starnav solve-image`: lost-in-space attitude of synthetic real-camera frames (pure numpy + astropy checks).
 
 Geometry is checked against astropy (separations and position angles on the sky),
-never against the code under test.  Frames come from :mod:`starnav.synthframe`
+never against the code under test.  Frames come from :mod:`starnav.render.synthframe`
 with vignetting, a background gradient, photon + read noise, hot pixels, 8- to
 16-bit ADCs, radial distortion and random field stars the catalogue lacks.
 """
@@ -19,11 +19,11 @@ from astropy.coordinates import SkyCoord
 from click.testing import CliRunner
 
 from catalogs import DEFAULT_TABLE, at_epoch, load_catalog
-from starnav.cli import cli
-from starnav.frames import radec_to_equatorial
-from starnav.pngio import write_png
-from starnav.solve_image import main, read_image, solve_pixels
-from starnav.synthframe import FrameSpec, camera_matrix, project_pixels, render_frame
+from starnav.cli.main import cli
+from starnav.geometry.frames import radec_to_equatorial
+from starnav.io.png import write_png
+from starnav.solve.image import main, read_image, solve_pixels
+from starnav.render.synthframe import FrameSpec, camera_matrix, project_pixels, render_frame
 
 JSON_KEYS = {"status", "ra_deg", "dec_deg", "roll_deg", "fov_deg", "matched", "rmse_arcsec", "rotation", "seconds"}
 

@@ -18,16 +18,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import starnav.solve as solve_module
-from starnav.config import resolve
-from starnav.frames import CAMERAS
-from starnav.identify import GRID_STEP_RAD, _position_grid, _reach, window_grid
-from starnav.imaging import linear_from_png_pixels
-from starnav.poses import sample_pose
-from starnav.reference import ReferenceRenderer
-from starnav.sky import load_sky
-from starnav.solve import PoseSolver
-from starnav.solve_dataset import parse_prior_sigma
+import starnav.solve.solver as solve_module
+from starnav.options import resolve
+from starnav.geometry.frames import CAMERAS
+from starnav.solve.identify import GRID_STEP_RAD, _position_grid, _reach, window_grid
+from starnav.io.imaging import linear_from_png_pixels
+from starnav.probe.poses import sample_pose
+from starnav.render.reference import ReferenceRenderer
+from starnav.sky.stars import load_sky
+from starnav.solve.solver import PoseSolver
+from starnav.solve.dataset import parse_prior_sigma
 
 RES = 256
 NETWORK_ERROR = np.array([22.0, -17.0, 0.0, 6.5])
@@ -120,7 +120,7 @@ def test_window_grid_is_lost_in_space_grid_spacing_around_the_prior():
 
 
 def test_prior_sigma_from_the_command_line_and_the_validation_metrics(tmp_path: Path):
-    from starnav.config import ConfigError
+    from starnav.errors import ConfigError
     from trainer.refine import prior_sigma, run_prior_sigma
 
     assert parse_prior_sigma("none") is None

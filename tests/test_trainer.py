@@ -17,17 +17,17 @@ import torch
 import torch.nn.functional as F
 from click.testing import CliRunner
 
-from starnav.cli import cli
-from starnav.config import ConfigError
-from starnav.dataset import DatasetError
+from starnav.cli.main import cli
+from starnav.errors import ConfigError
+from starnav.errors import DatasetError
 from starnav.generate import main as generate
-from starnav.pngio import write_png
+from starnav.io.png import write_png
 from trainer import targets
 from trainer.errors import TrainerError
 from trainer.images import downsample, read_image
 from trainer.model import build_model, imagenet_file
-from starnav.split import assign, parse_fractions, split_of
-from starnav.validate import check_dataset, png_integrity
+from starnav.data.split import assign, parse_fractions, split_of
+from starnav.data.check import check_dataset, png_integrity
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -303,7 +303,7 @@ def test_real_console_entry_has_no_traceback(tmp_path):
 
 
 def test_starnav_cli_imports_no_torch():
-    code = "import sys, starnav.cli; assert 'torch' not in sys.modules, 'torch imported'; print('ok')"
+    code = "import sys, starnav.cli.main; assert 'torch' not in sys.modules, 'torch imported'; print('ok')"
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO,
                        env={**os.environ, "PYTHONPATH": str(REPO)}, timeout=60)
     assert p.returncode == 0 and p.stdout.strip() == "ok", p.stderr

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from starnav.cli import cli
+from starnav.cli.main import cli
 from starnav.generate import main as generate
 from trainer import fullpose
 

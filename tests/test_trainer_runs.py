@@ -14,7 +14,7 @@ import pytest
 import torch
 from click.testing import CliRunner
 
-from starnav.cli import cli
+from starnav.cli.main import cli
 from starnav.generate import main as generate
 
 REPO = Path(__file__).resolve().parents[1]

@@ -17,7 +17,7 @@ import pytest
 import torch
 from click.testing import CliRunner
 
-from starnav.cli import cli
+from starnav.cli.main import cli
 from starnav.generate import main as generate
 from trainer.timeinput import TimeModel, TimeScaling, build_time_model, scaling_for, scaling_from_meta
 

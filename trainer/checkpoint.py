@@ -11,7 +11,7 @@ from typing import Any
 
 import torch
 
-from starnav.dataset import atomic_file
+from starnav.io.atomic import atomic_file
 from trainer.errors import TrainerError
 
 FORMAT = "starnav-trainer-checkpoint-1"

@@ -19,7 +19,7 @@ from torch.utils.data import Dataset, Sampler
 from trainer import targets
 from trainer.errors import TrainerError
 from trainer.images import downsample, downsample_factor, load_cameras, read_image, stack_pair
-from starnav.validate import Sample
+from starnav.data.check import Sample
 
 AUGMENTS = ("none", "yaw90")
 """Physically valid augmentation: ``yaw90`` turns the probe by a random multiple of 90 degrees of yaw
@@ -73,7 +73,7 @@ def input_spec(config: dict[str, Any], kind: str, image_size: int | None, method
             raise TrainerError(f"--channels {channels}: the seed's two cameras take 3 (top above bottom) or 6 (stacked)")
         return InputSpec(kind=kind, resolution=resolution, factor=downsample_factor(resolution, image_size), method=method,
                          channels=channels, stars=stars)
-    from starnav.rigs import load_rig
+    from starnav.geometry.rigs import load_rig
 
     rig = load_rig(str(config.get("rig", "seed")), resolution, float(config.get("fov_deg", 60.0)))
     names, sizes = rig.names, tuple((c.width, c.height) for c in rig.cameras)
@@ -277,7 +277,7 @@ def read_labels(data_dir: Path | str, split: str = "all", fractions: Sequence[fl
     """
     import pandas as pd
 
-    from starnav.split import split_of
+    from starnav.data.split import split_of
 
     samples = _checked_samples(data_dir)
     columns: dict[str, list[Any]] = {
@@ -308,9 +308,9 @@ def _check_split(split: str) -> None:
 
 
 def _checked_samples(data_dir: Path | str, input_kind: str = "png") -> list[Sample]:
-    from starnav.config import ConfigError
-    from starnav.dataset import DatasetError
-    from starnav.validate import load_checked
+    from starnav.errors import ConfigError
+    from starnav.errors import DatasetError
+    from starnav.data.check import load_checked
 
     try:
         return load_checked(data_dir, input_kind, log=lambda _m: None).samples
@@ -339,10 +339,10 @@ class StarnavDataset(Dataset):
     def __init__(self, data_dir: Path | str, split: str = "train", image_size: int | None = None, channels: int = 3,
                  downsample: str = "sum", stars: int = 0, target: str = "auto",
                  fractions: Sequence[float] = (0.7, 0.15, 0.15), input: str = "png", time_input: bool = False):
-        from starnav.config import ConfigError
-        from starnav.dataset import DatasetError
-        from starnav.split import parse_fractions, split_of
-        from starnav.validate import load_checked
+        from starnav.errors import ConfigError
+        from starnav.errors import DatasetError
+        from starnav.data.split import parse_fractions, split_of
+        from starnav.data.check import load_checked
         from trainer.codec import codec_for
 
         _check_split(split)

@@ -7,7 +7,8 @@ from pathlib import Path
 from typing import Any, Callable
 
 
-from starnav.dataset import config_differences, write_text_atomic
+from starnav.data.layout import config_differences
+from starnav.io.atomic import write_text_atomic
 from trainer import checkpoint
 from trainer.distributed import resolve_device
 from trainer.errors import TrainerError
@@ -16,9 +17,9 @@ from trainer.data import spec_problem
 from trainer.infer import predict_samples, spec_of
 from trainer.metrics import finite_or_none
 from trainer.timeinput import check_samples as check_time_samples
-from starnav.split import assign
-from starnav.validate import Sample
-from starnav.validate import load_checked
+from starnav.data.split import assign
+from starnav.data.check import Sample
+from starnav.data.check import load_checked
 
 EVAL_SPLITS = ("test", "val", "train", "all")
 

@@ -1,6 +1,6 @@
 """The full pose as network targets: position (x, z, y), attitude as the 6-D rotation representation, velocity.
 
-Target ``rot6d`` (datasets with general labels: any rig, any attitude; see starnav/dataset.py):
+Target ``rot6d`` (datasets with general labels: any rig, any attitude; see starnav/data/layout.py):
 
     (x / R, z / R, y / Y, a1 (3), a2 (3)[, v / V (3)])
 
@@ -27,7 +27,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from starnav.frames import matrix_to_quaternion, quaternion_to_matrix
+from starnav.geometry.frames import matrix_to_quaternion, quaternion_to_matrix
 
 VELOCITY_SCALE_KMS = 30.0
 """Velocity targets are v / 30 km/s (about the Earth's orbital speed), so they are O(1)."""

@@ -23,7 +23,7 @@ MIN_IMAGE_SIZE = 32
 def read_image(path: Path, kind: str = "png") -> torch.Tensor:
     """(3, H, W) float32 in [0, 1] (EXR: linear values as stored)."""
     if kind == "exr":
-        from starnav.imaging import read_exr
+        from starnav.io.imaging import read_exr
 
         return torch.from_numpy(read_exr(path)).permute(2, 0, 1).contiguous().float()
     from torchvision.io import ImageReadMode, decode_png

@@ -15,7 +15,7 @@ from trainer.codec import codec_from_meta
 from trainer.data import InputSpec, PairDataset
 from trainer.model import build_model
 from trainer.timeinput import build_time_model, model_inputs, sample_times, scaling_from_meta
-from starnav.validate import Sample
+from starnav.data.check import Sample
 
 
 def autocast(device: torch.device, amp: bool):
@@ -99,7 +99,7 @@ def predict_samples(ckpt: dict[str, Any], samples: Sequence[Sample], device: tor
 def check_image_files(paths: Sequence[Path], spec: InputSpec) -> None:
     """TrainerError naming the first image file that cannot be fed to this network."""
     from trainer.errors import TrainerError
-    from starnav.validate import check_image
+    from starnav.data.check import check_image
 
     for p, size in zip(paths, spec.camera_sizes()):
         msg = check_image(Path(p), spec.kind, size, 16 if _is16(p, spec) else 8)
@@ -110,7 +110,7 @@ def check_image_files(paths: Sequence[Path], spec: InputSpec) -> None:
 def _is16(path: Path, spec: InputSpec) -> bool:
     if spec.kind != "png":
         return False
-    from starnav.validate import png_header
+    from starnav.data.check import png_header
 
     try:
         return png_header(Path(path).read_bytes()[:40])[2] == 16

@@ -3,11 +3,11 @@
 ``--online CONFIG`` is a generator command line (``"--preset seed --resolution 256"``) or a
 dataset's shard JSON (``data/shards/0000000.json``).  Item ``j`` of epoch ``e`` = ``j // n`` is
 the pose of global index ``ONLINE_BASE + (seed * 1_000_003 + e) * n + j % n`` of that
-configuration (:func:`starnav.poses.sample_pose`), so every (seed, epoch, index) always gives
+configuration (:func:`starnav.probe.poses.sample_pose`), so every (seed, epoch, index) always gives
 the same sample and no online index collides with a dataset folder's (indices < ONLINE_BASE).
 A sample is rendered in memory, encoded to the very 8-bit (or 16-bit) sRGB pixels its PNG
 would hold, then turned into the network input exactly as a file would be (pooled images, or
-star lists detected by :func:`starnav.detect.detect_stars`).  Validation and test stay fixed:
+star lists detected by :func:`starnav.solve.detect.detect_stars`).  Validation and test stay fixed:
 a folder rendered once.
 """
 
@@ -39,8 +39,10 @@ def parse_online(spec: str) -> Any:
     The engine is always the reference renderer (a Cycles dataset's JSON gives the same
     geometry and photometry).
     """
-    from starnav.config import ConfigError, GenConfig, resolve
-    from starnav.generate import UsageError, parse_config
+    from starnav.errors import ConfigError
+    from starnav.config import GenConfig
+    from starnav.options import resolve
+    from starnav.options import UsageError, parse_config
 
     path = Path(spec)
     try:
@@ -76,7 +78,7 @@ def identity(config: Any) -> dict[str, Any]:
 
 def check_compatible(config: Any, folder_config: dict[str, Any], data_dir: str) -> None:
     """TrainerError when online samples would differ from the folder's in anything but the engine."""
-    from starnav.dataset import config_differences
+    from starnav.data.layout import config_differences
 
     diffs = config_differences(identity(config), {k: v for k, v in folder_config.items() if k not in RUN_ONLY})
     if diffs:
@@ -97,8 +99,8 @@ class OnlineDataset(Dataset):
     def renderer(self) -> Any:
         """The process's reference renderer (built on first use; forked workers inherit a built one)."""
         if self._renderer is None:
-            from starnav.reference import ReferenceRenderer
-            from starnav.sky import load_sky
+            from starnav.render.reference import ReferenceRenderer
+            from starnav.sky.stars import load_sky
 
             self._renderer = ReferenceRenderer(self.config, load_sky(self.config))
         return self._renderer
@@ -129,7 +131,7 @@ class OnlineDataset(Dataset):
         return stack_pair(t, b, sp.channels)
 
     def __getitem__(self, j: int) -> tuple[torch.Tensor, torch.Tensor, int]:
-        from starnav.poses import sample_pose
+        from starnav.probe.poses import sample_pose
 
         c = self.config
         g = self.global_index(j)

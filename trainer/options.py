@@ -11,7 +11,7 @@ import numpy as np
 
 from trainer import targets
 from trainer.errors import TrainerError
-from starnav.split import parse_fractions
+from starnav.data.split import parse_fractions
 
 SCHEDULES = ("none", "cosine", "step")
 NORMS = ("batch", "group")

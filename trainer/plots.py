@@ -7,7 +7,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from starnav.dataset import atomic_file
+from starnav.io.atomic import atomic_file
 
 
 def _plt():

@@ -18,7 +18,7 @@ from trainer.infer import check_image_files, model_from_checkpoint, predict_samp
 from trainer.metrics import KM_PER_UNIT
 from trainer.timeinput import check_samples as check_time_samples
 from trainer.timeinput import julian_years, scaling_from_meta
-from starnav.validate import load_checked
+from starnav.data.check import load_checked
 
 
 def predict_images(ckpt: dict[str, Any], paths: Sequence[Path], device: torch.device,
@@ -108,7 +108,7 @@ def run_predict(run: Path, inputs: Sequence[str], which: str = "best", device: s
             p["y_km"] = p["y"] * KM_PER_UNIT
     if out is not None:
         out = Path(out)
-        from starnav.dataset import write_text_atomic
+        from starnav.io.atomic import write_text_atomic
 
         if out.suffix == ".json":
             write_text_atomic(out, json.dumps(poses, indent=2) + "\n")
@@ -133,7 +133,7 @@ def _refine_rows(poses: list[dict[str, Any]], config: dict[str, Any], data: Path
     """
     import math
 
-    from starnav.solve_dataset import solve_samples, solver_for
+    from starnav.solve.dataset import solve_samples, solver_for
 
     from trainer.refine import hybrid_poses, network_priors
 

@@ -17,8 +17,8 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from starnav.solve_dataset import bound_for, solve_samples, solver_for
-from starnav.validate import Sample
+from starnav.solve.dataset import bound_for, solve_samples, solver_for
+from starnav.data.check import Sample
 from trainer.metrics import KM_PER_UNIT, pose_metrics
 
 GAUSS_RMS_PER_MAE = math.sqrt(math.pi / 2.0)
@@ -71,7 +71,7 @@ def run_prior_sigma(run: Path) -> tuple[float, float] | None:
 
 def network_priors(solver: Any, samples: Sequence[Sample], pred: Mapping[str, np.ndarray]) -> dict[int, np.ndarray]:
     """Each sample's network pose as the solver's prior: seed-form (x, z, yaw_deg) or full-pose (x, z, y, quat[, v]) predictions."""
-    from starnav.solve_dataset import solver_prior
+    from starnav.solve.dataset import solver_prior
 
     y0 = 0.5 * sum(solver.bounds["y"])
     out = {}
@@ -86,7 +86,7 @@ def network_priors(solver: Any, samples: Sequence[Sample], pred: Mapping[str, np
 
 def hybrid_poses(pred: Mapping[str, np.ndarray], samples: Sequence[Sample], results: Mapping[int, Any]) -> dict[str, np.ndarray]:
     """The network's poses with the solver's where it solved: attitude (and velocity), and position where observable."""
-    from starnav.frames import quaternion_to_matrix
+    from starnav.geometry.frames import quaternion_to_matrix
 
     full = "quat" in pred
     hybrid = {key: np.array(v, dtype=np.float64).copy() for key, v in pred.items()}

@@ -1,6 +1,6 @@
 """Star lists: detected stars of an image pair as a fixed-size tensor, and exact yaw augmentation.
 
-A star model sees what :func:`starnav.detect.detect_stars` finds in the full-resolution
+A star model sees what :func:`starnav.solve.detect.detect_stars` finds in the full-resolution
 image (never the catalogue's truth): per camera the ``k`` brightest detections, each as
 ``(u, v, log10 flux, 1)`` with ``u = (col - W/2) / (W/2)``, ``v = (row - W/2) / (W/2)``
 (sub-pixel centroids, image centre 0, edges +-1), padded with zero rows (last column 0).
@@ -25,15 +25,15 @@ FEATURES = 4
 
 def pixels_of(path: Path) -> np.ndarray:
     """The stored sRGB pixels (H, W, 3), uint8 or uint16, of a PNG file."""
-    from starnav.pngio import read_png
+    from starnav.io.png import read_png
 
     return read_png(path)
 
 
 def star_table(pixels: np.ndarray, k: int) -> np.ndarray:
     """(k, 4) float32 star list of one camera from its sRGB PNG pixels (detection on linear light)."""
-    from starnav.detect import detect_stars
-    from starnav.imaging import linear_from_png_pixels
+    from starnav.solve.detect import detect_stars
+    from starnav.io.imaging import linear_from_png_pixels
 
     img = linear_from_png_pixels(pixels) if pixels.dtype in (np.uint8, np.uint16) else np.asarray(pixels, dtype=np.float64)
     return table_from_detections(*_detect(detect_stars, img), img.shape[1], k)

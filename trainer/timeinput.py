@@ -41,8 +41,8 @@ DAYS_PER_JULIAN_YEAR = 365.25
 
 def julian_years(epoch_tdb: str, option: str = "epoch_tdb") -> float:
     """TDB Julian years since J2000.0 of an ISO 8601 (TDB) date; TrainerError (one line) when unreadable."""
-    from starnav.config import ConfigError
-    from starnav.ephemeris import J2000_JD, parse_epoch
+    from starnav.errors import ConfigError
+    from starnav.sky.ephemeris import J2000_JD, parse_epoch
 
     try:
         return (parse_epoch(epoch_tdb, option) - J2000_JD) / DAYS_PER_JULIAN_YEAR

@@ -1,0 +1,1 @@
+"""The ``starnav`` command line: the click group and its commands."""

@@ -1,0 +1,276 @@
+"""The dataset contract: folder layout, label CSVs, shard manifests, atomic writes, resume.
+
+Layout of a dataset folder ``DIR``::
+
+    DIR/images/{index:07d}_top.png, {index:07d}_bottom.png   (and .exr with --exr)
+    DIR/labels/{offset:07d}.csv    one per shard, header LABEL_COLUMNS
+    DIR/shards/{offset:07d}.json   configuration, catalogue, renderer, timings
+
+Every file is written to a temporary name in the same folder and renamed into
+place, so a reader never sees half a file.  A shard's CSV is rewritten (atomically)
+at most every CSV_FLUSH_SECONDS and at the end; a sample counts as done only when its row is in the
+CSV and both images exist, so rerunning an interrupted shard redoes only the
+unfinished samples and never duplicates a row.  Pure python: Blender imports it.
+"""
+
+from __future__ import annotations
+
+from starnav.errors import DatasetError
+from starnav.io.atomic import write_text_atomic
+
+import csv
+import io
+import json
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+from starnav.config import GenConfig
+from starnav.probe.poses import Pose
+
+LABEL_COLUMNS = ("index", "x", "z", "y", "yaw_deg", "theta", "top", "bottom")
+FORMAT_VERSION = 1
+IMAGES_DIR, LABELS_DIR, SHARDS_DIR = "images", "labels", "shards"
+CSV_FLUSH_SECONDS = 0.5
+"""A shard's CSV is rewritten at most this often (and at the end): a kill loses at most this much work."""
+
+
+def image_relpath(index: int, camera: str, ext: str = "png") -> str:
+    """Path of a sample's image relative to the dataset folder."""
+    return f"{IMAGES_DIR}/{index:07d}_{camera}.{ext}"
+
+
+def labels_path(out: Path, offset: int) -> Path:
+    """The label CSV of the shard starting at ``offset``."""
+    return Path(out) / LABELS_DIR / f"{offset:07d}.csv"
+
+
+def manifest_path(out: Path, offset: int) -> Path:
+    """The JSON manifest of the shard starting at ``offset``."""
+    return Path(out) / SHARDS_DIR / f"{offset:07d}.json"
+
+
+GENERAL_POSE_COLUMNS = ("index", "x", "z", "y", "qw", "qx", "qy", "qz")
+YAW_COLUMNS = ("yaw_deg", "theta")
+VELOCITY_COLUMNS = ("vx", "vy", "vz")
+EPOCH_COLUMN = "epoch_tdb"
+SUN_PREFIX = "sun_in_view_"
+"""``sun_in_view_<camera>``: 1 when the camera's boresight is within --sun-exclusion of the Sun's limb, else 0."""
+
+
+def label_columns(config: GenConfig, cameras: tuple[str, ...] = ("top", "bottom")) -> tuple[str, ...]:
+    """The label header of a configuration: the seed's, or the general form with a column per camera."""
+    if not config.general_labels:
+        return LABEL_COLUMNS
+    cols = GENERAL_POSE_COLUMNS
+    if config.attitude == "yaw":
+        cols += YAW_COLUMNS
+    if config.velocity != "none":
+        cols += VELOCITY_COLUMNS
+    if config.has_epoch:
+        cols += (EPOCH_COLUMN,)
+    cols += tuple(cameras)
+    if config.bodies != "none":
+        cols += tuple(SUN_PREFIX + cam for cam in cameras)
+    return cols
+
+
+def label_row(pose: Pose, columns: tuple[str, ...] = LABEL_COLUMNS) -> dict[str, Any]:
+    """The CSV row of a pose for a header, image paths relative to the dataset folder."""
+    if columns == LABEL_COLUMNS:
+        return {
+            "index": pose.index, "x": repr(pose.x), "z": repr(pose.z), "y": repr(pose.y),
+            "yaw_deg": repr(pose.yaw_deg), "theta": repr(pose.theta),
+            "top": image_relpath(pose.index, "top"), "bottom": image_relpath(pose.index, "bottom"),
+        }
+    q = pose.quaternion
+    row: dict[str, Any] = {"index": pose.index, "x": repr(pose.x), "z": repr(pose.z), "y": repr(pose.y),
+                           "qw": repr(float(q[0])), "qx": repr(float(q[1])), "qy": repr(float(q[2])), "qz": repr(float(q[3]))}
+    if "yaw_deg" in columns:
+        row.update(yaw_deg=repr(pose.yaw_deg), theta=repr(pose.theta))
+    if "vx" in columns:
+        v = pose.velocity or (0.0, 0.0, 0.0)
+        row.update(vx=repr(float(v[0])), vy=repr(float(v[1])), vz=repr(float(v[2])))
+    if EPOCH_COLUMN in columns:
+        row[EPOCH_COLUMN] = pose.epoch_tdb
+    for cam in columns[columns.index("qz") + 1:]:
+        if cam not in YAW_COLUMNS + VELOCITY_COLUMNS + (EPOCH_COLUMN,) and not cam.startswith(SUN_PREFIX):
+            row[cam] = image_relpath(pose.index, cam)
+    return row
+
+
+def read_label_rows(path: Path) -> list[dict[str, str]]:
+    """Rows of one label CSV as dicts of strings; DatasetError on a header of neither form."""
+    with open(path, newline="", encoding="utf-8") as fh:
+        reader = csv.DictReader(fh)
+        header = tuple(reader.fieldnames or ())
+        if header != LABEL_COLUMNS and header[:len(GENERAL_POSE_COLUMNS)] != GENERAL_POSE_COLUMNS:
+            raise DatasetError(f"{path}: header {reader.fieldnames} is not {','.join(LABEL_COLUMNS)} "
+                               f"nor {','.join(GENERAL_POSE_COLUMNS)},... (the general form)")
+        return list(reader)
+
+
+def label_cameras(header: tuple[str, ...]) -> tuple[str, ...]:
+    """The camera (image) columns of a label header of either form."""
+    if header == LABEL_COLUMNS:
+        return ("top", "bottom")
+    return tuple(c for c in header[len(GENERAL_POSE_COLUMNS):]
+                 if c not in YAW_COLUMNS + VELOCITY_COLUMNS + (EPOCH_COLUMN,) and not c.startswith(SUN_PREFIX))
+
+
+def read_manifests(out: Path) -> dict[int, dict[str, Any]]:
+    """All shard manifests of a dataset folder, keyed by offset."""
+    found: dict[int, dict[str, Any]] = {}
+    shard_dir = Path(out) / SHARDS_DIR
+    if not shard_dir.is_dir():
+        return found
+    for p in sorted(shard_dir.glob("[0-9]*.json")):
+        try:
+            found[int(p.stem)] = json.loads(p.read_text(encoding="utf-8"))
+        except (ValueError, OSError) as exc:
+            raise DatasetError(f"{p}: unreadable shard manifest ({exc})") from exc
+    return found
+
+
+def config_differences(a: dict[str, Any], b: dict[str, Any]) -> list[str]:
+    """Human-readable 'key: a != b' items where two identity configs differ."""
+    keys = sorted(set(a) | set(b))
+    return [f"{k}: {a.get(k)!r} != {b.get(k)!r}" for k in keys if a.get(k) != b.get(k)]
+
+
+class ShardWriter:
+    """Writes one shard (indices offset .. offset + n - 1) into a dataset folder, resumably."""
+
+    def __init__(self, config: GenConfig, run_info: dict[str, Any]):
+        self.config = config
+        self.out = Path(config.out)
+        self.run_info = dict(run_info)
+        from starnav.geometry.rigs import load_rig
+
+        self.cameras = load_rig(config.rig, config.resolution, config.fov_deg).names
+        self.columns = label_columns(config, self.cameras)
+        self.rows: dict[int, dict[str, Any]] = {}
+        self._lines: dict[int, str] = {}  # each row's CSV line, formatted once (a rewrite then only joins them)
+        self._line_buf = io.StringIO()
+        self._line_writer = csv.DictWriter(self._line_buf, fieldnames=self.columns, lineterminator="\n")
+        self._line_writer.writeheader()
+        self._header = self._line_buf.getvalue()
+        self.started = time.time()
+        self.render_seconds = 0.0
+        self.rendered = 0
+        self._last_csv_write = float("-inf")
+
+    @property
+    def indices(self) -> range:
+        """The global indices of this shard."""
+        return range(self.config.offset, self.config.offset + self.config.n)
+
+    def image_path(self, index: int, camera: str, ext: str = "png") -> Path:
+        """Final path of an image of this dataset."""
+        return self.out / image_relpath(index, camera, ext)
+
+    def _exts(self) -> list[str]:
+        return ["png", "exr"] if self.config.exr else ["png"]
+
+    def open(self) -> list[int]:
+        """Create folders, refuse a conflicting dataset, load finished rows; return indices still to render."""
+        try:
+            for sub in (IMAGES_DIR, LABELS_DIR, SHARDS_DIR):
+                (self.out / sub).mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise DatasetError(f"{self.out}: cannot create the dataset folder ({exc.strerror})") from exc
+        if not os.access(self.out / IMAGES_DIR, os.W_OK):
+            raise DatasetError(f"{self.out}: the dataset folder is not writable")
+        self._remove_stale_temporaries()
+        mine = self.config.identity()
+        lo, hi = self.indices.start, self.indices.stop
+        for offset, manifest in read_manifests(self.out).items():
+            diffs = config_differences(manifest.get("config", {}), mine)
+            if diffs:
+                raise DatasetError(
+                    f"{manifest_path(self.out, offset)}: this folder holds a dataset with another configuration ({'; '.join(diffs[:3])})"
+                )
+            if offset != self.config.offset:
+                o_lo, o_hi = offset, offset + int(manifest.get("n", 0))
+                if o_lo < hi and lo < o_hi:
+                    raise DatasetError(
+                        f"{manifest_path(self.out, offset)}: shard {o_lo}..{o_hi - 1} overlaps this shard {lo}..{hi - 1}"
+                    )
+        csv_path = labels_path(self.out, self.config.offset)
+        if csv_path.exists():
+            for row in read_label_rows(csv_path):
+                idx = int(row["index"])
+                if lo <= idx < hi and all(self.image_path(idx, cam, ext).exists() for cam in self.cameras for ext in self._exts()):
+                    self._add_row(idx, row)
+        self._write_manifest(status="running")
+        return [i for i in self.indices if i not in self.rows]
+
+    def _remove_stale_temporaries(self) -> None:
+        """Delete temporary files an interrupted run of this shard left behind."""
+        with os.scandir(self.out / IMAGES_DIR) as entries:
+            for entry in entries:
+                name = entry.name
+                if name.startswith(".") and ".tmp" in name and name[1:8].isdigit() and int(name[1:8]) in self.indices:
+                    Path(entry.path).unlink(missing_ok=True)
+        for sub, name in ((LABELS_DIR, labels_path(self.out, self.config.offset)), (SHARDS_DIR, manifest_path(self.out, self.config.offset))):
+            for stale in (self.out / sub).glob(f".{name.stem}.tmp*"):
+                stale.unlink(missing_ok=True)
+
+    def commit(self, pose: Pose, render_seconds: float = 0.0) -> None:
+        """Record a finished sample (its images already in place) and rewrite the CSV atomically."""
+        for cam in self.cameras:
+            for ext in self._exts():
+                if not self.image_path(pose.index, cam, ext).exists():
+                    raise DatasetError(f"{self.image_path(pose.index, cam, ext)}: missing after render")
+        row = label_row(pose, self.columns)
+        if self.config.bodies != "none":  # the Sun flags need the rig and the ephemeris
+            from starnav.sky.bodies import sun_in_view
+            from starnav.geometry.rigs import load_rig
+
+            rig = load_rig(self.config.rig, self.config.resolution, self.config.fov_deg)
+            for cam, flag in zip(rig.names, sun_in_view(self.config, pose, rig.cameras)):
+                row[SUN_PREFIX + cam] = int(flag)
+        self._add_row(pose.index, row)
+        self.render_seconds += render_seconds
+        self.rendered += 1
+        if time.monotonic() - self._last_csv_write >= CSV_FLUSH_SECONDS:
+            self._write_csv()
+
+    def _add_row(self, index: int, row: dict[str, Any]) -> None:
+        """Keep a row and its CSV line, formatted by the same DictWriter settings as the file."""
+        self.rows[index] = row
+        self._line_buf.seek(0)
+        self._line_buf.truncate()
+        self._line_writer.writerow(row)
+        self._lines[index] = self._line_buf.getvalue()
+
+    def _write_csv(self) -> None:
+        """Rewrite the shard's CSV atomically from the cached lines (O(rows) joins, no re-formatting)."""
+        self._last_csv_write = time.monotonic()
+        text = self._header + "".join([self._lines[idx] for idx in sorted(self._lines)])
+        write_text_atomic(labels_path(self.out, self.config.offset), text)
+
+    def close(self) -> dict[str, Any]:
+        """Mark the shard complete in its manifest and return the manifest."""
+        self._write_csv()
+        return self._write_manifest(status="complete" if len(self.rows) == self.config.n else "partial")
+
+    def _write_manifest(self, status: str) -> dict[str, Any]:
+        manifest = {
+            "format_version": FORMAT_VERSION,
+            "status": status,
+            "offset": self.config.offset,
+            "n": self.config.n,
+            "config": self.config.identity(),
+            "run": {
+                **self.run_info,
+                "device": self.config.device,
+                "rendered_this_run": self.rendered,
+                "render_seconds_this_run": round(self.render_seconds, 4),
+                "seconds_per_pair": round(self.render_seconds / self.rendered, 5) if self.rendered else None,
+                "wall_seconds_this_run": round(time.time() - self.started, 3),
+            },
+        }
+        write_text_atomic(manifest_path(self.out, self.config.offset), json.dumps(manifest, indent=2, sort_keys=True) + "\n")
+        return manifest

@@ -1,0 +1,1 @@
+"""Geometry: frames, camera models and camera rigs (pure numpy)."""

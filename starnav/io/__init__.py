@@ -1,0 +1,1 @@
+"""Files: PNG, deflate, EXR decoding and atomic writes."""

@@ -1,0 +1,1 @@
+"""The probe: poses (position, attitude, velocity, epoch) drawn per sample."""

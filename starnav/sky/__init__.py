@@ -1,0 +1,1 @@
+"""The sky: stars from the catalogue, the ephemeris, and the solar-system bodies' physics."""

@@ -1,0 +1,1 @@
+"""Solving: detection, identification, the pose fit, the star tracker and the dataset solver."""
