@@ -270,7 +270,7 @@ def check_sensor(config: GenConfig) -> None:
     rand = randomization_for(config)
     if rand is not None and sensor.ideal:
         raise ConfigError("--randomize needs a physical --sensor to draw around (e.g. --sensor startracker), not ideal")
-    if getattr(config, "raw", False) and sensor.ideal:
+    if config.raw and sensor.ideal:
         raise ConfigError("--raw needs a --sensor other than ideal (the ideal sensor has no counts)")
 
 

@@ -194,7 +194,7 @@ def pose_of(config, index: int) -> Pose:
     """The pose of sample ``index`` under a generation config (:class:`starnav.config.GenConfig`)."""
     pose = sample_pose(config.seed, index, config.sampler, config.position_range, config.attitude, config.velocity,
                        config.y_range, config.frame)
-    if getattr(config, "epoch", None) is not None or getattr(config, "epoch_range", None) is not None:
+    if config.epoch is not None or config.epoch_range is not None:
         pose = dataclasses.replace(pose, epoch_tdb=draw_epoch(config, index))
     return pose
 

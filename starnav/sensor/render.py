@@ -47,12 +47,12 @@ NOISY_DEFLATE = "huffman"
 
 def sensor_active(config: GenConfig) -> bool:
     """True when the configuration asks for a sensor model (anything but the ideal sensor without randomisation)."""
-    return getattr(config, "sensor", "ideal") != "ideal" or getattr(config, "randomize", None) is not None
+    return config.sensor != "ideal" or config.randomize is not None
 
 
 def base_sensor(config: GenConfig) -> Sensor:
     """The configured (nominal) sensor; ConfigError in one line."""
-    return load_sensor(getattr(config, "sensor", "ideal"))
+    return load_sensor(config.sensor)
 
 
 _RAND: dict[tuple[str, str], Randomization] = {}
@@ -60,10 +60,10 @@ _RAND: dict[tuple[str, str], Randomization] = {}
 
 def randomization_for(config: GenConfig) -> Randomization | None:
     """The configured randomisation, or None."""
-    path = getattr(config, "randomize", None)
+    path = config.randomize
     if path is None:
         return None
-    key = (path, getattr(config, "sensor", "ideal"))
+    key = (path, config.sensor)
     if key not in _RAND:
         _RAND[key] = load_randomization(path, base_sensor(config))
     return _RAND[key]
@@ -76,7 +76,7 @@ def rig_of(config: GenConfig) -> Any:
     """The configuration's rig (:class:`starnav.geometry.rigs.Rig`), cached."""
     from starnav.geometry.rigs import load_rig
 
-    key = (str(getattr(config, "rig", "seed")), int(config.resolution), float(config.fov_deg))
+    key = (config.rig, int(config.resolution), float(config.fov_deg))
     if key not in _RIGS:
         if len(_RIGS) > 16:
             _RIGS.clear()
@@ -96,7 +96,7 @@ def camera_psf_sigma(config: GenConfig, model: Any) -> float:
 
 def seed_geometry(config: GenConfig) -> bool:
     """The seed rig under a yaw attitude: the sensor's sky-side geometry goes through starnav.geometry.frames' seed functions (as before)."""
-    return getattr(config, "rig", "seed") == "seed" and getattr(config, "attitude", "yaw") == "yaw"
+    return config.rig == "seed" and config.attitude == "yaw"
 
 
 def sensor_manifest(config: GenConfig) -> dict[str, Any]:
@@ -108,7 +108,7 @@ def sensor_manifest(config: GenConfig) -> dict[str, Any]:
         "parameters": sensor.params(),
         "electrons_per_unit": None if sensor.ideal else sensor.electrons_per_unit(config.zero_point_mag),
         "randomize": None if rand is None else {"file": rand.path, "ranges": rand.table()},
-        "raw": bool(getattr(config, "raw", False)),
+        "raw": config.raw,
     }
 
 
@@ -187,7 +187,7 @@ def sky_changes(sensor: Sensor, config: GenConfig, sky: Any, pose: Any, camera: 
                 except (ValueError, KeyError, TypeError):  # a rig camera the seed projection does not know
                     inside = np.zeros(0, dtype=bool)
             else:
-                if getattr(config, "aberration", False) and pose.velocity is not None:
+                if config.aberration and pose.velocity is not None:
                     dirs = aberrate(dirs, pose.velocity_kms)
                 col, row, inside = model.project(dirs, pose.attitude, margin=stamp_radius(sigma) + 1.0)
             if inside.any():
@@ -305,7 +305,7 @@ def _encode_table(adc_max: int, depth: int) -> np.ndarray:
 
 def develop_table(sensor: Sensor, config: GenConfig) -> np.ndarray | None:
     """The 8-bit sRGB table of :func:`encode_frame` when an 8-bit developed PNG is all a frame is written as (no --raw, --png16 or EXR), else None."""
-    if getattr(config, "raw", False) or config.png16 or config.exr:
+    if config.raw or config.png16 or config.exr:
         return None
     return _encode_table(sensor.adc_max, 8)
 
@@ -329,7 +329,7 @@ def encode_frame(adu: np.ndarray, sensor: Sensor, config: GenConfig) -> tuple[by
     from starnav.io.png import png_from_scanlines
 
     h, w = adu.shape
-    if getattr(config, "raw", False):
+    if config.raw:
         pixels = adu.astype(np.uint16)
         depth = 16
         exr = np.repeat(adu.astype(np.float32)[..., None], 3, axis=2) if config.exr else None

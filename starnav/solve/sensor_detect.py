@@ -33,7 +33,7 @@ def detect_for_config(config: GenConfig, image: np.ndarray, camera: str | None =
         raise ConfigError(f"--sensor: a {grey.shape[1]}x{grey.shape[0]} px frame matches no camera of rig {rig_of(config).name}")
     if model is not None and simple_pinhole(model) and model.hfov_deg == config.fov_deg:
         model = None  # the seed's square cameras: the calibration as before, value for value
-    if getattr(config, "raw", False):
+    if config.raw:
         from starnav.io.imaging import srgb_encode
 
         adu = np.rint(srgb_encode(grey) * 65535.0)
