@@ -1,8 +1,10 @@
-"""Blender engines for starnav: the bpy scene (``scene``) and the ``make.py`` entry point.
+"""Blender engines for starnav: the bpy scene and the ``make.py`` entry point.
 
+``scene`` (the renderer, :class:`blender_gen.scene.BlenderRenderer`) builds the scene from
+``geometry`` (pure numpy), ``materials``, ``points`` (the star mesh), ``bodies`` and ``settings``.
 Importing this package registers the ``cycles`` and ``eevee`` engines with
-:mod:`starnav.render.engines`; it does not import bpy (``blender_gen.scene`` does, when
-an engine is first used).
+:mod:`starnav.render.engines`; it does not import bpy (``blender_gen.scene`` does, when a
+renderer is first built).
 """
 
 from __future__ import annotations

@@ -24,7 +24,8 @@ import bpy  # noqa: F401  (the render extra: missing bpy is a failure, not a ski
 
 from starnav.errors import ConfigError
 from starnav.options import resolve
-from starnav.solve.detect import detect_stars, match, triangle_orientation
+from starnav.solve.compare import match, triangle_orientation
+from starnav.solve.detect import detect_stars
 from starnav.io.imaging import linear_from_png_pixels, read_exr
 from starnav.io.png import read_png
 from starnav.probe.poses import Pose, pose_of
@@ -112,7 +113,7 @@ def centroid_offsets(image: np.ndarray, ref: ReferenceRenderer, pose: Pose, came
 
 def test_blender_cameras_match_the_rig(cycles_rig) -> None:
     """One Blender camera per rig camera: its focal length is the model's fx; fy != fx and lenses go through moved stars."""
-    from blender_gen.scene import needs_remap
+    from blender_gen.geometry import needs_remap
 
     config, _, _, renderer = cycles_rig
     assert renderer.camera_names == ("nav", "side")
