@@ -353,11 +353,6 @@ def _xplanet_head_ok(ln: str) -> bool:
     return len(tokens) >= 3 and all(parse_number(t) is not None for t in tokens[:3])
 
 
-def _data_lines(text: str) -> list[str]:
-    """Non-blank, non-comment lines."""
-    return [ln for ln in text.splitlines() if not _is_comment(ln)]
-
-
 def looks_like_xplanet(lines: list[str]) -> bool:
     """Whether the first data lines look like an xplanet star map (``Dec RA Mag ...``).
 

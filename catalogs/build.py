@@ -60,11 +60,6 @@ def _table_from(cols: dict[str, np.ndarray]) -> StarTable:
     )
 
 
-def hipparcos_table(path: str | Path, mag_limit: float) -> StarTable:
-    """Hipparcos 2 stars with Hp <= ``mag_limit`` at epoch J2000.0 as a ``StarTable``."""
-    return _table_from(_selected(path, mag_limit))
-
-
 def table_meta(mag_limit: float) -> dict[str, str]:
     """The header comment lines of a built Hipparcos table."""
     return {

@@ -80,6 +80,3 @@ def load_cameras(paths: Sequence[Path], kind: str, factor: int, method: str, cha
     return stack_cameras([downsample(read_image(p, kind), factor, method) for p in paths], channels)
 
 
-def load_pair(top: Path, bottom: Path, kind: str, factor: int, method: str, channels: int) -> torch.Tensor:
-    """One network input from two image files."""
-    return load_cameras([top, bottom], kind, factor, method, channels)

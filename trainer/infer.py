@@ -10,7 +10,6 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader
 
-from trainer import targets
 from trainer.codec import codec_from_meta
 from trainer.data import InputSpec, PairDataset
 from trainer.model import build_model
@@ -45,18 +44,6 @@ def outputs_for(model: torch.nn.Module, dataset: PairDataset, device: torch.devi
     if not outs:
         return np.zeros(0, dtype=np.int64), np.zeros((0, n_out), dtype=np.float32)
     return np.concatenate(idx), np.concatenate(outs)
-
-
-def poses_from_outputs(outputs: np.ndarray, target: str, position_range: float) -> dict[str, np.ndarray]:
-    """The seed's (x, z, yaw_deg) of raw outputs (see :class:`trainer.codec.SeedCodec`)."""
-    x, z, yaw = targets.decode(outputs, target, position_range)
-    return {"x": x, "z": z, "yaw_deg": yaw}
-
-
-def truth_of(samples: Sequence[Sample]) -> dict[str, np.ndarray]:
-    """The seed's labels (x, z, yaw_deg) of samples as arrays."""
-    return {"x": np.array([s.x for s in samples]), "z": np.array([s.z for s in samples]),
-            "yaw_deg": np.array([s.yaw_deg for s in samples])}
 
 
 def model_from_checkpoint(ckpt: dict[str, Any]) -> torch.nn.Module:

@@ -49,11 +49,6 @@ def _epoch_text(epoch: str | None) -> str:
     return str(epoch)
 
 
-def predict_pair(ckpt: dict[str, Any], top: Path, bottom: Path, device: torch.device) -> dict[str, float]:
-    """The pose of one image pair of the seed's two cameras."""
-    return predict_images(ckpt, [top, bottom], device)
-
-
 def run_predict(run: Path, inputs: Sequence[str], which: str = "best", device: str = "auto", split: str = "all",
                 as_json: bool = False, out: Path | None = None, skip_bad: bool = False, log=print,
                 refine: bool = False, epoch: str | None = None) -> list[dict[str, Any]]:
