@@ -20,7 +20,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from starnav.options import resolve  # noqa: F401
-from starnav.solve.detect import compare_to_reference  # noqa: F401
+from starnav.solve.compare import compare_to_reference  # noqa: F401
 from starnav.generate import run  # noqa: F401
 from starnav.io.imaging import linear_from_png_pixels  # noqa: F401
 from starnav.machine import describe_machine  # noqa: F401

@@ -22,7 +22,8 @@ import bpy  # noqa: F401,E402  (the render extra: missing bpy is a failure, not 
 
 from starnav.options import resolve  # noqa: F401
 from starnav.data.layout import LABEL_COLUMNS, read_label_rows  # noqa: F401
-from starnav.solve.detect import compare_to_reference, detect_stars, match, triangle_orientation  # noqa: F401
+from starnav.solve.compare import compare_to_reference, match, triangle_orientation  # noqa: F401
+from starnav.solve.detect import detect_stars  # noqa: F401
 from starnav.geometry.frames import camera_axes, focal_length_px, unproject  # noqa: F401
 from starnav.io.imaging import linear_from_png_pixels, read_exr  # noqa: F401
 from starnav.io.png import read_png  # noqa: F401

@@ -5,7 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from starnav.solve.detect import detect_stars, grow_labels, isolated, label_components, match, rankdata, spearman, triangle_orientation
+from starnav.solve.compare import isolated, match, rankdata, spearman, triangle_orientation
+from starnav.solve.components import grow_labels, label_components
+from starnav.solve.detect import detect_stars
 from starnav.render.psf import splat
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from starnav.solve import detect
+from starnav.solve import background, robust
 from starnav.solve.detect import detect_stars_robust
 from starnav.render.synthframe import FrameSpec, render_frame
 
@@ -22,7 +22,7 @@ def stars():
 def whole_frame(monkeypatch, pixels, **kw):
     """Detections with the screen switched off (every frame filtered whole)."""
     with monkeypatch.context() as m:
-        m.setattr(detect, "SCREEN_MIN_SIZE", 10 ** 9)
+        m.setattr(robust, "SCREEN_MIN_SIZE", 10 ** 9)
         return detect_stars_robust(pixels, **kw)
 
 
@@ -58,13 +58,13 @@ def test_screen_gives_way_to_the_whole_frame_on_texture(monkeypatch) -> None:
     base = np.apply_along_axis(np.convolve, 1, base, k, mode="same")
     pixels = np.clip(np.rint(500.0 + 400.0 * base), 0, 4095).astype(np.uint16)
     calls = []
-    real = detect._screened_peaks
+    real = robust._screened_peaks
 
     def spy(*a, **kw):
         calls.append(real(*a, **kw))
         return calls[-1]
 
-    monkeypatch.setattr(detect, "_screened_peaks", spy)
+    monkeypatch.setattr(robust, "_screened_peaks", spy)
     fast = detect_stars_robust(pixels, max_code=4095)
     assert len(calls) == 1 and calls[0] is None
     assert same(fast, whole_frame(monkeypatch, pixels, max_code=4095))
@@ -86,12 +86,12 @@ def test_bilinear_matches_the_background_map() -> None:
         yy, xx = np.mgrid[0:shape[0], 0:shape[1]]
         codes = np.rint(rng.normal(100.0 + 0.05 * xx - 0.03 * yy, 5.0)).astype(np.uint16)
         lum = codes.astype(np.float32)
-        bg, noise = detect.background_map(lum, 32, 1.0)
-        bg2, noise2 = detect.background_map(lum, 32, 1.0, codes=codes)  # radix-sorted percentiles: the same maps
+        bg, noise = background.background_map(lum, 32, 1.0)
+        bg2, noise2 = background.background_map(lum, 32, 1.0, codes=codes)  # radix-sorted percentiles: the same maps
         assert np.array_equal(bg, bg2) and np.array_equal(noise, noise2)
-        med, sig, mesh = detect.background_grids(lum, 32, 1.0, codes)
+        med, sig, mesh = background.background_grids(lum, 32, 1.0, codes)
         r, c = rng.integers(0, shape[0], 400), rng.integers(0, shape[1], 400)
-        assert np.abs(detect._Bilinear(med, mesh).at(r, c) - bg[r, c]).max() < 1e-5 * np.abs(bg).max()
-        assert np.abs(detect._Bilinear(sig, mesh).at(r, c) - noise[r, c]).max() < 1e-5 * noise.max()
-        grid = detect._Bilinear(med, mesh).rows_cols(np.arange(shape[0]), np.arange(shape[1]))
+        assert np.abs(background._Bilinear(med, mesh).at(r, c) - bg[r, c]).max() < 1e-5 * np.abs(bg).max()
+        assert np.abs(background._Bilinear(sig, mesh).at(r, c) - noise[r, c]).max() < 1e-5 * noise.max()
+        grid = background._Bilinear(med, mesh).rows_cols(np.arange(shape[0]), np.arange(shape[1]))
         assert np.abs(grid - bg).max() < 1e-5 * np.abs(bg).max()

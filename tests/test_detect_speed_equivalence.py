@@ -14,7 +14,9 @@ import numpy as np
 import pytest
 
 from starnav.options import resolve
-from starnav.solve.detect import DEFAULT_THRESHOLD, SATURATION, Detections, background_level, deblend, detect_stars, grow_labels, label_components, _label_sparse, luminance
+from starnav.solve.background import background_level
+from starnav.solve.components import _label_sparse, deblend, grow_labels, label_components
+from starnav.solve.detect import DEFAULT_THRESHOLD, SATURATION, Detections, detect_stars, luminance
 from starnav.io.imaging import linear_from_png_pixels
 from starnav.probe.poses import sample_pose
 from starnav.render.reference import ReferenceRenderer
@@ -183,12 +185,12 @@ def test_run_labelling_numbers_components_as_scipy(connectivity) -> None:
 
 
 def test_frame_beyond_the_label_rounds_falls_back_to_dense_labelling(renders, monkeypatch) -> None:
-    import starnav.solve.detect as detect
+    import starnav.solve.components as components
 
     img = renders[3]
     pix = np.flatnonzero(luminance(img) > DEFAULT_THRESHOLD)
     assert _label_sparse(pix, pix % 512, 512, 8) is not None  # renders need only a few rounds
-    monkeypatch.setattr(detect, "_MAX_LABEL_ROUNDS", 1)
+    monkeypatch.setattr(components, "_MAX_LABEL_ROUNDS", 1)
     assert _label_sparse(pix, pix % 512, 512, 8) is None  # multi-run stars need more than one
     assert_identical(detect_stars(img), _detect_stars_dense(img))
 

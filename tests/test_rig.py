@@ -14,7 +14,8 @@ import pytest
 
 from starnav.errors import ConfigError
 from starnav.options import resolve
-from starnav.solve.detect import detect_stars, match, triangle_orientation
+from starnav.solve.compare import match, triangle_orientation
+from starnav.solve.detect import detect_stars
 from starnav.geometry.frames import CameraModel, aberrate, mount_from, project, quaternion_to_matrix, yaw_rotation
 from starnav.generate import main as generate
 from starnav.io.png import read_png

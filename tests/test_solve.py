@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from starnav.options import resolve
-from starnav.solve.detect import Detections, _label_components_numpy, label_components
+from starnav.solve.components import _label_components_numpy, label_components
+from starnav.solve.detect import Detections
 from starnav.geometry.frames import CAMERAS
 from starnav.generate import main as generate
 from starnav.io.imaging import linear_from_png_pixels

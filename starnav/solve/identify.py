@@ -29,7 +29,7 @@ from typing import Mapping
 import numpy as np
 from scipy.spatial import cKDTree
 
-from starnav.solve.detect import Detections
+from starnav.solve.detections import Detections
 from starnav.geometry.frames import CAMERAS, apparent_directions
 from starnav.solve.fit import CameraMatches, PoseModel
 

@@ -7,24 +7,24 @@ from starnav.sensor.render import base_sensor, camera_psf_sigma, electrons_per_u
 import numpy as np
 from starnav.errors import ConfigError
 from starnav.config import GenConfig
-from starnav.sensor.model import calibrated_linear, effective_psf_sigma
+from starnav.sensor.calibration import calibrated_linear, effective_psf_sigma
 
 
 def detect_for_config(config: GenConfig, image: np.ndarray, camera: str | None = None):
     """Stars in one camera's image as :func:`starnav.solve.solver.load_linear` returns it, for the dataset's sensor.
 
-    Ideal sensor: the plain detector (today's).  A sensor: the image is taken back to ADU
+    Ideal sensor: the plain detector (``detect(image)``).  A sensor: the image is taken back to ADU
     (``--raw`` frames by inverting the sRGB decode of their uint16 codes), calibrated to the
     renderers' linear unit with the nominal sensor (bias, gain, electrons per unit,
     vignetting flat field of the frame's own rig camera) and searched by
-    :func:`starnav.solve.detect.detect_stars_robust` (background mesh, matched filter with the
+    :func:`starnav.solve.robust.detect_stars_robust` (background mesh, matched filter with the
     camera's PSF, hot-pixel and cosmic-ray rejection by shape).  ``camera``: the rig camera's
     name (default: found by the image size, :func:`frame_camera`).
     """
-    from starnav.solve.detect import detect_stars, detect_stars_robust
+    from starnav.solve.detect import detect
 
     if not sensor_active(config):
-        return detect_stars(image)
+        return detect(image, "plain")
     sensor = base_sensor(config)
     img = np.asarray(image, dtype=np.float64)
     grey = img[..., 0] if img.ndim == 3 else img
@@ -44,8 +44,8 @@ def detect_for_config(config: GenConfig, image: np.ndarray, camera: str | None =
     saturation = min(saturation, sensor.full_well_e / sensor.electrons_per_unit(config.zero_point_mag))
     psf = effective_psf_sigma(sensor, config.psf_sigma if model is None else camera_psf_sigma(config, model))
     gain = electrons_per_unit_map(sensor, config.zero_point_mag, config.fov_deg, lin.shape[0], model)
-    det = detect_stars_robust(lin, nsigma=5.0, psf_sigma=psf, max_code=1.0, saturation=saturation * 0.98,
-                              psf_fit=True, gain=gain, columns=sensor.column_offset_adu > 0)
+    det = detect(lin, "robust", nsigma=5.0, psf_sigma=psf, max_code=1.0, saturation=saturation * 0.98,
+                 psf_fit=True, gain=gain, columns=sensor.column_offset_adu > 0)
     return reject_non_stellar(det, lin, psf, smeared=any(sensor.rate_deg_s))
 
 
@@ -68,7 +68,8 @@ def reject_non_stellar(det, lin: np.ndarray, psf_sigma: float, smeared: bool = F
     about the detection's own centroid, on pixels above SHAPE_NSIGMA background sigmas.  Saturated
     detections (bloomed columns) are kept; those within 2 px of the border (no full window) are dropped.
     """
-    from starnav.solve.detect import Detections, background_map
+    from starnav.solve.background import background_map
+    from starnav.solve.detections import Detections
 
     if len(det) == 0:
         return det
