@@ -27,7 +27,8 @@ from trainer.errors import TrainerError
 from trainer.images import downsample, read_image
 from trainer.model import build_model, imagenet_file
 from starnav.data.split import assign, parse_fractions, split_of
-from starnav.data.check import check_dataset, png_integrity
+from starnav.data.check import check_dataset
+from starnav.io.png import png_integrity
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -97,7 +97,7 @@ def check_image_files(paths: Sequence[Path], spec: InputSpec) -> None:
 def _is16(path: Path, spec: InputSpec) -> bool:
     if spec.kind != "png":
         return False
-    from starnav.data.check import png_header
+    from starnav.io.png import png_header
 
     try:
         return png_header(Path(path).read_bytes()[:40])[2] == 16

@@ -15,12 +15,12 @@ import csv
 import json
 import math
 import os
-import struct
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from starnav.io.png import png_header, png_integrity
 from starnav.data.layout import LABELS_DIR, SHARDS_DIR, config_differences, label_cameras, read_label_rows
 from starnav.errors import DatasetError
 from starnav.probe.poses import position_bounds
@@ -29,7 +29,6 @@ INPUT_KINDS = ("png", "exr")
 THETA_TOLERANCE = 1e-6
 QUATERNION_TOLERANCE = 1e-6
 """A label quaternion's norm must be 1 within this."""
-_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 MAX_LISTED = 200
 
 
@@ -105,69 +104,6 @@ class DataProblems(DatasetError):
             "fix them or pass --skip-bad to drop the bad rows"
         )
         super().__init__("\n".join(lines))
-
-
-def png_header(blob: bytes) -> tuple[int, int, int, int]:
-    """(width, height, bit depth, colour type) from a PNG's IHDR; ValueError if it is not a PNG."""
-    if len(blob) < 33 or blob[:8] != _PNG_SIGNATURE or blob[12:16] != b"IHDR":
-        raise ValueError("not a PNG file")
-    width, height, depth, colour = struct.unpack(">IIBB", blob[16:26])
-    return width, height, depth, colour
-
-
-_CHANNELS = {0: 1, 2: 3, 3: 1, 4: 2, 6: 4}
-
-
-def png_integrity(blob: bytes) -> tuple[int, int, int, int]:
-    """(width, height, bit depth, colour type) of a PNG whose every chunk CRC, zlib stream and row filter is intact.
-
-    Pure stdlib + numpy and cheap (no unfiltering).  Used instead of a full decode
-    because torchvision's decode_png can crash the process on a corrupt file.
-    """
-    import zlib
-
-    import numpy as np
-
-    width, height, depth, colour = png_header(blob)
-    pos, idat, seen_end, interlace = 8, [], False, 0
-    while pos < len(blob):
-        if pos + 8 > len(blob):
-            raise ValueError("truncated PNG (cut inside a chunk header)")
-        (length,) = struct.unpack(">I", blob[pos:pos + 4])
-        kind = blob[pos + 4:pos + 8]
-        end = pos + 12 + length
-        if end > len(blob):
-            raise ValueError(f"truncated PNG (cut inside the {kind.decode('latin-1')!r} chunk)")
-        data = blob[pos + 8:pos + 8 + length]
-        (crc,) = struct.unpack(">I", blob[end - 4:end])
-        if zlib.crc32(kind + data) & 0xFFFFFFFF != crc:
-            raise ValueError(f"corrupt PNG ({kind.decode('latin-1')!r} chunk CRC mismatch)")
-        if kind == b"IHDR":
-            interlace = data[12]
-        elif kind == b"IDAT":
-            idat.append(data)
-        elif kind == b"IEND":
-            seen_end = True
-            break
-        pos = end
-    if not seen_end:
-        raise ValueError("truncated PNG (no IEND chunk)")
-    if colour not in _CHANNELS or depth not in (1, 2, 4, 8, 16):
-        raise ValueError(f"unsupported PNG colour type {colour} / depth {depth}")
-    z = zlib.decompressobj()
-    try:
-        raw = z.decompress(b"".join(idat))
-    except zlib.error as exc:
-        raise ValueError(f"corrupt PNG (image data: {exc})") from None
-    if not z.eof:
-        raise ValueError("truncated PNG (image data stream ends early)")
-    if interlace == 0:
-        stride = -(-width * _CHANNELS[colour] * depth // 8)
-        if len(raw) != height * (stride + 1):
-            raise ValueError(f"corrupt PNG (image data holds {len(raw)} bytes, {height * (stride + 1)} expected)")
-        if height and int(np.frombuffer(raw, dtype=np.uint8)[:: stride + 1].max()) > 4:
-            raise ValueError("corrupt PNG (bad row filter type)")
-    return width, height, depth, colour
 
 
 def check_image(path: Path, kind: str, resolution: int | tuple[int, int], bits: int) -> str | None:

@@ -25,12 +25,15 @@ import os
 import struct
 import zlib
 from pathlib import Path
-from typing import Callable
+from typing import Iterator, Callable
 
 import numpy as np
 
 _SIGNATURE = b"\x89PNG\r\n\x1a\n"
 _CHANNELS = {0: 1, 2: 3, 4: 2, 6: 4}
+"""Channels per colour type that :func:`decode_png` reads (no palettes)."""
+_ALL_CHANNELS = {**_CHANNELS, 3: 1}
+"""Channels per colour type of every PNG, palettes too (:func:`png_integrity`)."""
 
 
 class PNGError(ValueError):
@@ -216,30 +219,87 @@ def _decode_with_pillow(blob: bytes, shape: tuple[int, int, int]) -> np.ndarray 
     return np.ascontiguousarray(arr) if arr.shape == shape else None
 
 
+def png_chunks(blob: bytes) -> Iterator[tuple[bytes, bytes, bool]]:
+    """The chunks of a PNG after its signature, up to and with IEND: (type, data, whether its CRC holds).
+
+    ValueError (a short phrase, no file name) where the file is cut inside a chunk or has no IEND.
+    """
+    pos, ended = 8, False
+    while pos < len(blob):
+        if pos + 8 > len(blob):
+            raise ValueError("truncated PNG (cut inside a chunk header)")
+        (length,) = struct.unpack(">I", blob[pos:pos + 4])
+        kind = blob[pos + 4:pos + 8]
+        end = pos + 12 + length
+        if end > len(blob):
+            raise ValueError(f"truncated PNG (cut inside the {kind.decode('latin-1')!r} chunk)")
+        data = blob[pos + 8:pos + 8 + length]
+        (crc,) = struct.unpack(">I", blob[end - 4:end])
+        yield kind, data, zlib.crc32(kind + data) & 0xFFFFFFFF == crc
+        if kind == b"IEND":
+            ended = True
+            break
+        pos = end
+    if not ended:
+        raise ValueError("truncated PNG (no IEND chunk)")
+
+
+def png_header(blob: bytes) -> tuple[int, int, int, int]:
+    """(width, height, bit depth, colour type) from a PNG's IHDR; ValueError if it is not a PNG."""
+    if len(blob) < 33 or blob[:8] != _SIGNATURE or blob[12:16] != b"IHDR":
+        raise ValueError("not a PNG file")
+    width, height, depth, colour = struct.unpack(">IIBB", blob[16:26])
+    return width, height, depth, colour
+
+
+def png_integrity(blob: bytes) -> tuple[int, int, int, int]:
+    """(width, height, bit depth, colour type) of a PNG whose every chunk CRC, zlib stream and row filter is intact.
+
+    Cheap (no unfiltering): the dataset check runs it instead of a full decode, because
+    torchvision's decode_png can crash the process on a corrupt file.  ValueError naming the defect.
+    """
+    width, height, depth, colour = png_header(blob)
+    idat, interlace = [], 0
+    for kind, data, crc_ok in png_chunks(blob):
+        if not crc_ok:
+            raise ValueError(f"corrupt PNG ({kind.decode('latin-1')!r} chunk CRC mismatch)")
+        if kind == b"IHDR":
+            interlace = data[12]
+        elif kind == b"IDAT":
+            idat.append(data)
+    if colour not in _ALL_CHANNELS or depth not in (1, 2, 4, 8, 16):
+        raise ValueError(f"unsupported PNG colour type {colour} / depth {depth}")
+    z = zlib.decompressobj()
+    try:
+        raw = z.decompress(b"".join(idat))
+    except zlib.error as exc:
+        raise ValueError(f"corrupt PNG (image data: {exc})") from None
+    if not z.eof:
+        raise ValueError("truncated PNG (image data stream ends early)")
+    if interlace == 0:
+        stride = -(-width * _ALL_CHANNELS[colour] * depth // 8)
+        if len(raw) != height * (stride + 1):
+            raise ValueError(f"corrupt PNG (image data holds {len(raw)} bytes, {height * (stride + 1)} expected)")
+        if height and int(np.frombuffer(raw, dtype=np.uint8)[:: stride + 1].max()) > 4:
+            raise ValueError("corrupt PNG (bad row filter type)")
+    return width, height, depth, colour
+
+
 def decode_png(blob: bytes, name: str = "<bytes>") -> np.ndarray:
     """Decode PNG bytes to an (H, W, C) uint8 or uint16 array; PNGError on anything else."""
     if not blob.startswith(_SIGNATURE):
         raise PNGError(f"{name}: not a PNG file")
-    pos, header, idat, ended = 8, None, [], False
+    header, idat = None, []
     try:
-        while pos < len(blob):
-            (length,) = struct.unpack(">I", blob[pos:pos + 4])
-            kind = blob[pos + 4:pos + 8]
-            data = blob[pos + 8:pos + 8 + length]
-            if len(data) != length:
-                raise PNGError(f"{name}: truncated PNG ({kind.decode('latin1')} chunk cut short)")
+        for kind, data, _ in png_chunks(blob):
             if kind == b"IHDR":
                 header = struct.unpack(">IIBBBBB", data)
             elif kind == b"IDAT":
                 idat.append(data)
-            elif kind == b"IEND":
-                ended = True
-                break
-            pos += 12 + length
-    except struct.error as exc:
-        raise PNGError(f"{name}: truncated PNG") from exc
-    if header is None or not ended:
-        raise PNGError(f"{name}: truncated PNG (no {'IHDR' if header is None else 'IEND'} chunk)")
+    except (ValueError, struct.error) as exc:
+        raise PNGError(f"{name}: {exc}") from None
+    if header is None:
+        raise PNGError(f"{name}: truncated PNG (no IHDR chunk)")
     w, h, depth, colour_type, _, _, interlace = header
     if colour_type not in _CHANNELS or depth not in (8, 16) or interlace != 0:
         raise PNGError(f"{name}: unsupported PNG (colour type {colour_type}, depth {depth}, interlace {interlace})")
