@@ -1,4 +1,4 @@
-"""Generation settings: every default, every preset and every validity check, in one place.
+"""Generation settings as data: every default and every preset, in one place (the checks are in :mod:`starnav.options`).
 
 Pure python/numpy: imported by Blender's bundled Python too.
 """
@@ -22,6 +22,12 @@ SEED_FOV_DEG = 60.0
 """The seed code's camera field of view in degrees."""
 ZERO_POINT_MAG = 3.0
 """Exposure: a star of this magnitude deposits a total linear signal of 1.0 (summed over its pixels)."""
+
+
+def uses_seed_geometry(rig: str, yaw_only: bool) -> bool:
+    """The seed rig under a yaw-only attitude: star positions go through the seed's square-camera projection
+    (:func:`starnav.geometry.frames.project`), the one geometry of the paper's setup."""
+    return rig == "seed" and yaw_only
 
 
 @dataclass(frozen=True)
@@ -120,6 +126,11 @@ class GenConfig:
         """Whether the labels take the general form (quaternion, velocity, a column per camera) instead of the seed's."""
         return (self.rig != "seed" or self.attitude != "yaw" or self.velocity != "none" or self.bodies != "none"
                 or self.has_epoch)
+
+    @property
+    def seed_geometry(self) -> bool:
+        """Whether this configuration renders and solves through the seed's geometry (:func:`uses_seed_geometry`)."""
+        return uses_seed_geometry(self.rig, self.attitude == "yaw")
 
     @property
     def has_epoch(self) -> bool:

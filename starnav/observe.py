@@ -206,7 +206,7 @@ def observability(sky: Sky, config: GenConfig, sigma_px: float = 0.05, poses: in
     """Means over ``poses`` sampled poses of every figure in FIGURES, with the configuration."""
     drawn = [pose_of(config, i) for i in range(poses)]
     general = [general_observability(sky, pose, config, sigma_px, star_sigma) for pose in drawn]
-    seed_like = config.rig == "seed" and config.attitude == "yaw"
+    seed_like = config.seed_geometry
     result: dict[str, Any] = {}
     if seed_like:  # the seed's (x, z, yaw) figures, as before
         rows = [pose_observability(sky, pose, config, sigma_px, star_sigma) for pose in drawn]

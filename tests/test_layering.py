@@ -21,7 +21,7 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 
 STARNAV_LAYERS: tuple[tuple[str, ...], ...] = (
-    ("version", "errors", "config", "machine", "jit"),  # data-only settings, errors, the numba switch
+    ("version", "errors", "config", "machine", "jit", "parallel"),  # data-only settings, errors, the numba switch, the fork pool
     ("geometry",),  # frames, camera models, rigs
     ("io",),  # PNG, deflate, EXR, atomic writes
     ("sky",),  # stars, ephemeris, solar-system body physics
@@ -29,7 +29,7 @@ STARNAV_LAYERS: tuple[tuple[str, ...], ...] = (
     ("data",),  # dataset layout, the check, the split, the summary
     ("render",),  # PSF primitives, the reference renderer, drawing bodies, engines, synthetic photographs
     ("sensor",),  # the sensor model and its glue to the generator
-    ("options",),  # argv to a validated config
+    ("options", "plan"),  # argv to a validated config; the config resolved into a run plan
     ("observe",),  # pixel motion and the Cramer-Rao bound
     ("solve",),  # detection, identification, the fit, the star tracker, the dataset solver
     ("generate",),  # the generator's run

@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from starnav.config import GenConfig
+from starnav.geometry.rigs import Rig, load_rig
 from starnav.probe.poses import Pose
 
 LABEL_COLUMNS = ("index", "x", "z", "y", "yaw_deg", "theta", "top", "bottom")
@@ -142,13 +143,12 @@ def config_differences(a: dict[str, Any], b: dict[str, Any]) -> list[str]:
 class ShardWriter:
     """Writes one shard (indices offset .. offset + n - 1) into a dataset folder, resumably."""
 
-    def __init__(self, config: GenConfig, run_info: dict[str, Any]):
+    def __init__(self, config: GenConfig, run_info: dict[str, Any], rig: Rig | None = None):
         self.config = config
         self.out = Path(config.out)
         self.run_info = dict(run_info)
-        from starnav.geometry.rigs import load_rig
-
-        self.cameras = load_rig(config.rig, config.resolution, config.fov_deg).names
+        self.rig = load_rig(config.rig, config.resolution, config.fov_deg) if rig is None else rig
+        self.cameras = self.rig.names
         self.columns = label_columns(config, self.cameras)
         self.rows: dict[int, dict[str, Any]] = {}
         self._lines: dict[int, str] = {}  # each row's CSV line, formatted once (a rewrite then only joins them)
@@ -226,10 +226,8 @@ class ShardWriter:
         row = label_row(pose, self.columns)
         if self.config.bodies != "none":  # the Sun flags need the rig and the ephemeris
             from starnav.sky.bodies import sun_in_view
-            from starnav.geometry.rigs import load_rig
 
-            rig = load_rig(self.config.rig, self.config.resolution, self.config.fov_deg)
-            for cam, flag in zip(rig.names, sun_in_view(self.config, pose, rig.cameras)):
+            for cam, flag in zip(self.rig.names, sun_in_view(self.config, pose, self.rig.cameras)):
                 row[SUN_PREFIX + cam] = int(flag)
         self._add_row(pose.index, row)
         self.render_seconds += render_seconds

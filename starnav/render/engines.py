@@ -10,11 +10,53 @@ imports it.
 from __future__ import annotations
 
 import importlib
-from typing import Any
+from pathlib import Path
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
+
+if TYPE_CHECKING:
+    import numpy as np
+
+    from starnav.probe.poses import Pose
+    from starnav.sky.stars import Sky
 
 ENTRY_POINT_GROUP = "starnav.render.engines"
 
 _REGISTRY: dict[str, str] = {"reference": "starnav.render.reference:ReferenceRenderer"}
+
+
+class Renderer(Protocol):
+    """What every engine's renderer gives the generator: built once per run from ``(config, sky, rig)``."""
+
+    name: str
+    version: str
+    sky: Sky
+    cameras: tuple[str, ...]
+
+    def size(self, camera: str) -> tuple[int, int]:
+        """(width, height) in px of one rig camera."""
+        ...
+
+    def sigma(self, camera: str) -> float:
+        """The PSF sigma in px the renderer draws one camera's stars with."""
+        ...
+
+    def render_pair(self, pose: Pose, paths: dict[tuple[str, str], Path]) -> None:
+        """Render every (camera, extension) of ``paths`` for ``pose``, each file written atomically."""
+        ...
+
+
+@runtime_checkable
+class InMemoryRenderer(Renderer, Protocol):
+    """A renderer that hands its linear image over in memory (the reference renderer); others go through EXR files."""
+
+    def render_planes(self, pose: Pose, camera: str) -> np.ndarray:
+        """The unclipped linear RGB planes (3, H, W) of one camera."""
+        ...
+
+    def render_lit(self, pose: Pose, camera: str, luminance: bool = False,
+                   leave_out: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(flat indices of the lit pixels, their values (C, n)) of one camera, without the stars in ``leave_out``."""
+        ...
 
 
 class EngineUnavailable(ImportError):
@@ -45,7 +87,7 @@ def _entry_points() -> dict[str, str]:
         return {}
 
 
-def renderer_class(name: str) -> Any:
+def renderer_class(name: str) -> type[Renderer]:
     """The renderer class registered for ``name``; EngineUnavailable with the reason otherwise."""
     path = registered_engines().get(name)
     if path is None:

@@ -19,6 +19,7 @@ import numpy as np
 
 from starnav.version import __version__
 from starnav.config import GenConfig
+from starnav.geometry.rigs import Rig, load_rig
 from starnav.io.atomic import atomic_file
 from starnav.geometry.frames import aberrate, apparent_directions, project
 from starnav.io.imaging import LUMA, quantise, srgb_encode, write_exr
@@ -43,14 +44,12 @@ class ReferenceRenderer:
     name = "reference"
     version = __version__
 
-    def __init__(self, config: GenConfig, sky: Sky):
-        from starnav.geometry.rigs import load_rig
-
+    def __init__(self, config: GenConfig, sky: Sky, rig: Rig | None = None):
         self.config = config
         self.sky = sky
-        self.rig = load_rig(config.rig, config.resolution, config.fov_deg)
+        self.rig = load_rig(config.rig, config.resolution, config.fov_deg) if rig is None else rig
         self.cameras = self.rig.names
-        self.seed_geometry = config.rig == "seed" and config.attitude == "yaw"
+        self.seed_geometry = config.seed_geometry
         """The seed rig with a yaw attitude renders through frames.project, exactly as version 0.1."""
         self.margin = stamp_radius(config.psf_sigma) + 1.0
         self.lut = _srgb_lut(16 if config.png16 else 8)

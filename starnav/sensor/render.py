@@ -2,7 +2,7 @@
 
 * :func:`render_pair_with_sensor`: the dense branch of every engine.  The reference
   renderer hands over its unclipped linear planes; a Blender engine renders linear
-  EXRs to temporary files that are read back.  Then :func:`starnav.sensor.model.apply_sensor`
+  EXRs to temporary files that are read back.  Then :func:`starnav.sensor.pipeline.apply_sensor`
   makes the ADU frame, written as a grey PNG of the sRGB encoding of ADU / (2^bits - 1)
   (8 or 16 bits, ``--png16``), or with ``--raw`` the ADU themselves as a uint16 grey PNG;
   ``--exr`` adds the same values as float32 (linear ADU / full scale, or ADU with --raw).
@@ -39,7 +39,14 @@ import numpy as np
 from starnav.errors import ConfigError
 from starnav.config import GenConfig
 from starnav.io.imaging import LUMA
-from starnav.sensor.model import BUILTIN, Randomization, Sensor, apply_sensor, draw_sensor, effective_psf_sigma, fixed_patterns, frame_rng, load_randomization, load_sensor, stray_factors, centroid_crb_px, stray_factors_for, vignetting_for, vignetting_map, SparseImage, MISSING_STREAM, NO_PIXELS, PixelValues, apply_pixel_changes
+from starnav.render.engines import InMemoryRenderer
+from starnav.sensor.calibration import effective_psf_sigma, centroid_crb_px
+from starnav.sensor.model import BUILTIN, Sensor, load_sensor
+from starnav.sensor.optics import stray_factors, stray_factors_for, vignetting_for, vignetting_map
+from starnav.sensor.pipeline import apply_sensor
+from starnav.sensor.randomize import Randomization, draw_sensor, load_randomization
+from starnav.sensor.rng import fixed_patterns, frame_rng, MISSING_STREAM
+from starnav.sensor.sparse import SparseImage, NO_PIXELS, PixelValues, apply_pixel_changes
 
 NOISY_DEFLATE = "huffman"
 """The deflate strategy of sensor frames (:func:`starnav.io.png.deflate`): noise in every pixel leaves no runs to match."""
@@ -93,10 +100,6 @@ def camera_psf_sigma(config: GenConfig, model: Any) -> float:
     """The renderer's PSF sigma (px) of one rig camera: its own, or --psf-sigma."""
     return float(config.psf_sigma if model.psf_sigma is None else model.psf_sigma)
 
-
-def seed_geometry(config: GenConfig) -> bool:
-    """The seed rig under a yaw attitude: the sensor's sky-side geometry goes through starnav.geometry.frames' seed functions (as before)."""
-    return config.rig == "seed" and config.attitude == "yaw"
 
 
 def sensor_manifest(config: GenConfig) -> dict[str, Any]:
@@ -161,7 +164,7 @@ def sky_changes(sensor: Sensor, config: GenConfig, sky: Any, pose: Any, camera: 
     """The missing stars' light to remove and the false stars' (debris glints') to add: (pixels, luminance there) each.
 
     The missing stars' luminance is removed from a frame and the result floored at 0; then
-    the glints' is added (:func:`starnav.sensor.model.apply_pixel_changes`).  The seed rig under a
+    the glints' is added (:func:`starnav.sensor.sparse.apply_pixel_changes`).  The seed rig under a
     yaw attitude projects the missing stars with starnav.geometry.frames' seed functions (as
     before); any other rig or attitude through the rig camera's own model (attitude, size,
     lens, PSF sigma and, when on, aberration: the reference renderer's projection).  Both
@@ -172,7 +175,7 @@ def sky_changes(sensor: Sensor, config: GenConfig, sky: Any, pose: Any, camera: 
     from starnav.render.psf import splat_sparse, stamp_radius
 
     removed = added = NO_PIXELS
-    seed_rig = seed_geometry(config)
+    seed_rig = config.seed_geometry
     model = None if seed_rig else camera_model(config, camera)
     sigma = config.psf_sigma if seed_rig else camera_psf_sigma(config, model)
     if sensor.missing_star_fraction > 0 and sky is not None:
@@ -256,7 +259,7 @@ def sensor_frame(lum: np.ndarray, config: GenConfig, sensor: Sensor, pose: Any, 
 
     ``support``: flat indices outside which ``lum`` is zero (the renderer's lit pixels), or
     (those indices, ``lum``'s float32 values there), a hint that spares
-    :func:`starnav.sensor.model.apply_sensor` a search; dropped when missing or false stars change the image.
+    :func:`starnav.sensor.pipeline.apply_sensor` a search; dropped when missing or false stars change the image.
 
     The seed rig under a yaw attitude: as before (square images of --resolution and --fov,
     the seed's camera axes).  Any other rig or attitude: the rig camera's own size, field
@@ -273,7 +276,7 @@ def sensor_frame(lum: np.ndarray, config: GenConfig, sensor: Sensor, pose: Any, 
         else:
             lum = apply_pixel_changes(np.array(lum, dtype=np.float32).reshape(-1), removed, added).reshape(h, w)
     has_stray = sensor.stray_gradient_e_s > 0 or sensor.stray_glow_e_s > 0  # else no Sun direction to find (no draws)
-    if seed_geometry(config):
+    if config.seed_geometry:
         direction, off = sun_in_image(pose, camera) if has_stray else (None, 0.0)
         stray = stray_factors(sensor, w, direction, off, config.fov_deg)
         return apply_sensor(lum, sensor, config.zero_point_mag, config.fov_deg, rng, fixed_patterns(config.seed, camera, w), stray,
@@ -358,15 +361,11 @@ def _luminance_and_support(renderer: Any, pose: Any, camera: str, config: GenCon
                            leave_out: np.ndarray | None = None) -> tuple[Any, Any]:
     """:func:`linear_luminance` and (the flat indices of its lit pixels, its values there) (None when the renderer gives planes).
 
-    ``sparse``: the image as a :class:`starnav.sensor.model.SparseImage` where the renderer gives lit pixels.
+    ``sparse``: the image as a :class:`starnav.sensor.sparse.SparseImage` where the renderer gives lit pixels.
     ``leave_out``: sky stars the renderer leaves out (a sensor's missing stars; renderers with lit pixels only).
     """
-    if hasattr(renderer, "size"):
-        w, h = renderer.size(camera)
-    else:
-        model = camera_model(config, camera)
-        w, h = model.width, model.height
-    if hasattr(renderer, "render_lit"):  # the sparse pixels the stars reach, rendered as luminance (one plane)
+    w, h = renderer.size(camera)
+    if isinstance(renderer, InMemoryRenderer):  # the sparse pixels the stars reach, rendered as luminance (one plane)
         lit, values = renderer.render_lit(pose, camera, luminance=True, leave_out=leave_out)
         at = values[0].astype(np.float32)
         if sparse:
@@ -374,10 +373,7 @@ def _luminance_and_support(renderer: Any, pose: Any, camera: str, config: GenCon
         lum = np.zeros(w * h, dtype=np.float32)
         lum[lit] = at
         return lum.reshape(h, w), (np.asarray(lit), at)
-    if hasattr(renderer, "render_planes"):
-        planes = renderer.render_planes(pose, camera)
-        return (LUMA @ planes.reshape(3, -1)).reshape(h, w).astype(np.float32), None
-    raise RuntimeError("engine without render_planes")  # Blender engines: see render_pair_with_sensor
+    raise TypeError(f"{type(renderer).__name__} hands over no linear image in memory")  # Blender engines: see render_pair_with_sensor
 
 
 def render_pair_with_sensor(renderer: Any, config: GenConfig, pose: Any, paths: dict[tuple[str, str], Path]) -> None:
@@ -387,13 +383,14 @@ def render_pair_with_sensor(renderer: Any, config: GenConfig, pose: Any, paths: 
 
     sensor = sample_sensor(config, pose.index)
     cameras = list(dict.fromkeys(cam for cam, _ in paths))
-    sky = getattr(renderer, "sky", None)
+    sky = renderer.sky
+    in_memory = isinstance(renderer, InMemoryRenderer)
     lums: dict[str, np.ndarray] = {}
     supports: dict[str, Any] = {}
     missing = None  # the sensor's missing stars, left out by a renderer of lit pixels (not rendered, then nothing to remove)
-    if sky is not None and sensor.missing_star_fraction > 0 and hasattr(renderer, "render_lit"):
+    if sensor.missing_star_fraction > 0 and in_memory:
         missing = missing_stars(sky, config.seed, sensor.missing_star_fraction)
-    if hasattr(renderer, "render_planes"):
+    if in_memory:
         for camera in cameras:
             lums[camera], supports[camera] = _luminance_and_support(renderer, pose, camera, config, sparse=True, leave_out=missing)
     else:  # a Blender engine: its linear output via temporary EXRs (Blender clips nothing in EXR)
@@ -523,7 +520,7 @@ class StarSigma(np.ndarray):
 def star_sigma_for(config: GenConfig, sky: Any) -> np.ndarray | None:
     """Per-star centroid bound (px, per axis) of every catalogue star under the configured sensor; None for ideal.
 
-    The Cramer-Rao bound of a fitted star (:func:`starnav.sensor.model.centroid_crb_px`: shot,
+    The Cramer-Rao bound of a fitted star (:func:`starnav.sensor.calibration.centroid_crb_px`: shot,
     dark, read, ADC and DSNU noise, saturation), a :class:`StarSigma` whose ``at`` method
     also applies the vignetting at each star's place in the image; its values are those of a
     square image of --resolution and --fov with --psf-sigma (the seed's cameras), and

@@ -20,6 +20,8 @@ from typing import Mapping
 
 import numpy as np
 
+from starnav.config import uses_seed_geometry
+
 from starnav.geometry.frames import aberrate, apparent_directions, camera_axes, focal_length_px, label_to_world, project, rotation_vector_matrix, yaw_rotation
 
 PARAMS = ("x", "z", "y", "yaw_deg")
@@ -103,7 +105,7 @@ class PoseModel:
         self.fov_deg = float(fov_deg)
         self.rig = rig if rig is not None else builtin_rig("seed", self.resolution, self.fov_deg)
         self.yaw_only = bool(yaw_only)
-        self.seed_geometry = self.yaw_only and self.rig.name == "seed"
+        self.seed_geometry = uses_seed_geometry(self.rig.name, self.yaw_only)
         self.reference = np.eye(3)
         self.velocity: np.ndarray | None = None
         self.beacons: Beacons | None = None
