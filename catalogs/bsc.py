@@ -410,7 +410,7 @@ def read_xplanet_bsc(path: str | Path, ra_unit: str | None = "h") -> StarTable:
     the name is taken as the BSC (HR) number; without one, the line number is used.
     """
     p = Path(path)
-    if ra_unit is None:  # accepted for compatibility: None used to mean "guess"; now it is the spec's unit
+    if ra_unit is None:  # None: the spec's unit
         ra_unit = "h"
     if ra_unit not in XPLANET_RA_UNITS:
         raise ValueError(f"ra_unit must be 'h' or 'deg', not {ra_unit!r}")

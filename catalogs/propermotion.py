@@ -15,8 +15,8 @@ velocity) that ``hipparcos.propagate`` applies from J1991.25, so that
 ``at_epoch(table, year)`` moved from J2000.0 follows the same straight line as
 propagating hip2.dat's J1991.25 positions directly (the fastest star of the
 bundled table, 61 Cyg A at 5.3"/yr, within 0.03 mas at 2024 and 0.4 mas at
-2100).  Keeping the motions in their own file leaves the star table, and so
-every render made from it, byte for byte as it was.
+2100).  The motions live in their own file, so the star table (and every render made
+from it) does not depend on them.
 """
 
 from __future__ import annotations

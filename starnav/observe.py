@@ -208,7 +208,7 @@ def observability(sky: Sky, config: GenConfig, sigma_px: float = 0.05, poses: in
     general = [general_observability(sky, pose, config, sigma_px, star_sigma) for pose in drawn]
     seed_like = config.seed_geometry
     result: dict[str, Any] = {}
-    if seed_like:  # the seed's (x, z, yaw) figures, as before
+    if seed_like:  # the seed's (x, z, yaw) figures
         rows = [pose_observability(sky, pose, config, sigma_px, star_sigma) for pose in drawn]
         result = {k: float(np.mean([getattr(r, k) for r in rows])) for k in FIGURES}
     result["crb_y_km"] = float(np.mean([g["crb_y_km"] for g in general]))

@@ -1,7 +1,7 @@
 """One interface over the trainer's two kinds of pose target, so the loop, eval and predict never branch on them.
 
 :class:`SeedCodec`: the seed's labels (two cameras, yaw-only attitude): targets ``yaw`` or
-``theta`` of :mod:`trainer.targets`, errors of :mod:`trainer.metrics`, exactly as before.
+``theta`` of :mod:`trainer.targets`, errors of :mod:`trainer.metrics`, unchanged by the coding.
 :class:`FullPoseCodec`: general labels (any rig, any attitude, velocity): target ``rot6d``
 of :mod:`trainer.fullpose`.  :func:`codec_for` picks by the dataset, :func:`codec_from_meta`
 rebuilds a checkpoint's.

@@ -50,7 +50,7 @@ class ReferenceRenderer:
         self.rig = load_rig(config.rig, config.resolution, config.fov_deg) if rig is None else rig
         self.cameras = self.rig.names
         self.seed_geometry = config.seed_geometry
-        """The seed rig with a yaw attitude renders through frames.project, exactly as version 0.1."""
+        """The seed rig with a yaw attitude renders through frames.project (the golden fixtures pin its pixels)."""
         self.margin = stamp_radius(config.psf_sigma) + 1.0
         self.lut = _srgb_lut(16 if config.png16 else 8)
         self.candidates = {camera: self._cone(camera) for camera in self.cameras}

@@ -19,7 +19,7 @@ true off-axis angle through the lens), motion smear, stray light, the Sun's side
 under the pose's attitude), missing and false stars, fixed-pattern maps (keyed by seed and
 camera name, in its size) and, on the solver's side, its flat field, matched filter and
 centroid bound.  The seed rig under a yaw attitude keeps the square-image code path, so
-its frames are byte for byte those of before.  The electrons per unit of signal are the
+its frames are those of the seed's square cameras, pixel for pixel.  The electrons per unit of signal are the
 sensor's (aperture, transmission, QE, band, exposure) behind every camera alike.
 
 Pure numpy (OpenEXR only when an EXR is touched).
@@ -261,7 +261,7 @@ def sensor_frame(lum: np.ndarray, config: GenConfig, sensor: Sensor, pose: Any, 
     (those indices, ``lum``'s float32 values there), a hint that spares
     :func:`starnav.sensor.pipeline.apply_sensor` a search; dropped when missing or false stars change the image.
 
-    The seed rig under a yaw attitude: as before (square images of --resolution and --fov,
+    The seed rig under a yaw attitude: the seed's geometry (square images of --resolution and --fov,
     the seed's camera axes).  Any other rig or attitude: the rig camera's own size, field
     of view, lens and PSF sigma (vignetting, smear, stray light, missing and false stars),
     its axes under the pose's attitude (the Sun's side), fixed patterns of its own size.
@@ -419,7 +419,7 @@ def frame_camera(config: GenConfig, shape: tuple[int, ...], camera: str | None =
     ``camera`` names it; without a name it is found by the image size among the rig's
     cameras: every camera of that size must share the calibration (field of view, lens and
     PSF), else ConfigError in one line.  None: no rig camera has that size (a square frame is
-    then taken as a pinhole image of --fov, as before).
+    then taken as a square pinhole image of --fov).
     """
     rig = rig_of(config)
     if camera is not None:

@@ -32,7 +32,7 @@ def detect_for_config(config: GenConfig, image: np.ndarray, camera: str | None =
     if model is None and grey.shape[0] != grey.shape[1]:
         raise ConfigError(f"--sensor: a {grey.shape[1]}x{grey.shape[0]} px frame matches no camera of rig {rig_of(config).name}")
     if model is not None and simple_pinhole(model) and model.hfov_deg == config.fov_deg:
-        model = None  # the seed's square cameras: the calibration as before, value for value
+        model = None  # the seed's square cameras: the square-image calibration
     if config.raw:
         from starnav.io.imaging import srgb_encode
 

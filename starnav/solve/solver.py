@@ -22,7 +22,7 @@ predicted from the ephemeris at the sample's epoch (``epoch_tdb``).  Lines of si
 two bodies cross at candidate positions; each is refined by one fit of stars and bodies with
 the position free, and accepted only when at least ``MIN_BODIES`` distinct bodies match within
 a few of their own sigmas, no bright body predicted in view is missing and no other position
-explains the images as well.  Otherwise the position stays held and unobservable, as before.
+explains the images as well.  Otherwise the position stays held and is reported unobservable.
 A saturated frame (a camera blinded by the Sun) is then left out instead of failing the sample.
 Pure numpy (+ scipy's KD-tree).
 """
