@@ -16,7 +16,6 @@ import argparse
 import csv
 import json
 import os
-import shlex
 import subprocess
 import sys
 import time

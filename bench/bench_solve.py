@@ -38,7 +38,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from starnav.options import resolve  # noqa: F401
 from starnav.generate import run as generate  # noqa: F401
 from starnav.machine import describe_machine  # noqa: F401
-from starnav.solve.dataset import build_parser, run as solve  # noqa: F401
+from starnav.solve.dataset import SolveOptions, run as solve  # noqa: F401
 
 
 def _dataset(root: Path, n: int, resolution: int, preset: str, engine: str = "reference") -> Path:
@@ -54,18 +54,20 @@ def _dataset(root: Path, n: int, resolution: int, preset: str, engine: str = "re
 
 
 def _solve(data: Path, prior: str) -> dict:
-    args = vars(build_parser("bench").parse_args([str(data), "--prior", prior, "--quiet", "--bound-poses", "100"]))
-    return solve(args, log=lambda *_: None)
+    return solve(SolveOptions(data_dir=data, prior=prior, quiet=True, bound_poses=100), log=lambda *_: None)
 
 
 ROOT = Path(__file__).resolve().parents[1]
 
 _SOLVE_SNIPPET = """
 import json, sys
+from pathlib import Path
 sys.path.insert(0, sys.argv[1])
-from starnav.solve.dataset import build_parser, run
-args = vars(build_parser("bench").parse_args([sys.argv[2], "--prior", sys.argv[3], "--quiet", "--bound-poses", "100",
-                                               "--out", sys.argv[4] + ".csv", "--json", sys.argv[4] + ".json"]))
+from starnav.solve.dataset import run
+# every option spelled out in a plain dict, which the run() of a --baseline revision that takes a dict reads too
+args = {"data_dir": Path(sys.argv[2]), "split": "all", "fractions": "0.7,0.15,0.15", "prior": sys.argv[3],
+        "prior_sigma": "none", "out": Path(sys.argv[4] + ".csv"), "json_path": Path(sys.argv[4] + ".json"),
+        "workers": 1, "limit": None, "bound_poses": 100, "quiet": True}
 s = run(args, log=lambda *_: None)
 print(json.dumps({k: s[k] for k in ("n", "success_rate", "position_rmse_km", "yaw_rmse_arcsec", "seconds_per_pair")}))
 """

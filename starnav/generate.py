@@ -21,6 +21,7 @@ from starnav.errors import ConfigError
 from starnav.errors import DatasetError
 from starnav.data.layout import ShardWriter
 from starnav.machine import describe_machine
+from starnav.parallel import fork_map, shared
 from starnav.probe.poses import Pose, pose_of
 
 
@@ -41,12 +42,10 @@ def output_paths(writer: ShardWriter, index: int) -> dict[tuple[str, str], Path]
     return {(cam, ext): writer.image_path(index, cam, ext) for cam in writer.cameras for ext in exts}
 
 
-_WORKER: dict[str, Any] = {}
-
-
 def _render_one(index: int) -> tuple[Pose, float]:
-    """Render sample ``index`` with the process's renderer; returns its pose and render seconds."""
-    config, renderer, writer = _WORKER["config"], _WORKER["renderer"], _WORKER["writer"]
+    """Render sample ``index`` with the run's renderer (:func:`starnav.parallel.shared`); returns its pose and render seconds."""
+    work = shared()
+    config, renderer, writer = work["config"], work["renderer"], work["writer"]
     pose = pose_of(config, index)
     t = time.perf_counter()
     if config.sensor != "ideal" or config.randomize is not None:  # the sensor model's dense branch
@@ -59,15 +58,10 @@ def _render_one(index: int) -> tuple[Pose, float]:
 
 
 def _rendered(config: GenConfig, renderer: Any, writer: ShardWriter, todo: list[int]) -> Iterator[tuple[Pose, float]]:
-    """Render the samples in order, in this process or (reference engine) in forked workers."""
-    _WORKER.update(config=config, renderer=renderer, writer=writer)
-    if config.workers == 1 or len(todo) < 2:
-        yield from map(_render_one, todo)
-        return
-    import multiprocessing
-
-    with multiprocessing.get_context("fork").Pool(config.workers) as pool:
-        yield from pool.imap(_render_one, todo, chunksize=8)
+    """Render the samples in order, in this process or (reference engine, ``--workers`` > 1) in forked workers."""
+    with fork_map(_render_one, todo, config.workers, chunksize=8,
+                  shared={"config": config, "renderer": renderer, "writer": writer}) as rendered:
+        yield from rendered
 
 
 def _rig_description(config: GenConfig) -> list[dict[str, Any]]:

@@ -22,7 +22,7 @@ from catalogs import DEFAULT_TABLE, at_epoch, load_catalog
 from starnav.cli.main import cli
 from starnav.geometry.frames import radec_to_equatorial
 from starnav.io.png import write_png
-from starnav.solve.image import main, read_image, solve_pixels
+from starnav.solve.image import read_image, solve_pixels
 from starnav.render.synthframe import FrameSpec, camera_matrix, project_pixels, render_frame
 
 JSON_KEYS = {"status", "ra_deg", "dec_deg", "roll_deg", "fov_deg", "matched", "rmse_arcsec", "rotation", "seconds"}
@@ -191,6 +191,11 @@ def _check_json(path: Path, spec: FrameSpec) -> dict:
     return rec
 
 
+def _solve_image(*args: object):
+    """`starnav solve-image ARGS` through the click group, as the console script runs it."""
+    return CliRunner().invoke(cli, ["solve-image", *(str(a) for a in args)], prog_name="starnav")
+
+
 def test_cli_16bit_png_json(tmp_path, frame16) -> None:
     img, js = tmp_path / "f16.png", tmp_path / "out.json"
     write_png(img, frame16.pixels)
@@ -213,7 +218,7 @@ def test_cli_tiff_and_fits(tmp_path, frame16) -> None:
         arr, code = read_image(path)
         assert np.array_equal(arr, frame16.pixels) and code == 65535
         js = tmp_path / (path.name + ".json")
-        assert main([str(path), "--fov", "19.5", "--json", str(js)]) == 0
+        assert _solve_image(path, "--fov", "19.5", "--json", js).exit_code == 0
         _check_json(js, frame16.spec)
     # a FITS frame in the bottom-up display convention is flipped back
     hdu = fits.PrimaryHDU(frame16.pixels[::-1])
@@ -245,16 +250,37 @@ def test_cli_failed_solve_exit_1_with_json(tmp_path) -> None:
     (["{img}", "--fov", "20", "--epoch", "3000"], "--epoch must be a year between 1800 and 2200"),
     (["{img}", "--fov", "20", "--epoch", "2024", "--catalog", "{tmp}/nopm.csv"], "nopm_pm.csv not found"),
 ])
-def test_usage_errors_one_line_exit_2(tmp_path, capsys, args, needle) -> None:
+def test_usage_errors_one_line_exit_2(tmp_path, args, needle) -> None:
     img = tmp_path / "ok.png"
     write_png(img, np.zeros((32, 32), dtype=np.uint8))
     (tmp_path / "corrupt.png").write_bytes(b"\x89PNG\r\n\x1a\n" + b"garbage")
     (tmp_path / "text.tif").write_bytes(b"II*\x00 this is not a tiff")
     (tmp_path / "nopm.csv").write_bytes(DEFAULT_TABLE.read_bytes())  # a star table without proper motions
     argv = [a.format(img=img, tmp=tmp_path) for a in args]
-    assert main(argv) == 2
-    err = capsys.readouterr().err
+    res = _solve_image(*argv)
+    err = res.stderr
+    assert res.exit_code == 2, (res.output, res.exception)
     assert len(err.strip().splitlines()) == 1 and needle in err and "Traceback" not in err
+    assert err.startswith("starnav solve-image: error: ")
+
+
+def test_help_is_quick_and_states_the_trackers_fov_range() -> None:
+    """`--help` of solve-image and solve imports neither numpy nor the trainer; --fov's range is the tracker's."""
+    import subprocess
+    import sys
+
+    from starnav.cli.solve_image import FOV_RANGE_HELP
+    from starnav.solve.tracker import FOV_MAX, FOV_MIN
+
+    assert FOV_RANGE_HELP == f"{FOV_MIN:g} to {FOV_MAX:g}"
+    code = ("import sys\nfrom starnav.cli.main import cli\n"
+            "for name in ('solve-image', 'solve'):\n"
+            "    cli([name, '--help'], prog_name='starnav', standalone_mode=False)\n"
+            "heavy = sorted(m for m in ('numpy', 'scipy', 'torch', 'trainer') if m in sys.modules)\n"
+            "assert not heavy, heavy\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert f"field of view in degrees, {FOV_RANGE_HELP}, known to 5%" in " ".join(proc.stdout.split())
 
 
 # ---------------------------------------------------------------- the frame's epoch
@@ -278,9 +304,9 @@ def test_cli_epoch_in_json(tmp_path, stars) -> None:
     frame = render_frame(spec, at_epoch(stars, 2024.0))
     img, js = tmp_path / "arcturus.png", tmp_path / "a.json"
     write_png(img, frame.pixels)
-    assert main([str(img), "--fov", "12", "--epoch", "2024", "--json", str(js)]) == 0
+    assert _solve_image(img, "--fov", "12", "--epoch", "2024", "--json", js).exit_code == 0
     rec = _check_json(js, spec)
     assert rec["epoch"] == 2024.0
     assert boresight_error_arcsec(rec["ra_deg"], rec["dec_deg"], spec.ra_deg, spec.dec_deg) < 2.0
-    assert main([str(img), "--fov", "12", "--json", str(js)]) == 0
+    assert _solve_image(img, "--fov", "12", "--json", js).exit_code == 0
     assert json.loads(js.read_text())["epoch"] == 2000.0

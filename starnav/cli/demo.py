@@ -17,7 +17,7 @@ from pathlib import Path
 
 import click
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]  # starnav/cli/demo.py -> the repository
 MAKE = REPO / "blender_gen" / "make.py"
 
 

@@ -1,28 +1,29 @@
-"""`starnav solve DATA_DIR`: the pose solver over a dataset, scored against its labels and the bound.
+"""`starnav solve DATA_DIR`'s library side: the pose solver over a dataset, scored against its labels and the bound.
 
-Writes one CSV row per sample (``--out``) and a summary JSON (``--json``) with the
+:func:`run` writes one CSV row per sample (``out``) and a summary JSON (``json_path``) with the
 success rate, position and yaw errors against the labels, seconds per pair and
 the Cramer-Rao bound of :mod:`starnav.observe` for the dataset's own poses at the
 centroid noise the solver measured, with the star distance model.  Priors:
 ``none`` (lost in space), ``labels`` (the labels themselves, a test of the fit), or
 a CSV with ``index,x,z,yaw_deg`` columns (``starnav predict RUN DATA --out``; the
-``starnav`` CLI also takes a run folder and predicts first).  ``--prior-sigma KM,DEG`` makes the
+``starnav solve`` command also takes a run folder and predicts first).  ``prior_sigma`` (``KM,DEG``) makes the
 prior uncertain (a network's poses): the solver searches lost in space's position grid and yaw
 votes only within 3 sigma of it and falls back to the full search (a run folder given as
-``--prior`` brings its validation errors).  Pure numpy; one line
-and exit 2 for a usage mistake; a bad image is a failed status of its sample.
+``--prior`` brings its validation errors).  Pure numpy; a usage mistake or an unusable dataset
+raises :class:`~starnav.errors.ConfigError` or :class:`~starnav.errors.DatasetError` with a
+one-line message; a bad image is a failed status of its sample.  The command line is
+:mod:`starnav.cli.solve`.
 """
 
 from __future__ import annotations
 
-import argparse
 import csv
 import json
 import math
-import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
@@ -34,34 +35,46 @@ from starnav.geometry.frames import UNITS_KM
 from starnav.solve.solver import PoseSolver, SolveResult, load_linear
 from starnav.data.split import SPLITS, assign, parse_fractions
 from starnav.data.check import Sample, check_dataset
+from starnav.parallel import fork_map, shared
 
 SOLVE_SPLITS = ("all",) + SPLITS
 CONFIDENT_SIGMAS = 5.0
 """A solved pose whose yaw is off by more than this many of its own sigmas (and 1 arcsec) is counted as confidently wrong."""
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:
-        raise ConfigError(message)
+@dataclass(frozen=True)
+class SolveOptions:
+    """What `starnav solve` is asked to do; the fields are its options (see :mod:`starnav.cli.solve`)."""
 
+    data_dir: Path
+    split: str = "all"
+    """One of :data:`SOLVE_SPLITS`: all samples, or one part of the hash split."""
+    fractions: str = "0.7,0.15,0.15"
+    """train,val,test fractions of the hash split."""
+    prior: str = "none"
+    """none (lost in space), labels, or the path of a CSV of index,x,z,yaw_deg (see :func:`read_prior_csv`)."""
+    prior_sigma: str = "none"
+    """none (an exact prior) or KM,DEG, the prior's 1-sigma (see :func:`parse_prior_sigma`)."""
+    out: Path | None = None
+    """The poses CSV; None: DATA_DIR/solve_<split>.csv."""
+    json_path: Path | None = None
+    """The summary JSON; None: DATA_DIR/solve_<split>.json."""
+    workers: int = 1
+    limit: int | None = None
+    """Solve only the first N samples of the split."""
+    bound_poses: int = 100
+    """Samples the bound is averaged over."""
+    quiet: bool = False
 
-def build_parser(prog: str) -> argparse.ArgumentParser:
-    """The command line of `starnav solve`."""
-    p = _Parser(prog=prog, description="Solve every sample's pose from its star images (detect, identify, fit).")
-    p.add_argument("data_dir", type=Path, help="dataset folder")
-    p.add_argument("--split", choices=SOLVE_SPLITS, default="all", help="which samples (hash split, default all)")
-    p.add_argument("--fractions", default="0.7,0.15,0.15", help="train,val,test fractions of the hash split")
-    p.add_argument("--prior", default="none", help="none (lost in space), labels, or a CSV of index,x,z,yaw_deg")
-    p.add_argument("--prior-sigma", default="none",
-                   help="none (an exact prior, refined as it is) or KM,DEG: the prior's 1-sigma in position (km per axis) "
-                        "and yaw; the solver then searches within 3 sigma of it (a run folder as --prior brings its own)")
-    p.add_argument("--out", type=Path, default=None, help="poses CSV (default DATA_DIR/solve_<split>.csv)")
-    p.add_argument("--json", dest="json_path", type=Path, default=None, help="summary JSON (default DATA_DIR/solve_<split>.json)")
-    p.add_argument("--workers", type=int, default=1, help="processes (default 1)")
-    p.add_argument("--limit", type=int, default=None, help="solve only the first N samples of the split")
-    p.add_argument("--bound-poses", type=int, default=100, help="samples the bound is averaged over (default 100)")
-    p.add_argument("--quiet", action="store_true")
-    return p
+    @classmethod
+    def of(cls, options: SolveOptions | Mapping[str, Any]) -> SolveOptions:
+        """The options themselves, or built from a mapping of their field names (unknown names: ConfigError)."""
+        if isinstance(options, SolveOptions):
+            return options
+        unknown = set(options) - set(cls.__dataclass_fields__)
+        if unknown:
+            raise ConfigError(f"unknown solve option(s): {', '.join(sorted(unknown))}")
+        return cls(**options)
 
 
 def parse_prior_sigma(text: str) -> tuple[float, float] | None:
@@ -141,12 +154,11 @@ def read_prior_csv(path: Path, solver: PoseSolver) -> dict[int, np.ndarray]:
     return out
 
 
-_WORKER: dict[str, Any] = {}
-
-
 def _solve_one(job: tuple[Sample, np.ndarray | None]) -> tuple[int, SolveResult]:
+    """Solve one sample with the run's solver (:func:`starnav.parallel.shared`); its index and result."""
     sample, prior = job
-    solver: PoseSolver = _WORKER["solver"]
+    work = shared()
+    solver: PoseSolver = work["solver"]
     t0 = time.perf_counter()
     try:
         images = {cam: load_linear(path) for cam, path in sample.image_paths.items()}
@@ -154,7 +166,7 @@ def _solve_one(job: tuple[Sample, np.ndarray | None]) -> tuple[int, SolveResult]
         result = SolveResult(status=f"failed: cannot read image ({' '.join(str(exc).split())})")
         result.seconds = time.perf_counter() - t0
         return sample.index, result
-    result = solver.solve(images, prior, sample.epoch_tdb, prior_sigma=_WORKER.get("prior_sigma"))
+    result = solver.solve(images, prior, sample.epoch_tdb, prior_sigma=work["prior_sigma"])
     result.seconds = time.perf_counter() - t0
     return sample.index, result
 
@@ -188,28 +200,15 @@ def solve_samples(solver: PoseSolver, samples: Sequence[Sample], priors: dict[in
 
     ``prior_sigma``: the priors' (position per axis in 1e6 km, yaw in deg) 1-sigma, see :meth:`PoseSolver.solve`.
     """
-    _WORKER["solver"] = solver
-    _WORKER["prior_sigma"] = prior_sigma
     jobs = [(s, None if priors is None else priors.get(s.index)) for s in samples]
     results: dict[int, SolveResult] = {}
-    pool = None
-    if workers == 1 or len(jobs) < 2:
-        it = map(_solve_one, jobs)
-    else:
-        import multiprocessing
-
-        pool = multiprocessing.get_context("fork").Pool(workers)
-        it = pool.imap(_solve_one, jobs, chunksize=4)
-    try:
+    with fork_map(_solve_one, jobs, workers, chunksize=4, shared={"solver": solver, "prior_sigma": prior_sigma}) as solved:
         last = time.perf_counter()
-        for k, (index, result) in enumerate(it, 1):
+        for k, (index, result) in enumerate(solved, 1):
             results[index] = result
             if log is not None and time.perf_counter() - last > 10:
                 log(f"  {k}/{len(jobs)} solved")
                 last = time.perf_counter()
-    finally:
-        if pool is not None:
-            pool.terminate()
     return results
 
 
@@ -376,30 +375,36 @@ def format_summary(s: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def run(args: dict[str, Any], log=print) -> dict[str, Any]:
-    """Solve the chosen samples and write the CSV and JSON; returns the summary.  Raises ConfigError/DatasetError."""
-    root: Path = args["data_dir"]
-    if args["workers"] < 1:
-        raise ConfigError(f"--workers must be >= 1, got {args['workers']}")
-    if args["limit"] is not None and args["limit"] < 1:
-        raise ConfigError(f"--limit must be >= 1, got {args['limit']}")
-    if args["bound_poses"] < 1:
-        raise ConfigError(f"--bound-poses must be >= 1, got {args['bound_poses']}")
-    fractions = parse_fractions(args["fractions"])
-    prior_sigma = parse_prior_sigma(args.get("prior_sigma", "none"))
+def run(options: SolveOptions | Mapping[str, Any], log=print) -> dict[str, Any]:
+    """Solve the chosen samples and write the CSV and JSON; returns the summary.  Raises ConfigError/DatasetError.
+
+    ``options``: a :class:`SolveOptions`, or a mapping of its field names (the rest at their defaults).
+    """
+    o = SolveOptions.of(options)
+    root = Path(o.data_dir)
+    if o.split not in SOLVE_SPLITS:
+        raise ConfigError(f"--split must be one of {', '.join(SOLVE_SPLITS)}, got {o.split!r}")
+    if o.workers < 1:
+        raise ConfigError(f"--workers must be >= 1, got {o.workers}")
+    if o.limit is not None and o.limit < 1:
+        raise ConfigError(f"--limit must be >= 1, got {o.limit}")
+    if o.bound_poses < 1:
+        raise ConfigError(f"--bound-poses must be >= 1, got {o.bound_poses}")
+    fractions = parse_fractions(o.fractions)
+    prior_sigma = parse_prior_sigma(o.prior_sigma)
     check = check_dataset(root, decode=False)
     if check.problems:
         log(f"note: {check.bad_rows} of {check.total_rows} label rows skipped (missing files or bad labels; see starnav data check)")
     config, solver = solver_for(check.config, root)
     samples = check.samples
-    if args["split"] != "all":
-        keep = set(assign([s.index for s in samples], fractions)[args["split"]])
+    if o.split != "all":
+        keep = set(assign([s.index for s in samples], fractions)[o.split])
         samples = [s for s in samples if s.index in keep]
-    if args["limit"]:
-        samples = samples[: args["limit"]]
+    if o.limit:
+        samples = samples[: o.limit]
     if not samples:
-        raise DatasetError(f"{root}: no samples in split {args['split']}")
-    prior_name = str(args["prior"])
+        raise DatasetError(f"{root}: no samples in split {o.split}")
+    prior_name = str(o.prior)
     priors: dict[int, np.ndarray | None]
     if prior_name == "none":
         priors = {s.index: None for s in samples}
@@ -412,17 +417,17 @@ def run(args: dict[str, Any], log=print) -> dict[str, Any]:
             raise DatasetError(f"--prior {prior_name}: no prior for {len(missing)} sample(s), e.g. index {missing[0]}")
         priors = {s.index: table[s.index] for s in samples}
     t0 = time.perf_counter()
-    results = solve_samples(solver, samples, priors, args["workers"], None if args["quiet"] else log,
+    results = solve_samples(solver, samples, priors, o.workers, None if o.quiet else log,
                             None if prior_name == "none" else prior_sigma)
     wall = time.perf_counter() - t0
-    out = args["out"] or root / f"solve_{args['split']}.csv"
-    json_path = args["json_path"] or root / f"solve_{args['split']}.json"
+    out = o.out or root / f"solve_{o.split}.csv"
+    json_path = o.json_path or root / f"solve_{o.split}.json"
     header = ["index", *results[samples[0].index].row(solver.cameras).keys()]
     lines = [",".join(header)]
     for s in samples:
         row = results[s.index].row(solver.cameras)
         lines.append(",".join([str(s.index)] + [_csv(row[k]) for k in header[1:]]))
-    summary = summarise(config, solver, samples, results, prior_name, args["bound_poses"], wall)
+    summary = summarise(config, solver, samples, results, prior_name, o.bound_poses, wall)
     if prior_sigma is not None and prior_name != "none":
         summary.update(prior_sigma_km=prior_sigma[0] * UNITS_KM, prior_sigma_yaw_deg=prior_sigma[1],
                        lost_in_space_fallbacks=sum(results[s.index].mode == "lost-in-space after prior" for s in samples))
@@ -444,19 +449,3 @@ def _csv(v: Any) -> str:
 def _finite(d: dict[str, Any]) -> dict[str, Any]:
     """NaN and inf as null, for strict JSON readers."""
     return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in d.items()}
-
-
-def main(argv: Sequence[str] | None = None, prog: str = "starnav solve") -> int:
-    """Command-line entry: one line and exit 2 for usage mistakes and unusable datasets."""
-    from catalogs import CatalogError
-
-    try:
-        args = vars(build_parser(prog).parse_args(list(sys.argv[1:] if argv is None else argv)))
-        run(args)
-    except (ConfigError, DatasetError, CatalogError) as exc:
-        print(f"{prog}: error: {' '.join(str(exc).split())}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print(f"{prog}: interrupted; nothing was written", file=sys.stderr)
-        return 130
-    return 0

@@ -9,9 +9,9 @@ detects stars with :func:`starnav.solve.detect.detect_stars_robust`; solves with
 ``seconds`` (centroiding + solving) and also ``detected``, ``k1``, ``epoch``, ``image``.
 ``--epoch YEAR`` moves the catalogue's stars from J2000.0 to the frame's date by
 their proper motions (``catalogs.at_epoch``) before verifying and fitting; the
-boresight stays in ICRS axes.
-Exit status: 0 solved, 1 the solve failed (the status says why), 2 a usage error
-or an unreadable file (one line on stderr).
+boresight stays in ICRS axes.  :func:`solve_file` is the command's whole run; the
+command line is :mod:`starnav.cli.solve_image` (exit status 0 solved, 1 the solve
+failed, the status says why, 2 a usage error or an unreadable file, one line on stderr).
 
 FITS arrays are taken in storage order with row 0 at the top, unless the header
 says ``ROWORDER = 'BOTTOM-UP'``; a frame in the other convention is a mirrored image.
@@ -19,14 +19,12 @@ says ``ROWORDER = 'BOTTOM-UP'``; a frame in the other convention is a mirrored i
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
-import sys
 import time
 import warnings
 from pathlib import Path
-from typing import Sequence
+from typing import Callable
 
 import numpy as np
 
@@ -43,11 +41,6 @@ class ImageError(ValueError):
 
 class UsageError(Exception):
     """A command-line mistake; one line."""
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # one line instead of usage + message
-        raise UsageError(message)
 
 
 def _int_max(a: np.ndarray) -> float:
@@ -230,62 +223,42 @@ def format_line(sol: Solution) -> str:
             f"rmse {sol.rmse_arcsec:.1f} arcsec, {sol.seconds:.3f} s")
 
 
-def build_parser(prog: str) -> argparse.ArgumentParser:
-    """The command's argument parser (errors raise :class:`UsageError`)."""
-    p = _Parser(prog=prog, description="Lost-in-space attitude of one photograph of the sky: boresight RA/Dec "
-                "(ICRS), roll (north counter-clockwise from image up), refined field of view.")
-    p.add_argument("image", help="PNG (8/16-bit), TIFF or FITS image")
-    p.add_argument("--fov", type=float, required=True, metavar="DEG",
-                   help=f"horizontal field of view in degrees, {FOV_MIN:g} to {FOV_MAX:g}, known to 5%%")
-    p.add_argument("--catalog", default=None, metavar="PATH", help="star catalogue (default: bundled Hipparcos, Hp <= 6.5)")
-    p.add_argument("--mag-limit", type=float, default=6.5, help="faintest catalogue magnitude used (default 6.5)")
-    p.add_argument("--json", dest="json_path", default=None, metavar="PATH", help="also write the result as JSON")
-    p.add_argument("--max-stars", type=int, default=60, help="brightest detections used (default 60)")
-    p.add_argument("--psf-sigma", type=float, default=1.2, help="matched-filter width in px (default 1.2)")
-    p.add_argument("--epoch", type=float, default=None, metavar="YEAR",
-                   help="the frame's date as a Julian year (e.g. 2024.5): stars are moved there from J2000.0 "
-                        "by their proper motions (default: J2000.0 positions)")
-    p.add_argument("--distortion", action=argparse.BooleanOptionalAction, default=True,
-                   help="fit radial distortion k1 (default on)")
-    return p
+def solve_file(image: str | Path, fov_deg: float, *, catalog: str | Path | None = None, mag_limit: float = 6.5,
+               json_path: str | Path | None = None, max_stars: int = 60, psf_sigma: float = 1.2,
+               epoch: float | None = None, distortion: bool = True, log: Callable[[str], object] = print) -> Solution:
+    """`starnav solve-image`: check the settings, read and solve ``image``, log its line, write ``json_path``.
 
+    ``fov_deg`` is the horizontal field of view (:data:`~starnav.solve.tracker.FOV_MIN` to
+    :data:`~starnav.solve.tracker.FOV_MAX`, known to 5%); ``catalog`` a star table (None: the
+    bundled Hipparcos) cut at ``mag_limit``; ``epoch`` a Julian year (see :func:`solve_pixels`).
+    Returns the :class:`Solution`, solved or failed.  A bad setting raises :class:`UsageError`,
+    an unreadable image :class:`ImageError`, a bad catalogue ``CatalogError`` (or ``ValueError``
+    for an epoch it cannot serve), each with a one-line message.
+    """
+    from catalogs import load_catalog
 
-def main(argv: Sequence[str] | None = None, prog: str = "starnav solve-image") -> int:
-    """Command line; returns the exit status (0 solved, 1 failed, 2 usage or file error)."""
-    from catalogs import CatalogError, load_catalog
-
-    try:
-        args = build_parser(prog).parse_args(list(sys.argv[1:] if argv is None else argv))
-        if not (math.isfinite(args.fov) and FOV_MIN <= args.fov <= FOV_MAX):
-            raise UsageError(f"--fov must be between {FOV_MIN:g} and {FOV_MAX:g} degrees, got {args.fov:g}")
-        if args.max_stars < MIN_STARS:
-            raise UsageError(f"--max-stars must be at least {MIN_STARS}, got {args.max_stars}")
-        if not (math.isfinite(args.psf_sigma) and 0.3 <= args.psf_sigma <= 10):
-            raise UsageError(f"--psf-sigma must be between 0.3 and 10 px, got {args.psf_sigma:g}")
-        if not math.isfinite(args.mag_limit):
-            raise UsageError(f"--mag-limit must be a number, got {args.mag_limit}")
-        if args.epoch is not None and not (math.isfinite(args.epoch) and 1800.0 <= args.epoch <= 2200.0):
-            raise UsageError(f"--epoch must be a year between 1800 and 2200, got {args.epoch:g}")
-        stars = load_catalog(args.catalog, args.mag_limit)
-        if len(stars) < 50:
-            raise UsageError(f"the catalogue has {len(stars)} stars at mag <= {args.mag_limit:g}; at least 50 needed")
-        if args.epoch is not None:
-            epoch_database(stars, args.fov, args.epoch)  # a catalogue without proper motions: exit 2 before reading
-        pixels, code = read_image(args.image)
-        sol, _ = solve_pixels(pixels, args.fov, code, stars, distortion=args.distortion, max_stars=args.max_stars,
-                              psf_sigma=args.psf_sigma, epoch=args.epoch)
-        print(format_line(sol))
-        if args.json_path:
-            try:
-                Path(args.json_path).write_text(
-                    json.dumps(solution_dict(sol, str(args.image), args.epoch), indent=2) + "\n")
-            except OSError as exc:
-                raise UsageError(f"--json {args.json_path}: cannot write ({exc.strerror})") from None
-    except (UsageError, ImageError, CatalogError, ValueError) as exc:
-        print(f"{prog}: error: {exc}", file=sys.stderr)
-        return 2
-    return 0 if sol.solved else 1
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+    if not (math.isfinite(fov_deg) and FOV_MIN <= fov_deg <= FOV_MAX):
+        raise UsageError(f"--fov must be between {FOV_MIN:g} and {FOV_MAX:g} degrees, got {fov_deg:g}")
+    if max_stars < MIN_STARS:
+        raise UsageError(f"--max-stars must be at least {MIN_STARS}, got {max_stars}")
+    if not (math.isfinite(psf_sigma) and 0.3 <= psf_sigma <= 10):
+        raise UsageError(f"--psf-sigma must be between 0.3 and 10 px, got {psf_sigma:g}")
+    if not math.isfinite(mag_limit):
+        raise UsageError(f"--mag-limit must be a number, got {mag_limit}")
+    if epoch is not None and not (math.isfinite(epoch) and 1800.0 <= epoch <= 2200.0):
+        raise UsageError(f"--epoch must be a year between 1800 and 2200, got {epoch:g}")
+    stars = load_catalog(catalog, mag_limit)
+    if len(stars) < 50:
+        raise UsageError(f"the catalogue has {len(stars)} stars at mag <= {mag_limit:g}; at least 50 needed")
+    if epoch is not None:
+        epoch_database(stars, fov_deg, epoch)  # a catalogue without proper motions fails before the image is read
+    pixels, code = read_image(image)
+    sol, _ = solve_pixels(pixels, fov_deg, code, stars, distortion=distortion, max_stars=max_stars,
+                          psf_sigma=psf_sigma, epoch=epoch)
+    log(format_line(sol))
+    if json_path:
+        try:
+            Path(json_path).write_text(json.dumps(solution_dict(sol, str(image), epoch), indent=2) + "\n")
+        except OSError as exc:
+            raise UsageError(f"--json {json_path}: cannot write ({exc.strerror})") from None
+    return sol
