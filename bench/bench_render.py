@@ -39,13 +39,14 @@ def worker(engine: str, n: int, resolution: int, samples: int, image: str | None
     """Runs in the child process: build one renderer, render warm-up + n pairs, return figures."""
     from starnav.options import resolve
     from starnav.generate import make_renderer
+    from starnav.plan import plan_run
     from starnav.probe.poses import sample_pose
     from starnav.sky.stars import load_sky
 
     config = resolve({"engine": engine, "resolution": resolution, "samples": samples})
     sky = load_sky(config)
     t0 = time.perf_counter()
-    renderer = make_renderer(config, sky)
+    renderer = make_renderer(plan_run(config))
     build = time.perf_counter() - t0
     out = Path(tempfile.mkdtemp(prefix=f"bench_{engine}_"))
     paths = lambda i: {(c, "png"): out / f"{i}_{c}.png" for c in ("top", "bottom")}  # noqa: E731

@@ -7,8 +7,6 @@ Blender's bundled Python too.  User mistakes end in one line on stderr and exit 
 
 from __future__ import annotations
 
-from starnav.options import USAGE_ERROR, UsageError, parse_config
-
 import platform
 import sys
 import time
@@ -21,19 +19,22 @@ from starnav.errors import ConfigError
 from starnav.errors import DatasetError
 from starnav.data.layout import ShardWriter
 from starnav.machine import describe_machine
+from starnav.options import USAGE_ERROR, UsageError, parse_config
 from starnav.parallel import fork_map, shared
+from starnav.plan import RunPlan, plan_run
 from starnav.probe.poses import Pose, pose_of
+from starnav.render.engines import Renderer
 
 
-def make_renderer(config: GenConfig, sky: Any) -> Any:
-    """The renderer object for the configured engine, looked up in :mod:`starnav.render.engines` (Blender engines import bpy here)."""
+def make_renderer(plan: RunPlan) -> Renderer:
+    """The renderer of the plan's engine, looked up in :mod:`starnav.render.engines` (Blender engines import bpy here)."""
     from starnav.render.engines import EngineUnavailable, renderer_class
 
     try:
-        cls = renderer_class(config.engine)
+        cls = renderer_class(plan.config.engine)
     except EngineUnavailable as exc:
         raise ConfigError(str(exc)) from exc
-    return cls(config, sky)
+    return cls(plan.config, plan.sky, rig=plan.rig)
 
 
 def output_paths(writer: ShardWriter, index: int) -> dict[tuple[str, str], Path]:
@@ -48,7 +49,7 @@ def _render_one(index: int) -> tuple[Pose, float]:
     config, renderer, writer = work["config"], work["renderer"], work["writer"]
     pose = pose_of(config, index)
     t = time.perf_counter()
-    if config.sensor != "ideal" or config.randomize is not None:  # the sensor model's dense branch
+    if work["sensor_active"]:  # the sensor model's dense branch
         from starnav.sensor.render import render_pair_with_sensor
 
         render_pair_with_sensor(renderer, config, pose, output_paths(writer, index))
@@ -57,27 +58,24 @@ def _render_one(index: int) -> tuple[Pose, float]:
     return pose, time.perf_counter() - t
 
 
-def _rendered(config: GenConfig, renderer: Any, writer: ShardWriter, todo: list[int]) -> Iterator[tuple[Pose, float]]:
+def _rendered(config: GenConfig, renderer: Renderer, writer: ShardWriter, todo: list[int],
+              sensor_active: bool) -> Iterator[tuple[Pose, float]]:
     """Render the samples in order, in this process or (reference engine, ``--workers`` > 1) in forked workers."""
     with fork_map(_render_one, todo, config.workers, chunksize=8,
-                  shared={"config": config, "renderer": renderer, "writer": writer}) as rendered:
+                  shared={"config": config, "renderer": renderer, "writer": writer, "sensor_active": sensor_active}) as rendered:
         yield from rendered
 
 
-def _rig_description(config: GenConfig) -> list[dict[str, Any]]:
-    """The rig's cameras as the shard manifest records them."""
-    from starnav.geometry.rigs import load_rig
-
-    return load_rig(config.rig, config.resolution, config.fov_deg).describe()
-
-
 def run(config: GenConfig, log=print) -> dict[str, Any]:
-    """Generate one shard; returns its manifest.  Raises ConfigError/DatasetError/CatalogError."""
-    from starnav.sky.stars import load_sky
+    """Generate one shard; returns its manifest.  Raises ConfigError/DatasetError/CatalogError.
 
+    The config is resolved once into a :class:`starnav.plan.RunPlan` (rig, sky, bodies,
+    epochs, sensor) whose pieces the renderer and the shard writer share.
+    """
     t0 = time.perf_counter()
-    sky = load_sky(config)
-    renderer = make_renderer(config, sky)
+    plan = plan_run(config)
+    sky = plan.sky
+    renderer = make_renderer(plan)
     build_s = time.perf_counter() - t0
     run_info = {
         "starnav_version": __version__,
@@ -85,7 +83,7 @@ def run(config: GenConfig, log=print) -> dict[str, Any]:
         "renderer_version": renderer.version,
         "catalog": sky.catalog_name,
         "stars": len(sky),
-        "rig": _rig_description(config),
+        "rig": plan.rig.describe(),
         "distance_model": config.distance_model,
         "scene_build_seconds": round(build_s, 4),
         "python": platform.python_version(),
@@ -96,14 +94,14 @@ def run(config: GenConfig, log=print) -> dict[str, Any]:
         from starnav.sky.bodies import manifest_entry
 
         run_info["solar_system"] = manifest_entry(config)
-    writer = ShardWriter(config, run_info)
+    writer = ShardWriter(config, run_info, rig=plan.rig)
     todo = writer.open()
     done_before = config.n - len(todo)
     if not config.quiet:
         log(f"{renderer.name}: {len(sky)} stars, shard {config.offset}..{config.offset + config.n - 1}, "
             f"{done_before} done before, {len(todo)} to render into {config.out}")
     last_report = time.perf_counter()
-    for k, (pose, seconds) in enumerate(_rendered(config, renderer, writer, todo), 1):
+    for k, (pose, seconds) in enumerate(_rendered(config, renderer, writer, todo, plan.sensor_active), 1):
         writer.commit(pose, seconds)
         if not config.quiet and (time.perf_counter() - last_report > 5.0 or k == len(todo)):
             log(f"  {k}/{len(todo)} pairs, {writer.render_seconds / k:.4f} s/pair of render time")

@@ -35,25 +35,18 @@ class RunPlan:
     """(start, end) Julian dates (TDB) of the samples' epochs, or None without a time."""
     sensor: Sensor
     randomization: Randomization | None
+    sensor_active: bool
+    """Whether frames go through the sensor model (:func:`starnav.sensor.render.sensor_active`)."""
 
     @property
     def cameras(self) -> tuple[str, ...]:
         """The rig's camera names, in the order of the label columns."""
         return self.rig.names
 
-    @property
-    def sensor_active(self) -> bool:
-        """Whether frames go through the sensor model (any sensor but ideal, or a randomisation)."""
-        return not self.sensor.ideal or self.randomization is not None
-
-    def describe(self) -> dict[str, Any]:
-        """The plan as the shard manifest records it: the rig's cameras, the catalogue, the star count."""
-        return {"rig": self.rig.describe(), "catalog": self.sky.catalog_name, "stars": len(self.sky)}
-
 
 def plan_run(config: GenConfig) -> RunPlan:
     """Build the run's rig, sky, bodies, epochs and sensor from a validated config (ConfigError/CatalogError on bad files)."""
-    from starnav.sensor.render import base_sensor, randomization_for
+    from starnav.sensor.render import base_sensor, randomization_for, sensor_active
 
     return RunPlan(
         config=config,
@@ -63,4 +56,5 @@ def plan_run(config: GenConfig) -> RunPlan:
         epochs=epoch_bounds(config),
         sensor=base_sensor(config),
         randomization=randomization_for(config),
+        sensor_active=sensor_active(config),
     )
