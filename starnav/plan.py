@@ -10,7 +10,7 @@ the sky to the renderer), so nothing below rebuilds them from names.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 from starnav.config import GenConfig
 from starnav.geometry.rigs import Rig, load_rig
