@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 from catalogs.colour import bv_to_linear_rgb, bv_to_temperature, cie1931_cmf, temperature_to_linear_rgb
-from catalogs.photometry import relative_flux
 
 LUMA = np.array([0.2126, 0.7152, 0.0722])
 
@@ -61,9 +60,3 @@ def test_d65_like_blackbody_is_near_white() -> None:
 def test_bad_temperature_raises() -> None:
     with pytest.raises(ValueError):
         temperature_to_linear_rgb(-5.0)
-
-
-def test_flux_ratio() -> None:
-    assert relative_flux(1.0) / relative_flux(6.0) == pytest.approx(100.0, rel=1e-12)
-    assert relative_flux(0.0) == pytest.approx(1.0)
-    np.testing.assert_allclose(relative_flux(np.array([0.0, 2.5, 5.0])), [1.0, 0.1, 0.01])

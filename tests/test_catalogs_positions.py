@@ -7,7 +7,7 @@ import pytest
 
 from catalogs import load_catalog
 from catalogs.hipparcos import propagate
-from starnav.geometry.frames import ecliptic_lonlat, star_unit_vectors
+from starnav.geometry.frames import star_unit_vectors
 
 # SIMBAD, ICRS, epoch J2000 (Hipparcos new reduction propagated): HIP -> (RA h m s, Dec d m s).
 SIMBAD = {
@@ -16,6 +16,14 @@ SIMBAD = {
     11767: ("Polaris", (2, 31, 49.09), (1, 89, 15, 50.8)),
     30438: ("Canopus", (6, 23, 57.110), (-1, 52, 41, 44.38)),
 }
+
+
+def ecliptic_lonlat(unit: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Ecliptic longitude in [0, 360) and latitude in degrees from ecliptic unit vectors."""
+    u = np.asarray(unit, dtype=np.float64)
+    lon = np.degrees(np.arctan2(u[..., 1], u[..., 0])) % 360.0
+    lat = np.degrees(np.arcsin(np.clip(u[..., 2], -1.0, 1.0)))
+    return lon, lat
 
 
 def _simbad_rad(ra_hms, dec_sdms) -> tuple[float, float]:

@@ -86,7 +86,7 @@ def test_label_mapping_and_body_axes() -> None:
 def test_cameras_are_proper_rotations(camera: str) -> None:
     """Each camera basis is orthonormal with right x up = -forward (no mirror)."""
     for yaw in (0.0, 123.0):
-        r = frames.camera_rotation(yaw, camera)
+        r = np.stack(frames.camera_axes(yaw, camera))  # rows: right, up, forward (world to camera)
         assert np.allclose(r @ r.T, np.eye(3))
         assert np.linalg.det(r) == pytest.approx(-1.0)  # rows (right, up, fwd): right x up = -fwd
         right, up, fwd = r

@@ -73,14 +73,6 @@ def star_unit_vectors(ra_rad: np.ndarray, dec_rad: np.ndarray, frame: Frame = "e
     raise ValueError(f"unknown frame {frame!r}; expected one of {FRAMES}")
 
 
-def ecliptic_lonlat(unit: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Ecliptic longitude in [0, 360) and latitude in degrees from ecliptic unit vectors."""
-    u = np.asarray(unit, dtype=np.float64)
-    lon = np.degrees(np.arctan2(u[..., 1], u[..., 0])) % 360.0
-    lat = np.degrees(np.arcsin(np.clip(u[..., 2], -1.0, 1.0)))
-    return lon, lat
-
-
 def label_to_world(x: float, z: float, y: float) -> np.ndarray:
     """World position (X, Y, Z) of a probe at the seed-style label (x, z, y)."""
     return np.array([x, z, y], dtype=np.float64)
@@ -105,11 +97,6 @@ def camera_axes(yaw_deg: float, camera: Camera) -> tuple[np.ndarray, np.ndarray,
     if camera == "bottom":
         return -b2, b1, -b3
     raise ValueError(f"unknown camera {camera!r}; expected one of {CAMERAS}")
-
-
-def camera_rotation(yaw_deg: float, camera: Camera) -> np.ndarray:
-    """3x3 matrix whose rows are the camera's right, up and forward axes (world to camera)."""
-    return np.stack(camera_axes(yaw_deg, camera))
 
 
 def focal_length_px(resolution: int, fov_deg: float) -> float:
