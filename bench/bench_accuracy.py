@@ -19,14 +19,14 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from starnav.options import resolve  # noqa: F401
-from starnav.solve.compare import compare_to_reference  # noqa: F401
-from starnav.generate import run  # noqa: F401
-from starnav.io.imaging import linear_from_png_pixels  # noqa: F401
-from starnav.machine import describe_machine  # noqa: F401
-from starnav.io.png import read_png  # noqa: F401
-from starnav.probe.poses import sample_pose  # noqa: F401
-from starnav.sky.stars import load_sky  # noqa: F401
+from starnav.generate import run  # noqa: E402
+from starnav.io.imaging import linear_from_png_pixels  # noqa: E402
+from starnav.io.png import read_png  # noqa: E402
+from starnav.machine import describe_machine  # noqa: E402
+from starnav.options import resolve  # noqa: E402
+from starnav.probe.poses import sample_pose  # noqa: E402
+from starnav.sky.stars import load_sky  # noqa: E402
+from starnav.solve.compare import compare_to_reference  # noqa: E402
 
 
 def main() -> None:

@@ -19,10 +19,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from starnav.options import resolve  # noqa: F401
-from starnav.observe import observability  # noqa: F401
-from starnav.probe.poses import pose_of  # noqa: F401
-from starnav.sky.stars import load_sky  # noqa: F401
+from starnav.observe import observability  # noqa: E402
+from starnav.options import resolve  # noqa: E402
+from starnav.probe.poses import pose_of  # noqa: E402
+from starnav.sky.stars import load_sky  # noqa: E402
 
 
 def bound_rows(poses: int, sigmas: list[float], resolutions: list[int], rig: str | None = None) -> None:

@@ -28,7 +28,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from starnav.machine import describe_machine  # noqa: F401
+from starnav.machine import describe_machine  # noqa: E402
 
 ATTITUDES = {"uniform": "uniform", "cone20": "cone:270,66.56,20"}
 """Arms: attitude uniform on SO(3), and body +b3 within 20 deg of the ecliptic north pole."""
@@ -48,10 +48,10 @@ def sh(cmd: list[str], log: Path) -> float:
 
 def velocity_bound(data: Path, split_json: dict, samples: int) -> float:
     """RMS over test poses of the 3-D velocity bound (km/s) at the solver's centroid noise."""
+    from starnav.data.check import check_dataset
+    from starnav.data.split import assign
     from starnav.observe import general_observability
     from starnav.solve.dataset import _pose, solver_for
-    from starnav.data.split import assign
-    from starnav.data.check import check_dataset
 
     check = check_dataset(data, decode=False)
     config, solver = solver_for(check.config, data)

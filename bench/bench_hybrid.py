@@ -39,7 +39,7 @@ sys.path.insert(0, str(REPO))
 
 import numpy as np  # noqa: E402
 
-from starnav.machine import describe_machine  # noqa: F401
+from starnav.machine import describe_machine  # noqa: E402
 
 VARIANTS = ("lost in space", "hybrid (window)", "former hybrid (one start)", "labels")
 
@@ -62,10 +62,10 @@ def _build(root: Path, preset: str, pairs: int, epochs: int, resolution: int, im
 
 
 def _bench_preset(root: Path, preset: str, limit: int | None, repeat: int, sigma_arg: str) -> dict:
-    from starnav.solve.solver import load_linear
-    from starnav.solve.dataset import _label_prior, parse_prior_sigma, solver_for
-    from starnav.data.split import assign
     from starnav.data.check import check_dataset
+    from starnav.data.split import assign
+    from starnav.solve.dataset import _label_prior, parse_prior_sigma, solver_for
+    from starnav.solve.solver import load_linear
     from trainer.cli import predictions_csv
     from trainer.refine import run_prior_sigma
 

@@ -125,7 +125,7 @@ def main(argv: list[str] | None = None) -> int:
         log(f"{name}: pos {rep['position_rmse_km']:.4g} km, yaw {rep['yaw_mae_deg']:.3g} deg, val curve {[float(f'{v:.4g}') for v in curve]}")
 
     log("")
-    log(f"| arm | model and recipe | position RMSE km | / bound | yaw MAE deg | / bound | mean baseline pos km / yaw deg | epochs | online samples | train min | best val epoch | last/best val |")
+    log("| arm | model and recipe | position RMSE km | / bound | yaw MAE deg | / bound | mean baseline pos km / yaw deg | epochs | online samples | train min | best val epoch | last/best val |")
     log("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for r in rows:
         log(f"| {r['arm']} | {r['what']} | {r['pos_km']:,.0f} | {r['pos_km'] / crb_pos:,.0f} | {r['yaw_deg']:.3f} | "

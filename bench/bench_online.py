@@ -70,6 +70,7 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)
     from bench_learning import machine
+
     from trainer.data import InputSpec
     from trainer.model import build_model
     from trainer.online import OnlineDataset, parse_online

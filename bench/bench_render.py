@@ -27,7 +27,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from starnav.machine import describe_machine  # noqa: F401
+from starnav.machine import describe_machine  # noqa: E402
 
 
 def cpu_seconds() -> float:
@@ -37,8 +37,8 @@ def cpu_seconds() -> float:
 
 def worker(engine: str, n: int, resolution: int, samples: int, image: str | None) -> dict:
     """Runs in the child process: build one renderer, render warm-up + n pairs, return figures."""
-    from starnav.options import resolve
     from starnav.generate import make_renderer
+    from starnav.options import resolve
     from starnav.plan import plan_run
     from starnav.probe.poses import sample_pose
     from starnav.sky.stars import load_sky

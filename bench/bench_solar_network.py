@@ -34,9 +34,9 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from starnav.machine import describe_machine  # noqa: F401
-
 from bench_fullpose import sh  # noqa: E402  (bench/ is on sys.path when this runs as a script)
+
+from starnav.machine import describe_machine  # noqa: E402
 
 ARMS = {"images": [], "images + time": ["--time-input"]}
 ARM_TAGS = {"images": "images", "time": "images + time"}
@@ -58,12 +58,12 @@ def test_views(data: Path) -> dict[int, dict]:
     From the labels and the product's own body geometry (`starnav.sky.bodies.body_view` / `camera_bodies`,
     what the reference renderer draws); bodies in a blinded camera are counted apart (the glare covers them).
     """
-    from starnav.sky.bodies import body_view, sun_in_view
-    from starnav.render.bodies import camera_bodies
-    from starnav.geometry.rigs import load_rig
-    from starnav.solve.dataset import _pose, solver_for
-    from starnav.data.split import assign
     from starnav.data.check import check_dataset
+    from starnav.data.split import assign
+    from starnav.geometry.rigs import load_rig
+    from starnav.render.bodies import camera_bodies
+    from starnav.sky.bodies import body_view, sun_in_view
+    from starnav.solve.dataset import _pose, solver_for
 
     check = check_dataset(data, decode=False)
     config, _ = solver_for(check.config, data)

@@ -35,10 +35,11 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from starnav.options import resolve  # noqa: F401
-from starnav.generate import run as generate  # noqa: F401
-from starnav.machine import describe_machine  # noqa: F401
-from starnav.solve.dataset import SolveOptions, run as solve  # noqa: F401
+from starnav.generate import run as generate  # noqa: E402
+from starnav.machine import describe_machine  # noqa: E402
+from starnav.options import resolve  # noqa: E402
+from starnav.solve.dataset import SolveOptions  # noqa: E402
+from starnav.solve.dataset import run as solve
 
 
 def _dataset(root: Path, n: int, resolution: int, preset: str, engine: str = "reference") -> Path:

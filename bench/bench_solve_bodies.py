@@ -26,13 +26,13 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from starnav.options import resolve  # noqa: F401
-from starnav.geometry.frames import UNITS_KM  # noqa: F401
-from starnav.generate import run as generate  # noqa: F401
-from starnav.machine import describe_machine  # noqa: F401
-from starnav.observe import general_observability  # noqa: F401
-from starnav.solve.dataset import _label_prior, _pose, solve_samples, solver_for, summarise  # noqa: F401
-from starnav.data.check import check_dataset  # noqa: F401
+from starnav.data.check import check_dataset  # noqa: E402
+from starnav.generate import run as generate  # noqa: E402
+from starnav.geometry.frames import UNITS_KM  # noqa: E402
+from starnav.machine import describe_machine  # noqa: E402
+from starnav.observe import general_observability  # noqa: E402
+from starnav.options import resolve  # noqa: E402
+from starnav.solve.dataset import _label_prior, _pose, solve_samples, solver_for, summarise  # noqa: E402
 
 
 def run(n: int, resolution: int, priors: list[str], root: Path, show_poses: bool) -> None:
@@ -92,8 +92,8 @@ def run(n: int, resolution: int, priors: list[str], root: Path, show_poses: bool
 def calibrate(n: int, resolution: int, root: Path) -> None:
     """Per-axis centroid errors of the bodies' candidate detections at the true poses, by kind of blob."""
     from starnav.sky.bodies import body_view
-    from starnav.solve.identify import body_candidates
     from starnav.solve.fit import Beacons
+    from starnav.solve.identify import body_candidates
     from starnav.solve.solver import BLEND_PX, CROWD_CONTRAST, CROWD_PX, load_linear
 
     data = root / f"solar_{resolution}"

@@ -45,11 +45,11 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from catalogs import at_epoch, expected_star_count, load_catalog  # noqa: E402
-from starnav.solve.detect import detect_stars_robust  # noqa: F401
-from starnav.machine import describe_machine  # noqa: F401
-from starnav.render.synthframe import FrameSpec, render_frame  # noqa: F401
-from starnav.solve.image import epoch_database  # noqa: F401
-from starnav.solve.tracker import load_database, solve  # noqa: F401
+from starnav.machine import describe_machine  # noqa: E402
+from starnav.render.synthframe import FrameSpec, render_frame  # noqa: E402
+from starnav.solve.detect import detect_stars_robust  # noqa: E402
+from starnav.solve.image import epoch_database  # noqa: E402
+from starnav.solve.tracker import load_database, solve  # noqa: E402
 
 SKY_DEG2 = 4 * math.pi * (180 / math.pi) ** 2
 

@@ -21,9 +21,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from starnav.data.check import load_checked
 from starnav.generate import main as generate
 from starnav.machine import describe_machine
-from starnav.data.check import load_checked
 from trainer.data import InputSpec, PairDataset
 from trainer.model import build_model
 from trainer.targets import yaw_error_deg
@@ -80,8 +80,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{name}, {n} train: position {r['position_rmse_km']:,.0f} km (max {r['position_max_km']:,.0f}), "
                   f"yaw MAE {r['yaw_mae_deg']:.4f} deg, rungs {r['rungs']}", flush=True)
     print()
-    print(f"| star distance model | training pairs | position RMSE km | max km | mean baseline km | yaw MAE deg | max deg | "
-          f"rungs yaw / x / z | fit s |")
+    print("| star distance model | training pairs | position RMSE km | max km | mean baseline km | yaw MAE deg | max deg | "
+          "rungs yaw / x / z | fit s |")
     print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for r in rows:
         g = r["rungs"]

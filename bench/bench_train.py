@@ -26,12 +26,12 @@ import torch  # noqa: E402
 import torch.nn.functional as F  # noqa: E402
 from torch.utils.data import DataLoader  # noqa: E402
 
-from starnav.generate import main as generate  # noqa: F401
-from starnav.machine import describe_machine  # noqa: F401
+from starnav.data.check import check_dataset  # noqa: E402
+from starnav.generate import main as generate  # noqa: E402
+from starnav.machine import describe_machine  # noqa: E402
 from trainer.data import InputSpec, PairDataset  # noqa: E402
 from trainer.infer import autocast  # noqa: E402
 from trainer.model import build_model  # noqa: E402
-from starnav.data.check import check_dataset  # noqa: F401
 
 
 def machine() -> str:

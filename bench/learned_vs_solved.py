@@ -26,7 +26,7 @@ REPO = Path(__file__).resolve().parents[1]
 PY = sys.executable
 sys.path.insert(0, str(REPO))
 
-from starnav.machine import describe_machine  # noqa: F401
+from starnav.machine import describe_machine  # noqa: E402
 
 
 def sh(argv: list[str]) -> None:

@@ -28,7 +28,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from starnav.machine import describe_machine  # noqa: F401
+from starnav.machine import describe_machine  # noqa: E402
 
 RANDOMIZE = """# drawn per sample around the star tracker
 exposure_s = {loguniform = [0.03, 0.3]}
@@ -103,8 +103,8 @@ def main(argv: list[str] | None = None) -> int:
                 rep = evaluate(run, data, log)
                 nets[(rname, tname)] = {k: rep.get(k) for k in ("yaw_mae_deg", "position_rmse_km", "baseline_yaw_mae_deg", "n")}
     solver = []
-    from starnav.options import resolve
     from starnav.observe import observability
+    from starnav.options import resolve
     from starnav.sensor.render import star_sigma_for
     from starnav.sky.stars import load_sky
 

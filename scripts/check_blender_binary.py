@@ -18,7 +18,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from starnav.io.png import read_png  # noqa: F401
+from starnav.io.png import read_png  # noqa: E402
 
 
 def main() -> int:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 
-
 class ConfigError(ValueError):
     """A user-facing configuration mistake; its message is one line naming the option."""
 

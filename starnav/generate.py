@@ -13,17 +13,16 @@ import time
 from pathlib import Path
 from typing import Any, Iterator, Sequence
 
-from starnav.version import __version__
 from starnav.config import GenConfig
-from starnav.errors import ConfigError
-from starnav.errors import DatasetError
 from starnav.data.layout import ShardWriter
+from starnav.errors import ConfigError, DatasetError
 from starnav.machine import describe_machine
 from starnav.options import USAGE_ERROR, UsageError, parse_config
 from starnav.parallel import fork_map, shared
 from starnav.plan import RunPlan, plan_run
 from starnav.probe.poses import Pose, pose_of
 from starnav.render.engines import Renderer
+from starnav.version import __version__
 
 
 def make_renderer(plan: RunPlan) -> Renderer:

@@ -19,8 +19,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from starnav.errors import ConfigError
 from starnav.config import GenConfig
+from starnav.errors import ConfigError
 from starnav.geometry.frames import CAMERAS, UNITS_KM, project
 from starnav.probe.poses import Pose, pose_of
 from starnav.sky.stars import Sky
@@ -295,8 +295,7 @@ def format_table(result: dict[str, Any]) -> str:
 def main(argv: Sequence[str] | None = None, prog: str = "starnav observe") -> int:
     """Command line: the generator's options plus --sigma, --poses, --json."""
     from catalogs import CatalogError
-    from starnav.options import resolve
-    from starnav.options import UsageError, build_parser
+    from starnav.options import UsageError, build_parser, resolve
     from starnav.sky.stars import load_sky
 
     parser = build_parser(prog)

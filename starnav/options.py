@@ -85,8 +85,8 @@ def validate(c: GenConfig) -> None:
 
 def _validate_probe(c: GenConfig) -> None:
     """The general probe's options: rig, attitude, velocity, y range."""
-    from starnav.probe.poses import parse_cone, parse_speed
     from starnav.geometry.rigs import load_rig
+    from starnav.probe.poses import parse_cone, parse_speed
 
     if c.attitude not in ("yaw", "uniform"):
         try:

@@ -11,10 +11,8 @@ first, here.  Separate processes (``starnav demo``, the CLI) are not affected.
 
 from __future__ import annotations
 
-import torchvision.models  # noqa: F401  loads torch._dynamo and triton before any EEVEE render
-
-
 import pytest  # noqa: E402
+import torchvision.models  # noqa: F401  loads torch._dynamo and triton before any EEVEE render
 
 
 @pytest.fixture(params=[False, True], ids=["numpy", "compiled"])

@@ -15,21 +15,20 @@ import sys
 import time
 from pathlib import Path
 
+import bpy  # noqa: F401,E402  (the render extra: missing bpy is a failure, not a skip)
 import numpy as np
 import pytest
 
-import bpy  # noqa: F401,E402  (the render extra: missing bpy is a failure, not a skip)
-
-from starnav.options import resolve  # noqa: F401
-from starnav.data.layout import LABEL_COLUMNS, read_label_rows  # noqa: F401
-from starnav.solve.compare import compare_to_reference, match, triangle_orientation  # noqa: F401
-from starnav.solve.detect import detect_stars  # noqa: F401
-from starnav.geometry.frames import camera_axes, focal_length_px, unproject  # noqa: F401
-from starnav.io.imaging import linear_from_png_pixels, read_exr  # noqa: F401
-from starnav.io.png import read_png  # noqa: F401
-from starnav.probe.poses import Pose, sample_pose  # noqa: F401
-from starnav.render.reference import ReferenceRenderer  # noqa: F401
-from starnav.sky.stars import Sky, load_sky  # noqa: F401
+from starnav.data.layout import LABEL_COLUMNS, read_label_rows  # noqa: E402
+from starnav.geometry.frames import camera_axes, focal_length_px, unproject  # noqa: E402
+from starnav.io.imaging import linear_from_png_pixels, read_exr  # noqa: E402
+from starnav.io.png import read_png  # noqa: E402
+from starnav.options import resolve  # noqa: E402
+from starnav.probe.poses import Pose, sample_pose  # noqa: E402
+from starnav.render.reference import ReferenceRenderer  # noqa: E402
+from starnav.sky.stars import Sky, load_sky  # noqa: E402
+from starnav.solve.compare import compare_to_reference, match, triangle_orientation  # noqa: E402
+from starnav.solve.detect import detect_stars  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 MAKE = REPO / "blender_gen" / "make.py"

@@ -27,20 +27,19 @@ import dataclasses
 import math
 from pathlib import Path
 
+import bpy  # noqa: F401  (the render extra: missing bpy is a failure, not a skip)
 import numpy as np
 import pytest
 
-import bpy  # noqa: F401  (the render extra: missing bpy is a failure, not a skip)
-
-from starnav.sky.bodies import body_view, heliocentric_positions, sun_in_view
-from starnav.render.bodies import camera_bodies, camera_glare
-from starnav.options import resolve
-from starnav.geometry.frames import matrix_to_quaternion
 from starnav.generate import run
+from starnav.geometry.frames import matrix_to_quaternion
 from starnav.io.imaging import linear_from_png_pixels, read_exr
 from starnav.io.png import read_png
+from starnav.options import resolve
 from starnav.probe.poses import Pose
+from starnav.render.bodies import camera_bodies, camera_glare
 from starnav.render.reference import ReferenceRenderer
+from starnav.sky.bodies import body_view, heliocentric_positions, sun_in_view
 from starnav.sky.stars import load_sky
 
 EPOCH = "2030-01-01T00:00:00.000000"

@@ -17,22 +17,21 @@ import sys
 import time
 from pathlib import Path
 
+import bpy  # noqa: F401  (the render extra: missing bpy is a failure, not a skip)
 import numpy as np
 import pytest
 
-import bpy  # noqa: F401  (the render extra: missing bpy is a failure, not a skip)
-
+from starnav.data.check import check_dataset
 from starnav.errors import ConfigError
-from starnav.options import resolve
-from starnav.solve.compare import match, triangle_orientation
-from starnav.solve.detect import detect_stars
+from starnav.geometry.rigs import load_rig
 from starnav.io.imaging import linear_from_png_pixels, read_exr
 from starnav.io.png import read_png
+from starnav.options import resolve
 from starnav.probe.poses import Pose, pose_of
 from starnav.render.reference import ReferenceRenderer
-from starnav.geometry.rigs import load_rig
 from starnav.sky.stars import Sky, load_sky
-from starnav.data.check import check_dataset
+from starnav.solve.compare import match, triangle_orientation
+from starnav.solve.detect import detect_stars
 
 REPO = Path(__file__).resolve().parents[1]
 MAKE = REPO / "blender_gen" / "make.py"

@@ -15,16 +15,27 @@ from astropy import units as u
 from astropy.coordinates import get_body_barycentric
 from astropy.time import Time
 
-from starnav.sky.bodies import _SATURN_POLE_RADEC, _URANUS_POLE_RADEC, PHASE_VALIDITY_DEG, RADIUS_KM, _angle_deg as _angle, _pole, _sub_lats, body_view, magnitude, sun_in_view
-from starnav.render.bodies import disc_points
-from starnav.errors import ConfigError
 from starnav.config import GenConfig
-from starnav.options import resolve
-from starnav.sky.ephemeris import apparent_body_vectors, format_epoch, julian_year, load_ephemeris, parse_epoch
+from starnav.errors import ConfigError
 from starnav.geometry.frames import SPEED_OF_LIGHT_KMS, equatorial_to_ecliptic_matrix, matrix_to_quaternion
+from starnav.options import resolve
 from starnav.probe.poses import Pose, pose_of
-from starnav.render.reference import ReferenceRenderer
+from starnav.render.bodies import disc_points
 from starnav.render.psf import splat_sparse
+from starnav.render.reference import ReferenceRenderer
+from starnav.sky.bodies import (
+    _SATURN_POLE_RADEC,
+    _URANUS_POLE_RADEC,
+    PHASE_VALIDITY_DEG,
+    RADIUS_KM,
+    _pole,
+    _sub_lats,
+    body_view,
+    magnitude,
+    sun_in_view,
+)
+from starnav.sky.bodies import _angle_deg as _angle
+from starnav.sky.ephemeris import apparent_body_vectors, format_epoch, julian_year, load_ephemeris, parse_epoch
 from starnav.sky.stars import load_sky
 
 NAMES = ("sun", "moon", "mercury", "venus", "earth", "mars", "jupiter", "saturn", "uranus", "neptune")
@@ -95,9 +106,10 @@ def config_index(config: GenConfig, name: str) -> int:
 
 
 def test_planet_magnitudes_match_skyfield_magnitudelib_where_it_is_defined():
+    from skyfield.api import load as sf_load
     from skyfield.api import load_file
     from skyfield.magnitudelib import planetary_magnitude
-    from skyfield.api import load as sf_load
+
     from starnav.sky.ephemeris import kernel_path
 
     planets = load_file(str(kernel_path()))
@@ -186,7 +198,7 @@ def test_reference_renders_an_unresolved_planet_at_the_independent_ephemeris_pix
 
 
 def test_a_resolved_disc_has_its_angular_radius_and_its_flux():
-    from starnav.geometry.frames import CameraModel, SEED_MOUNTS
+    from starnav.geometry.frames import SEED_MOUNTS, CameraModel
 
     cam = CameraModel("top", SEED_MOUNTS["top"], 200, 200, 20.0, 20.0)
     att = np.eye(3)
@@ -246,8 +258,8 @@ def test_luminance_rendering_with_bodies_is_the_luminance_of_the_rgb_render():
 
 
 def test_solar_preset_writes_epochs_and_sun_flags_and_checks_clean(tmp_path: Path):
-    from starnav.generate import main
     from starnav.data.check import check_dataset
+    from starnav.generate import main
 
     out = tmp_path / "solar"
     assert main(["--preset", "solar", "--n", "3", "--resolution", "32", "--mag-limit", "3", "--out", str(out), "--quiet"]) == 0

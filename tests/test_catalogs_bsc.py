@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from catalogs import DEFAULT_BV, CatalogError, FAR_DISTANCE_PC, detect_format, load_catalog
+from catalogs import DEFAULT_BV, FAR_DISTANCE_PC, CatalogError, detect_format, load_catalog
 from catalogs.bsc import bv_from_spectral_type, read_xplanet_bsc
 
 # Real BSC5 entries (J2000): HR, RA (h, m, s), Dec (sign, d, m, s), V, B-V, SpType,

@@ -9,8 +9,7 @@ import numpy as np
 import pytest
 
 import catalogs
-from catalogs import CatalogError, DEFAULT_MAG_LIMIT, DEFAULT_TABLE, FAR_DISTANCE_PC, load_catalog
-from catalogs import at_epoch, hipparcos, proper_motions
+from catalogs import DEFAULT_MAG_LIMIT, DEFAULT_TABLE, FAR_DISTANCE_PC, CatalogError, at_epoch, hipparcos, load_catalog, proper_motions
 from catalogs.build import build, hip2_path, main
 from catalogs.propermotion import pm_path, read_pm_table
 

@@ -10,8 +10,8 @@ from pathlib import Path
 
 import yaml
 
-from starnav.options import parse_config
 from starnav.io.png import read_png
+from starnav.options import parse_config
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from starnav.render.psf import splat
 from starnav.solve.compare import isolated, match, rankdata, spearman, triangle_orientation
 from starnav.solve.components import grow_labels, label_components
 from starnav.solve.detect import detect_stars
-from starnav.render.psf import splat
 
 
 def image_of(col, row, flux, w=96, sigma=0.8):

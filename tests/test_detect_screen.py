@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from starnav.render.synthframe import FrameSpec, render_frame
 from starnav.solve import background, robust
 from starnav.solve.detect import detect_stars_robust
-from starnav.render.synthframe import FrameSpec, render_frame
 
 FIELDS = np.array(["col", "row", "flux", "peak", "npix", "saturated"])
 

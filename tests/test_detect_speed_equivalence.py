@@ -13,14 +13,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from starnav.options import resolve
-from starnav.solve.background import background_level
-from starnav.solve.components import _label_sparse, deblend, grow_labels, label_components
-from starnav.solve.detect import DEFAULT_THRESHOLD, SATURATION, Detections, detect_stars, luminance
 from starnav.io.imaging import linear_from_png_pixels
+from starnav.options import resolve
 from starnav.probe.poses import sample_pose
 from starnav.render.reference import ReferenceRenderer
 from starnav.sky.stars import load_sky
+from starnav.solve.background import background_level
+from starnav.solve.components import _label_sparse, deblend, grow_labels, label_components
+from starnav.solve.detect import DEFAULT_THRESHOLD, SATURATION, Detections, detect_stars, luminance
 
 
 def _detect_stars_dense(image, threshold=None, nsigma=5.0, min_pixels=1, grow=1, connectivity=8, split=True) -> Detections:

@@ -259,9 +259,8 @@ def test_core_runs_with_trainer_and_blender_unavailable(tmp_path):
 
 
 def test_blender_engines_register_through_blender_gen():
-    from starnav.render.engines import registered_engines, renderer_class
-
     import blender_gen
+    from starnav.render.engines import registered_engines, renderer_class
 
     engines = registered_engines()
     assert {"reference", *blender_gen.BLENDER_ENGINES} <= set(engines)

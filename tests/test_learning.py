@@ -178,8 +178,8 @@ def test_yaw90_is_exact_for_images_and_star_lists():
         rt, rb = rotate_images(top, bottom, q)
         assert int((rt - t2).abs().max()) <= 1 and int((rb - b2).abs().max()) <= 1
         # star lists: turning the list = the list of the turned probe (exact on the catalogue's projection) ...
-        from starnav.solve.compare import project_catalogue
         from starnav.sky.stars import load_sky
+        from starnav.solve.compare import project_catalogue
         from trainer.stars import table_from_detections
 
         sky = load_sky(cfg)

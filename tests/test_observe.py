@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from starnav.options import resolve
 from starnav.observe import pose_observability
+from starnav.options import resolve
 from starnav.probe.poses import Pose
 from starnav.sky.stars import Sky
 

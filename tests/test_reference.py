@@ -9,11 +9,11 @@ import pytest
 from PIL import Image
 
 from starnav.errors import ConfigError
-from starnav.options import resolve
 from starnav.io.png import PNGError, decode_png, encode_png
+from starnav.options import resolve
 from starnav.probe.poses import sample_pose
-from starnav.render.reference import ReferenceRenderer
 from starnav.render.psf import erf, splat
+from starnav.render.reference import ReferenceRenderer
 from starnav.sky.stars import load_sky
 
 

@@ -22,13 +22,13 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from starnav.io import png as pngio
-from starnav.options import resolve
 from starnav.data.layout import LABEL_COLUMNS, ShardWriter, label_row, labels_path
 from starnav.geometry.frames import apparent_directions, project
+from starnav.io import png as pngio
+from starnav.options import resolve
 from starnav.probe.poses import sample_pose
-from starnav.render.reference import LUT_LEVELS, ReferenceRenderer
 from starnav.render.psf import erf, pixel_weights, splat_with_support, stamp_radius
+from starnav.render.reference import LUT_LEVELS, ReferenceRenderer
 from starnav.sky.stars import load_sky
 
 REPO = Path(__file__).resolve().parents[1]

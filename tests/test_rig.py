@@ -12,18 +12,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from starnav.data.check import check_dataset
 from starnav.errors import ConfigError
-from starnav.options import resolve
-from starnav.solve.compare import match, triangle_orientation
-from starnav.solve.detect import detect_stars
-from starnav.geometry.frames import CameraModel, aberrate, mount_from, project, quaternion_to_matrix, yaw_rotation
 from starnav.generate import main as generate
+from starnav.geometry.frames import CameraModel, aberrate, mount_from, project, quaternion_to_matrix, yaw_rotation
+from starnav.geometry.rigs import BUILTIN_RIGS, builtin_rig, load_rig_file
 from starnav.io.png import read_png
+from starnav.options import resolve
 from starnav.probe.poses import sample_pose
 from starnav.render.reference import ReferenceRenderer
-from starnav.geometry.rigs import BUILTIN_RIGS, builtin_rig, load_rig_file
 from starnav.sky.stars import load_sky
-from starnav.data.check import check_dataset
+from starnav.solve.compare import match, triangle_orientation
+from starnav.solve.detect import detect_stars
 
 REPO = Path(__file__).resolve().parents[1]
 GOLDEN = json.loads((REPO / "tests" / "fixtures" / "golden_v0_1.json").read_text())

@@ -10,16 +10,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from starnav.options import resolve
-from starnav.solve.components import _label_components_numpy, label_components
-from starnav.solve.detect import Detections
-from starnav.geometry.frames import CAMERAS
 from starnav.generate import main as generate
+from starnav.geometry.frames import CAMERAS
 from starnav.io.imaging import linear_from_png_pixels
 from starnav.observe import pose_observability
+from starnav.options import resolve
 from starnav.probe.poses import sample_pose
 from starnav.render.reference import ReferenceRenderer
 from starnav.sky.stars import load_sky
+from starnav.solve.components import _label_components_numpy, label_components
+from starnav.solve.detect import Detections
 from starnav.solve.solver import MIN_STARS, PoseSolver
 
 RES = 256

@@ -17,15 +17,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from starnav.options import resolve
-from starnav.sky.ephemeris import format_epoch, parse_epoch
 from starnav.generate import main as generate
-from starnav.solve.identify import body_position_hypotheses
 from starnav.io.imaging import linear_from_png_pixels
 from starnav.observe import general_observability
+from starnav.options import resolve
 from starnav.probe.poses import pose_of
 from starnav.render.reference import ReferenceRenderer
+from starnav.sky.ephemeris import format_epoch, parse_epoch
 from starnav.sky.stars import load_sky
+from starnav.solve.identify import body_position_hypotheses
 from starnav.solve.solver import PoseSolver
 
 

@@ -22,8 +22,8 @@ from catalogs import DEFAULT_TABLE, at_epoch, load_catalog
 from starnav.cli.main import cli
 from starnav.geometry.frames import radec_to_equatorial
 from starnav.io.png import write_png
-from starnav.solve.image import read_image, solve_pixels
 from starnav.render.synthframe import FrameSpec, camera_matrix, project_pixels, render_frame
+from starnav.solve.image import read_image, solve_pixels
 
 JSON_KEYS = {"status", "ra_deg", "dec_deg", "roll_deg", "fov_deg", "matched", "rmse_arcsec", "rotation", "seconds"}
 

@@ -19,15 +19,15 @@ import numpy as np
 import pytest
 
 import starnav.solve.solver as solve_module
-from starnav.options import resolve
 from starnav.geometry.frames import CAMERAS
-from starnav.solve.identify import GRID_STEP_RAD, _position_grid, _reach, window_grid
 from starnav.io.imaging import linear_from_png_pixels
+from starnav.options import resolve
 from starnav.probe.poses import sample_pose
 from starnav.render.reference import ReferenceRenderer
 from starnav.sky.stars import load_sky
-from starnav.solve.solver import PoseSolver
 from starnav.solve.dataset import parse_prior_sigma
+from starnav.solve.identify import GRID_STEP_RAD, _position_grid, _reach, window_grid
+from starnav.solve.solver import PoseSolver
 
 RES = 256
 NETWORK_ERROR = np.array([22.0, -17.0, 0.0, 6.5])

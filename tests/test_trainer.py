@@ -18,17 +18,15 @@ import torch.nn.functional as F
 from click.testing import CliRunner
 
 from starnav.cli.main import cli
-from starnav.errors import ConfigError
-from starnav.errors import DatasetError
+from starnav.data.check import check_dataset
+from starnav.data.split import assign, parse_fractions, split_of
+from starnav.errors import ConfigError, DatasetError
 from starnav.generate import main as generate
-from starnav.io.png import write_png
+from starnav.io.png import png_integrity, write_png
 from trainer import targets
 from trainer.errors import TrainerError
 from trainer.images import downsample, read_image
 from trainer.model import build_model, imagenet_file
-from starnav.data.split import assign, parse_fractions, split_of
-from starnav.data.check import check_dataset
-from starnav.io.png import png_integrity
 
 REPO = Path(__file__).resolve().parents[1]
 

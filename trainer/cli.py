@@ -62,8 +62,7 @@ def _guard(fn: Callable[..., Any]) -> Callable[..., Any]:
         prog = click.get_current_context().command_path
         quiet = os.environ.get("RANK", "0") != "0"
         try:
-            from starnav.errors import ConfigError
-            from starnav.errors import DatasetError
+            from starnav.errors import ConfigError, DatasetError
             from trainer.errors import TrainerError
         except ImportError as exc:  # pragma: no cover - torch missing
             raise OneLineError(prog, f"needs the training extras ({exc}): pip install 'starnav[train]'") from None

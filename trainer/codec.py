@@ -18,7 +18,6 @@ from trainer.errors import TrainerError
 from trainer.metrics import baseline_metrics as seed_baseline_metrics
 from trainer.metrics import baseline_of as seed_baseline_of
 from trainer.metrics import pose_metrics
-
 from trainer.targets import FULL_TARGET
 
 

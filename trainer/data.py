@@ -16,10 +16,10 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset, Sampler
 
+from starnav.data.check import Sample
 from trainer import targets
 from trainer.errors import TrainerError
 from trainer.images import downsample, downsample_factor, load_cameras, read_image, stack_pair
-from starnav.data.check import Sample
 
 AUGMENTS = ("none", "yaw90")
 """Physically valid augmentation: ``yaw90`` turns the probe by a random multiple of 90 degrees of yaw
@@ -308,9 +308,8 @@ def _check_split(split: str) -> None:
 
 
 def _checked_samples(data_dir: Path | str, input_kind: str = "png") -> list[Sample]:
-    from starnav.errors import ConfigError
-    from starnav.errors import DatasetError
     from starnav.data.check import load_checked
+    from starnav.errors import ConfigError, DatasetError
 
     try:
         return load_checked(data_dir, input_kind, log=lambda _m: None).samples
@@ -339,10 +338,9 @@ class StarnavDataset(Dataset):
     def __init__(self, data_dir: Path | str, split: str = "train", image_size: int | None = None, channels: int = 3,
                  downsample: str = "sum", stars: int = 0, target: str = "auto",
                  fractions: Sequence[float] = (0.7, 0.15, 0.15), input: str = "png", time_input: bool = False):
-        from starnav.errors import ConfigError
-        from starnav.errors import DatasetError
-        from starnav.data.split import parse_fractions, split_of
         from starnav.data.check import load_checked
+        from starnav.data.split import parse_fractions, split_of
+        from starnav.errors import ConfigError, DatasetError
         from trainer.codec import codec_for
 
         _check_split(split)

@@ -6,20 +6,18 @@ import json
 from pathlib import Path
 from typing import Any, Callable
 
-
+from starnav.data.check import Sample, load_checked
 from starnav.data.layout import config_differences
+from starnav.data.split import assign
 from starnav.io.atomic import write_text_atomic
 from trainer import checkpoint
-from trainer.distributed import resolve_device
-from trainer.errors import TrainerError
 from trainer.codec import codec_from_meta, general_labels
 from trainer.data import spec_problem
+from trainer.distributed import resolve_device
+from trainer.errors import TrainerError
 from trainer.infer import predict_samples, spec_of
 from trainer.metrics import finite_or_none
 from trainer.timeinput import check_samples as check_time_samples
-from starnav.data.split import assign
-from starnav.data.check import Sample
-from starnav.data.check import load_checked
 
 EVAL_SPLITS = ("test", "val", "train", "all")
 
@@ -86,7 +84,8 @@ def evaluate(run: Path, data_dir: Path, split: str = "test", which: str = "best"
                       velocity=check.config.get("velocity", "none"), aberration=bool(check.config.get("aberration", False)))
     hybrid_pred = None
     if refine:
-        from trainer.refine import checkpoint_prior_sigma, refine as refine_poses
+        from trainer.refine import checkpoint_prior_sigma
+        from trainer.refine import refine as refine_poses
 
         hybrid_pred, hybrid = refine_poses(check.config, data_dir, samples, pred, true, max(1, workers),
                                            checkpoint_prior_sigma(ckpt))

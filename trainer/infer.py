@@ -10,11 +10,11 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader
 
+from starnav.data.check import Sample
 from trainer.codec import codec_from_meta
 from trainer.data import InputSpec, PairDataset
 from trainer.model import build_model
 from trainer.timeinput import build_time_model, model_inputs, sample_times, scaling_from_meta
-from starnav.data.check import Sample
 
 
 def autocast(device: torch.device, amp: bool):
@@ -85,8 +85,8 @@ def predict_samples(ckpt: dict[str, Any], samples: Sequence[Sample], device: tor
 
 def check_image_files(paths: Sequence[Path], spec: InputSpec) -> None:
     """TrainerError naming the first image file that cannot be fed to this network."""
-    from trainer.errors import TrainerError
     from starnav.data.check import check_image
+    from trainer.errors import TrainerError
 
     for p, size in zip(paths, spec.camera_sizes()):
         msg = check_image(Path(p), spec.kind, size, 16 if _is16(p, spec) else 8)

@@ -39,10 +39,9 @@ def parse_online(spec: str) -> Any:
     The engine is always the reference renderer (a Cycles dataset's JSON gives the same
     geometry and photometry).
     """
-    from starnav.errors import ConfigError
     from starnav.config import GenConfig
-    from starnav.options import resolve
-    from starnav.options import UsageError, parse_config
+    from starnav.errors import ConfigError
+    from starnav.options import UsageError, parse_config, resolve
 
     path = Path(spec)
     try:

@@ -9,9 +9,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from starnav.data.split import parse_fractions
 from trainer import targets
 from trainer.errors import TrainerError
-from starnav.data.split import parse_fractions
 
 SCHEDULES = ("none", "cosine", "step")
 NORMS = ("batch", "group")

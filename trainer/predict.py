@@ -8,17 +8,17 @@ from typing import Any, Sequence
 
 import torch
 
+from starnav.data.check import load_checked
 from trainer import checkpoint
+from trainer.codec import codec_from_meta
+from trainer.data import load_input
 from trainer.distributed import resolve_device
 from trainer.errors import TrainerError
 from trainer.evaluate import compatible, select
-from trainer.data import load_input
-from trainer.codec import codec_from_meta
 from trainer.infer import check_image_files, model_from_checkpoint, predict_samples, spec_of
 from trainer.metrics import KM_PER_UNIT
 from trainer.timeinput import check_samples as check_time_samples
 from trainer.timeinput import julian_years, scaling_from_meta
-from starnav.data.check import load_checked
 
 
 def predict_images(ckpt: dict[str, Any], paths: Sequence[Path], device: torch.device,
@@ -129,7 +129,6 @@ def _refine_rows(poses: list[dict[str, Any]], config: dict[str, Any], data: Path
     import math
 
     from starnav.solve.dataset import solve_samples, solver_for
-
     from trainer.refine import hybrid_poses, network_priors
 
     _, solver = solver_for(config, data)

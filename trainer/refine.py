@@ -17,8 +17,8 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from starnav.solve.dataset import bound_for, solve_samples, solver_for
 from starnav.data.check import Sample
+from starnav.solve.dataset import bound_for, solve_samples, solver_for
 from trainer.metrics import KM_PER_UNIT, pose_metrics
 
 GAUSS_RMS_PER_MAE = math.sqrt(math.pi / 2.0)

@@ -32,8 +32,8 @@ def pixels_of(path: Path) -> np.ndarray:
 
 def star_table(pixels: np.ndarray, k: int) -> np.ndarray:
     """(k, 4) float32 star list of one camera from its sRGB PNG pixels (detection on linear light)."""
-    from starnav.solve.detect import detect_stars
     from starnav.io.imaging import linear_from_png_pixels
+    from starnav.solve.detect import detect_stars
 
     img = linear_from_png_pixels(pixels) if pixels.dtype in (np.uint8, np.uint16) else np.asarray(pixels, dtype=np.float64)
     return table_from_detections(*_detect(detect_stars, img), img.shape[1], k)

@@ -24,6 +24,9 @@ import torch
 import torch.nn.functional as F
 from torch.utils.data import DataLoader, DistributedSampler
 
+from starnav.data.check import DatasetCheck, Sample, load_checked
+from starnav.data.split import assign, parse_fractions
+from starnav.errors import ConfigError, DatasetError
 from starnav.io.atomic import write_text_atomic
 from trainer import checkpoint, distributed
 from trainer.codec import codec_for
@@ -33,11 +36,6 @@ from trainer.infer import autocast, outputs_for, spec_of
 from trainer.model import build_model
 from trainer.options import TrainConfig
 from trainer.timeinput import build_time_model, model_inputs, sample_times, scaling_for
-from starnav.data.split import assign, parse_fractions
-from starnav.errors import ConfigError
-from starnav.errors import DatasetError
-from starnav.data.check import DatasetCheck, Sample
-from starnav.data.check import load_checked
 
 METRIC_COLUMNS = ("epoch", "train_loss", "val_loss", "val_position_rmse_km", "val_yaw_mae_deg", "val_yaw_median_deg",
                   "lr", "seconds")

@@ -8,12 +8,12 @@ Exit 0 when nothing is wrong, 1 when something is, 2 for a folder that is no dat
 
 from __future__ import annotations
 
-from starnav.data.summary import _ranges, summarise
-
 import json
 from pathlib import Path
 
 import click
+
+from starnav.data.summary import _ranges, summarise
 
 
 @click.group("data")

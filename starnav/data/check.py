@@ -20,9 +20,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from starnav.io.png import png_header, png_integrity
 from starnav.data.layout import LABELS_DIR, SHARDS_DIR, config_differences, label_cameras, read_label_rows
 from starnav.errors import DatasetError
+from starnav.io.png import png_header, png_integrity
 from starnav.probe.poses import position_bounds
 
 INPUT_KINDS = ("png", "exr")

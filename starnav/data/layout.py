@@ -15,9 +15,6 @@ unfinished samples and never duplicates a row.  Pure python: Blender imports it.
 
 from __future__ import annotations
 
-from starnav.errors import DatasetError
-from starnav.io.atomic import write_text_atomic
-
 import csv
 import io
 import json
@@ -27,7 +24,9 @@ from pathlib import Path
 from typing import Any
 
 from starnav.config import GenConfig
+from starnav.errors import DatasetError
 from starnav.geometry.rigs import Rig, load_rig
+from starnav.io.atomic import write_text_atomic
 from starnav.probe.poses import Pose
 
 LABEL_COLUMNS = ("index", "x", "z", "y", "yaw_deg", "theta", "top", "bottom")

@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-from starnav.errors import DatasetError
-
 import contextlib
 import os
 from pathlib import Path
 from typing import Iterator
+
+from starnav.errors import DatasetError
 
 
 def temp_path(final: Path) -> Path:

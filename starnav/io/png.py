@@ -25,7 +25,7 @@ import os
 import struct
 import zlib
 from pathlib import Path
-from typing import Iterator, Callable
+from typing import Callable, Iterator
 
 import numpy as np
 

@@ -11,7 +11,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from starnav.geometry.frames import OBLIQUITY_J2000_DEG, label_to_world, matrix_to_quaternion, quaternion_to_matrix, star_unit_vectors, yaw_rotation
+from starnav.geometry.frames import (
+    OBLIQUITY_J2000_DEG,
+    label_to_world,
+    matrix_to_quaternion,
+    quaternion_to_matrix,
+    star_unit_vectors,
+    yaw_rotation,
+)
 
 POSE_STREAM = 0x5354524E  # "STRN": keeps pose draws apart from any other use of the seed
 ATTITUDE_STREAM = 0x41545444  # "ATTD": attitude draws beyond yaw, apart from the seed's pose draws

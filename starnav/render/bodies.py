@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
-from starnav.sky.bodies import BodyView, RADIUS_KM, RESOLVED_RADIUS_PX, SUN_GLARE_FRACTION, body_view
-
 import math
 from dataclasses import dataclass
 from typing import Any
-import numpy as np
-from starnav.geometry.frames import UNITS_KM, CameraModel
 
+import numpy as np
+
+from starnav.geometry.frames import UNITS_KM, CameraModel
+from starnav.sky.bodies import RADIUS_KM, RESOLVED_RADIUS_PX, SUN_GLARE_FRACTION, BodyView, body_view
 
 DISC_STEP_PX = 0.25
 """Spacing of a resolved disc's sample points in px (finer than the PSF: the blurred disc is smooth)."""

@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import math
-import numpy as np
 
+import numpy as np
 
 _ERF_P = 0.3275911
 

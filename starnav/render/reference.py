@@ -10,22 +10,21 @@ function of the pose.
 
 from __future__ import annotations
 
-from starnav.render.psf import splat_sparse, stamp_radius
-
 import math
 from pathlib import Path
 
 import numpy as np
 
-from starnav.version import __version__
 from starnav.config import GenConfig
+from starnav.geometry.frames import aberrate, apparent_directions, project
 from starnav.geometry.rigs import Rig, load_rig
 from starnav.io.atomic import atomic_file
-from starnav.geometry.frames import aberrate, apparent_directions, project
 from starnav.io.imaging import LUMA, quantise, srgb_encode, write_exr
 from starnav.io.png import png_from_scanlines
 from starnav.probe.poses import Pose, position_bounds
+from starnav.render.psf import splat_sparse, stamp_radius
 from starnav.sky.stars import Sky
+from starnav.version import __version__
 
 
 def _srgb_lut(bits: int) -> np.ndarray:

@@ -27,15 +27,14 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from starnav.errors import ConfigError
 from starnav.config import GenConfig
-from starnav.errors import DatasetError
-from starnav.io.atomic import write_text_atomic
-from starnav.geometry.frames import UNITS_KM
-from starnav.solve.solver import PoseSolver, SolveResult, load_linear
-from starnav.data.split import SPLITS, assign, parse_fractions
 from starnav.data.check import Sample, check_dataset
+from starnav.data.split import SPLITS, assign, parse_fractions
+from starnav.errors import ConfigError, DatasetError
+from starnav.geometry.frames import UNITS_KM
+from starnav.io.atomic import write_text_atomic
 from starnav.parallel import fork_map, shared
+from starnav.solve.solver import PoseSolver, SolveResult, load_linear
 
 SOLVE_SPLITS = ("all",) + SPLITS
 CONFIDENT_SIGMAS = 5.0

@@ -21,8 +21,16 @@ from typing import Mapping
 import numpy as np
 
 from starnav.config import uses_seed_geometry
-
-from starnav.geometry.frames import aberrate, apparent_directions, camera_axes, focal_length_px, label_to_world, project, rotation_vector_matrix, yaw_rotation
+from starnav.geometry.frames import (
+    aberrate,
+    apparent_directions,
+    camera_axes,
+    focal_length_px,
+    label_to_world,
+    project,
+    rotation_vector_matrix,
+    yaw_rotation,
+)
 
 PARAMS = ("x", "z", "y", "yaw_deg")
 STEPS = np.array([0.5, 0.5, 0.5, 0.01])

@@ -29,8 +29,8 @@ from typing import Mapping
 import numpy as np
 from scipy.spatial import cKDTree
 
-from starnav.solve.detections import Detections
 from starnav.geometry.frames import CAMERAS, apparent_directions
+from starnav.solve.detections import Detections
 from starnav.solve.fit import CameraMatches, PoseModel
 
 GRID_STEP_RAD = 0.012

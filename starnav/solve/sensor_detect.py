@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-from starnav.sensor.render import base_sensor, camera_psf_sigma, electrons_per_unit_map, frame_camera, rig_of, sensor_active, simple_pinhole
-
 import numpy as np
-from starnav.errors import ConfigError
+
 from starnav.config import GenConfig
+from starnav.errors import ConfigError
 from starnav.sensor.calibration import calibrated_linear, effective_psf_sigma
+from starnav.sensor.render import base_sensor, camera_psf_sigma, electrons_per_unit_map, frame_camera, rig_of, sensor_active, simple_pinhole
 
 
 def detect_for_config(config: GenConfig, image: np.ndarray, camera: str | None = None):

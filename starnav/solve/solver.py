@@ -39,13 +39,23 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from starnav.config import GenConfig
-from starnav.solve.detect import Detections, detect_stars  # noqa: F401
-from starnav.solve.sensor_detect import detect_for_config
 from starnav.geometry.frames import CAMERAS, UNITS_KM, matrix_to_quaternion, quaternion_to_matrix
-from starnav.solve.identify import FLUX_FACTOR, WINDOW_SIGMAS, associate, body_candidates, body_position_hypotheses, lost_in_space, mutual_matches, reachable_stars, window_search
-from starnav.solve.fit import Beacons, CameraMatches, PoseFit, PoseModel, fit_pose
 from starnav.probe.poses import position_bounds
 from starnav.sky.stars import Sky
+from starnav.solve.detect import Detections, detect_stars  # noqa: F401
+from starnav.solve.fit import Beacons, CameraMatches, PoseFit, PoseModel, fit_pose
+from starnav.solve.identify import (
+    FLUX_FACTOR,
+    WINDOW_SIGMAS,
+    associate,
+    body_candidates,
+    body_position_hypotheses,
+    lost_in_space,
+    mutual_matches,
+    reachable_stars,
+    window_search,
+)
+from starnav.solve.sensor_detect import detect_for_config
 
 MIN_STARS = 6
 """Fewest detected stars (all cameras together) worth a solve."""
@@ -326,8 +336,8 @@ class PoseSolver:
         if self.yaw_only:
             tail = np.zeros(3 * self.fit_velocity)
             return [(np.r_[h.theta, tail], np.eye(3)) for h in lost_in_space(self.model, usable, self.bounds, self.candidates)]
-        from starnav.solve import tracker
         from starnav.geometry.frames import equatorial_to_ecliptic_matrix
+        from starnav.solve import tracker
 
         to_world = equatorial_to_ecliptic_matrix() if self.config.frame == "ecliptic" else np.eye(3)
         starts = []
