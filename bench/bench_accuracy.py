@@ -37,7 +37,8 @@ def main() -> None:
     ap.add_argument("--poses", type=int, default=2)
     ap.add_argument("--engines", default="cycles,eevee")
     a = ap.parse_args()
-    print(f"command: python bench/bench_accuracy.py --resolution {a.resolution} --samples {a.samples} --poses {a.poses} --engines {a.engines}")
+    print(f"command: python bench/bench_accuracy.py --resolution {a.resolution} --samples {a.samples} --poses {a.poses} "
+          f"--engines {a.engines}")
     print(f"machine: {describe_machine()}")
     print(f"{'engine':<8} {'images':>6} {'scored stars':>12} {'median offset px':>16} {'spearman':>9} {'flux ratio':>10}")
     for engine in a.engines.split(","):
@@ -52,7 +53,7 @@ def main() -> None:
                 for cam in ("top", "bottom"):
                     png = read_png(Path(tmp) / "images" / f"{i:07d}_{cam}.png")
                     scores.append(compare_to_reference(linear_from_png_pixels(png), sky, pose, cam, a.resolution, config.fov_deg))
-        med = lambda k: float(np.median([s[k] for s in scores]))  # noqa: E731
+        med = lambda k, scores=scores: float(np.median([s[k] for s in scores]))  # noqa: E731
         print(f"{engine:<8} {len(scores):>6} {sum(s['scored'] for s in scores):>12} {med('median_offset'):>16.3f} "
               f"{med('spearman'):>9.3f} {med('flux_ratio'):>10.3f}")
 

@@ -117,7 +117,8 @@ def markdown(rows: list[dict], command: str, machine: str, args: argparse.Namesp
         lines.append(
             f"| {r['attitude']} | {r['n_test']} | {r['net_attitude_median_deg']:.1f} | {r['baseline_attitude_median_deg']:.1f} "
             f"| {r['net_velocity_rmse_kms']:.1f} | {r['baseline_velocity_rmse_kms']:.1f} | {100 * r['solver_success_rate']:.1f}% "
-            f"| {r['solver_attitude_rmse_arcsec']:.3f} ({r['solver_attitude_median_arcsec']:.3f}) | {r['bound_attitude_arcsec']:.3f} | {r['solver_velocity_rmse_kms']:.2f} "
+            f"| {r['solver_attitude_rmse_arcsec']:.3f} ({r['solver_attitude_median_arcsec']:.3f}) | {r['bound_attitude_arcsec']:.3f} "
+            f"| {r['solver_velocity_rmse_kms']:.2f} "
             f"| {r['bound_velocity_kms']:.2f} | {r['train_seconds']:.0f} |")
     return "\n".join(lines) + "\n"
 

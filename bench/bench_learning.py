@@ -122,16 +122,19 @@ def main(argv: list[str] | None = None) -> int:
                      "n": rep["n"], "epochs": len(curve), "online_seen": seen, "train_s": train_s,
                      "val_min_epoch": 1 + curve.index(min(curve)), "val_last_over_min": curve[-1] / min(curve),
                      "command": cmd})
-        log(f"{name}: pos {rep['position_rmse_km']:.4g} km, yaw {rep['yaw_mae_deg']:.3g} deg, val curve {[float(f'{v:.4g}') for v in curve]}")
+        log(f"{name}: pos {rep['position_rmse_km']:.4g} km, yaw {rep['yaw_mae_deg']:.3g} deg, "
+            f"val curve {[float(f'{v:.4g}') for v in curve]}")
 
     log("")
-    log("| arm | model and recipe | position RMSE km | / bound | yaw MAE deg | / bound | mean baseline pos km / yaw deg | epochs | online samples | train min | best val epoch | last/best val |")
+    log("| arm | model and recipe | position RMSE km | / bound | yaw MAE deg | / bound | mean baseline pos km / yaw deg | epochs | "
+        "online samples | train min | best val epoch | last/best val |")
     log("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for r in rows:
         log(f"| {r['arm']} | {r['what']} | {r['pos_km']:,.0f} | {r['pos_km'] / crb_pos:,.0f} | {r['yaw_deg']:.3f} | "
             f"{r['yaw_deg'] / crb_yaw:,.0f} | {r['base_pos_km']:,.0f} / {r['base_yaw_deg']:.1f} | {r['epochs']} | "
             f"{r['online_seen']} | {r['train_s'] / 60:.1f} | {r['val_min_epoch']} | {r['val_last_over_min']:.2f} |")
-    log(f"bound (starnav observe, 512 px, sigma 0.05 px): position {crb_pos:,.0f} km, yaw {crb_yaw:.2e} deg; test n = {rows[0]['n'] if rows else 0}")
+    log(f"bound (starnav observe, 512 px, sigma 0.05 px): position {crb_pos:,.0f} km, yaw {crb_yaw:.2e} deg; "
+        f"test n = {rows[0]['n'] if rows else 0}")
 
     if not a.skip_throughput:
         sh(f"{sys.executable} bench/bench_online.py --threads {a.threads} --json {out / 'throughput.json'}", env, log)

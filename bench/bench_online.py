@@ -77,7 +77,8 @@ def main(argv: list[str] | None = None) -> int:
 
     table = [f"command: python bench/bench_online.py {' '.join(sys.argv[1:] if argv is None else argv)}",
              f"machine: {machine()}; torch threads {a.threads}; load average {os.getloadavg()[0]:.2f}", "",
-             "| render px | input px | loader 0 / 1 / 2 workers (samples/s) | resnet18 train | coord_resnet18 train | waits on rendering? |",
+             "| render px | input px | loader 0 / 1 / 2 workers (samples/s) | resnet18 train | coord_resnet18 train | "
+             "waits on rendering? |",
              "| --- | --- | --- | --- | --- | --- |"]
     results = []
     y = torch.zeros(12, 4)

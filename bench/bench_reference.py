@@ -102,7 +102,8 @@ def main() -> None:
     except OSError:
         pass
     loads = timeit.repeat(load_catalog, number=1, repeat=10)
-    print(f"catalogue load (default Hipparcos table, {len(load_catalog())} stars): best {min(loads) * 1e3:.1f} ms, first {loads[0] * 1e3:.1f} ms")
+    print(f"catalogue load (default Hipparcos table, {len(load_catalog())} stars): best {min(loads) * 1e3:.1f} ms, "
+          f"first {loads[0] * 1e3:.1f} ms")
 
     scratch = Path(tempfile.mkdtemp(prefix="starnav-bench-trees-"))
     try:

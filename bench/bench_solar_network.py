@@ -197,7 +197,8 @@ def markdown(res: dict) -> str:
         f"--time-limit {a['time_limit']} --batch-size 12 --lr 1e-3 --target auto --cache` (target rot6d: x, z, y, 6-D "
         "rotation, velocity; four cameras tiled), arms: "
         f"{', '.join(r['arm'] + (' (`' + ' '.join(r['options']) + '`)' if r['options'] else ' (as is)') for r in res['rows'])}; "
-        "`starnav eval RUN DATA --split test`. Baselines: the training split's mean position and chordal mean rotation (report.json's `baseline_*`). "
+        "`starnav eval RUN DATA --split test`. Baselines: the training split's mean position and chordal mean rotation "
+        "(report.json's `baseline_*`). "
         f"Goal (issue 12): position RMSE ≤ {GOAL_RATIO} × baseline.", "",
         *([f"Note: {res['note']}", ""] if res.get("note") else []),
         "| arm | epochs run | train min | position RMSE km | x, z, y RMSE km | mean baseline km | ratio | goal ≤ 0.5 "
@@ -209,7 +210,8 @@ def markdown(res: dict) -> str:
             f"| {r['arm']} | {r['epochs_run']} | {r['train_seconds'] / 60:.1f} | {km(r['position_rmse_km'])} "
             f"| {km(r['x_rmse_km'])}, {km(r['z_rmse_km'])}, {r['y_rmse_km']:.3g} | {km(r['baseline_position_rmse_km'])} "
             f"| {r['ratio']:.3f} | {'met' if r['goal_met'] else 'not met'} "
-            f"| {r['attitude_error_median_deg']:.2f}° ({r['attitude_error_p95_deg']:.2f}°) | {r['baseline_attitude_error_median_deg']:.1f}° "
+            f"| {r['attitude_error_median_deg']:.2f}° ({r['attitude_error_p95_deg']:.2f}°) "
+            f"| {r['baseline_attitude_error_median_deg']:.1f}° "
             f"| {km(r['position_rmse_km_sun_in_view'])} ({r['n_sun_in_view']}) "
             f"| {km(r['position_rmse_km_sun_not_in_view'])} ({r['n_sun_not_in_view']}) |")
     freq = ", ".join(f"{k} {100 * v / vs['n_test']:.0f}%" for k, v in vs["clear_body_frequency"].items())

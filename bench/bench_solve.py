@@ -195,7 +195,8 @@ def main() -> None:
                 print(f"{preset:<9} {engine:<10} {prior:<7} {s['n']:>5} {100 * s['success_rate']:>8.2f} {pos} "
                       f"{s['crb_position_km']:>11,.0f} {pos_ratio:>6.2f} {s['yaw_rmse_arcsec']:>10.3f} {s['crb_yaw_arcsec']:>10.3f} "
                       f"{s['yaw_rmse_arcsec'] / s['crb_yaw_arcsec']:>6.2f} {s['centroid_sigma_px']:>9.4f} "
-                      f"{1.0 / s['seconds_per_pair']:>8.2f} {s['confident_wrong']:>5}" + (f"  (position 1-sigma median {sig} km)" if sig else ""))
+                      f"{1.0 / s['seconds_per_pair']:>8.2f} {s['confident_wrong']:>5}"
+                      + (f"  (position 1-sigma median {sig} km)" if sig else ""))
             print(f"  ({preset}/{engine}: {n} pairs rendered in {render_s:.0f} s; star distance model "
                   f"{'sphere r=1000' if preset == 'default' else 'Hipparcos distances'})")
     finally:

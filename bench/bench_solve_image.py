@@ -219,7 +219,7 @@ def main() -> None:
                     beyond[id(dl)].append((ours.err[-1], tally.err[-1]))
             got.append((theirs, len(cent), r.get("Matches")))
         if a.per_frame:
-            def err(x):
+            def err(x, spec=spec):
                 return f"{sep_arcsec(x[0], x[1], spec.ra_deg, spec.dec_deg):5.1f}" if x else " fail"
             print(f"frame {i:3d} RA {spec.ra_deg:7.2f} Dec {spec.dec_deg:+6.2f} k1 {spec.k1:+.3f}: starnav error "
                   f"{err(mine)}\" ({sol.matched} of {len(det)} stars); tetra3 errors "

@@ -117,7 +117,7 @@ def main(argv: list[str] | None = None) -> int:
                 model = build_model(arch, 3, 4).to(device)
                 opt = torch.optim.Adam(model.parameters(), lr=1e-3)
 
-                def train_step() -> None:
+                def train_step(model=model, opt=opt, x=x, y=y) -> None:
                     model.train()
                     opt.zero_grad(set_to_none=True)
                     with autocast(device, amp):
@@ -126,7 +126,7 @@ def main(argv: list[str] | None = None) -> int:
                     opt.step()
 
                 @torch.no_grad()
-                def infer_step() -> None:
+                def infer_step(model=model, x=x) -> None:
                     model.eval()
                     with autocast(device, amp):
                         model(x)

@@ -127,7 +127,8 @@ def main(argv: list[str] | None = None) -> int:
     wall = time.perf_counter() - t0
     print(f"command: python bench/robustness.py {' '.join(argv or sys.argv[1:])}")
     print(f"machine: {describe_machine()}; wall {wall / 60:.1f} min")
-    print(f"\nnetworks: resnet18, {res} px renders pooled to 64, {a.pairs} training pairs, {a.epochs} epochs; yaw MAE in degrees on {a.test_pairs} test pairs")
+    print(f"\nnetworks: resnet18, {res} px renders pooled to 64, {a.pairs} training pairs, {a.epochs} epochs; "
+          f"yaw MAE in degrees on {a.test_pairs} test pairs")
     print("| trained on | ideal | startracker | cheap (held out) | loss on cheap vs ideal |")
     print("| --- | --- | --- | --- | --- |")
     for rname in runs:

@@ -230,7 +230,7 @@ _V50_RANGES: dict[str, tuple[float, float, bool]] = {  # name: (lo, hi, hi exclu
 
 def _v50_field_at(col: int) -> str:
     """Name of the V/50 field holding 1-based byte ``col``, else of the first field after it (or the last)."""
-    for field, (a, b) in V50_FIELDS.items():
+    for field, (_a, b) in V50_FIELDS.items():
         if col <= b:
             return field
     return next(reversed(V50_FIELDS))

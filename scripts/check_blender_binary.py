@@ -33,7 +33,8 @@ def main() -> int:
         return 1
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "data"
-        cmd = [exe, "-b", "-P", str(REPO / "blender_gen" / "make.py"), "--", "--n", "1", "--out", str(out), "--resolution", "64", "--samples", "2"]
+        cmd = [exe, "-b", "-P", str(REPO / "blender_gen" / "make.py"), "--",
+               "--n", "1", "--out", str(out), "--resolution", "64", "--samples", "2"]
         proc = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO, timeout=600)
         if proc.returncode != 0:
             print(f"check_blender_binary: {' '.join(cmd)} failed: {proc.stderr.strip().splitlines()[-1:]}", file=sys.stderr)

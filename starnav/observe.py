@@ -245,7 +245,8 @@ def _general_lines(result: dict[str, Any]) -> list[str]:
     lines = [
         f"  full pose (x, z, y, attitude{', velocity' if result.get('crb_velocity_kms') else ''}):",
         f"    visible stars per camera      {', '.join(f'{v:.0f}' for v in result['visible_stars_per_camera'])}",
-        f"    Cramer-Rao bound on x, z, y   {result['full_pose_crb_x_km']:.4g}, {result['full_pose_crb_z_km']:.4g}, {result.get('full_pose_crb_y_km', result['crb_y_km']):.4g} km",
+        f"    Cramer-Rao bound on x, z, y   {result['full_pose_crb_x_km']:.4g}, {result['full_pose_crb_z_km']:.4g}, "
+        f"{result.get('full_pose_crb_y_km', result['crb_y_km']):.4g} km",
         f"    ... on attitude (b1, b2, b3)  {att[0]:.4g}, {att[1]:.4g}, {att[2]:.4g} arcsec",
     ]
     if result.get("crb_velocity_kms"):

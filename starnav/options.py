@@ -156,7 +156,8 @@ def build_parser(prog: str = "starnav gen", default_engine: str = "reference") -
     p.add_argument("--device", choices=DEVICES, default=d.device, help="Blender Cycles device (default cpu)")
     p.add_argument("--png16", action="store_true", help="write 16-bit PNGs instead of 8-bit")
     p.add_argument("--exr", action="store_true", help="also write linear float OpenEXR images")
-    p.add_argument("--sensor", default="ideal", help="ideal (default: the renderer's noiseless images), a built-in sensor (--sensor list) or a sensor .toml file")
+    p.add_argument("--sensor", default="ideal",
+                   help="ideal (default: the renderer's noiseless images), a built-in sensor (--sensor list) or a sensor .toml file")
     p.add_argument("--randomize", default=None, help="TOML file of per-parameter sensor distributions, drawn per sample")
     p.add_argument("--raw", action="store_true", help="write the sensor's ADU as uint16 grey PNGs (and EXRs) instead of developed images")
     p.add_argument("--workers", type=int, default=d.workers, help="processes rendering in parallel (reference engine only)")

@@ -14,7 +14,8 @@ attitude chosen from the core's own body directions (``starnav.sky.bodies.body_v
 
 The zero point is lowered to -9 mag so that the Moon's disc is unsaturated (its radius is then a
 property of the disc, not of saturation) and only the stars brighter than mag 1 are kept (at 1e-4 of full scale and less:
-at most 5 % of Jupiter, the faintest body, and rarely near it): the measurements are of the bodies.  Last, a small ``solar`` dataset generated with Cycles has byte-identical labels (epochs,
+at most 5 % of Jupiter, the faintest body, and rarely near it): the measurements are of the bodies.  Last, a small
+``solar`` dataset generated with Cycles has byte-identical labels (epochs,
 attitudes, ``sun_in_view_<camera>`` flags) to the reference engine's, with both flag values present.
 
 (The single-camera measurements resolve a config for the reference engine and give it the Blender engine;

@@ -92,7 +92,8 @@ def test_light_time_and_aberration_move_the_earth_as_expected():
     apparent = body_view(config, pose, aberration=False).unit[config_index(config, "earth")]
     shift = math.acos(min(1.0, float(apparent @ geometric / np.linalg.norm(geometric)))) / ARCSEC
     tau = np.linalg.norm(geometric) * 1e6 / SPEED_OF_LIGHT_KMS
-    assert 0.5 * 29.0 * tau / (np.linalg.norm(geometric) * 1e6) / ARCSEC < shift < 1.5 * 30.5 * tau / (np.linalg.norm(geometric) * 1e6) / ARCSEC
+    assert (0.5 * 29.0 * tau / (np.linalg.norm(geometric) * 1e6) / ARCSEC < shift
+            < 1.5 * 30.5 * tau / (np.linalg.norm(geometric) * 1e6) / ARCSEC)
     aberrated = body_view(config, pose).unit[config_index(config, "earth")]
     theta = math.acos(float(apparent @ np.array([0.0, 1.0, 0.0])))
     moved = math.acos(min(1.0, float(aberrated @ apparent))) / ARCSEC
@@ -148,7 +149,7 @@ def test_planet_magnitudes_match_skyfield_magnitudelib_where_it_is_defined():
 
 
 def test_magnitudes_are_finite_and_dim_with_phase_outside_every_formula():
-    for name, (lo, hi) in PHASE_VALIDITY_DEG.items():
+    for name, (_lo, hi) in PHASE_VALIDITY_DEG.items():
         mags = [magnitude(name, 1.0, 1.0, ph, 1990.0, 30.0, 30.0) for ph in np.linspace(0.0, 180.0, 361)]
         assert all(math.isfinite(m) for m in mags), name
         if name != "sun":

@@ -66,7 +66,7 @@ def _write_v50(path: Path) -> Path:
 
 def _write_bsc5_binary(path: Path, starn_sign: int = -1) -> Path:
     records = []
-    for hr, ra, dec, v, bv, sp, pmra, pmde, *_ in STARS:
+    for hr, ra, dec, v, _bv, sp, pmra, pmde, *_ in STARS:
         arcsec = np.radians(1 / 3600)
         records.append(struct.pack("<fdd2shff", float(hr), _ra_rad(ra), _dec_rad(dec), sp[:2].encode(),
                                    int(round(v * 100)), pmra * arcsec, pmde * arcsec))
@@ -78,7 +78,7 @@ def _write_bsc5_binary(path: Path, starn_sign: int = -1) -> Path:
 
 def _write_xplanet(path: Path, hours: bool = True) -> Path:
     lines = ["# Dec RA Mag Name BSN HD SAO (test fixture)"]
-    for hr, ra, dec, v, bv, sp, pmra, pmde, plx, hd, sao, name, _ in STARS:
+    for hr, ra, dec, v, _bv, _sp, _pmra, _pmde, _plx, hd, sao, name, _ in STARS:
         ra_val = np.degrees(_ra_rad(ra)) / (15.0 if hours else 1.0)
         lines.append(f'{np.degrees(_dec_rad(dec)):9.4f} {ra_val:11.6f} {v:5.2f} "{name}" {hr} {hd} {sao}')
     lines.insert(3, f'   0.0000    0.0000  0.00 "deleted" {DELETED_HR} 0 0')
@@ -119,8 +119,10 @@ def test_v50_positions_agree_with_hipparcos(tmp_path: Path) -> None:
     hip = load_catalog()
     for hr, *_, hip_no in STARS:
         i, j = list(bsc.ident).index(hr), int(np.flatnonzero(hip.ident == hip_no)[0])
-        a = np.array([np.cos(bsc.dec_rad[i]) * np.cos(bsc.ra_rad[i]), np.cos(bsc.dec_rad[i]) * np.sin(bsc.ra_rad[i]), np.sin(bsc.dec_rad[i])])
-        b = np.array([np.cos(hip.dec_rad[j]) * np.cos(hip.ra_rad[j]), np.cos(hip.dec_rad[j]) * np.sin(hip.ra_rad[j]), np.sin(hip.dec_rad[j])])
+        a = np.array([np.cos(bsc.dec_rad[i]) * np.cos(bsc.ra_rad[i]), np.cos(bsc.dec_rad[i]) * np.sin(bsc.ra_rad[i]),
+                      np.sin(bsc.dec_rad[i])])
+        b = np.array([np.cos(hip.dec_rad[j]) * np.cos(hip.ra_rad[j]), np.cos(hip.dec_rad[j]) * np.sin(hip.ra_rad[j]),
+                      np.sin(hip.dec_rad[j])])
         assert np.degrees(np.arccos(min(1.0, a @ b))) * 3600 < 2.0, hr
 
 

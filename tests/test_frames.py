@@ -97,13 +97,15 @@ def _triple(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> float:
     return float(np.dot(a, np.cross(b, c)))
 
 
-@pytest.mark.parametrize("camera,names", [("top", ["Eltanin (gamma Dra)", "Polaris", "Vega"]), ("bottom", ["Canopus", "Achernar", "beta Hyi"])])
+@pytest.mark.parametrize("camera,names", [("top", ["Eltanin (gamma Dra)", "Polaris", "Vega"]),
+                                          ("bottom", ["Canopus", "Achernar", "beta Hyi"])])
 def test_star_triangles_keep_their_handedness(camera: str, names: list[str]) -> None:
     """Seen from inside the sky, an unmirrored image (x right, y up) has orientation -sign(u1 . (u2 x u3)).
 
     The triple product is computed by astropy in ICRS Cartesian axes, independent of starnav.geometry.frames.
     """
-    icrs = [SkyCoord(ra=NEAR_NEP.get(n, NEAR_SEP.get(n))[0] * u.deg, dec=NEAR_NEP.get(n, NEAR_SEP.get(n))[1] * u.deg).cartesian.xyz.value for n in names]
+    icrs = [SkyCoord(ra=NEAR_NEP.get(n, NEAR_SEP.get(n))[0] * u.deg, dec=NEAR_NEP.get(n, NEAR_SEP.get(n))[1] * u.deg).cartesian.xyz.value
+            for n in names]
     expected = -np.sign(_triple(*icrs))
     radec = np.radians([NEAR_NEP.get(n, NEAR_SEP.get(n)) for n in names])
     unit = frames.star_unit_vectors(radec[:, 0], radec[:, 1], "ecliptic")

@@ -170,7 +170,8 @@ def test_four_concurrent_shards_equal_one_process(tmp_path: Path) -> None:
     """Indexed-Job style: 4 processes write one folder at once; the result equals a single run."""
     one, many = tmp_path / "one", tmp_path / "many"
     gen("--n", "14", "--out", str(one), "--resolution", "64", "--quiet")
-    common = ["--shard-index-from-env", "JOB_COMPLETION_INDEX", "--shard-size", "4", "--total", "14", "--out", str(many), "--resolution", "64", "--quiet"]
+    common = ["--shard-index-from-env", "JOB_COMPLETION_INDEX", "--shard-size", "4", "--total", "14",
+              "--out", str(many), "--resolution", "64", "--quiet"]
     procs = [
         subprocess.Popen([sys.executable, "-m", "starnav", "gen", *common], cwd=REPO, env={**os.environ, "JOB_COMPLETION_INDEX": str(i)},
                          stderr=subprocess.PIPE, text=True)

@@ -82,8 +82,10 @@ def test_seed_preset_matches_the_papers_table_1() -> None:
     config = resolve({"preset": "seed"})
     assert config.frame == "equatorial" and config.radius == 1000.0 and config.fov_deg == 60.0
     poses = [sample_pose(config.seed, i, config.sampler, config.position_range) for i in range(10000)]
-    x = np.array([p.x for p in poses]); z = np.array([p.z for p in poses])
-    y = np.array([p.y for p in poses]); theta = np.array([p.theta for p in poses])
+    x = np.array([p.x for p in poses])
+    z = np.array([p.z for p in poses])
+    y = np.array([p.y for p in poses])
+    theta = np.array([p.theta for p in poses])
     yaw = np.array([p.yaw_deg for p in poses])
     assert np.std(x) == pytest.approx(33.27, abs=1.0) and np.std(z) == pytest.approx(33.28, abs=1.0)
     assert abs(np.mean(x)) < 1.0 and abs(np.mean(z)) < 1.0
@@ -95,7 +97,8 @@ def test_seed_preset_matches_the_papers_table_1() -> None:
 
 def test_default_poses_are_uniform_and_shard_independent() -> None:
     poses = [sample_pose(7, i) for i in range(4000)]
-    x = np.array([p.x for p in poses]); yaw = np.array([p.yaw_deg for p in poses])
+    x = np.array([p.x for p in poses])
+    yaw = np.array([p.yaw_deg for p in poses])
     assert x.min() >= -100 and x.max() <= 100 and np.std(x) == pytest.approx(200 / np.sqrt(12), rel=0.05)
     assert yaw.min() >= 0 and yaw.max() < 360 and np.mean(yaw) == pytest.approx(180, abs=6)
     assert sample_pose(7, 123) == poses[123] and sample_pose(8, 123) != poses[123]

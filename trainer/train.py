@@ -447,7 +447,8 @@ def _train(cfg: TrainConfig, dist: distributed.Dist, log: Callable[[str], None],
                 f"{'  *best' if improved else ''}  ({row['seconds']:.1f} s)")
         dist.barrier()
         if cfg.time_limit and (time.perf_counter() - t_start) / 60.0 >= cfg.time_limit:
-            log(f"time limit: stopped after epoch {epoch + 1} ({(time.perf_counter() - t_start) / 60.0:.1f} min, --time-limit {cfg.time_limit:g})")
+            log(f"time limit: stopped after epoch {epoch + 1} ({(time.perf_counter() - t_start) / 60.0:.1f} min, "
+                f"--time-limit {cfg.time_limit:g})")
             break
         if cfg.patience and since_best >= cfg.patience:
             log(f"early stop: validation loss has not improved for {since_best} epochs (--patience {cfg.patience})")

@@ -30,7 +30,8 @@ def _run(argv: list[str]) -> None:
         raise SystemExit(code)
 
 
-def demo_commands(out: Path, n: int, engine: str, resolution: int, samples: int, epochs: int, arch: str, image_size: int) -> list[list[str]]:
+def demo_commands(out: Path, n: int, engine: str, resolution: int, samples: int, epochs: int, arch: str,
+                  image_size: int) -> list[list[str]]:
     """The four commands of the demo (generate, train, solve lost in space, evaluate with the hybrid)."""
     data, run = out / "data", out / "run"
     if engine == "reference":
@@ -68,7 +69,8 @@ def side_by_side(report: dict, solve: dict) -> str:
         ("Cramer-Rao bound", km(bound_pos), deg(bound_yaw), "-"),
     ]
     w = [max(len(r[k]) for r in rows) for k in range(4)]
-    head = f"test split, star distance model: {report['distance_model']}" + (f", radius {report['radius']:g}e6 km" if report.get("radius") else "")
+    head = (f"test split, star distance model: {report['distance_model']}"
+            + (f", radius {report['radius']:g}e6 km" if report.get("radius") else ""))
     return "\n".join([head] + ["  " + "  ".join(c.ljust(w[k]) if k == 0 else c.rjust(w[k]) for k, c in enumerate(r)) for r in rows])
 
 

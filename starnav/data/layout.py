@@ -212,7 +212,8 @@ class ShardWriter:
                 name = entry.name
                 if name.startswith(".") and ".tmp" in name and name[1:8].isdigit() and int(name[1:8]) in self.indices:
                     Path(entry.path).unlink(missing_ok=True)
-        for sub, name in ((LABELS_DIR, labels_path(self.out, self.config.offset)), (SHARDS_DIR, manifest_path(self.out, self.config.offset))):
+        for sub, name in ((LABELS_DIR, labels_path(self.out, self.config.offset)),
+                          (SHARDS_DIR, manifest_path(self.out, self.config.offset))):
             for stale in (self.out / sub).glob(f".{name.stem}.tmp*"):
                 stale.unlink(missing_ok=True)
 

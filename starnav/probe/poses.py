@@ -219,7 +219,8 @@ def draw_epoch(config, index: int) -> str:
 def position_bounds(sampler: str, position_range: float, y_range: float = 0.0) -> dict[str, tuple[float, float]]:
     """The range each label column can take under a sampler (for data checks)."""
     if sampler == "uniform":
-        return {"x": (-position_range, position_range), "z": (-position_range, position_range), "y": (-y_range, y_range), "yaw_deg": (0.0, 360.0)}
+        return {"x": (-position_range, position_range), "z": (-position_range, position_range), "y": (-y_range, y_range),
+                "yaw_deg": (0.0, 360.0)}
     if sampler == "seed":
         return {"x": (-position_range, position_range), "z": (-position_range, position_range), "y": (-0.1, 0.1), "yaw_deg": (0.0, 179.0)}
     raise ValueError(f"unknown sampler {sampler!r}")

@@ -27,7 +27,7 @@ _EXPORTS: dict[str, tuple[str, str]] = {
     "solve_dataset": ("starnav.solve.dataset", "run"),
     "solve_file": ("starnav.solve.image", "solve_file"),
 }
-__all__ = sorted(_EXPORTS)
+__all__ = ["Detections", "PoseSolver", "SolveOptions", "SolveResult", "solve_dataset", "solve_file"]
 
 
 def __getattr__(name: str) -> Any:

@@ -350,7 +350,9 @@ def format_summary(s: dict[str, Any]) -> str:
             lines.append(f"  bound at the measured centroid noise {s['centroid_sigma_px']:.4f} px: x {s['crb_x_km']:.4g} km, "
                          f"z {s['crb_z_km']:.4g} km, " + (f"yaw {s['crb_yaw_arcsec']:.4g} arcsec" if s["attitude_model"] == "yaw" and
                                                            "crb_attitude_arcsec" not in s else
-                                                           "attitude " + ", ".join(f"{a:.3g}" for a in s.get("crb_attitude_arcsec", [s.get("crb_yaw_arcsec")])) + " arcsec"))
+                                                           "attitude " + ", ".join(f"{a:.3g}" for a in s.get("crb_attitude_arcsec",
+                                                                                                            [s.get("crb_yaw_arcsec")]))
+                                                           + " arcsec"))
     if "position_fitted" in s and s["solved"]:
         line = (f"  position from the bodies: fitted for {s['position_fitted']}/{s['solved']} "
                 f"(the rest held: fewer than 2 usable bodies in view)")

@@ -13,7 +13,8 @@ Method (after tetra3, Brown & Stubis 2017, with its edge-ratio quads):
    or two) and cached as an ``.npz`` under ``$XDG_CACHE_HOME/starnav`` (default
    ``~/.cache/starnav``), keyed by a hash of the catalogue and the parameters.
 2. **Hypotheses.**  The image's ``PATTERN_STARS`` brightest stars are turned into
-   rays with the nominal focal length; their quads, in breadth-first order of brightness, are looked up in all neighbouring bins; a hit must agree
+   rays with the nominal focal length; their quads, in breadth-first order of
+   brightness, are looked up in all neighbouring bins; a hit must agree
    in every ratio within ``RATIO_TOL`` and in scale with the FOV's ±5% (+4%).  The
    star correspondence is the permutation of the four that best matches all
    six edges; the attitude comes from Wahba's problem (SVD).  An optimal
