@@ -1,5 +1,5 @@
 # The docs site: mkdocs build --strict (what CI checks), or mkdocs serve for a live preview.
-# Tools: pip install mkdocs mkdocs-material 'mkdocstrings[python]'
+# Tools: pip install -e ".[docs]"
 site_name: starnav
 site_description: Deep-learning celestial navigation in space, on the real star sky rendered with Blender.
 docs_dir: docs

@@ -19,7 +19,7 @@ if TYPE_CHECKING:
     from starnav.probe.poses import Pose
     from starnav.sky.stars import Sky
 
-ENTRY_POINT_GROUP = "starnav.render.engines"
+ENTRY_POINT_GROUP = "starnav.engines"
 
 _REGISTRY: dict[str, str] = {"reference": "starnav.render.reference:ReferenceRenderer"}
 
