@@ -2,7 +2,7 @@
 
 The core registers only its own numpy renderer.  Other packages register theirs
 (``blender_gen`` registers ``cycles`` and ``eevee`` when it is imported), or
-declare them as ``starnav.render.engines`` entry points in their package metadata, so
+declare them as ``starnav.engines`` entry points in their package metadata, so
 the core never names a Blender module.  Pure python: Blender's bundled Python
 imports it.
 """
@@ -78,7 +78,7 @@ def registered_engines() -> dict[str, str]:
 
 
 def _entry_points() -> dict[str, str]:
-    """Engines declared by installed packages under the ``starnav.render.engines`` entry-point group."""
+    """Engines declared by installed packages under the ``starnav.engines`` entry-point group."""
     try:
         from importlib.metadata import entry_points
 
