@@ -17,41 +17,15 @@ from typing import Any, Callable
 import click
 from click.core import ParameterSource
 
+from starnav.oneline import OneLineCommand, OneLineError
 from trainer.options import AUGMENTS, DOWNSAMPLE, NORMS, SCHEDULES, TrainConfig
 from trainer.targets import ALL_TARGETS
 
 D = TrainConfig(data_dir="")
 """The training defaults (trainer.options is their one source)."""
 
-USAGE_ERROR = 2
 _RUN_HINT: dict[str, str] = {}
 """The run folder of the training in progress, for the Ctrl-C message."""
-
-
-class OneLineError(click.ClickException):
-    """Shown as `PROG: error: MESSAGE`, one line per line of the message."""
-
-    exit_code = USAGE_ERROR
-
-    def __init__(self, prog: str, message: str, quiet: bool = False):
-        super().__init__(message)
-        self.prog, self.quiet = prog, quiet
-
-    def show(self, file: Any = None) -> None:
-        if self.quiet:
-            return
-        for line in self.format_message().splitlines() or [""]:
-            click.echo(f"{self.prog}: error: {line}", err=True)
-
-
-class OneLineCommand(click.Command):
-    """A command whose option and argument errors are one line, not usage + message."""
-
-    def parse_args(self, ctx: click.Context, args: list[str]) -> list[str]:
-        try:
-            return super().parse_args(ctx, args)
-        except click.UsageError as exc:
-            raise OneLineError(ctx.command_path, exc.format_message()) from None
 
 
 def _guard(fn: Callable[..., Any]) -> Callable[..., Any]:

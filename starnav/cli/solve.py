@@ -17,8 +17,8 @@ from pathlib import Path
 import click
 from click.core import ParameterSource
 
-from starnav.cli.oneline import OneLineCommand, OneLineError
 from starnav.data.split import SPLITS
+from starnav.oneline import OneLineCommand, OneLineError
 
 
 @click.command("solve", cls=OneLineCommand, context_settings={"help_option_names": ["-h", "--help"]})

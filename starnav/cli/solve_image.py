@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import click
 
-from starnav.cli.oneline import OneLineCommand, OneLineError
+from starnav.oneline import OneLineCommand, OneLineError
 
 FOV_RANGE_HELP = "10 to 70"
 """``--fov``'s range as its help states it: :data:`starnav.solve.tracker.FOV_MIN` to ``FOV_MAX``, which the

@@ -1,4 +1,7 @@
-"""One-line errors for the core's click commands: ``PROG: error: MESSAGE`` on stderr, no usage block, no traceback."""
+"""One-line errors for click commands: ``PROG: error: MESSAGE`` on stderr, no usage block, no traceback.
+
+Shared by the core's commands (:mod:`starnav.cli`) and the trainer's (:mod:`trainer.cli`).
+"""
 
 from __future__ import annotations
 
@@ -11,16 +14,19 @@ USAGE_ERROR = 2
 
 
 class OneLineError(click.ClickException):
-    """Shown as ``PROG: error: MESSAGE`` (the message's whitespace folded to one line); exit status 2."""
+    """Shown as ``PROG: error: MESSAGE``, one line per line of the message (none when ``quiet``); exit status 2."""
 
     exit_code = USAGE_ERROR
 
-    def __init__(self, prog: str, message: str):
-        super().__init__(" ".join(str(message).split()))
-        self.prog = prog
+    def __init__(self, prog: str, message: str, quiet: bool = False):
+        super().__init__(message)
+        self.prog, self.quiet = prog, quiet
 
     def show(self, file: Any = None) -> None:
-        click.echo(f"{self.prog}: error: {self.format_message()}", err=True)
+        if self.quiet:
+            return
+        for line in self.format_message().splitlines() or [""]:
+            click.echo(f"{self.prog}: error: {line}", err=True)
 
 
 class OneLineCommand(click.Command):
