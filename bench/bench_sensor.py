@@ -34,9 +34,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from starnav.options import resolve  # noqa: F401
-from starnav.generate import run  # noqa: F401
-from starnav.machine import describe_machine  # noqa: F401
+from starnav.generate import run  # noqa: E402
+from starnav.machine import describe_machine  # noqa: E402
+from starnav.options import resolve  # noqa: E402
 
 
 def time_sensor(sensor: str, n: int, resolution: int) -> float:
@@ -61,7 +61,8 @@ def picture(path: Path, resolution: int = 512) -> None:
 
     from starnav.probe.poses import sample_pose
     from starnav.render.reference import ReferenceRenderer
-    from starnav.sensor.model import BUILTIN, calibrated_linear
+    from starnav.sensor.calibration import calibrated_linear
+    from starnav.sensor.model import BUILTIN
     from starnav.sensor.render import sensor_frame
     from starnav.sky.stars import load_sky
 

@@ -42,8 +42,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from starnav.options import resolve  # noqa: F401
-from starnav.machine import describe_machine  # noqa: F401
+from starnav.machine import describe_machine  # noqa: E402
+from starnav.options import resolve  # noqa: E402
 
 
 def best_ms(fn, n: int, repeats: int) -> float:
@@ -97,12 +97,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--repeats", type=int, default=5)
     a = p.parse_args(argv)
     from starnav import jit
-    from starnav.sensor import kernels
     from starnav.io import png as pngio
     from starnav.probe.poses import pose_of
     from starnav.render.reference import ReferenceRenderer
-    from starnav.sensor.model import BUILTIN, SENSOR_STREAM, clamped_normal_table, convolve_lit, convolve_sparse, frame_rng, psf_kernel, stray_factors, tap_arrays
+    from starnav.sensor import kernels
+    from starnav.sensor.model import BUILTIN
+    from starnav.sensor.optics import psf_kernel, stray_factors
     from starnav.sensor.render import develop_table, missing_stars, png_from_codes, sensor_frame
+    from starnav.sensor.rng import SENSOR_STREAM, clamped_normal_table, frame_rng
+    from starnav.sensor.sparse import convolve_lit, convolve_sparse, tap_arrays
     from starnav.sky.stars import load_sky
 
     load_before = os.getloadavg()

@@ -2,7 +2,8 @@
 
 Optional.  With numba installed (``pip install 'starnav[fast]'``, part of ``[all]``) the
 modules that declare a :class:`KernelSet` (the sensor model's passes in
-:mod:`starnav.sensor.kernels`, the Huffman-only deflate in :mod:`starnav.io.deflate`) run
+:mod:`starnav.sensor.kernels` and :mod:`starnav.sensor.kernels_exact`, the Huffman-only deflate
+in :mod:`starnav.io.deflate`) run
 compiled; without it their numpy code runs instead, computing the same float32 operations
 in the same order.  ``STARNAV_JIT=0`` in the environment (read at first use) turns the
 kernels off; :func:`set_enabled` does so at run time.

@@ -1,4 +1,5 @@
-"""starnav.sensor.kernels: the compiled passes give numpy's frames bit for bit; the Huffman-only deflate is a valid, optimal code."""
+"""starnav.sensor.kernels and starnav.sensor.kernels_exact: the compiled passes give numpy's frames bit for bit; the Huffman-only
+deflate is a valid, optimal code."""
 
 from __future__ import annotations
 
@@ -16,16 +17,21 @@ import numpy as np
 import pytest
 
 from starnav import jit
-
 from starnav.io import deflate
-from starnav.sensor import kernels
 from starnav.io import png as pngio
+from starnav.io.imaging import LUMA
 from starnav.options import resolve
 from starnav.probe.poses import sample_pose
 from starnav.render.reference import ReferenceRenderer
-from starnav.sensor.model import BUILTIN, TAIL_SLOTS, SeparableStray, SparseImage, apply_sensor, clamped_normal_table, cosmic_tracks, fixed_patterns, frame_rng, normal_bins, splitmix_words
-from starnav.io.imaging import LUMA
+from starnav.sensor import kernels, kernels_exact
+from starnav.sensor.background import TAIL_SLOTS
+from starnav.sensor.detector import cosmic_tracks
+from starnav.sensor.model import BUILTIN
+from starnav.sensor.optics import SeparableStray
+from starnav.sensor.pipeline import apply_sensor
 from starnav.sensor.render import develop_table, sensor_frame
+from starnav.sensor.rng import clamped_normal_table, fixed_patterns, frame_rng, normal_bins, splitmix_words
+from starnav.sensor.sparse import SparseImage
 from starnav.sky.stars import load_sky
 
 MASK64 = (1 << 64) - 1
@@ -204,7 +210,8 @@ def test_lit_pixels_under_cosmic_rays_and_blooming_equal_numpy_frames(developed,
 def test_compiled_sparse_convolution_is_numpys_value_for_value():
     """sensor.convolve_lit (compiled) gives convolve_sparse's indices and float32 sums bit for bit: every built-in optics
     PSF kernel and a ragged one, stars on the borders and corners, an empty image, a non-square one."""
-    from starnav.sensor.model import DIRECT_CONVOLVE_TAPS, convolve, convolve_lit, convolve_sparse, psf_kernel
+    from starnav.sensor.optics import DIRECT_CONVOLVE_TAPS, convolve, psf_kernel
+    from starnav.sensor.sparse import convolve_lit, convolve_sparse
 
     kernels_ = [psf_kernel(dataclasses.replace(BUILTIN["cheap"], psf=psf, psf_sigma_px=0.7)) for psf in ("defocus", "gaussian", "airy")]
     ragged = np.zeros((5, 3), dtype=np.float32)
@@ -258,7 +265,8 @@ def test_every_background_pass_lists_the_outer_bins_in_order():
     drew an outer bin (raw 0 or 65535) and the first TAIL_SLOTS of their flat indices in increasing order: numpy's
     flatnonzero of the bins, for outer bins at the frame's first and last pixels, at both ends of a row, a whole row of them,
     fewer and more than TAIL_SLOTS in all, and none."""
-    from starnav.sensor.model import psf_kernel, tap_arrays
+    from starnav.sensor.optics import psf_kernel
+    from starnav.sensor.sparse import tap_arrays
 
     rng = np.random.default_rng(23)
     h, w = 31, 45
@@ -352,10 +360,11 @@ def test_background_pass_codes_the_lit_pixels_as_the_scene_pass():
 def test_psf_in_the_background_pass_codes_as_the_sparse_convolution_and_its_passes():
     """kernels.psf_background_codes (the optics PSF convolved row by row inside the background pass) gives the frame of the
     sparse convolution (convolve_lit) coded by the background passes after it, code for code, with the same pixels over the
-    threshold, and kernels.psf_lookup the sparse list's electrons at any pixel (0 where unlit): with and without stray light,
+    threshold, and kernels_exact.psf_lookup the sparse list's electrons at any pixel (0 where unlit): with and without stray light,
     both layouts, dead pixels, the defocus PSF (nine taps, written out) and two ragged ones (four taps; nine over five rows),
     an odd-sized image lit on more than half its pixels."""
-    from starnav.sensor.model import apply_pixel_changes, psf_kernel, tap_arrays, tap_column_masks
+    from starnav.sensor.optics import psf_kernel
+    from starnav.sensor.sparse import apply_pixel_changes, tap_arrays, tap_column_masks
 
     rng = np.random.default_rng(5)
     h, w = 37, 53
@@ -398,7 +407,7 @@ def test_psf_in_the_background_pass_codes_as_the_sparse_convolution_and_its_pass
             assert n // 2 < count < n and 0 < n_over < count and (lam == 0).any()
             idx = np.sort(rng.choice(n, 300, replace=False)).astype(np.int64)
             looked = np.empty(idx.size, np.float32)
-            kernels.kernel("psf_lookup")(idx, image, h, w, dys, dxs, kvs, resp, looked)
+            kernels_exact.kernel("psf_lookup")(idx, image, h, w, dys, dxs, kvs, resp, looked)
             want_at = np.zeros(n, np.float32)
             want_at[q] = lam
             assert np.array_equal(looked, want_at[idx]) and np.count_nonzero(looked) > 100
@@ -434,7 +443,7 @@ def test_psf_in_the_background_pass_codes_as_the_sparse_convolution_and_its_pass
 def test_compiled_stray_light_maps_are_numpys():
     """The stray light's separable map (square and not) and the frame's background maps with it (kernels.stray_background;
     the background pass from the factors, kernels.stray_background_codes) are numpy's bit for bit; frames with stray light are compared whole in test_compiled_frames_equal_numpy_frames."""
-    from starnav.sensor.model import _separable_stray
+    from starnav.sensor.optics import _separable_stray
 
     rng = np.random.default_rng(5)
     for h, w in ((64, 64), (48, 80)):
@@ -496,7 +505,7 @@ def test_compiled_stray_light_maps_are_numpys():
 def test_stray_light_bound_is_above_its_map_and_close():
     """SeparableStray.bound(): never below the float32 map's maximum (gradients of either sign, near-cancelling terms), at
     most the factors' maxima combined and a 1e-5 margin; for the sensor's stray light within 1e-5 of the map's maximum."""
-    from starnav.sensor.model import stray_factors
+    from starnav.sensor.optics import stray_factors
 
     rng = np.random.default_rng(8)
     for trial in range(200):
@@ -655,7 +664,7 @@ def test_huffman_frames_are_as_small_as_zlibs_huffman_only():
 
 def test_frame_generators_are_distinct_deterministic_and_uniform():
     """frame_rng: PCG64 seeded by key_words(stream, seed, index, camera); 4,000 frames' first draws are distinct and uniform."""
-    from starnav.sensor.model import SENSOR_STREAM, camera_code, frame_rng, key_words
+    from starnav.sensor.rng import SENSOR_STREAM, camera_code, frame_rng, key_words
 
     assert frame_rng(3, 7, "top").random(5).tolist() == frame_rng(3, 7, "top").random(5).tolist()
     words = key_words(SENSOR_STREAM, 3, 7, camera_code("top"))
@@ -696,10 +705,11 @@ def test_warm_compiles_every_kernel():
     (a fresh process, so only warm() has called them)."""
     code = """
 from starnav.io import deflate
-from starnav.sensor import kernels
+from starnav.sensor import kernels, kernels_exact
 from starnav.sensor.warm import warm
 assert warm() is True
-print(",".join(name for ks in (kernels.kernel, deflate.kernel) for name in ks.kernels if not ks(name).signatures) or "all")
+kernel_sets = (kernels.kernel, kernels_exact.kernel, deflate.kernel)
+print(",".join(name for ks in kernel_sets for name in ks.kernels if not ks(name).signatures) or "all")
 """
     root = Path(__file__).resolve().parents[1]
     env = {k: v for k, v in os.environ.items() if k != jit.JIT_ENV}

@@ -11,18 +11,24 @@ import numpy as np
 import pytest
 
 from starnav.errors import ConfigError
-from starnav.options import resolve
-from starnav.solve.detect import detect_stars_robust
-from starnav.geometry.frames import project, apparent_directions
-from starnav.generate import main as gen_main, run
-from starnav.probe.poses import sample_pose
+from starnav.generate import main as gen_main
+from starnav.generate import run
+from starnav.geometry.frames import apparent_directions, project
 from starnav.io.png import read_png
-from starnav.render.reference import ReferenceRenderer
+from starnav.options import resolve
+from starnav.probe.poses import sample_pose
 from starnav.render.psf import splat
-from starnav.sensor.model import BUILTIN, Sensor, apply_sensor, calibrated_linear, cosmic_rays, fixed_patterns, frame_rng, load_sensor, make_sensor, motion_smear, smear_displacements
-from starnav.solve.sensor_detect import detect_for_config
+from starnav.render.reference import ReferenceRenderer
+from starnav.sensor.calibration import calibrated_linear
+from starnav.sensor.detector import cosmic_rays
+from starnav.sensor.model import BUILTIN, Sensor, load_sensor, make_sensor
+from starnav.sensor.optics import motion_smear, smear_displacements
+from starnav.sensor.pipeline import apply_sensor
 from starnav.sensor.render import sensor_frame, star_sigma_for
+from starnav.sensor.rng import fixed_patterns, frame_rng
 from starnav.sky.stars import load_sky
+from starnav.solve.detect import detect_stars_robust
+from starnav.solve.sensor_detect import detect_for_config
 
 QUIET = lambda *_: None  # noqa: E731
 
@@ -143,7 +149,7 @@ def test_developed_pngs_are_the_raw_frames_developed(tmp_path, kernel_mode):
     tables are never built.  This checks each path end to end, through the generator and
     the files, against the ADU path.
     """
-    from starnav.sensor.model import _PLANS
+    from starnav.sensor.background import _PLANS
     from starnav.sensor.render import _encode_table
 
     _PLANS.clear()
@@ -298,7 +304,7 @@ def test_solver_uses_the_robust_detector_and_solves_star_tracker_frames(tmp_path
 
 
 def test_full_well_blooms_along_the_column_and_keeps_the_charge():
-    from starnav.sensor.model import bloom
+    from starnav.sensor.detector import bloom
 
     e = np.zeros((40, 9), np.float32)
     e[20, 4] = 10_500.0  # ten and a half full wells in one pixel
@@ -336,8 +342,7 @@ def test_stray_light_is_never_negative_for_a_sun_off_the_image_axes():
     import warnings
 
     from starnav import jit
-
-    from starnav.sensor.model import stray_factors
+    from starnav.sensor.optics import stray_factors
 
     cheap = BUILTIN["cheap"]
     factors = stray_factors(cheap, 64, (-0.6, 0.8), 35.0, 60.0)
@@ -365,7 +370,7 @@ def test_stray_light_is_never_negative_for_a_sun_off_the_image_axes():
 def test_sorted_distinct_is_numpys_unique():
     """sensor.sorted_distinct (a frame's exact pixels, by a set when few) is np.unique of the parts concatenated: int64,
     sorted, distinct, for a few values with repeats across parts, none, and more than its set path takes."""
-    from starnav.sensor.model import sorted_distinct
+    from starnav.sensor.detector import sorted_distinct
 
     rng = np.random.default_rng(2)
     for sizes in ([10, 8, 3], [0, 0], [0], [200, 200], [5, 40]):
@@ -379,14 +384,14 @@ def test_blooming_on_windows_gives_the_whole_columns_bloomed():
     end) gives every pixel that whole-column blooming changes, with its value, and keeps the other exact pixels as they
     are: short and long spills (windows grown once and twice), two runs in a column, a run at the top row, a pixel at
     exactly the full well where a window ends."""
-    from starnav.sensor import kernels
-    from starnav.sensor.model import bloom, bloom_windows
+    from starnav.sensor import kernels_exact
+    from starnav.sensor.detector import bloom, bloom_windows
 
     h, w, fw = 700, 12, 1000.0
     rng = np.random.default_rng(8)
     img = (rng.random((h, w)) * 600).astype(np.float32)
     var = (rng.random((h, w)) * 50 + 1).astype(np.float32)
-    margin = kernels.BLOOM_WINDOW_MARGIN
+    margin = kernels_exact.BLOOM_WINDOW_MARGIN
     img[100, 1] = 5_000.0  # a short spill: inside the first window
     img[150, 3] = fw * (2 * margin + 8)  # spills past 16 rows each way: the window grows once
     img[350, 5] = fw * 2 * (4 * margin + 20)  # past 64 rows: it grows twice
@@ -423,7 +428,8 @@ def test_psf_fit_centroids_reach_the_bound_on_star_tracker_frames():
 
     from starnav.probe.poses import pose_of
     from starnav.render.reference import ReferenceRenderer
-    from starnav.sensor.model import centroid_crb_px, vignetting_map
+    from starnav.sensor.calibration import centroid_crb_px
+    from starnav.sensor.optics import vignetting_map
     from starnav.sensor.render import linear_luminance
     from starnav.sky.stars import load_sky
 
@@ -464,8 +470,8 @@ def test_psf_fit_centroids_reach_the_bound_on_star_tracker_frames():
 
 def test_fit_weights_stars_by_their_sigma_only_when_given():
     """posefit: matches without sigma fit as before (uniform Huber); with per-star sigma each star counts 1/sigma^2."""
-    from starnav.solve.fit import CameraMatches, PoseModel, fit_pose, star_scales
     from starnav.sky.stars import load_sky
+    from starnav.solve.fit import CameraMatches, PoseModel, fit_pose, star_scales
 
     config = resolve({"n": 1, "resolution": 256})
     sky = load_sky(config)

@@ -15,15 +15,18 @@ import numpy as np
 import pytest
 
 from starnav.errors import ConfigError
-from starnav.options import resolve
+from starnav.generate import main as gen_main
+from starnav.generate import run
 from starnav.geometry.frames import rotation_vector_matrix
-from starnav.generate import main as gen_main, run
-from starnav.io.png import read_png
-from starnav.probe.poses import pose_of
 from starnav.geometry.rigs import load_rig
-from starnav.sensor.model import BUILTIN, camera_smear_displacements, fixed_patterns, stray_light_for, vignetting_for
-from starnav.solve.sensor_detect import detect_for_config
+from starnav.io.png import read_png
+from starnav.options import resolve
+from starnav.probe.poses import pose_of
+from starnav.sensor.model import BUILTIN
+from starnav.sensor.optics import camera_smear_displacements, stray_light_for, vignetting_for
 from starnav.sensor.render import frame_camera, sensor_frame, star_sigma_for, sun_in_image
+from starnav.sensor.rng import fixed_patterns
+from starnav.solve.sensor_detect import detect_for_config
 
 QUIET = lambda *_: None  # noqa: E731
 

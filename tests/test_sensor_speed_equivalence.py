@@ -1,5 +1,5 @@
 """The fast sensor path (cached background maps, exact model on the scene's pixels, table-driven normal draw)
-against the pass-by-pass model (:func:`starnav.sensor.model.apply_sensor_dense`) and against the normal distribution."""
+against the pass-by-pass model (:func:`starnav.sensor.dense.apply_sensor_dense`) and against the normal distribution."""
 
 from __future__ import annotations
 
@@ -10,7 +10,11 @@ import numpy as np
 import pytest
 
 from starnav.render.psf import splat
-from starnav.sensor.model import BUILTIN, NORMAL_BINS, NORMAL_TABLE_MIN, apply_sensor, apply_sensor_dense, convolve, fixed_patterns, normal_field, normal_table, psf_kernel, stray_light
+from starnav.sensor.dense import apply_sensor_dense
+from starnav.sensor.model import BUILTIN
+from starnav.sensor.optics import convolve, psf_kernel, stray_light
+from starnav.sensor.pipeline import apply_sensor
+from starnav.sensor.rng import NORMAL_BINS, NORMAL_TABLE_MIN, fixed_patterns, normal_field, normal_table
 
 
 def test_normal_field_is_a_standard_normal():
@@ -99,7 +103,7 @@ def test_shot_noise_is_poisson_where_skewed_and_gaussian_from_the_threshold():
     the Gaussian of the same mean and variance, within the documented CDF distance of Poisson(50.5); both paths alike."""
     from scipy import stats
 
-    from starnav.sensor.model import SHOT_EXACT_MIN_VAR, SKEW_MAX, shot_exact
+    from starnav.sensor.detector import SHOT_EXACT_MIN_VAR, SKEW_MAX, shot_exact
 
     assert SKEW_MAX == pytest.approx(1 / math.sqrt(50)) and SHOT_EXACT_MIN_VAR == pytest.approx(7.407, abs=1e-3)
     lam = np.array([0.5, 5.0, 49.5, 50.5, 500.0], np.float32)
@@ -137,7 +141,7 @@ def test_shot_noise_is_poisson_where_skewed_and_gaussian_from_the_threshold():
 @pytest.mark.parametrize("psf", [{}, {"psf": "gaussian", "psf_sigma_px": 0.8}, {"defocus_radius_px": 2.0}])  # 3x3, 7x7, a disc
 def test_sparse_convolution_is_convolve_value_for_value(psf):
     """The sparse path's optics PSF (convolve_sparse, on the scene's support) equals convolve(), edges included."""
-    from starnav.sensor.model import convolve_sparse
+    from starnav.sensor.sparse import convolve_sparse
 
     k = psf_kernel(dataclasses.replace(BUILTIN["cheap"], **psf))
     img = _scene(128, 3.0)[:100]  # not square
@@ -157,7 +161,7 @@ def test_developed_frames_equal_developing_the_adu(variant, kernel_mode):
     pixels, cosmic rays and saturating stars; with numpy the second and later frames of a camera take the bins' code
     steps, with the compiled kernels (starnav.sensor.kernels) every frame codes its background in one pass.
     """
-    from starnav.sensor.model import _PLANS, _background_plan
+    from starnav.sensor.background import _PLANS, _background_plan
     from starnav.sensor.render import _encode_table
 
     w, zp = 512, 3.0

@@ -2,7 +2,7 @@
 
 The missing stars are checked against the reference renderer run on the catalogue without
 them, the false stars (debris glints) against their own draws (count, flux, position), and
-a :class:`starnav.sensor.model.SparseImage` with light removed and added against its dense image,
+a :class:`starnav.sensor.sparse.SparseImage` with light removed and added against its dense image,
 through the compiled optics PSF and without it.
 """
 
@@ -14,12 +14,14 @@ import numpy as np
 import pytest
 
 from starnav import jit
-
 from starnav.options import resolve
 from starnav.probe.poses import pose_of
 from starnav.render.reference import ReferenceRenderer
-from starnav.sensor.model import BUILTIN, NO_PIXELS, SparseImage, apply_pixel_changes, convolve, convolve_electrons, convolve_lit, convolve_sparse, frame_rng, psf_kernel
+from starnav.sensor.model import BUILTIN
+from starnav.sensor.optics import convolve, psf_kernel
 from starnav.sensor.render import missing_stars, sky_changes
+from starnav.sensor.rng import frame_rng
+from starnav.sensor.sparse import NO_PIXELS, SparseImage, apply_pixel_changes, convolve_electrons, convolve_lit, convolve_sparse
 from starnav.sky.stars import load_sky
 from tests.test_sensor_rig import RIG  # three cameras: two lensed 160 x 96, one pinhole 96 x 128
 

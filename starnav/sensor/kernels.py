@@ -1,8 +1,9 @@
-"""Compiled per-pixel kernels (numba) of the sensor model: the normal bins, the background's codes, the lit pixels, the exact model with blooming.
+"""Compiled per-pixel kernels (numba) of the sensor model: the normal bins, the background's codes, the lit pixels, stray light.
 
 Each pass is plain Python over numpy arrays; with numba (:mod:`starnav.jit`) it runs
 compiled, computing the same float32 operations in the same order, so a frame is the same
-pixel for pixel either way (``tests/test_kernels.py`` compares them).
+pixel for pixel either way (``tests/test_kernels.py`` compares them).  The exact pass (the
+exact pixels' charge, the full well and blooming) is :mod:`starnav.sensor.kernels_exact`'s.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ SPLITMIX_MIX = (0xBF58476D1CE4E5B9, 0x94D049BB133111EB)
 # ---------------------------------------------------------------- the sensor model's passes (plain Python, compiled)
 
 def _splitmix_words(key: np.uint64, out: np.ndarray) -> None:
-    """out[k] = SplitMix64's word k of ``key``: :func:`starnav.sensor.model.splitmix_words`, compiled."""
+    """out[k] = SplitMix64's word k of ``key``: :func:`starnav.sensor.rng.splitmix_words`, compiled."""
     gamma, m1, m2 = np.uint64(SPLITMIX_GAMMA), np.uint64(SPLITMIX_MIX[0]), np.uint64(SPLITMIX_MIX[1])
     for k in range(out.size):
         z = key + np.uint64(k + 1) * gamma
@@ -78,7 +79,8 @@ def _outer_bins_row(bins: np.ndarray, first: int, tail: np.ndarray, count: int) 
 
 def _scene_adu(lam: np.float32, var: np.float32, mean: np.float32, z: np.float32, g2: np.float32, inv_gain: np.float32,
                top: np.float32) -> np.float32:
-    """One lit pixel's ADU (before truncation): (sqrt(lam x g2 + var) x z + lam x inv_gain + mean), clipped to 0..top, float32 in that order.
+    """One lit pixel's ADU (before truncation): (sqrt(lam x g2 + var) x z + lam x inv_gain + mean), clipped to 0..top, float32 in
+    that order.
 
     ``var``, ``mean``: the background's ADU variance and mean at the pixel (with its stray
     light), ``lam`` its scene electrons, ``z`` its normal value, ``g2`` = inv_gain x inv_gain.
@@ -97,10 +99,10 @@ def _background_codes(raw: np.ndarray, table: np.ndarray, mean: np.ndarray, sd: 
                       lam: np.ndarray, inv_gain: np.float32) -> int:
     """out[i] = develop[ADU of mean[i] + sd[i] x table[raw[i]]] for every pixel; the flat indices of the outer bins into ``tail``.
 
-    The arithmetic of :func:`starnav.sensor.model._background_adu` (float32 multiply, add,
+    The arithmetic of :func:`starnav.sensor.background._background_adu` (float32 multiply, add,
     truncation; clipped to 0..adc_max unless ``safe``), then the development table (uint8
     codes, or the identity of a uint16 table for ADU).  ``table``: the normal table with its
-    two outer bins set to the innermost values (:func:`starnav.sensor.model.clamped_normal_table`),
+    two outer bins set to the innermost values (:func:`starnav.sensor.rng.clamped_normal_table`),
     so that ``safe`` holds for every pixel; the outer-bin pixels' codes are placeholders for
     the exact pass.  Row r of ``width`` pixels goes to ``out[r x stride + stride - width:]``
     (stride = width + 1: PNG scanlines, the filter byte left as it is).  Returns how many
@@ -138,7 +140,7 @@ def _stray_background_codes(raw: np.ndarray, table: np.ndarray, grad_x: np.ndarr
                             glow_y: np.ndarray, stray_adu: np.ndarray, inv_gain: np.float32, var_adu: np.ndarray,
                             base_mean: np.ndarray, safe: bool, adc_max: int, develop: np.ndarray, stride: int, out: np.ndarray,
                             tail: np.ndarray, stray: np.ndarray, q: np.ndarray, lam: np.ndarray) -> int:
-    """:func:`_background_codes` with this frame's stray light from its factors (:class:`starnav.sensor.model.SeparableStray`).
+    """:func:`_background_codes` with this frame's stray light from its factors (:class:`starnav.sensor.optics.SeparableStray`).
 
     Row by row: the stray light (glow_y glow_x + grad_x + grad_y, float32, into the flat map
     ``stray``), the background's ADU mean and sd with it (:func:`_stray_pixel`: ``stray_adu``
@@ -147,7 +149,7 @@ def _stray_background_codes(raw: np.ndarray, table: np.ndarray, grad_x: np.ndarr
     maps and :func:`_background_codes` on them.  ``q`` (increasing), ``lam``: the lit
     pixels, coded after their row as :func:`_scene_codes` codes them.  ``stray`` empty: the
     map is not kept (a row's buffer; the exact pass computes its pixels' stray light from
-    the factors, :func:`_stray_at`).
+    the factors, :func:`starnav.sensor.kernels_exact._stray_at`).
     """
     width = glow_x.size
     top = np.float32(adc_max)
@@ -197,7 +199,7 @@ def _scene_codes(q: np.ndarray, lam: np.ndarray, mean: np.ndarray, sd: np.ndarra
                  develop: np.ndarray, width: int, stride: int, out: np.ndarray) -> None:
     """out[q[k]] = develop[ADU] of the scene's pixels: the background's mean and variance with the scene's mean and shot noise.
 
-    The arithmetic of :func:`starnav.sensor.model.apply_sensor`'s scene pass, float32 operation by
+    The arithmetic of :func:`starnav.sensor.pipeline.apply_sensor`'s scene pass, float32 operation by
     operation: ``mean`` and ``sd`` the background's ADU maps (its variance is the plan's
     ``var_adu`` = sd x sd in float32, computed here again: the maps the background pass just
     read stay in cache), ``stray`` this frame's stray
@@ -233,7 +235,7 @@ def _lit_electrons(q: np.ndarray, sig: np.ndarray, resp: np.ndarray, threshold: 
                    over: np.ndarray) -> int:
     """lam[k] = max(sig[k] x resp[q[k]], 0) in float32: the lit pixels' scene e- (``q`` their flat indices, ``sig`` their signal).
 
-    numpy's product and maximum (:func:`starnav.sensor.model.apply_sensor`), in one pass; the
+    numpy's product and maximum (:func:`starnav.sensor.pipeline.apply_sensor`), in one pass; the
     pixels whose lam exceeds ``threshold`` (those that may reach the full well) go into
     ``over``, in order.  Returns how many.
     """
@@ -249,9 +251,6 @@ def _lit_electrons(q: np.ndarray, sig: np.ndarray, resp: np.ndarray, threshold: 
     return n_over
 
 
-BLOOM_WINDOW_MARGIN = 16
-"""Rows above and below a column's over-full pixels that blooming first takes (x 4 each time its spill reaches the edge)."""
-
 _DEBRUIJN = np.uint64(0x03F79D71B4CB0A89)
 """A de Bruijn sequence B(2, 6): (2^b x it) >> 58 is distinct for b = 0..63."""
 _DEBRUIJN_POSITION = np.zeros(64, dtype=np.int64)
@@ -262,12 +261,12 @@ def _convolve_lit(index: np.ndarray, values: np.ndarray, removed: np.ndarray, re
                   added_values: np.ndarray, height: int, width: int, dys: np.ndarray, dxs: np.ndarray, kvs: np.ndarray,
                   column_masks: np.ndarray, src: np.ndarray, src_bits: np.ndarray, marks: np.ndarray, out_q: np.ndarray,
                   out_v: np.ndarray, resp: np.ndarray, threshold: np.float32, over: np.ndarray) -> tuple[int, int]:
-    """:func:`starnav.sensor.model.convolve_sparse` compiled, on a :class:`starnav.sensor.model.SparseImage`'s lists: the pixels its light
+    """:func:`starnav.sensor.sparse.convolve_sparse` compiled, on a :class:`starnav.sensor.sparse.SparseImage`'s lists: the pixels its light
     reaches through the taps, and their sums.
 
     The image: ``values`` at the distinct flat indices ``index`` of H x W (any order), then
     at ``removed`` (distinct) max(value - ``removed_values``, 0), then at ``added``
-    (distinct) + ``added_values``: float32, as :func:`starnav.sensor.model.apply_pixel_changes`.
+    (distinct) + ``added_values``: float32, as :func:`starnav.sensor.sparse.apply_pixel_changes`.
     Taps k: out[y, x] += kvs[k] img[y + dys[k], x + dxs[k]] (inside the image).  The output
     pixels (every pixel a tap reaches a non-zero pixel from) go into ``out_q`` in increasing
     order with their sums into ``out_v``: each the float32 products added from 0 in tap
@@ -276,7 +275,7 @@ def _convolve_lit(index: np.ndarray, values: np.ndarray, removed: np.ndarray, re
 
     The output pixels are the lit pixels' bitmap shifted by each tap's flat offset and
     OR-ed, 64 pixels a word; ``column_masks[k]`` (a bitmap of H x W) keeps the pixels whose
-    tap k stays inside the image's width (:func:`starnav.sensor.model.tap_column_masks`).
+    tap k stays inside the image's width (:func:`starnav.sensor.sparse.tap_column_masks`).
     ``src``: an all-zero float32 scratch of H x W; ``src_bits``, ``marks``: all-zero bitmaps
     of H x W (uint64 words); all three returned so.  ``out_q``, ``out_v`` hold H x W.
 
@@ -369,9 +368,9 @@ def _convolve_lit(index: np.ndarray, values: np.ndarray, removed: np.ndarray, re
 
 def _scatter_image(index: np.ndarray, values: np.ndarray, removed: np.ndarray, removed_values: np.ndarray, added: np.ndarray,
                    added_values: np.ndarray, src: np.ndarray) -> None:
-    """A :class:`starnav.sensor.model.SparseImage`'s lists on the all-zero float32 scratch ``src`` (flat): ``values`` at ``index``,
+    """A :class:`starnav.sensor.sparse.SparseImage`'s lists on the all-zero float32 scratch ``src`` (flat): ``values`` at ``index``,
     then max(value - ``removed_values``, 0) at ``removed``, then + ``added_values`` at ``added`` (as
-    :func:`starnav.sensor.model.apply_pixel_changes`)."""
+    :func:`starnav.sensor.sparse.apply_pixel_changes`)."""
     zero = np.float32(0.0)
     for j in range(index.size):
         src[np.uint64(index[j])] = values[j]
@@ -444,9 +443,12 @@ def _psf_background_codes(raw: np.ndarray, table: np.ndarray, mean: np.ndarray, 
         first = r * width
         if nine and y_lo <= r < y_hi:  # the inner pixels' nine products added in tap order (vectors), then the edges'
             b = first + x_lo
-            b0, b1, b2 = np.uint64(b + dys[0] * width + dxs[0]), np.uint64(b + dys[1] * width + dxs[1]), np.uint64(b + dys[2] * width + dxs[2])
-            b3, b4, b5 = np.uint64(b + dys[3] * width + dxs[3]), np.uint64(b + dys[4] * width + dxs[4]), np.uint64(b + dys[5] * width + dxs[5])
-            b6, b7, b8 = np.uint64(b + dys[6] * width + dxs[6]), np.uint64(b + dys[7] * width + dxs[7]), np.uint64(b + dys[8] * width + dxs[8])
+            b0, b1, b2 = (np.uint64(b + dys[0] * width + dxs[0]), np.uint64(b + dys[1] * width + dxs[1]),
+                          np.uint64(b + dys[2] * width + dxs[2]))
+            b3, b4, b5 = (np.uint64(b + dys[3] * width + dxs[3]), np.uint64(b + dys[4] * width + dxs[4]),
+                          np.uint64(b + dys[5] * width + dxs[5]))
+            b6, b7, b8 = (np.uint64(b + dys[6] * width + dxs[6]), np.uint64(b + dys[7] * width + dxs[7]),
+                          np.uint64(b + dys[8] * width + dxs[8]))
             start = np.uint64(x_lo)
             for c in range(np.uint64(x_hi - x_lo)):
                 v = zero
@@ -522,30 +524,10 @@ def _psf_background_codes(raw: np.ndarray, table: np.ndarray, mean: np.ndarray, 
     return n_tail, n_over
 
 
-def _psf_lookup(idx: np.ndarray, src: np.ndarray, height: int, width: int, dys: np.ndarray, dxs: np.ndarray, kvs: np.ndarray,
-                resp: np.ndarray, out: np.ndarray) -> None:
-    """out[j] = the scene electrons at flat pixel idx[j] through the optics PSF: :func:`_psf_background_codes`' lam there.
-
-    The same float32 operations (the products inside the image added from 0 in tap order,
-    times ``resp``, the maximum with 0), so the exact pass reads what the background pass coded.
-    """
-    zero = np.float32(0.0)
-    for j in range(idx.size):
-        i = idx[j]
-        y = i // width
-        x = i - y * width
-        v = zero
-        for k in range(dys.size):
-            yy = y + dys[k]
-            xx = x + dxs[k]
-            if 0 <= yy < height and 0 <= xx < width:
-                v = v + src[np.uint64(yy * width + xx)] * kvs[k]
-        out[j] = max(v * resp[i], zero)
-
-
 def _separable_stray(grad_x: np.ndarray, grad_y: np.ndarray, glow_x: np.ndarray, glow_y: np.ndarray,
                      out: np.ndarray) -> None:
-    """out[y, x] = max(glow_y[y] x glow_x[x] + grad_x[x] + grad_y[y], 0) in float32, in that order: :func:`starnav.sensor.model._separable_stray`."""
+    """out[y, x] = max(glow_y[y] x glow_x[x] + grad_x[x] + grad_y[y], 0) in float32, in that order:
+    :func:`starnav.sensor.optics._separable_stray`."""
     for y in range(glow_y.size):
         _stray_row(glow_y[y], grad_y[y], glow_x, grad_x, out[y])
 
@@ -561,7 +543,7 @@ def _stray_pixel(stray: np.float32, adu_per_e: np.float32, inv_gain: np.float32,
 
 def _stray_background(stray: np.ndarray, stray_adu: np.ndarray, inv_gain: np.float32, var_adu: np.ndarray,
                       base_mean: np.ndarray, mean: np.ndarray, sd: np.ndarray) -> None:
-    """This frame's background ADU maps with its stray light (e-, flat): :func:`starnav.sensor.model.apply_sensor`'s numpy passes in one.
+    """This frame's background ADU maps with its stray light (e-, flat): :func:`starnav.sensor.pipeline.apply_sensor`'s numpy passes in one.
 
     mean = stray x (``stray_adu``, or ``inv_gain`` where it is empty) + ``base_mean``;
     sd = sqrt(stray in ADU x inv_gain + ``var_adu``): float32 operation by operation.
@@ -572,80 +554,9 @@ def _stray_background(stray: np.ndarray, stray_adu: np.ndarray, inv_gain: np.flo
         sd[i] = np.float32(np.sqrt(v))
 
 
-def _sparse_lookup(q: np.ndarray, lam: np.ndarray, idx: np.ndarray, marks: np.ndarray, out: np.ndarray) -> None:
-    """out[j] = lam[k] where q[k] == idx[j], 0 where idx[j] is not in q (q distinct; idx sorted, distinct).
-
-    ``marks``: a bitmap of the frame's pixels (uint64 words, all 0; 32 KB at 512 x 512: it
-    stays in cache), returned so: idx's pixels are marked in it, q's entries tested against it
-    and a hit placed by bisection in idx (one pass over the lit pixels, no dense image).
-    """
-    one = np.uint64(1)
-    for j in range(idx.size):
-        i = np.uint64(idx[j])
-        marks[i >> np.uint64(6)] |= one << (i & np.uint64(63))
-        out[j] = 0.0
-    for k in range(q.size):
-        i = np.uint64(q[k])
-        if (marks[i >> np.uint64(6)] >> (i & np.uint64(63))) & one:
-            out[np.searchsorted(idx, q[k])] = lam[k]
-    for j in range(idx.size):
-        marks[np.uint64(idx[j]) >> np.uint64(6)] = np.uint64(0)
-
-
-def _scene_lookup(q: np.ndarray, lam: np.ndarray, marks: np.ndarray,
-                  psf: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray], height: int, width: int, idx: np.ndarray,
-                  out: np.ndarray) -> None:
-    """out[j] = the scene e- at flat pixel idx[j] (sorted, distinct): through the optics PSF where ``psf``'s image is not empty
-    (:func:`_psf_lookup`), else from the lit pixels ``q``, ``lam`` (:func:`_sparse_lookup`)."""
-    if psf[0].size > 0:
-        _psf_lookup(idx, psf[0], height, width, psf[1], psf[2], psf[3], psf[4], out)
-    else:
-        _sparse_lookup(q, lam, idx, marks, out)
-
-
-def _bloom_column(col: np.ndarray, full32: np.float32, full_well: float) -> None:
-    """:func:`starnav.sensor.model.bloom` on one column (float32, in place): the same runs and spills, in double precision.
-
-    Over-full means above ``full32`` (the full well in float32, as numpy compares a float32
-    image with it); the spills are computed with the full well ``full_well`` in double.
-    """
-    n = col.size
-    fw = full_well
-    work = col.astype(np.float64)
-    over = np.empty(n, dtype=np.int64)
-    m = 0
-    for i in range(n):
-        if col[i] > full32:
-            over[m] = i
-            m += 1
-    start = 0
-    while start < m:  # each run of over-full pixels, top to bottom
-        stop = start + 1
-        while stop < m and over[stop] == over[stop - 1] + 1:
-            stop += 1
-        a, b = over[start], over[stop - 1]
-        start = stop
-        excess = 0.0
-        for i in range(a, b + 1):
-            excess += work[i] - fw
-            work[i] = fw
-        for side in range(2):
-            step = -1 if side == 0 else 1
-            i = a - 1 if side == 0 else b + 1
-            left = 0.5 * excess
-            while left > 0 and 0 <= i < n:
-                x = work[i]
-                take = min(max(fw - x, 0.0), left)
-                work[i] = x + take
-                left -= take
-                i += step
-    for i in range(n):
-        col[i] = np.float32(work[i])
-
-
 def _stray_row(glow_y: np.float32, grad_y: np.float32, glow_x: np.ndarray, grad_x: np.ndarray, out: np.ndarray) -> None:
     """out[x] = max(glow_y glow_x[x] + grad_x[x] + grad_y, 0), float32 in that order: one row of the stray light's map from its
-    factors (light is not negative: :class:`starnav.sensor.model.SeparableStray`)."""
+    factors (light is not negative: :class:`starnav.sensor.optics.SeparableStray`)."""
     zero = np.float32(0.0)
     for c in range(out.size):
         v = glow_y * glow_x[c]
@@ -653,211 +564,17 @@ def _stray_row(glow_y: np.float32, grad_y: np.float32, glow_x: np.ndarray, grad_
         out[c] = max(v + grad_y, zero)
 
 
-def _stray_at(i: int, width: int, grad_x: np.ndarray, grad_y: np.ndarray, glow_x: np.ndarray, glow_y: np.ndarray) -> np.float32:
-    """The stray light (e-) at flat pixel ``i`` from its factors: max(glow_y glow_x + grad_x + grad_y, 0), float32 in that order (as
-    the map)."""
-    r = i // width
-    c = i - r * width
-    v = glow_y[r] * glow_x[c]
-    v = v + grad_x[c]
-    return max(v + grad_y[r], np.float32(0.0))
-
-
-def _charge(idx: np.ndarray, scene: np.ndarray, bg: np.ndarray, stray: np.ndarray, stray_gain: np.ndarray,
-            factors: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray], cosmic: np.ndarray, read2: np.float32,
-            mean: np.ndarray, var: np.ndarray) -> None:
-    """Mean charge (e-) and its Gaussian variance (with the read noise) of pixels ``idx``: ``charge`` of :func:`starnav.sensor.model.apply_sensor`.
-
-    Background = dark signal ``bg`` (+ stray light x ``stray_gain``, or + stray light, where
-    given: the map ``stray``, or where it is empty the ``factors`` (grad_x, grad_y, glow_x,
-    glow_y; empty: none)); mean = background + ``scene`` (+ ``cosmic``, a map, or empty);
-    variance = background + scene + read^2.
-    """
-    grad_x, grad_y, glow_x, glow_y = factors
-    with_map = stray.size > 0
-    with_light = with_map or glow_x.size > 0
-    width = glow_x.size
-    for j in range(idx.size):
-        i = idx[j]
-        b = bg[i]
-        if with_light:
-            light = stray[i] if with_map else _stray_at(i, width, grad_x, grad_y, glow_x, glow_y)
-            b = light * stray_gain[i] + bg[i] if stray_gain.size > 0 else light + bg[i]
-        m = b + scene[j]
-        if cosmic.size > 0:
-            m = m + cosmic[i]
-        v = b + scene[j]
-        var[j] = v + read2
-        mean[j] = m
-
-
-def _exact_codes(uq: np.ndarray, bg: np.ndarray, stray: np.ndarray, stray_gain: np.ndarray,
-                 factors: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray], q: np.ndarray,
-                 lam: np.ndarray, marks: np.ndarray, psf: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray],
-                 cosmic: np.ndarray, read2: np.float32, full: np.float32,
-                 full_well: float, blooming: bool, height: int, width: int, dead: np.ndarray, raw: np.ndarray, table: np.ndarray,
-                 tail: np.ndarray, tail_values: np.ndarray, inv_gain: np.float32, offset: np.ndarray, adc_max: int,
-                 develop: np.ndarray, stride: int, out: np.ndarray) -> None:
-    """The exact model on the pixels ``uq`` (sorted, distinct) and the columns they bloom: :func:`starnav.sensor.model.apply_sensor`'s.
-
-    Charge = background (dark signal, with the stray light x ``stray_gain`` where given: the
-    map ``stray``, or its ``factors`` where the map is empty, as :func:`_charge`) + the lit
-    pixels' ``lam`` (looked up as :func:`_sparse_lookup`; or where ``psf`` = (image, dys, dxs,
-    kvs, resp) holds an image, its electrons through the optics PSF, :func:`_psf_lookup`, as
-    :func:`_psf_background_codes` coded them) + ``cosmic`` (a map, or empty);
-    variance = background + lam + read^2.  With ``blooming``, every column holding an
-    over-full pixel is bloomed (:func:`_bloom_column`) on a window of its rows around them,
-    grown until the spill stays inside (:func:`starnav.sensor.model.bloom_windows`: the pixels it
-    changes, the same values as the whole column's), else the charge is capped at the full
-    well; dead pixels hold nothing but read noise; then
-    (sqrt(variance) x z + charge) / gain + offset, clipped, through ``develop`` into ``out``
-    (``width``, ``stride`` as :func:`_background_codes`').  z: ``table[raw]``, or the exact
-    draw ``tail_values`` of an outer-bin pixel (``tail``, sorted).  Float32 operation by
-    operation as numpy's path, so the frames are the same.
-    """
-    with_dead = dead.size > 0
-    m = uq.size
-    e = np.empty(m, dtype=np.float32)
-    var = np.empty(m, dtype=np.float32)
-    scene = np.empty(m, dtype=np.float32)
-    _scene_lookup(q, lam, marks, psf, height, width, uq, scene)
-    _charge(uq, scene, bg, stray, stray_gain, factors, cosmic, read2, e, var)
-    any_over = False
-    for j in range(m):
-        if e[j] > full:
-            any_over = True
-    pixels = uq
-    if blooming and any_over:  # each over-full column's window of rows, grown until its spill stays inside (bloom_windows)
-        first = np.full(width, height, dtype=np.int64)
-        last = np.full(width, -1, dtype=np.int64)
-        for j in range(m):
-            if e[j] > full:
-                r = uq[j] // width
-                c = uq[j] - r * width
-                first[c] = min(first[c], r)
-                last[c] = max(last[c], r)
-        cols = np.flatnonzero(last >= 0)
-        nc = cols.size
-        margin = np.full(nc, BLOOM_WINDOW_MARGIN, dtype=np.int64)
-        lo = np.empty(nc, dtype=np.int64)
-        hi = np.empty(nc, dtype=np.int64)
-        done = np.zeros(nc, dtype=np.bool_)
-        win_e = np.empty((nc, height), dtype=np.float32)
-        win_v = np.empty((nc, height), dtype=np.float32)
-        pending = nc
-        while pending:
-            count = 0
-            for j in range(nc):
-                if not done[j]:
-                    lo[j] = max(first[cols[j]] - margin[j], 0)
-                    hi[j] = min(last[cols[j]] + 1 + margin[j], height)
-                    count += hi[j] - lo[j]
-            idx = np.empty(count, dtype=np.int64)
-            k = 0
-            for j in range(nc):
-                if not done[j]:
-                    for r in range(lo[j], hi[j]):
-                        idx[k] = r * width + cols[j]
-                        k += 1
-            order = np.argsort(idx)  # the look-up takes sorted pixels
-            sorted_scene = np.empty(count, dtype=np.float32)
-            _scene_lookup(q, lam, marks, psf, height, width, idx[order], sorted_scene)
-            scene_w = np.empty(count, dtype=np.float32)
-            scene_w[order] = sorted_scene
-            be = np.empty(count, dtype=np.float32)
-            bv = np.empty(count, dtype=np.float32)
-            _charge(idx, scene_w, bg, stray, stray_gain, factors, cosmic, read2, be, bv)
-            k = 0
-            for j in range(nc):
-                if done[j]:
-                    continue
-                n_rows = hi[j] - lo[j]
-                column = be[k:k + n_rows].copy()
-                _bloom_column(column, full, full_well)
-                if ((lo[j] == 0 or np.float64(column[0]) < full_well)
-                        and (hi[j] == height or np.float64(column[n_rows - 1]) < full_well)):
-                    win_e[j, :n_rows] = column
-                    win_v[j, :n_rows] = bv[k:k + n_rows]
-                    done[j] = True
-                    pending -= 1
-                else:
-                    margin[j] *= 4
-                k += n_rows
-        slot = np.full(width, -1, dtype=np.int64)
-        total = 0
-        for j in range(nc):
-            slot[cols[j]] = j
-            total += hi[j] - lo[j]
-        inside = np.zeros(m, dtype=np.bool_)
-        for j in range(m):
-            r = uq[j] // width
-            s = slot[uq[j] - r * width]
-            if s >= 0 and lo[s] <= r < hi[s]:
-                inside[j] = True
-            else:
-                total += 1
-        pixels = np.empty(total, dtype=np.int64)
-        e2 = np.empty(total, dtype=np.float32)
-        var2 = np.empty(total, dtype=np.float32)
-        k = 0
-        for j in range(m):  # the exact pixels outside the windows (none of them over-full), then the windows' rows
-            if not inside[j]:
-                pixels[k] = uq[j]
-                e2[k] = e[j]
-                var2[k] = var[j]
-                k += 1
-        for j in range(nc):
-            for r in range(lo[j], hi[j]):
-                pixels[k] = r * width + cols[j]
-                e2[k] = win_e[j, r - lo[j]]
-                var2[k] = win_v[j, r - lo[j]]
-                k += 1
-        e, var = e2, var2
-    else:
-        for j in range(m):
-            e[j] = min(e[j], full)
-    top = np.float32(adc_max)
-    zero = np.float32(0.0)
-    pad = stride - width
-    for j in range(pixels.size):
-        i = pixels[j]
-        ej = e[j]
-        vj = var[j]
-        if with_dead and dead[i]:
-            ej = zero
-            vj = read2
-        bin_ = raw[i]
-        if bin_ == 0 or bin_ == 65535:
-            z = tail_values[np.searchsorted(tail, i)]
-        else:
-            z = table[bin_]
-        x = np.float32(np.sqrt(vj))
-        x = x * z
-        x = x + ej
-        x = x * inv_gain
-        x = x + offset[i]
-        x = min(max(x, zero), top)
-        out[i + (i // width + 1) * pad if pad else i] = develop[np.uint64(np.int64(x))]
-
-
 _HELPERS = (
     "_stray_row",
     "_scatter_image",
     "_clear_image",
-    "_psf_lookup",
-    "_scene_lookup",
     "_scene_adu",
     "_code_row",
-    "_stray_at",
     "_outer_bins_row",
     "_stray_pixel",
-    "_sparse_lookup",
-    "_bloom_column",
-    "_charge",
 )
 _KERNELS = {
     "splitmix_words": _splitmix_words,
-    "exact_codes": _exact_codes,
     "background_codes": _background_codes,
     "scene_codes": _scene_codes,
     "lit_electrons": _lit_electrons,
@@ -868,4 +585,5 @@ _KERNELS = {
     "stray_background_codes": _stray_background_codes,
 }
 kernel = KernelSet(globals(), _HELPERS, _KERNELS)
-"""The compiled kernel of a name (only when :func:`starnav.jit.enabled`): a key of ``_KERNELS``, or a helper's name without its underscore."""
+"""The compiled kernel of a name (only when :func:`starnav.jit.enabled`): a key of ``_KERNELS``, or a helper's name without its
+underscore."""

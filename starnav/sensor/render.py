@@ -36,17 +36,17 @@ from typing import Any
 
 import numpy as np
 
-from starnav.errors import ConfigError
 from starnav.config import GenConfig
+from starnav.errors import ConfigError
 from starnav.io.imaging import LUMA
 from starnav.render.engines import InMemoryRenderer
-from starnav.sensor.calibration import effective_psf_sigma, centroid_crb_px
+from starnav.sensor.calibration import centroid_crb_px, effective_psf_sigma
 from starnav.sensor.model import BUILTIN, Sensor, load_sensor
 from starnav.sensor.optics import stray_factors, stray_factors_for, vignetting_for, vignetting_map
 from starnav.sensor.pipeline import apply_sensor
 from starnav.sensor.randomize import Randomization, draw_sensor, load_randomization
-from starnav.sensor.rng import fixed_patterns, frame_rng, MISSING_STREAM
-from starnav.sensor.sparse import SparseImage, NO_PIXELS, PixelValues, apply_pixel_changes
+from starnav.sensor.rng import MISSING_STREAM, fixed_patterns, frame_rng
+from starnav.sensor.sparse import NO_PIXELS, PixelValues, SparseImage, apply_pixel_changes
 
 NOISY_DEFLATE = "huffman"
 """The deflate strategy of sensor frames (:func:`starnav.io.png.deflate`): noise in every pixel leaves no runs to match."""

@@ -7,7 +7,8 @@ import numpy as np
 from starnav.io.deflate import huffman_zlib
 from starnav.jit import enabled
 from starnav.sensor.kernels import kernel
-from starnav.sensor.model import clamped_normal_table, normal_table
+from starnav.sensor.kernels_exact import kernel as exact_kernel
+from starnav.sensor.rng import clamped_normal_table, normal_table
 
 
 def warm() -> bool:
@@ -47,12 +48,12 @@ def warm() -> bool:
     kernel("clear_image")(q, q, q, np.zeros(8, dtype=np.float32))
     kernel("splitmix_words")(np.uint64(1), np.empty(2, dtype=np.uint64))
     for develop in (np.zeros(65536, dtype=np.uint8), np.arange(65536, dtype=np.uint16)):
-        kernel("exact_codes")(q, maps, maps[:0], maps[:0], (maps[:0],) * 4, q, maps[:2], np.zeros(1, dtype=np.uint64),
-                              (maps[:0], taps, taps, maps[:0], maps[:0]), maps[:0],
-                              np.float32(1.0), np.float32(10.0), 10.0, True, 2, 4, np.zeros(0, dtype=np.bool_), raw, table,
-                              np.zeros(0, dtype=np.int64), maps[:0], np.float32(1.0), maps, 255, develop, 5,
-                              np.zeros(10, dtype=develop.dtype))
-    kernel("sparse_lookup")(q, maps[:2], q, np.zeros(1, dtype=np.uint64), np.empty(2, dtype=np.float32))
+        exact_kernel("exact_codes")(q, maps, maps[:0], maps[:0], (maps[:0],) * 4, q, maps[:2], np.zeros(1, dtype=np.uint64),
+                                    (maps[:0], taps, taps, maps[:0], maps[:0]), maps[:0],
+                                    np.float32(1.0), np.float32(10.0), 10.0, True, 2, 4, np.zeros(0, dtype=np.bool_), raw, table,
+                                    np.zeros(0, dtype=np.int64), maps[:0], np.float32(1.0), maps, 255, develop, 5,
+                                    np.zeros(10, dtype=develop.dtype))
+    exact_kernel("sparse_lookup")(q, maps[:2], q, np.zeros(1, dtype=np.uint64), np.empty(2, dtype=np.float32))
     huffman_zlib(b"warm")
     return True
 
