@@ -13,7 +13,8 @@ what its frames need: the ideal run RGB, the sensor runs one luminance plane (mo
 Every run() includes its own setup (catalogue, renderer); the sensor's per-process caches
 (fixed patterns, background maps, the normal table) are warm after the first repeat.
 ``--kernels on,off`` times the sensor frames with the compiled kernels (``starnav.sensor.kernels``, numba;
-the README install's) and with numpy's passes, in the same repeats.  ``--deflate`` names the PNG deflate backends to time (``starnav.io.png.set_deflate``; default
+the README install's) and with numpy's passes, in the same repeats.  ``--deflate`` names the PNG deflate
+backends to time (``starnav.io.png.set_deflate``; default
 ``auto``, the fastest installed: isal with the README's install), each with its own ideal
 baseline, all interleaved in the same repeats (the last column: each repeat's run over that
 repeat's baseline run, paired, its median and quartiles over the repeats); ``--strategies rle,huffman`` times each sensor's

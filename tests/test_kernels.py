@@ -322,7 +322,8 @@ def test_background_pass_codes_the_lit_pixels_as_the_scene_pass():
     lam = (rng.exponential(800, q.size) * (rng.random(q.size) < 0.9)).astype(np.float32)
     factors = SeparableStray.of(rng.random(w) * 900, rng.random(h) * 700, rng.random(w) * 3e4, np.exp(-rng.random(h)))
     z = table[raw]
-    for develop, stride, top in ((np.arange(65536, dtype=np.uint16), w, 4095), ((np.arange(65536) // 7 % 256).astype(np.uint8), w + 1, 65535)):
+    for develop, stride, top in ((np.arange(65536, dtype=np.uint16), w, 4095),
+                                 ((np.arange(65536) // 7 % 256).astype(np.uint8), w + 1, 65535)):
         for stray_adu in (None, np.zeros(0, np.float32), (rng.random(n) * 0.5).astype(np.float32)):
             got, want = (np.zeros(h * stride, develop.dtype) for _ in range(2))
             tails = [np.empty(TAIL_SLOTS, np.int64) for _ in range(2)]
@@ -442,7 +443,8 @@ def test_psf_in_the_background_pass_codes_as_the_sparse_convolution_and_its_pass
 
 def test_compiled_stray_light_maps_are_numpys():
     """The stray light's separable map (square and not) and the frame's background maps with it (kernels.stray_background;
-    the background pass from the factors, kernels.stray_background_codes) are numpy's bit for bit; frames with stray light are compared whole in test_compiled_frames_equal_numpy_frames."""
+    the background pass from the factors, kernels.stray_background_codes) are numpy's bit for bit; frames with stray light
+    are compared whole in test_compiled_frames_equal_numpy_frames."""
     from starnav.sensor.optics import _separable_stray
 
     rng = np.random.default_rng(5)
@@ -497,7 +499,8 @@ def test_compiled_stray_light_maps_are_numpys():
         finally:
             jit.set_enabled(None)
         assert np.array_equal(light, factors.dense().reshape(-1)) and np.array_equal(factors.at(np.arange(h * w)), light)
-        assert np.array_equal(got, want) and count == count0 and np.array_equal(tail[:min(count, TAIL_SLOTS)], tail0[:min(count, TAIL_SLOTS)])
+        kept = min(count, TAIL_SLOTS)
+        assert np.array_equal(got, want) and count == count0 and np.array_equal(tail[:kept], tail0[:kept])
         adu = np.clip(sd * table[raw] + mean, 0, 65535).astype(np.int64)  # numpy's arithmetic, written out
         assert np.array_equal(got[:, 1:].reshape(-1), develop[adu]) and count == np.count_nonzero((raw == 0) | (raw == 65535))
 

@@ -151,7 +151,8 @@ def test_shards_and_offsets_render_the_same_frames(tmp_path, rig_file):
     for cam in ("wide", "twin", "tall"):
         whole = (tmp_path / "all" / "images" / f"0000002_{cam}.png").read_bytes()
         assert whole == (tmp_path / "late" / "images" / f"0000002_{cam}.png").read_bytes()
-    assert (tmp_path / "all" / "images" / "0000001_wide.png").read_bytes() != (tmp_path / "all" / "images" / "0000002_wide.png").read_bytes()
+    images = tmp_path / "all" / "images"
+    assert (images / "0000001_wide.png").read_bytes() != (images / "0000002_wide.png").read_bytes()
     manifest = json.loads((tmp_path / "late" / "shards" / "0000002.json").read_text())
     assert manifest["config"]["sensor"] == "cheap"
 
@@ -271,7 +272,8 @@ def test_solve_a_rig_sensor_dataset_near_its_bound(tmp_path, rig_file):
     sig = star_sigma_for(config, sky)
     rows = [general_observability(sky, pose_of(config, i), config, 0.05, sig) for i in range(4)]
     bound = math.sqrt(sum(np.mean([r["crb_attitude_arcsec"][k] ** 2 for r in rows]) for k in range(3)))
-    assert 0 < summary["attitude_rmse_arcsec"] < 3.0 * bound, (summary["attitude_rmse_arcsec"], bound)  # measured 2.1x (crowded 0.25 deg px)
+    # measured 2.1x (crowded 0.25 deg px)
+    assert 0 < summary["attitude_rmse_arcsec"] < 3.0 * bound, (summary["attitude_rmse_arcsec"], bound)
 
 
 def test_raw_frames_of_a_rig_solve_too(tmp_path, rig_file):

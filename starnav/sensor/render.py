@@ -307,7 +307,8 @@ def _encode_table(adc_max: int, depth: int) -> np.ndarray:
 
 
 def develop_table(sensor: Sensor, config: GenConfig) -> np.ndarray | None:
-    """The 8-bit sRGB table of :func:`encode_frame` when an 8-bit developed PNG is all a frame is written as (no --raw, --png16 or EXR), else None."""
+    """The 8-bit sRGB table of :func:`encode_frame` when an 8-bit developed PNG is all a frame is written as
+    (no --raw, --png16 or EXR), else None."""
     if config.raw or config.png16 or config.exr:
         return None
     return _encode_table(sensor.adc_max, 8)
@@ -536,5 +537,4 @@ def star_sigma_for(config: GenConfig, sky: Any) -> np.ndarray | None:
                      None, config)
 
 
-__all__ = ["BUILTIN", "check_config", "detect_for_config", "maybe_list_sensors", "render_pair_with_sensor",
-           "sensor_active", "sensor_manifest", "star_sigma_for", "write_sidecar"]
+__all__ = ["BUILTIN", "render_pair_with_sensor", "sensor_active", "sensor_manifest", "star_sigma_for", "write_sidecar"]
