@@ -22,6 +22,7 @@ from starnav.parallel import fork_map, shared
 from starnav.plan import RunPlan, plan_run
 from starnav.probe.poses import Pose, pose_of
 from starnav.render.engines import Renderer
+from starnav.sky.bodies import sun_in_view
 from starnav.version import __version__
 
 
@@ -101,7 +102,8 @@ def run(config: GenConfig, log=print) -> dict[str, Any]:
             f"{done_before} done before, {len(todo)} to render into {config.out}")
     last_report = time.perf_counter()
     for k, (pose, seconds) in enumerate(_rendered(config, renderer, writer, todo, plan.sensor_active), 1):
-        writer.commit(pose, seconds)
+        sun_flags = sun_in_view(config, pose, plan.rig.cameras) if plan.bodies else None  # the labels' sun_in_view_*
+        writer.commit(pose, seconds, sun_flags)
         if not config.quiet and (time.perf_counter() - last_report > 5.0 or k == len(todo)):
             log(f"  {k}/{len(todo)} pairs, {writer.render_seconds / k:.4f} s/pair of render time")
             last_report = time.perf_counter()

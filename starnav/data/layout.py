@@ -21,7 +21,7 @@ import json
 import os
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 from starnav.config import GenConfig
 from starnav.errors import DatasetError
@@ -217,17 +217,21 @@ class ShardWriter:
             for stale in (self.out / sub).glob(f".{name.stem}.tmp*"):
                 stale.unlink(missing_ok=True)
 
-    def commit(self, pose: Pose, render_seconds: float = 0.0) -> None:
-        """Record a finished sample (its images already in place) and rewrite the CSV atomically."""
+    def commit(self, pose: Pose, render_seconds: float = 0.0, sun_in_view: Sequence[bool] | None = None) -> None:
+        """Record a finished sample (its images already in place) and rewrite the CSV atomically.
+
+        ``sun_in_view``: one flag per camera, in the rig's order (labels ``sun_in_view_<camera>``),
+        given when the dataset draws the solar-system bodies.
+        """
         for cam in self.cameras:
             for ext in self._exts():
                 if not self.image_path(pose.index, cam, ext).exists():
                     raise DatasetError(f"{self.image_path(pose.index, cam, ext)}: missing after render")
         row = label_row(pose, self.columns)
-        if self.config.bodies != "none":  # the Sun flags need the rig and the ephemeris
-            from starnav.sky.bodies import sun_in_view
-
-            for cam, flag in zip(self.rig.names, sun_in_view(self.config, pose, self.rig.cameras)):
+        if (self.config.bodies != "none") != (sun_in_view is not None):
+            raise ValueError(f"sample {pose.index}: the Sun flags go with --bodies, and only with it")
+        if sun_in_view is not None:
+            for cam, flag in zip(self.cameras, sun_in_view, strict=True):
                 row[SUN_PREFIX + cam] = int(flag)
         self._add_row(pose.index, row)
         self.render_seconds += render_seconds
