@@ -22,6 +22,7 @@ import numpy as np
 from starnav.config import GenConfig
 from starnav.errors import ConfigError
 from starnav.geometry.frames import CAMERAS, UNITS_KM, project
+from starnav.geometry.rigs import Rig, load_rig
 from starnav.probe.poses import Pose, pose_of
 from starnav.sky.stars import Sky
 
@@ -96,7 +97,7 @@ VELOCITY_STEP_KMS = 0.5
 
 
 def general_observability(sky: Sky, pose: Pose, config: GenConfig, sigma_px: float,
-                          star_sigma: np.ndarray | None = None) -> dict[str, Any]:
+                          star_sigma: np.ndarray | None = None, rig: Rig | None = None) -> dict[str, Any]:
     """The bound for the full pose of any rig: position (x, z, y), attitude (rotations about b1, b2, b3) and velocity.
 
     Velocity enters through stellar aberration, so it is part of the model only when the
@@ -105,11 +106,12 @@ def general_observability(sky: Sky, pose: Pose, config: GenConfig, sigma_px: flo
     and km/s.  ``star_sigma``: optional per-catalogue-star centroid sigma in px (a sensor's,
     :func:`starnav.sensor.render.star_sigma_for`: each camera's own PSF and vignetting at the
     star's pixel); it replaces ``sigma_px`` for the stars (inf: not detected, no information).
+    ``rig``: the configuration's rig, built once by the caller (default: built here).
     """
     from starnav.geometry.frames import aberrate, apparent_directions, rotation_vector_matrix
-    from starnav.geometry.rigs import load_rig
 
-    rig = load_rig(config.rig, config.resolution, config.fov_deg)
+    if rig is None:
+        rig = load_rig(config.rig, config.resolution, config.fov_deg)
     with_velocity = bool(config.aberration and pose.velocity is not None)
     v0 = pose.velocity_kms if with_velocity else None
     r0, p0 = pose.attitude, pose.position
@@ -205,7 +207,8 @@ def observability(sky: Sky, config: GenConfig, sigma_px: float = 0.05, poses: in
                   star_sigma: np.ndarray | None = None) -> dict[str, Any]:
     """Means over ``poses`` sampled poses of every figure in FIGURES, with the configuration."""
     drawn = [pose_of(config, i) for i in range(poses)]
-    general = [general_observability(sky, pose, config, sigma_px, star_sigma) for pose in drawn]
+    rig = load_rig(config.rig, config.resolution, config.fov_deg)
+    general = [general_observability(sky, pose, config, sigma_px, star_sigma, rig=rig) for pose in drawn]
     seed_like = config.seed_geometry
     result: dict[str, Any] = {}
     if seed_like:  # the seed's (x, z, yaw) figures

@@ -239,7 +239,7 @@ def bound_for(config: GenConfig, solver: PoseSolver, samples: list[Sample], sigm
     from starnav.probe.poses import Pose
 
     if not solver.yaw_only or solver.rig.name != "seed":
-        rows = [general_observability(solver.sky, _pose(s), config, sigma_px) for s in samples[:poses]]
+        rows = [general_observability(solver.sky, _pose(s), config, sigma_px, rig=solver.rig) for s in samples[:poses]]
         rms = lambda k: float(np.sqrt(np.mean([r[k] ** 2 for r in rows])))  # noqa: E731
         att = [float(np.sqrt(np.mean([r["crb_attitude_arcsec"][k] ** 2 for r in rows]))) for k in range(3)]
         return {"crb_x_km": rms("crb_x_km"), "crb_z_km": rms("crb_z_km"), "crb_y_km": rms("crb_y_km"),
@@ -288,7 +288,7 @@ def body_position_figures(config: GenConfig, solver: PoseSolver, samples: list[S
     }
     if bound and fitted and math.isfinite(sigma_px):
         crb = np.array([math.hypot(g["crb_x_km"], g["crb_z_km"]) for g in
-                        (general_observability(solver.sky, _pose(s), config, sigma_px) for s in fitted)])
+                        (general_observability(solver.sky, _pose(s), config, sigma_px, rig=solver.rig) for s in fitted)])
         out.update(position_fitted_crb_rms_km=float(np.sqrt(np.mean(crb**2))), position_fitted_crb_median_km=float(np.median(crb)),
                    position_error_over_bound_median=float(np.median(err / crb)),
                    position_within_2x_bound=float(np.mean(err <= 2.0 * crb)))
