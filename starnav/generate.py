@@ -70,7 +70,7 @@ def run(config: GenConfig, log=print) -> dict[str, Any]:
     """Generate one shard; returns its manifest.  Raises ConfigError/DatasetError/CatalogError.
 
     The config is resolved once into a :class:`starnav.plan.RunPlan` (rig, sky, bodies,
-    epochs, sensor) whose pieces the renderer and the shard writer share.
+    whether the sensor model runs) whose pieces the renderer and the shard writer share.
     """
     t0 = time.perf_counter()
     plan = plan_run(config)
