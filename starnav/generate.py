@@ -95,11 +95,22 @@ def run(config: GenConfig, log=print) -> dict[str, Any]:
 
         run_info["solar_system"] = manifest_entry(config)
     writer = ShardWriter(config, run_info, rig=plan.rig)
-    todo = writer.open()
+    todo = writer.open()  # holds the shard's lock until close() (or release() below)
+    try:
+        return _write_shard(config, plan, renderer, writer, todo, log)
+    finally:
+        writer.release()
+
+
+def _write_shard(config: GenConfig, plan: RunPlan, renderer: Renderer, writer: ShardWriter, todo: list[int], log) -> dict[str, Any]:
+    """Render the shard's missing samples into an opened writer, then close it; returns the manifest."""
+    sky = plan.sky
     done_before = config.n - len(todo)
     if not config.quiet:
         log(f"{renderer.name}: {len(sky)} stars, shard {config.offset}..{config.offset + config.n - 1}, "
             f"{done_before} done before, {len(todo)} to render into {config.out}")
+        for index, problem in sorted(writer.repairs.items())[:10]:
+            log(f"  re-rendering sample {index}: {problem}")
     last_report = time.perf_counter()
     for k, (pose, seconds) in enumerate(_rendered(config, renderer, writer, todo, plan.sensor_active), 1):
         sun_flags = sun_in_view(config, pose, plan.rig.cameras) if plan.bodies else None  # the labels' sun_in_view_*
@@ -112,7 +123,8 @@ def run(config: GenConfig, log=print) -> dict[str, Any]:
 
         write_sidecar(config)  # labels/sensor_{offset:07d}.csv: the drawn sensor parameters
     manifest = writer.close()
-    log(f"wrote {config.n} pairs ({writer.rendered} rendered now) to {config.out} [{manifest['status']}]")
+    repaired = f", {len(writer.repairs)} of them broken before" if writer.repairs else ""
+    log(f"wrote {config.n} pairs ({writer.rendered} rendered now{repaired}) to {config.out} [{manifest['status']}]")
     return manifest
 
 

@@ -42,6 +42,8 @@ def validate(c: GenConfig) -> None:
         raise ConfigError(f"--n must be a positive integer, got {c.n}")
     if not isinstance(c.offset, int) or c.offset < 0:
         raise ConfigError(f"--offset must be >= 0, got {c.offset}")
+    if not str(c.out).strip():
+        raise ConfigError("--out is empty: name the dataset folder (e.g. --out data; --out . for this folder)")
     if c.engine not in ENGINES:
         raise ConfigError(f"--engine: unknown engine {c.engine!r}; choose from {', '.join(ENGINES)}")
     if c.frame not in ("ecliptic", "equatorial"):

@@ -21,8 +21,8 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 
 STARNAV_LAYERS: tuple[tuple[str, ...], ...] = (
-    # settings as data, errors, the numba switch, the fork pool, one-line click errors
-    ("version", "errors", "config", "machine", "jit", "parallel", "oneline"),
+    # settings as data, errors, the numba switch, the fork pool, one-line click errors, the label column names
+    ("version", "errors", "config", "machine", "jit", "parallel", "oneline", "columns"),
     ("geometry",),  # frames, camera models, rigs
     ("io",),  # PNG, deflate, EXR, atomic writes
     ("sky",),  # stars, ephemeris, solar-system body physics

@@ -277,6 +277,7 @@ def read_labels(data_dir: Path | str, split: str = "all", fractions: Sequence[fl
     """
     import pandas as pd
 
+    from starnav.columns import SPLIT_COLUMN
     from starnav.data.split import split_of
 
     samples = _checked_samples(data_dir)
@@ -294,11 +295,11 @@ def read_labels(data_dir: Path | str, split: str = "all", fractions: Sequence[fl
             columns[cam] = [str(s.image_paths[cam]) for s in samples]
     else:
         columns.update(top=[str(s.top) for s in samples], bottom=[str(s.bottom) for s in samples])
-    columns["split"] = [split_of(s.index, tuple(fractions)) for s in samples]
+    columns[SPLIT_COLUMN] = [split_of(s.index, tuple(fractions)) for s in samples]
     df = pd.DataFrame(columns)
     if split != "all":
         _check_split(split)
-        df = df[df["split"] == split].reset_index(drop=True)
+        df = df[df[SPLIT_COLUMN] == split].reset_index(drop=True)
     return df
 
 

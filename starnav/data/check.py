@@ -233,7 +233,7 @@ def check_dataset(root: Path | str, input_kind: str = "png", decode: bool = True
     except Exception as exc:  # ConfigError (a rig file that moved or changed)
         raise DatasetError(f"{root / ref_name}: the manifest's rig cannot be loaded ({exc})") from None
     sizes = {c.name: (c.width, c.height) for c in rig.cameras}
-    bits = 16 if config.get("png16") else 8
+    bits = 16 if config.get("png16") or config.get("raw") else 8  # --raw writes uint16 ADU
 
     rows: list[tuple[dict[str, Any], str, int]] = []  # (parsed row, where, offset)
     bad: set[str] = set()  # 'where' keys of bad rows

@@ -9,8 +9,11 @@ Layout of a dataset folder ``DIR``::
 Every file is written to a temporary name in the same folder and renamed into
 place, so a reader never sees half a file.  A shard's CSV is rewritten (atomically)
 at most every CSV_FLUSH_SECONDS and at the end; a sample counts as done only when its row is in the
-CSV and both images exist, so rerunning an interrupted shard redoes only the
-unfinished samples and never duplicates a row.  Pure python: Blender imports it.
+CSV with finite numbers and its images pass a cheap check (header, size, the file's end), so
+rerunning an interrupted or damaged shard redoes only the unfinished or broken samples and never
+duplicates a row.  A run holds its shard's OS lock (``DIR/shards/.{offset:07d}.lock``) from
+:meth:`ShardWriter.open` to :meth:`ShardWriter.close`: a second run of the same shard is refused
+before it touches the first one's files.  Pure python: Blender imports it.
 """
 
 from __future__ import annotations
@@ -18,22 +21,37 @@ from __future__ import annotations
 import csv
 import io
 import json
+import math
 import os
 import time
 from pathlib import Path
 from typing import Any, Sequence
 
+# The column names live in starnav.columns (one list, read by the rig loader too); imported here by the layout's users.
+from starnav.columns import EPOCH_COLUMN, GENERAL_POSE_COLUMNS, LABEL_COLUMNS, SUN_PREFIX, VELOCITY_COLUMNS, YAW_COLUMNS, reserved_column
 from starnav.config import GenConfig
 from starnav.errors import DatasetError
 from starnav.geometry.rigs import Rig, load_rig
 from starnav.io.atomic import write_text_atomic
+from starnav.io.lock import FileLock
+from starnav.io.verify import exr_complete, png_complete
 from starnav.probe.poses import Pose
 
-LABEL_COLUMNS = ("index", "x", "z", "y", "yaw_deg", "theta", "top", "bottom")
 FORMAT_VERSION = 1
 IMAGES_DIR, LABELS_DIR, SHARDS_DIR = "images", "labels", "shards"
 CSV_FLUSH_SECONDS = 0.5
 """A shard's CSV is rewritten at most this often (and at the end): a kill loses at most this much work."""
+
+
+FOLDER_LOCK = ".starnav.lock"
+"""The dataset folder's lock file: held by a run while it checks the folder and registers its shard."""
+FOLDER_LOCK_WAIT_S = 60.0
+"""How long a run waits for the folder's lock (others hold it only while opening their shard)."""
+
+
+def shard_lock_path(out: Path, offset: int) -> Path:
+    """The lock file a run holds while it writes the shard starting at ``offset``."""
+    return Path(out) / SHARDS_DIR / f".{offset:07d}.lock"
 
 
 def image_relpath(index: int, camera: str, ext: str = "png") -> str:
@@ -49,14 +67,6 @@ def labels_path(out: Path, offset: int) -> Path:
 def manifest_path(out: Path, offset: int) -> Path:
     """The JSON manifest of the shard starting at ``offset``."""
     return Path(out) / SHARDS_DIR / f"{offset:07d}.json"
-
-
-GENERAL_POSE_COLUMNS = ("index", "x", "z", "y", "qw", "qx", "qy", "qz")
-YAW_COLUMNS = ("yaw_deg", "theta")
-VELOCITY_COLUMNS = ("vx", "vy", "vz")
-EPOCH_COLUMN = "epoch_tdb"
-SUN_PREFIX = "sun_in_view_"
-"""``sun_in_view_<camera>``: 1 when the camera's boresight is within --sun-exclusion of the Sun's limb, else 0."""
 
 
 def label_columns(config: GenConfig, cameras: tuple[str, ...] = ("top", "bottom")) -> tuple[str, ...]:
@@ -95,7 +105,7 @@ def label_row(pose: Pose, columns: tuple[str, ...] = LABEL_COLUMNS) -> dict[str,
     if EPOCH_COLUMN in columns:
         row[EPOCH_COLUMN] = pose.epoch_tdb
     for cam in columns[columns.index("qz") + 1:]:
-        if cam not in YAW_COLUMNS + VELOCITY_COLUMNS + (EPOCH_COLUMN,) and not cam.startswith(SUN_PREFIX):
+        if not reserved_column(cam):
             row[cam] = image_relpath(pose.index, cam)
     return row
 
@@ -115,8 +125,7 @@ def label_cameras(header: tuple[str, ...]) -> tuple[str, ...]:
     """The camera (image) columns of a label header of either form."""
     if header == LABEL_COLUMNS:
         return ("top", "bottom")
-    return tuple(c for c in header[len(GENERAL_POSE_COLUMNS):]
-                 if c not in YAW_COLUMNS + VELOCITY_COLUMNS + (EPOCH_COLUMN,) and not c.startswith(SUN_PREFIX))
+    return tuple(c for c in header[len(GENERAL_POSE_COLUMNS):] if not reserved_column(c))
 
 
 def read_manifests(out: Path) -> dict[int, dict[str, Any]]:
@@ -139,6 +148,14 @@ def config_differences(a: dict[str, Any], b: dict[str, Any]) -> list[str]:
     return [f"{k}: {a.get(k)!r} != {b.get(k)!r}" for k in keys if a.get(k) != b.get(k)]
 
 
+def _acquire(lock: FileLock, wait_s: float = 0.0) -> bool:
+    """Take a dataset lock; DatasetError (one line) if its file cannot be opened."""
+    try:
+        return lock.acquire(wait_s)
+    except OSError as exc:
+        raise DatasetError(f"{lock.path}: cannot open the lock file ({exc.strerror})") from None
+
+
 class ShardWriter:
     """Writes one shard (indices offset .. offset + n - 1) into a dataset folder, resumably."""
 
@@ -159,6 +176,9 @@ class ShardWriter:
         self.render_seconds = 0.0
         self.rendered = 0
         self._last_csv_write = float("-inf")
+        self.repairs: dict[int, str] = {}
+        """Samples found broken by :meth:`open` (index: what was wrong), re-rendered by this run."""
+        self._lock = FileLock(shard_lock_path(self.out, self.config.offset))
 
     @property
     def indices(self) -> range:
@@ -173,7 +193,16 @@ class ShardWriter:
         return ["png", "exr"] if self.config.exr else ["png"]
 
     def open(self) -> list[int]:
-        """Create folders, refuse a conflicting dataset, load finished rows; return indices still to render."""
+        """Lock the shard, refuse a conflicting dataset, keep the sound finished rows; return the indices still to render.
+
+        The shard's lock (:func:`shard_lock_path`) is held until :meth:`close` or :meth:`release`: a second
+        run of the same shard is refused, naming the folder, before it touches anything.  The checks
+        against the other shards' manifests run under the folder's lock (:data:`FOLDER_LOCK`, held for
+        this call only), so shards started together see each other.  Only then are this shard's stale
+        temporaries removed.  A finished sample is kept only when its label row is sound (finite numbers,
+        its own image paths) and its images pass :func:`starnav.io.verify.png_complete` /
+        :func:`~starnav.io.verify.exr_complete`; the others are re-rendered (:attr:`repairs` says why).
+        """
         try:
             for sub in (IMAGES_DIR, LABELS_DIR, SHARDS_DIR):
                 (self.out / sub).mkdir(parents=True, exist_ok=True)
@@ -181,9 +210,31 @@ class ShardWriter:
             raise DatasetError(f"{self.out}: cannot create the dataset folder ({exc.strerror})") from exc
         if not os.access(self.out / IMAGES_DIR, os.W_OK):
             raise DatasetError(f"{self.out}: the dataset folder is not writable")
-        self._remove_stale_temporaries()
-        mine = self.config.identity()
         lo, hi = self.indices.start, self.indices.stop
+        folder = FileLock(self.out / FOLDER_LOCK)
+        try:
+            if not _acquire(folder, FOLDER_LOCK_WAIT_S):
+                raise DatasetError(f"{self.out}: another run has held the folder's lock {FOLDER_LOCK} for {FOLDER_LOCK_WAIT_S:g} s; "
+                                   "is a run stuck while opening its shard?")
+            if not _acquire(self._lock):
+                raise DatasetError(f"{self.out}: shard {lo}..{hi - 1} is being written by another run (it holds "
+                                   f"{shard_lock_path(self.out, self.config.offset)}); wait for it to end, "
+                                   "or give another --out or --offset")
+            try:
+                self._check_other_shards(lo, hi)
+                self._remove_stale_temporaries()
+                self._load_sound_rows(lo, hi)
+                self._write_manifest(status="running")
+            except BaseException:
+                self._lock.release()
+                raise
+        finally:
+            folder.release()
+        return [i for i in self.indices if i not in self.rows]
+
+    def _check_other_shards(self, lo: int, hi: int) -> None:
+        """DatasetError if a manifest in the folder has another configuration or a shard overlapping this one."""
+        mine = self.config.identity()
         for offset, manifest in read_manifests(self.out).items():
             diffs = config_differences(manifest.get("config", {}), mine)
             if diffs:
@@ -196,17 +247,68 @@ class ShardWriter:
                     raise DatasetError(
                         f"{manifest_path(self.out, offset)}: shard {o_lo}..{o_hi - 1} overlaps this shard {lo}..{hi - 1}"
                     )
+
+    def _load_sound_rows(self, lo: int, hi: int) -> None:
+        """Keep the CSV's rows whose labels and images are sound; note the others in :attr:`repairs`."""
         csv_path = labels_path(self.out, self.config.offset)
-        if csv_path.exists():
-            for row in read_label_rows(csv_path):
+        if not csv_path.exists():
+            return
+        for row in read_label_rows(csv_path):
+            try:
                 idx = int(row["index"])
-                if lo <= idx < hi and all(self.image_path(idx, cam, ext).exists() for cam in self.cameras for ext in self._exts()):
-                    self._add_row(idx, row)
-        self._write_manifest(status="running")
-        return [i for i in self.indices if i not in self.rows]
+            except (TypeError, ValueError):
+                continue  # not a row of this shard's; the rewrite drops it
+            if not lo <= idx < hi:
+                continue
+            problem = self._row_problem(idx, row) or self._image_problem(idx)
+            if problem:
+                self.repairs[idx] = problem
+                self.rows.pop(idx, None)
+                self._lines.pop(idx, None)
+            elif idx not in self.repairs:
+                self._add_row(idx, row)
+
+    def _row_problem(self, index: int, row: dict[str, str]) -> str | None:
+        """What is wrong with a label row of this shard, or None (every number finite, the image paths its own)."""
+        if tuple(row) != self.columns:
+            return f"label row has the columns {','.join(map(str, row))}, not {','.join(self.columns)}"
+        for key, value in row.items():
+            if key == "index":
+                continue
+            if key in self.cameras:
+                if value != image_relpath(index, key):
+                    return f"label {key}={value!r} is not {image_relpath(index, key)}"
+            elif key.startswith(SUN_PREFIX):
+                if value not in ("0", "1"):
+                    return f"label {key}={value!r} is not 0 or 1"
+            elif key == EPOCH_COLUMN:
+                if not value:
+                    return f"label {key} is empty"
+            else:
+                try:
+                    number = float(value)
+                except (TypeError, ValueError):
+                    return f"label {key}={value!r} is not a number"
+                if not math.isfinite(number):
+                    return f"label {key}={value} is not finite"
+        return None
+
+    def _image_problem(self, index: int) -> str | None:
+        """What is wrong with a sample's images (cheap: sizes, headers, the files' ends), or None."""
+        depth = 16 if (self.config.png16 or self.config.raw) else 8
+        for cam in self.rig.cameras:
+            for ext in self._exts():
+                path = self.image_path(index, cam.name, ext)
+                if ext == "png":
+                    problem = png_complete(path, cam.width, cam.height, depth)
+                else:
+                    problem = exr_complete(path, cam.width, cam.height)
+                if problem:
+                    return f"{path.name}: {problem}"
+        return None
 
     def _remove_stale_temporaries(self) -> None:
-        """Delete temporary files an interrupted run of this shard left behind."""
+        """Delete temporary files an interrupted run of this shard left behind (only the shard's lock holder calls it)."""
         with os.scandir(self.out / IMAGES_DIR) as entries:
             for entry in entries:
                 name = entry.name
@@ -216,6 +318,10 @@ class ShardWriter:
                           (SHARDS_DIR, manifest_path(self.out, self.config.offset))):
             for stale in (self.out / sub).glob(f".{name.stem}.tmp*"):
                 stale.unlink(missing_ok=True)
+
+    def release(self) -> None:
+        """Drop the shard's lock (:meth:`close` does it too); safe to call more than once."""
+        self._lock.release()
 
     def commit(self, pose: Pose, render_seconds: float = 0.0, sun_in_view: Sequence[bool] | None = None) -> None:
         """Record a finished sample (its images already in place) and rewrite the CSV atomically.
@@ -255,8 +361,11 @@ class ShardWriter:
 
     def close(self) -> dict[str, Any]:
         """Mark the shard complete in its manifest and return the manifest."""
-        self._write_csv()
-        return self._write_manifest(status="complete" if len(self.rows) == self.config.n else "partial")
+        try:
+            self._write_csv()
+            return self._write_manifest(status="complete" if len(self.rows) == self.config.n else "partial")
+        finally:
+            self.release()
 
     def _write_manifest(self, status: str) -> dict[str, Any]:
         manifest = {
@@ -269,6 +378,7 @@ class ShardWriter:
                 **self.run_info,
                 "device": self.config.device,
                 "rendered_this_run": self.rendered,
+                "repaired_this_run": len(self.repairs),
                 "render_seconds_this_run": round(self.render_seconds, 4),
                 "seconds_per_pair": round(self.render_seconds / self.rendered, 5) if self.rendered else None,
                 "wall_seconds_this_run": round(time.time() - self.started, 3),

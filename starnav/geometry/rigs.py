@@ -43,12 +43,12 @@ from typing import Any
 
 import numpy as np
 
+from starnav.columns import reserved_column
 from starnav.errors import ConfigError
 from starnav.geometry.frames import SEED_MOUNTS, CameraModel, mount_from
 
 BUILTIN_RIGS = ("seed", "tracker3", "ecliptic4", "ecliptic6")
 _NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_-]{0,31}$")
-_RESERVED = {"index", "x", "z", "y", "qw", "qx", "qy", "qz", "yaw_deg", "theta", "vx", "vy", "vz"}
 _REQUIRED = ("name", "forward", "up", "width", "height", "hfov_deg")
 _OPTIONAL = ("vfov_deg", "psf_sigma", "k1", "k2", "p1", "p2")
 
@@ -134,8 +134,11 @@ def camera_from_table(path: str, k: int, table: dict[str, Any], default_psf: flo
         if key not in table:
             raise ConfigError(f"{path}: {where}: missing field {key}")
     name = table["name"]
-    if not isinstance(name, str) or not _NAME.match(name) or name in _RESERVED:
+    if not isinstance(name, str) or not _NAME.match(name):
         raise ConfigError(f"{path}: {where}: field name {name!r} must be letters, digits, _ or - (not a label column)")
+    if reserved_column(name):
+        raise ConfigError(f"{path}: {where}: field name {name!r} is a label column (the labels hold a column per camera); "
+                          f"rename the camera")
     where = f"camera {k} ({name})"
     width = int(_number(path, where, "width", table["width"], integer=True))
     height = int(_number(path, where, "height", table["height"], integer=True))

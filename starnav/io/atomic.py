@@ -30,6 +30,25 @@ def atomic_file(final: Path) -> Iterator[Path]:
             tmp.unlink()
 
 
+def check_writable(final: Path, option: str = "") -> None:
+    """DatasetError naming ``final`` (and the option that gave it) unless a file can be written there now.
+
+    Writes and removes the temporary sibling :func:`write_text_atomic` would use, so a command can
+    refuse an unwritable output before its work, not after it.
+    """
+    final = Path(final)
+    where = f"{option} {final}" if option else str(final)
+    if final.is_dir():
+        raise DatasetError(f"{where}: is a folder, not a file name")
+    tmp = temp_path(final)
+    try:
+        with open(tmp, "x", encoding="utf-8"):
+            pass
+    except OSError as exc:
+        raise DatasetError(f"{where}: cannot write there ({exc.strerror})") from None
+    tmp.unlink(missing_ok=True)
+
+
 def write_text_atomic(final: Path, text: str) -> None:
     """Write a whole text file atomically."""
     with atomic_file(final) as tmp:

@@ -32,7 +32,7 @@ from starnav.data.check import Sample, check_dataset
 from starnav.data.split import SPLITS, assign, parse_fractions
 from starnav.errors import ConfigError, DatasetError
 from starnav.geometry.frames import UNITS_KM
-from starnav.io.atomic import write_text_atomic
+from starnav.io.atomic import check_writable, write_text_atomic
 from starnav.parallel import fork_map, shared
 from starnav.solve.solver import PoseSolver, SolveResult, load_linear
 
@@ -393,7 +393,11 @@ def run(options: SolveOptions | Mapping[str, Any], log=print) -> dict[str, Any]:
         raise ConfigError(f"--bound-poses must be >= 1, got {o.bound_poses}")
     fractions = parse_fractions(o.fractions)
     prior_sigma = parse_prior_sigma(o.prior_sigma)
+    out = o.out or root / f"solve_{o.split}.csv"
+    json_path = o.json_path or root / f"solve_{o.split}.json"
     check = check_dataset(root, decode=False)
+    check_writable(Path(out), "--out" if o.out else "")  # before the solve, not after it
+    check_writable(Path(json_path), "--json" if o.json_path else "")
     if check.problems:
         log(f"note: {check.bad_rows} of {check.total_rows} label rows skipped (missing files or bad labels; see starnav data check)")
     config, solver = solver_for(check.config, root)
@@ -421,8 +425,6 @@ def run(options: SolveOptions | Mapping[str, Any], log=print) -> dict[str, Any]:
     results = solve_samples(solver, samples, priors, o.workers, None if o.quiet else log,
                             None if prior_name == "none" else prior_sigma)
     wall = time.perf_counter() - t0
-    out = o.out or root / f"solve_{o.split}.csv"
-    json_path = o.json_path or root / f"solve_{o.split}.json"
     header = ["index", *results[samples[0].index].row(solver.cameras).keys()]
     lines = [",".join(header)]
     for s in samples:
