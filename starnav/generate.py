@@ -94,7 +94,7 @@ def run(config: GenConfig, log=print) -> dict[str, Any]:
         from starnav.sky.bodies import manifest_entry
 
         run_info["solar_system"] = manifest_entry(config)
-    writer = ShardWriter(config, run_info, rig=plan.rig)
+    writer = ShardWriter(config, run_info, rig=plan.rig, inputs=plan.inputs)
     todo = writer.open()  # holds the shard's lock until close() (or release() below)
     try:
         return _write_shard(config, plan, renderer, writer, todo, log)

@@ -215,3 +215,69 @@ def test_a_raw_dataset_passes_the_check_and_resumes_without_re_rendering(tmp_pat
     assert generate(args) == 0
     assert "(0 rendered now)" in capsys.readouterr().out
     assert_sound(out, 2)
+
+
+# --- 2. input files identified by content -------------------------------------------------------------
+
+
+def _rig_file(path: Path, hfov: float = 40.0) -> Path:
+    path.write_text(RIG.format(name="b").replace("hfov_deg = 40.0", f"hfov_deg = {hfov}"))
+    return path
+
+
+def _error_lines(err: str) -> list[str]:
+    return [line for line in err.splitlines() if not line.startswith("warning:")]
+
+
+def test_the_same_rig_under_a_relative_an_absolute_path_or_a_copy_is_one_input(tmp_path: Path, monkeypatch, capsys) -> None:
+    monkeypatch.chdir(tmp_path)
+    _rig_file(tmp_path / "rig.toml")
+    (tmp_path / "copies").mkdir()
+    (tmp_path / "copies" / "same.toml").write_bytes((tmp_path / "rig.toml").read_bytes())
+    base = ["--n", "2", "--resolution", "32", "--out", "d", "--quiet"]
+    for offset, rig in (("0", "rig.toml"), ("2", str(tmp_path / "rig.toml")), ("4", "copies/same.toml")):
+        assert generate(base + ["--offset", offset, "--rig", rig]) == 0, capsys.readouterr().err
+    assert_sound(tmp_path / "d", 6)
+
+
+def _sensor_case(tmp_path: Path, edit: bool) -> tuple[list[str], Path]:
+    path = tmp_path / "sensor.toml"
+    path.write_text(f'base = "startracker"\nread_noise_e = {300.0 if edit else 30.0}\n')
+    return ["--sensor", str(path)], path
+
+
+def _randomize_case(tmp_path: Path, edit: bool) -> tuple[list[str], Path]:
+    path = tmp_path / "rand.toml"
+    path.write_text(f"read_noise_e = {{uniform = [1.0, {300.0 if edit else 30.0}]}}\n")
+    return ["--sensor", "startracker", "--randomize", str(path)], path
+
+
+def _catalog_case(tmp_path: Path, edit: bool) -> tuple[list[str], Path]:
+    from catalogs.loader import DEFAULT_TABLE
+
+    path = tmp_path / "stars.csv"
+    lines = DEFAULT_TABLE.read_text().splitlines(keepends=True)
+    path.write_text("".join(lines[: len(lines) // 2] if edit else lines))  # the issue's catalogue cut to half
+    return ["--catalog", str(path)], path
+
+
+def _rig_case(tmp_path: Path, edit: bool) -> tuple[list[str], Path]:
+    path = _rig_file(tmp_path / "rig.toml", 30.0 if edit else 60.0)  # the issue's 60 -> 30 deg
+    return ["--rig", str(path)], path
+
+
+@pytest.mark.parametrize("field, case", [("rig", _rig_case), ("sensor", _sensor_case), ("randomize", _randomize_case),
+                                         ("catalog", _catalog_case)])
+def test_an_input_file_edited_between_shards_is_refused_and_data_check_notices(tmp_path: Path, capsys, field: str, case) -> None:
+    out = tmp_path / "d"
+    base = ["--n", "2", "--resolution", "32", "--out", str(out), "--quiet"]
+    args, path = case(tmp_path, edit=False)
+    assert generate(base + args) == 0, capsys.readouterr().err
+    args, path = case(tmp_path, edit=True)
+    capsys.readouterr()
+    assert generate(base + args + ["--offset", "2"]) == 2
+    err = _error_lines(capsys.readouterr().err)
+    assert len(err) == 1 and f"{field} file {path} changed since shard 0 was written (sha256 " in err[0], err
+    assert not (out / "labels" / "0000002.csv").exists()
+    check = starnav("data", "check", str(out))
+    assert check.returncode != 0 and f"{path}: {field} file changed since shard 0 was written" in check.stdout, check.stdout

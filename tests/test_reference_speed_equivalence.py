@@ -281,9 +281,9 @@ def test_label_csv_keeps_its_format_across_commits_and_resume(tmp_path: Path) ->
     """The writer caches each row's CSV line; the file must read exactly as a DictWriter of all rows."""
     config = resolve({"n": 6, "out": str(tmp_path), "resolution": 16})
 
-    def fake_images(writer: ShardWriter, index: int) -> None:
+    def fake_images(writer: ShardWriter, index: int) -> None:  # whole PNGs of the shard's size: a resume checks headers
         for cam in ("top", "bottom"):
-            writer.image_path(index, cam).write_bytes(b"png")
+            pngio.write_png(writer.image_path(index, cam), np.zeros((16, 16, 3), dtype=np.uint8))
 
     writer = ShardWriter(config, {})
     assert writer.open() == list(range(6))

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from starnav.data.inputs import changed_on_disk, content_differences
 from starnav.data.layout import LABELS_DIR, SHARDS_DIR, config_differences, label_cameras, read_label_rows
 from starnav.errors import DatasetError
 from starnav.io.png import png_header, png_integrity
@@ -81,6 +82,8 @@ class DatasetCheck:
     problems: list[Problem] = field(default_factory=list)
     bad_rows: int = 0
     total_rows: int = 0
+    changed_inputs: list[str] = field(default_factory=list)
+    """One line per input file (rig, sensor, randomisation, catalogue) whose content changed since a shard recorded it."""
 
     @property
     def ok(self) -> bool:
@@ -179,6 +182,12 @@ def _read_manifests(root: Path, problems: list[Problem]) -> dict[int, dict[str, 
     return found
 
 
+def _inputs(manifest: dict[str, Any]) -> dict[str, Any]:
+    """A manifest's input-file records (:mod:`starnav.data.inputs`); empty for older manifests."""
+    inputs = manifest.get("inputs")
+    return inputs if isinstance(inputs, dict) else {}
+
+
 def reference_config(manifests: dict[int, dict[str, Any]]) -> tuple[int, dict[str, Any]]:
     """The config most samples were made with (ties: lowest offset), and its shard offset."""
     offset = max(sorted(manifests), key=lambda o: int(manifests[o].get("n", 0)))
@@ -190,7 +199,8 @@ def check_dataset(root: Path | str, input_kind: str = "png", decode: bool = True
 
     Checks: label CSV headers and values (NaN, out of the sampler's range, theta
     inconsistent with yaw, index outside its shard), duplicate indices, shard
-    manifests with different configs, and for every row both images: present,
+    manifests with different configs or input files of other content, input files
+    changed on disk since (:func:`starnav.data.inputs.changed_on_disk`), and for every row both images: present,
     readable, the manifest's resolution and bit depth, complete and decodable.
     """
     root = Path(root)
@@ -212,13 +222,19 @@ def check_dataset(root: Path | str, input_kind: str = "png", decode: bool = True
         raise DatasetError(f"{root / SHARDS_DIR}: no readable shard manifest; the image size and label ranges are unknown")
     ref_offset, config = reference_config(manifests)
     ref_name = f"{SHARDS_DIR}/{ref_offset:07d}.json"
+    ref_inputs = _inputs(manifests[ref_offset])
     bad_offsets: set[int] = set()
     for offset, manifest in sorted(manifests.items()):
-        diffs = config_differences(manifest["config"], config)
+        changed, by_content = content_differences(config, ref_inputs, manifest["config"], _inputs(manifest), ref_name)
+        diffs = changed + config_differences(manifest["config"], config, ignore=by_content)
         if diffs:
             bad_offsets.add(offset)
             problems.append(Problem(str(root / SHARDS_DIR / f"{offset:07d}.json"),
                                     f"config differs from {ref_name} ({'; '.join(diffs[:4])})"))
+    changed_inputs: list[str] = []  # the files solve and the trainer read: the reference shard's
+    for path, message in changed_on_disk(ref_inputs, f"shard {ref_offset}"):
+        changed_inputs.append(f"{path}: {message}")
+        problems.append(Problem(path, message))
     if input_kind == "exr" and not config.get("exr"):
         raise DatasetError(f"--input exr: {root / ref_name} says the dataset was generated without --exr")
     try:
@@ -229,7 +245,9 @@ def check_dataset(root: Path | str, input_kind: str = "png", decode: bool = True
     try:
         from starnav.geometry.rigs import load_rig
 
-        rig = load_rig(str(config.get("rig", "seed")), resolution, float(config.get("fov_deg", 60.0)))
+        rig_record = ref_inputs.get("rig") or {}
+        rig_spec = rig_record["path"] if Path(rig_record.get("path") or "").is_file() else str(config.get("rig", "seed"))
+        rig = load_rig(rig_spec, resolution, float(config.get("fov_deg", 60.0)))
     except Exception as exc:  # ConfigError (a rig file that moved or changed)
         raise DatasetError(f"{root / ref_name}: the manifest's rig cannot be loaded ({exc})") from None
     sizes = {c.name: (c.width, c.height) for c in rig.cameras}
@@ -345,7 +363,7 @@ def check_dataset(root: Path | str, input_kind: str = "png", decode: bool = True
     samples.sort(key=lambda s: s.index)
     bad_rows = total - len(samples)
     return DatasetCheck(root=root, config=config, manifests=manifests, samples=samples, problems=problems,
-                        bad_rows=bad_rows, total_rows=total)
+                        bad_rows=bad_rows, total_rows=total, changed_inputs=changed_inputs)
 
 
 def _sample(p: dict[str, Any], where: str) -> Sample:

@@ -30,6 +30,7 @@ from typing import Any, Sequence
 # The column names live in starnav.columns (one list, read by the rig loader too); imported here by the layout's users.
 from starnav.columns import EPOCH_COLUMN, GENERAL_POSE_COLUMNS, LABEL_COLUMNS, SUN_PREFIX, VELOCITY_COLUMNS, YAW_COLUMNS, reserved_column
 from starnav.config import GenConfig
+from starnav.data.inputs import content_differences
 from starnav.errors import DatasetError
 from starnav.geometry.rigs import Rig, load_rig
 from starnav.io.atomic import write_text_atomic
@@ -142,9 +143,9 @@ def read_manifests(out: Path) -> dict[int, dict[str, Any]]:
     return found
 
 
-def config_differences(a: dict[str, Any], b: dict[str, Any]) -> list[str]:
-    """Human-readable 'key: a != b' items where two identity configs differ."""
-    keys = sorted(set(a) | set(b))
+def config_differences(a: dict[str, Any], b: dict[str, Any], ignore: set[str] | frozenset[str] = frozenset()) -> list[str]:
+    """Human-readable 'key: a != b' items where two identity configs differ (``ignore``: fields compared elsewhere)."""
+    keys = sorted((set(a) | set(b)) - set(ignore))
     return [f"{k}: {a.get(k)!r} != {b.get(k)!r}" for k in keys if a.get(k) != b.get(k)]
 
 
@@ -159,8 +160,12 @@ def _acquire(lock: FileLock, wait_s: float = 0.0) -> bool:
 class ShardWriter:
     """Writes one shard (indices offset .. offset + n - 1) into a dataset folder, resumably."""
 
-    def __init__(self, config: GenConfig, run_info: dict[str, Any], rig: Rig | None = None):
+    def __init__(self, config: GenConfig, run_info: dict[str, Any], rig: Rig | None = None,
+                 inputs: dict[str, dict[str, str]] | None = None):
+        """``inputs``: the content records of the files the config names (:func:`starnav.data.inputs.input_records`);
+        shards are compared by them instead of by path."""
         self.config = config
+        self.inputs = dict(inputs or {})
         self.out = Path(config.out)
         self.run_info = dict(run_info)
         self.rig = load_rig(config.rig, config.resolution, config.fov_deg) if rig is None else rig
@@ -236,7 +241,11 @@ class ShardWriter:
         """DatasetError if a manifest in the folder has another configuration or a shard overlapping this one."""
         mine = self.config.identity()
         for offset, manifest in read_manifests(self.out).items():
-            diffs = config_differences(manifest.get("config", {}), mine)
+            changed, by_content = content_differences(manifest.get("config", {}), manifest.get("inputs") or {}, mine, self.inputs,
+                                                      f"shard {offset}")
+            if changed:
+                raise DatasetError(f"{manifest_path(self.out, offset)}: {changed[0]}")
+            diffs = config_differences(manifest.get("config", {}), mine, ignore=by_content)
             if diffs:
                 raise DatasetError(
                     f"{manifest_path(self.out, offset)}: this folder holds a dataset with another configuration ({'; '.join(diffs[:3])})"
@@ -374,6 +383,7 @@ class ShardWriter:
             "offset": self.config.offset,
             "n": self.config.n,
             "config": self.config.identity(),
+            **({"inputs": self.inputs} if self.inputs else {}),
             "run": {
                 **self.run_info,
                 "device": self.config.device,

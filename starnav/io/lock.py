@@ -59,4 +59,7 @@ class FileLock:
             os.close(fd)
 
     def __del__(self) -> None:  # a writer dropped without close() still frees its lock
-        self.release()
+        try:
+            self.release()
+        except Exception:  # noqa: BLE001  interpreter shutdown: the OS frees it anyway
+            pass

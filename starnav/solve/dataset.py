@@ -396,6 +396,8 @@ def run(options: SolveOptions | Mapping[str, Any], log=print) -> dict[str, Any]:
     out = o.out or root / f"solve_{o.split}.csv"
     json_path = o.json_path or root / f"solve_{o.split}.json"
     check = check_dataset(root, decode=False)
+    if check.changed_inputs:  # the solver would read the edited rig, sensor or catalogue, not the one the images show
+        raise DatasetError(check.changed_inputs[0])
     check_writable(Path(out), "--out" if o.out else "")  # before the solve, not after it
     check_writable(Path(json_path), "--json" if o.json_path else "")
     if check.problems:
