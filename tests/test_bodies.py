@@ -307,10 +307,13 @@ def test_default_and_seed_identities_do_not_change():
 
 
 @pytest.mark.parametrize("argv, words", [
-    (["--bodies", "all", "--epoch", "1850-01-01"], "outside the DE421 kernel's span"),
+    (["--bodies", "all", "--epoch", "1850-01-01"], "--epoch: 1850-01-01T00:00:00 is outside the valid range 1899-07-30 .. 2053-10-08"),
+    # DE421's first day: a body seen at that epoch is evaluated at the epoch less its light time, before the kernel starts
+    (["--bodies", "planets", "--epoch", "1899-07-29"], "--epoch: 1899-07-29T00:00:00 is outside the valid range 1899-07-30 .. 2053-10-08"),
+    (["--bodies", "planets", "--epoch-range", "1899-07-29T12:00", "1900-01-01"], "--epoch-range: 1899-07-29T12:00:00 is outside"),
     (["--bodies", "planets", "--epoch", "next tuesday"], "is not an ISO 8601 date"),
     (["--bodies", "planets", "--epoch", "2030-02-30"], "is not a valid date"),
-    (["--epoch-range", "2030-01-01", "2060-01-01"], "outside the DE421 kernel's span"),
+    (["--epoch-range", "2030-01-01", "2060-01-01"], "--epoch-range: 2060-01-01T00:00:00 is outside the valid range"),
     (["--bodies", "all"], "need a time"),
     (["--preset", "solar", "--sun-exclusion", "-3"], "--sun-exclusion"),
 ])

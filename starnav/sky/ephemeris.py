@@ -28,6 +28,9 @@ J2000_JD = 2451545.0
 UNIX_EPOCH_JD = 2440587.5
 """Julian date of 1970-01-01T00:00:00."""
 KERNEL_NAME = "de421.bsp"
+LIGHT_TIME_MARGIN_DAYS = 1.0
+"""Days kept clear of each end of the kernel's span: a body is evaluated at the epoch less its light time to the probe
+(Neptune: about 4 h from the inner solar system; a day covers a probe up to about 170 AU from it)."""
 
 NAIF = {"sun": 10, "mercury": 199, "venus": 299, "earth": 399, "moon": 301, "mars": 499,
         "jupiter": 5, "saturn": 6, "uranus": 7, "neptune": 8}
@@ -102,11 +105,18 @@ class Ephemeris:
         """The kernel's span as ISO 8601 dates (TDB)."""
         return format_epoch(self.start_jd)[:10], format_epoch(self.end_jd)[:10]
 
+    def valid_span_jd(self) -> tuple[float, float]:
+        """The epochs (TDB Julian dates) a sample may have: the kernel's span less :data:`LIGHT_TIME_MARGIN_DAYS` at each end."""
+        return self.start_jd + LIGHT_TIME_MARGIN_DAYS, self.end_jd - LIGHT_TIME_MARGIN_DAYS
+
     def check(self, jd_tdb: float, option: str = "--epoch") -> None:
-        """ConfigError (one line) when an epoch lies outside the kernel's span."""
-        if not (self.start_jd <= jd_tdb <= self.end_jd - 1.0):  # a day's margin for light time
+        """ConfigError (one line, naming ``option`` and the valid range) when an epoch lies outside :meth:`valid_span_jd`."""
+        lo_jd, hi_jd = self.valid_span_jd()
+        if not (lo_jd <= jd_tdb <= hi_jd):
             lo, hi = self.span()
-            raise ConfigError(f"{option}: {format_epoch(jd_tdb)[:19]} is outside the DE421 kernel's span {lo} .. {hi}")
+            raise ConfigError(f"{option}: {format_epoch(jd_tdb)[:19]} is outside the valid range {format_epoch(lo_jd)[:10]} .. "
+                              f"{format_epoch(hi_jd)[:10]} (DE421 covers {lo} .. {hi}, less {LIGHT_TIME_MARGIN_DAYS:g} day "
+                              f"at each end for light time)")
 
     def _chain(self, naif: int, jd: np.ndarray) -> np.ndarray:
         """Barycentric ICRF position in km of one NAIF body at Julian dates (TDB), shape (3, n)."""
