@@ -106,9 +106,13 @@ class Sensor:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()}
 
 
+EXPOSURE_MAX_S = 3600.0
+"""The longest exposure a sensor file may give: the model is a snapshot from one pose (a fixed pointing or a constant
+rate, no tracking); a star camera's frame lasts milliseconds to seconds, and an hour is beyond any of them."""
+
 # (lower bound, lower inclusive, upper bound) of each numeric parameter; None = unbounded
 _BOUNDS: dict[str, tuple[float | None, bool, float | None]] = {
-    "exposure_s": (0.0, False, None), "aperture_mm": (0.0, False, None), "transmission": (0.0, False, 1.0),
+    "exposure_s": (0.0, False, EXPOSURE_MAX_S), "aperture_mm": (0.0, False, None), "transmission": (0.0, False, 1.0),
     "qe": (0.0, False, 1.0), "zero_point_photons": (0.0, False, None), "band_A": (0.0, False, None),
     "pixel_um": (0.0, False, None), "gain_e_per_adu": (0.0, False, None), "bits": (1, True, 16),
     "bias_adu": (0.0, True, None), "read_noise_e": (0.0, True, None), "dark_e_s": (0.0, True, None),
@@ -172,6 +176,44 @@ def _check_value(key: str, value: Any, where: str) -> Any:
     return value
 
 
+COSMIC_COVER_MAX = 1.0
+"""The most cosmic-ray track pixels a frame may expect per pixel: hits per pixel (``cosmic_rate_cm2_s`` x ``exposure_s``
+x the pixel's area) times the mean track length (``cosmic_length_px``, at least 1).  Above 1 the tracks would cover the
+whole frame (no star would survive), and drawing them is unbounded work (one track at a time: 1e9 /cm^2/s ran for minutes
+on a 64 px pair).  Galactic cosmic rays give ~1e-6 (``startracker``); a solar particle event ~1e-2."""
+
+LIMIT_KEYS = ("cosmic_rate_cm2_s", "exposure_s", "pixel_um", "cosmic_length_px", "dark_e_s", "full_well_e", "bias_adu",
+              "gain_e_per_adu", "bits")
+"""The keys :func:`physical_problem` reads."""
+
+
+def physical_problem(s: Sensor) -> str | None:
+    """Why every frame of sensor ``s`` would be meaningless (or unbounded work), naming its keys; None when none.
+
+    Refused: cosmic-ray tracks covering the frame more than :data:`COSMIC_COVER_MAX` times; a dark current that alone
+    fills every pixel (``dark_e_s`` x ``exposure_s`` at or above the full well, or above the ADC's top code); a bias at
+    or above the top code.  Either way every pixel would saturate and no star could be seen.
+    """
+    if s.ideal:
+        return None
+    hits = s.cosmic_rate_cm2_s * s.exposure_s * (s.pixel_um * 1e-4) ** 2
+    cover = hits * max(1.0, s.cosmic_length_px)
+    if cover > COSMIC_COVER_MAX:
+        return (f"cosmic_rate_cm2_s = {s.cosmic_rate_cm2_s:g} over exposure_s = {s.exposure_s:g} on {s.pixel_um:g} um pixels is "
+                f"{hits:.3g} hits a pixel per frame: tracks of {s.cosmic_length_px:g} px would cover the frame {cover:.3g} times "
+                f"(at most {COSMIC_COVER_MAX:g}; galactic cosmic rays: ~5 /cm^2/s)")
+    if s.bias_adu >= s.adc_max:
+        return f"bias_adu = {s.bias_adu:g} is at or above the ADC's top code {s.adc_max} ({s.bits} bits): every pixel would saturate"
+    adc_e = (s.adc_max - s.bias_adu) * s.gain_e_per_adu
+    top, what = (s.full_well_e, f"full_well_e = {s.full_well_e:g} e-") if s.full_well_e <= adc_e else (
+        adc_e, f"the ADC's top code at {adc_e:g} e-")
+    dark = s.dark_e_s * s.exposure_s
+    if dark >= top:
+        return (f"dark_e_s = {s.dark_e_s:g} over exposure_s = {s.exposure_s:g} is {dark:.3g} e- a pixel, at or above {what}: "
+                f"the dark current alone would saturate every pixel (at most {top / max(s.dark_e_s, 1e-300):.3g} s)")
+    return None
+
+
 def make_sensor(values: dict[str, Any], where: str = "sensor", base: Sensor | None = None) -> Sensor:
     """A validated Sensor from ``values`` over ``base`` (default: the plain defaults); ConfigError naming a bad key."""
     checked = {k: _check_value(k, v, where) for k, v in values.items()}
@@ -222,12 +264,27 @@ def list_sensors() -> list[str]:
 _FILE_CACHE: dict[str, Sensor] = {}
 
 
+def read_toml(path: Path, where: str) -> dict[str, Any]:
+    """The table of a TOML file; ConfigError starting with ``where`` when it is missing, not a file, not UTF-8 text or not TOML."""
+    try:
+        if path.exists() and not path.is_file():
+            raise ConfigError(f"{where}: not a file")
+        return tomllib.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ConfigError(f"{where}: cannot read ({exc.strerror})") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{where}: not a TOML text file (byte {exc.start} is not UTF-8)") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{where}: not valid TOML ({exc})") from None
+
+
 def load_sensor(spec: str) -> Sensor:
     """The sensor named ``spec`` (built-in) or read from a TOML file; ConfigError in one line.
 
     A file may set ``base = "NAME"`` (a built-in to start from, default the plain
     defaults) and any Sensor key.  Unknown keys, negative noise, ``bits`` outside 1-16
-    or an exposure <= 0 are refused, naming the key.
+    or an exposure <= 0 are refused, naming the key, and so are frames that
+    :func:`physical_problem` finds meaningless.
     """
     if spec in BUILTIN:
         return BUILTIN[spec]
@@ -236,17 +293,15 @@ def load_sensor(spec: str) -> Sensor:
     path = Path(spec)
     if path.suffix.lower() != ".toml" and not path.exists():
         raise ConfigError(f"--sensor: {spec!r} is neither a built-in sensor ({', '.join(BUILTIN)}) nor a .toml file")
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise ConfigError(f"--sensor {spec}: cannot read ({exc.strerror})") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"--sensor {spec}: not valid TOML ({exc})") from None
+    data = read_toml(path, f"--sensor {spec}")
     base_name = data.pop("base", None)
-    if base_name is not None and base_name not in BUILTIN:
+    if base_name is not None and (not isinstance(base_name, str) or base_name not in BUILTIN):
         raise ConfigError(f"--sensor {spec}: key 'base': {base_name!r} is not a built-in sensor ({', '.join(BUILTIN)})")
     base = BUILTIN[base_name] if base_name else Sensor()
     data.setdefault("name", path.stem)
     sensor = make_sensor(data, f"--sensor {spec}", dataclasses.replace(base, ideal=False))
+    problem = physical_problem(sensor)
+    if problem:
+        raise ConfigError(f"--sensor {spec}: {problem}")
     _FILE_CACHE[spec] = sensor
     return sensor

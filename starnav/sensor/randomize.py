@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from starnav.errors import ConfigError
-from starnav.sensor.model import _BOUNDS, _FIELDS, _INT_KEYS, Sensor, _check_value
+from starnav.sensor.model import _BOUNDS, _FIELDS, _INT_KEYS, LIMIT_KEYS, Sensor, _check_value, physical_problem, read_toml
 from starnav.sensor.rng import RANDOM_STREAM
 
 DISTRIBUTIONS = ("uniform", "loguniform", "normal", "choice")
@@ -36,12 +36,7 @@ def load_randomization(path: str, base: Sensor) -> Randomization:
     Every key must be a Sensor key, every end of a range a valid value of it; ConfigError in one line.
     """
     where = f"--randomize {path}"
-    try:
-        data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise ConfigError(f"{where}: cannot read ({exc.strerror})") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{where}: not valid TOML ({exc})") from None
+    data = read_toml(Path(path), where)
     ranges: dict[str, tuple[str, tuple[Any, ...]]] = {}
     for key, spec in data.items():
         if key not in _FIELDS or key in ("name", "description", "source", "ideal"):
@@ -69,7 +64,36 @@ def load_randomization(path: str, base: Sensor) -> Randomization:
             elif args[1] < 0:
                 raise ConfigError(f"{where}: key {key!r}: normal sd must be >= 0")
         ranges[key] = (kind, tuple(args))
+    _check_extremes(base, ranges, where)
     return Randomization(path=str(path), ranges=ranges)
+
+
+NORMAL_REACH_SD = 6.0
+"""How far out a normal distribution's draws are checked against :func:`physical_problem` when the file is read (a draw
+beyond is refused when drawn, a chance below 1e-8 a sample)."""
+
+
+def _check_extremes(base: Sensor, ranges: dict[str, tuple[str, tuple[Any, ...]]], where: str) -> None:
+    """ConfigError when some draw of the ranges could give a sensor :func:`physical_problem` refuses.
+
+    The limits are monotonic in each key, so checking every corner of the ranges of the keys they read covers each draw.
+    """
+    ends: dict[str, list[float]] = {}
+    for key, (kind, args) in ranges.items():
+        if key not in LIMIT_KEYS:
+            continue
+        if kind == "choice":
+            values = [float(v) for v in args]
+        elif kind == "normal":
+            values = [_clip_to_bounds(key, args[0] + sign * NORMAL_REACH_SD * args[1]) for sign in (-1.0, 1.0)]
+        else:
+            values = [float(args[0]), float(args[1])]
+        ends[key] = sorted({int(round(v)) if key in _INT_KEYS else v for v in (min(values), max(values))})
+    keys = sorted(ends)
+    for corner in itertools.product(*(ends[k] for k in keys)):
+        problem = physical_problem(dataclasses.replace(base, **dict(zip(keys, corner))))
+        if problem:
+            raise ConfigError(f"{where}: a draw could reach {problem}")
 
 
 def _clip_to_bounds(key: str, value: float) -> float:
@@ -100,5 +124,10 @@ def draw_sensor(base: Sensor, randomization: Randomization | None, seed: int, in
         if key in _INT_KEYS and not isinstance(value, (list, tuple)):
             value = int(round(value))
         drawn[key] = value
-    checked = {k: _check_value(k, v, f"--randomize {randomization.path}") for k, v in drawn.items()}
-    return dataclasses.replace(base, **checked), drawn
+    where = f"--randomize {randomization.path}"
+    checked = {k: _check_value(k, v, where) for k, v in drawn.items()}
+    sensor = dataclasses.replace(base, **checked)
+    problem = physical_problem(sensor)
+    if problem:
+        raise ConfigError(f"{where}: sample {index} drew {problem}")
+    return sensor, drawn
