@@ -134,6 +134,10 @@ def main(argv: Sequence[str] | None = None, prog: str = "starnav gen", default_e
     except (UsageError, ConfigError, DatasetError, CatalogError) as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
         return USAGE_ERROR
+    except MemoryError:
+        print(f"{prog}: error: out of memory while rendering (see starnav.options.check_image_memory): "
+              f"lower --resolution or --workers", file=sys.stderr)
+        return USAGE_ERROR
     except KeyboardInterrupt:
         print(f"{prog}: interrupted; rerun the same command to resume", file=sys.stderr)
         return 130

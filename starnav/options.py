@@ -106,12 +106,57 @@ def _validate_probe(c: GenConfig) -> None:
         raise ConfigError(f"--radius {c.radius} must exceed the probe's reach: the probe would leave the star sphere")
     if c.aberration and c.velocity == "none" and c.preset not in ("physical", "solar"):
         raise ConfigError("--aberration needs a velocity (--velocity orbital or uniform:KMS)")
-    load_rig(c.rig, c.resolution, c.fov_deg)  # raises ConfigError naming the rig file and field
+    rig = load_rig(c.rig, c.resolution, c.fov_deg)  # raises ConfigError naming the rig file and field
+    check_image_memory(c, rig)
     if c.bodies != "none" or c.epoch is not None or c.epoch_range is not None:
         check_bodies(c)
     if (c.sensor != "ideal" or c.randomize is not None or c.raw) and c.rig != "seed" and c.engine != "reference":
         raise ConfigError(f"--sensor {c.sensor}: the sensor model takes --rig {c.rig} with --engine reference only for now "
                           f"(the Blender engines' sensor path is wired for the seed rig)")
+
+
+IMAGE_BYTES_PER_PIXEL = {"reference": 6, "cycles": 96, "eevee": 192}
+"""Peak memory of rendering a pair, in bytes per pixel of its largest camera, by engine (measured peaks, rounded up:
+``docs/guides/generate.md``); ``--png16`` adds :data:`PNG16_BYTES_PER_PIXEL`, ``--exr`` :data:`EXR_BYTES_PER_PIXEL`, the
+sensor model :data:`SENSOR_BYTES_PER_PIXEL`, and each ``--workers`` process its own image."""
+PNG16_BYTES_PER_PIXEL, EXR_BYTES_PER_PIXEL, SENSOR_BYTES_PER_PIXEL = 4, 56, 160
+PROCESS_BYTES = {"reference": 512 << 20, "cycles": 1 << 30, "eevee": 1 << 30}
+"""What a run holds besides its images (the interpreter, the catalogue, compiled kernels, Blender)."""
+
+
+def check_image_memory(c: GenConfig, rig: Any) -> None:
+    """ConfigError (one line, naming --resolution or the rig file's camera) when the largest image cannot fit in memory.
+
+    The need is :data:`IMAGE_BYTES_PER_PIXEL` (and the extras) times the largest camera's pixels, per worker, plus
+    :data:`PROCESS_BYTES`; the room is :func:`starnav.machine.available_memory`.  Checked before anything is written.
+    """
+    from starnav.machine import available_memory
+
+    room = available_memory()
+    if room is None:
+        return
+    sensor = c.sensor != "ideal" or c.randomize is not None or c.raw
+    per_px = (IMAGE_BYTES_PER_PIXEL.get(c.engine, max(IMAGE_BYTES_PER_PIXEL.values())) + PNG16_BYTES_PER_PIXEL * c.png16
+              + EXR_BYTES_PER_PIXEL * c.exr + SENSOR_BYTES_PER_PIXEL * sensor) * c.workers
+    camera = max(rig.cameras, key=lambda cam: cam.width * cam.height)
+    fixed = PROCESS_BYTES.get(c.engine, max(PROCESS_BYTES.values()))
+    need = fixed + per_px * camera.width * camera.height
+    available, what = room
+    if need <= available:
+        return
+    side = int(math.sqrt(max(available - fixed, 0) / per_px))
+    from starnav.geometry.rigs import BUILTIN_RIGS
+
+    where = f"--resolution {c.resolution}" if c.rig in BUILTIN_RIGS else (
+        f"--rig {c.rig}: camera {camera.name!r}")
+    raise ConfigError(f"{where}: a {camera.width} x {camera.height} px image needs about {_gib(need)} to render "
+                      f"({per_px} bytes a pixel for --engine {c.engine}{' with the sensor' if sensor else ''}"
+                      f"{' and --exr' if c.exr else ''}), but {what} leaves {_gib(available)}: "
+                      f"at most about {side} x {side} px fit")
+
+
+def _gib(n: float) -> str:
+    return f"{n / (1 << 30):.3g} GiB"
 
 
 USAGE_ERROR = 2

@@ -91,3 +91,70 @@ def test_sensor_limits_against_the_physics():
     clean = dataclasses.replace(st, cosmic_rate_cm2_s=0.0)
     assert physical_problem(dataclasses.replace(clean, exposure_s=0.99 * t_fill)) is None
     assert "saturate every pixel" in physical_problem(dataclasses.replace(clean, exposure_s=t_fill))
+
+
+def _address_space(limit_bytes: int):
+    """A preexec_fn giving the child a real address-space limit (``ulimit -v``)."""
+    def apply() -> None:
+        import resource
+
+        resource.setrlimit(resource.RLIMIT_AS, (limit_bytes, limit_bytes))
+    return apply
+
+
+TWO_GIB = 2 << 30
+
+
+def test_an_image_too_large_for_memory_is_refused_before_anything_is_written(tmp_path):
+    out = tmp_path / "d"
+    # a 37 GiB allocation and a shard JSON that then refused the corrected command
+    proc = starnav(*GEN, "--resolution", "100000", "--out", str(out), preexec=_address_space(TWO_GIB))
+    assert_one_line(proc, "--resolution 100000", "a 100000 x 100000 px image needs about", "RLIMIT_AS")
+    assert not out.exists()
+    ok = starnav(*GEN, "--out", str(out), preexec=_address_space(TWO_GIB))  # the corrected command
+    assert ok.returncode == 0, ok.stderr
+    assert sorted(p.name for p in (out / "images").iterdir()) == ["0000000_bottom.png", "0000000_top.png"]
+
+
+def test_the_memory_limit_follows_the_room_and_the_outputs(tmp_path):
+    """8192 px with EXRs needs ~4 GiB (a MemoryError traceback under 2 GiB before); 1024 px fits; the line says how much fits."""
+    out = tmp_path / "d"
+    proc = starnav(*GEN, "--resolution", "8192", "--exr", "--out", str(out), preexec=_address_space(TWO_GIB))
+    line = assert_one_line(proc, "--resolution 8192", "and --exr", "at most about")
+    side = int(line.rsplit("at most about ", 1)[1].split(" x ")[0])
+    assert 1024 < side < 8192
+    assert not out.exists()
+    ok = starnav(*GEN, "--resolution", "1024", "--exr", "--out", str(out), preexec=_address_space(TWO_GIB))
+    assert ok.returncode == 0, ok.stderr
+
+
+def test_a_rig_camera_too_large_for_memory_names_the_file_and_camera(tmp_path):
+    rig = tmp_path / "huge.toml"
+    rig.write_text('[[camera]]\nname = "big"\nforward = [0, 0, 1]\nup = [1, 0, 0]\nwidth = 100000\nheight = 100000\nhfov_deg = 20\n')
+    proc = starnav(*GEN, "--rig", str(rig), "--out", str(tmp_path / "d"), preexec=_address_space(TWO_GIB))
+    assert_one_line(proc, f"--rig {rig}: camera 'big'", "100000 x 100000 px")
+    assert not (tmp_path / "d").exists()
+
+
+def test_the_memory_estimate_covers_a_real_run():
+    """The estimate is at least the peak a real 2048 px run with EXRs reaches (its own process's VmPeak)."""
+    from starnav.options import check_image_memory, resolve
+
+    code = ("import re, sys\nfrom starnav.generate import main\nassert main(sys.argv[1:]) == 0\n"
+            "print(int(re.search(r'VmPeak:\\s+(\\d+)', open('/proc/self/status').read()).group(1)) * 1024)\n")
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        argv = ["--n", "1", "--resolution", "2048", "--exr", "--quiet", "--out", tmp + "/d"]
+        proc = subprocess.run([sys.executable, "-c", code, *argv], capture_output=True, text=True, timeout=300,
+                              env=dict(os.environ, PYTHONPATH=str(REPO)))
+    assert proc.returncode == 0, proc.stderr
+    peak = int(proc.stdout.strip().splitlines()[-1])
+    from starnav import options
+    from starnav.geometry.rigs import load_rig
+
+    config = resolve({"resolution": 2048, "exr": True})
+    per_px = options.IMAGE_BYTES_PER_PIXEL["reference"] + options.EXR_BYTES_PER_PIXEL
+    need = options.PROCESS_BYTES["reference"] + per_px * 2048 * 2048
+    assert need >= peak, (need, peak)
+    check_image_memory(config, load_rig("seed", 2048, 60.0))  # and it fits here
