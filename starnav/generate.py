@@ -134,6 +134,9 @@ def main(argv: Sequence[str] | None = None, prog: str = "starnav gen", default_e
     except (UsageError, ConfigError, DatasetError, CatalogError) as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
         return USAGE_ERROR
+    except OSError as exc:  # a write outside the atomic writers (a folder on a full disk): one line naming it
+        print(f"{prog}: error: {exc.filename or '--out'}: {exc.strerror or exc}", file=sys.stderr)
+        return USAGE_ERROR
     except MemoryError:
         print(f"{prog}: error: out of memory while rendering (see starnav.options.check_image_memory): "
               f"lower --resolution or --workers", file=sys.stderr)

@@ -158,3 +158,100 @@ def test_the_memory_estimate_covers_a_real_run():
     need = options.PROCESS_BYTES["reference"] + per_px * 2048 * 2048
     assert need >= peak, (need, peak)
     check_image_memory(config, load_rig("seed", 2048, 60.0))  # and it fits here
+
+
+# ---------------------------------------------------------------- a full disk: a real filesystem that fills up
+
+class SmallDisk(type(Path())):  # type: ignore[misc]
+    """A mounted tmpfs's folder."""
+
+    def grow(self, size: str) -> None:
+        """Resize the filesystem in place (its files stay)."""
+        subprocess.run(["mount", "-o", f"remount,size={size}", str(self)], check=True)
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A real filesystem of 40 KiB (tmpfs, mounted as root: CI runs as root); ``grow(size)`` frees room in place."""
+    mnt = tmp_path / "disk"
+    mnt.mkdir()
+    proc = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=40k", "tmpfs", str(mnt)], capture_output=True, text=True)
+    if proc.returncode != 0:
+        pytest.fail(f"these tests need a real full filesystem: mount -t tmpfs failed ({proc.stderr.strip()}); run as root")
+
+    try:
+        yield SmallDisk(mnt)
+    finally:
+        subprocess.run(["umount", "-l", str(mnt)], check=False)
+
+
+def _leftovers(folder: Path) -> list[str]:
+    """Temporary files (``.NAME.tmpPID.EXT``) left under ``folder``."""
+    return sorted(str(p) for p in folder.rglob(".*") if p.is_file())
+
+
+def _assert_whole(folder: Path) -> None:
+    """Every PNG and EXR under ``folder`` decodes (an independent reader: the PNG decoder, OpenEXR)."""
+    from starnav.io.imaging import read_exr
+    from starnav.io.png import read_png
+
+    for p in folder.rglob("*.png"):
+        read_png(p)
+    for p in folder.rglob("*.exr"):
+        read_exr(p)
+
+
+@pytest.mark.parametrize("options", [[], ["--exr"], ["--engine", "cycles", "--samples", "1"],
+                                     ["--engine", "cycles", "--samples", "1", "--exr"]],
+                         ids=["png", "exr", "cycles-png", "cycles-exr"])
+def test_a_full_disk_in_gen_is_one_line_naming_the_file_and_leaves_nothing_half_written(options, small_disk):
+    out = small_disk / "d"
+    argv = ("gen", "--n", "5", "--resolution", "64", "--quiet", "--out", str(out), *options)
+    proc = starnav(*argv)
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and lines and "Traceback" not in proc.stderr, proc.stderr[-3000:]
+    # Blender logs its own EXR writer's failure on a line of its own before ours; ours is the last
+    ours = [line for line in lines if line.startswith("starnav gen: error:")]
+    assert len(ours) == 1 and lines[-1] == ours[0], proc.stderr
+    assert f"{out}/" in ours[0] and ("No space left on device" in ours[0] or "no space left on device" in ours[0]), ours[0]
+    assert not _leftovers(out)
+    _assert_whole(out)
+    small_disk.grow("4m")  # room again: the same command finishes the shard, nothing lost or mixed
+    again = starnav(*argv)
+    assert again.returncode == 0, again.stderr
+    assert not _leftovers(out)
+    _assert_whole(out)
+    check = starnav("data", "check", str(out))
+    assert check.returncode == 0, check.stdout + check.stderr
+
+
+def test_a_full_disk_in_training_is_one_line_naming_the_checkpoint(small_disk, tmp_path):
+    data = tmp_path / "data"
+    assert starnav("gen", "--n", "12", "--resolution", "32", "--quiet", "--out", str(data)).returncode == 0
+    small_disk.grow("1m")  # room for config.json, not for a resnet18 checkpoint (~45 MB)
+    run = small_disk / "run"
+    proc = starnav("train", str(data), "--out", str(run), "--arch", "resnet18", "--epochs", "1", "--batch-size", "6",
+                   "--workers", "0", "--device", "cpu", timeout=300)
+    line = assert_one_line(proc, f"{run}/last.pt: cannot write it", "No space left on device")
+    assert line.startswith("starnav train: error:")
+    assert not _leftovers(run)
+
+
+def test_incomplete_images_are_told_from_whole_ones(tmp_path):
+    """Every cut of a real PNG and EXR (reference and Blender renders) is caught; the whole files pass."""
+    from starnav.io.complete import incomplete
+
+    for options in ([], ["--engine", "cycles", "--samples", "1"]):
+        out = tmp_path / f"d{len(options)}"
+        assert starnav("gen", "--n", "1", "--resolution", "32", "--exr", "--quiet", "--out", str(out), *options).returncode == 0
+        files = sorted(out.glob("images/*"))
+        assert {p.suffix for p in files} == {".png", ".exr"}
+        for path in files:
+            assert incomplete(path) is None, path
+            data = path.read_bytes()
+            for cut in (1, 12, 100, len(data) // 2, len(data) - 9):
+                part = tmp_path / f"cut{path.suffix}"
+                part.write_bytes(data[:len(data) - cut])
+                assert incomplete(part), (path, cut)
+            (tmp_path / f"empty{path.suffix}").write_bytes(b"")
+            assert incomplete(tmp_path / f"empty{path.suffix}")

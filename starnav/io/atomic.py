@@ -1,4 +1,10 @@
-"""Atomic writes: a file appears whole under its final name or not at all."""
+"""Atomic writes: a file appears whole under its final name or not at all.
+
+A write that fails (a full disk, a quota, a read-only folder) removes its temporary file and ends in a
+:class:`starnav.errors.DatasetError` naming the final file: one line, nothing half-written left behind.  A PNG or
+OpenEXR file is checked whole before it takes its name (:func:`starnav.io.complete.incomplete`): Blender's writer
+leaves a cut file on a full disk and reports nothing.
+"""
 
 from __future__ import annotations
 
@@ -8,6 +14,7 @@ from pathlib import Path
 from typing import Iterator
 
 from starnav.errors import DatasetError
+from starnav.io.complete import incomplete
 
 
 def temp_path(final: Path) -> Path:
@@ -16,15 +23,49 @@ def temp_path(final: Path) -> Path:
     return final.with_name(f".{final.stem}.tmp{os.getpid()}{final.suffix}")
 
 
+def _disk_full(path: Path) -> bool:
+    """True when the filesystem holding ``path`` has no block left for this user."""
+    try:
+        return os.statvfs(Path(path).parent).f_bavail == 0
+    except (OSError, AttributeError):  # AttributeError: no statvfs (Windows)
+        return False
+
+
+def _full_note(path: Path) -> str:
+    return ": no space left on device" if _disk_full(path) else ""
+
+
+def write_failure(final: Path, exc: OSError) -> DatasetError:
+    """The one-line error of a failed write of ``final`` (``cannot write it: No space left on device``)."""
+    return DatasetError(f"{final}: cannot write it: {exc.strerror or exc}")
+
+
 @contextlib.contextmanager
 def atomic_file(final: Path) -> Iterator[Path]:
-    """Yield a temporary path to write; on success rename it onto ``final``, on failure remove it."""
+    """Yield a temporary path to write; on success rename it onto ``final``, on failure remove it.
+
+    An OSError of the temporary file (or of no named file: a write's ENOSPC names none) becomes a DatasetError naming
+    ``final``; one of another file passes as it is.
+    """
     tmp = temp_path(final)
     try:
         yield tmp
         if not tmp.exists():
-            raise DatasetError(f"{final}: the renderer wrote nothing")
+            raise DatasetError(f"{final}: the renderer wrote nothing{_full_note(tmp)}")
+        problem = incomplete(tmp)
+        if problem:
+            raise DatasetError(f"{final}: the writer left an incomplete file ({problem}){_full_note(tmp)}")
         os.replace(tmp, final)
+    except OSError as exc:
+        if exc.filename is not None and os.fspath(exc.filename) not in (os.fspath(tmp), os.fspath(final)):
+            raise
+        raise write_failure(Path(final), exc) from exc
+    except DatasetError:
+        raise
+    except Exception as exc:  # a writer that reports a full disk its own way (OpenEXR, torch.save: RuntimeError)
+        if _disk_full(tmp):
+            raise DatasetError(f"{final}: cannot write it: No space left on device") from exc
+        raise
     finally:
         if tmp.exists():
             tmp.unlink()
