@@ -255,3 +255,81 @@ def test_incomplete_images_are_told_from_whole_ones(tmp_path):
                 assert incomplete(part), (path, cut)
             (tmp_path / f"empty{path.suffix}").write_bytes(b"")
             assert incomplete(tmp_path / f"empty{path.suffix}")
+
+
+# ---------------------------------------------------------------- solve-image: its pattern cache and non-finite pixels
+
+@pytest.fixture(scope="module")
+def frame_png(tmp_path_factory):
+    """A synthetic 16-bit star-camera frame (20 deg), as PNG and as its float pixels."""
+    from catalogs import load_catalog
+    from starnav.io.png import write_png
+    from starnav.render.synthframe import FrameSpec, render_frame
+
+    frame = render_frame(FrameSpec(ra_deg=310.0, dec_deg=45.0, roll_deg=15.0, fov_deg=20.0, bits=16, k1=0.02, seed=4),
+                         load_catalog())
+    path = tmp_path_factory.mktemp("frame") / "f16.png"
+    write_png(path, frame.pixels)
+    return path, frame.pixels
+
+
+def _solve_image(image: Path, cache: Path) -> subprocess.CompletedProcess:
+    env = dict(os.environ, PYTHONPATH=str(REPO), XDG_CACHE_HOME=str(cache))
+    return subprocess.run([sys.executable, "-m", "starnav", "solve-image", str(image), "--fov", "20.8"],
+                          capture_output=True, text=True, timeout=300, env=env)
+
+
+def test_a_zero_byte_pattern_cache_is_named_and_rebuilt(frame_png, tmp_path):
+    import numpy as np
+
+    cache = tmp_path / "cache"
+    first = _solve_image(frame_png[0], cache)
+    assert first.returncode == 0 and first.stdout.startswith("solved: ") and not first.stderr, first.stderr
+    (db,) = (cache / "starnav").glob("tracker-*.npz")
+    good = {k: v.copy() for k, v in np.load(db).items()}
+    db.write_bytes(b"")  # e.g. a disk that filled up under an older version, or a killed copy
+    again = _solve_image(frame_png[0], cache)  # was: "Aborted!" (click's EOFError), exit 1, no file named
+    assert again.returncode == 0 and again.stdout.startswith("solved: "), again.stdout + again.stderr
+    assert again.stderr.strip().splitlines() == [f"starnav: note: {db}: unreadable pattern cache (EOFError: No data left in file); "
+                                                 "rebuilding it"]
+    rebuilt = np.load(db)
+    assert sorted(rebuilt) == sorted(good) and all(np.array_equal(rebuilt[k], good[k]) for k in good)
+
+
+def test_a_full_disk_under_the_pattern_cache_leaves_no_file(frame_png, small_disk):
+    proc = _solve_image(frame_png[0], small_disk)
+    assert proc.returncode == 0 and proc.stdout.startswith("solved: "), proc.stdout + proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "No space left on device" in lines[0] and "tracker-" in lines[0], proc.stderr
+    assert [p for p in small_disk.rglob("*") if p.is_file()] == []  # was: a .tmp.npz left behind
+
+
+def test_a_fits_frame_with_non_finite_pixels_solves_as_the_clean_one(frame_png, tmp_path):
+    import json
+
+    import numpy as np
+    from astropy.io import fits
+
+    pixels = frame_png[1].astype(np.float32)
+    clean, dirty = tmp_path / "clean.fits", tmp_path / "dirty.fits"
+    fits.PrimaryHDU(pixels).writeto(clean)
+    bad = pixels.copy()
+    bad[100, 200], bad[300, 300], bad[5, 7] = np.inf, np.nan, -np.inf
+    fits.PrimaryHDU(bad).writeto(dirty)
+    results = {}
+    for path in (clean, dirty):
+        js = tmp_path / f"{path.stem}.json"
+        env = dict(os.environ, PYTHONPATH=str(REPO), XDG_CACHE_HOME=str(tmp_path / "cache"))
+        proc = subprocess.run([sys.executable, "-m", "starnav", "solve-image", str(path), "--fov", "20.8", "--json", str(js)],
+                              capture_output=True, text=True, timeout=300, env=env)
+        assert proc.returncode == 0, proc.stdout + proc.stderr
+        results[path.stem] = (json.loads(js.read_text()), proc.stderr.strip().splitlines())
+    (ok, ok_err), (rec, err) = results["clean"], results["dirty"]
+    assert ok_err == []
+    assert err == [f"starnav: note: {dirty}: 3 non-finite pixels (NaN or inf) set to the frame's median"]  # no RuntimeWarning
+    assert rec["status"] == "solved" and rec["detected"] == ok["detected"] and rec["matched"] == ok["matched"]
+    assert abs(rec["ra_deg"] - ok["ra_deg"]) < 1e-4 and abs(rec["dec_deg"] - ok["dec_deg"]) < 1e-4
+    only_bad = tmp_path / "nan.fits"
+    fits.PrimaryHDU(np.full((64, 64), np.nan, dtype=np.float32)).writeto(only_bad)
+    proc = _solve_image(only_bad, tmp_path / "cache")
+    assert_one_line(proc, f"{only_bad}: no finite pixel")

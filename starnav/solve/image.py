@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 import time
 import warnings
 from pathlib import Path
@@ -90,16 +91,18 @@ def _read_fits(path: Path) -> np.ndarray:
     if bottom_up:
         data = data[::-1]
     if not np.issubdtype(data.dtype, np.integer):
-        data = np.nan_to_num(data.astype(np.float64), nan=0.0)
+        data = data.astype(np.float64)  # NaN and inf are read_image's to replace (nan_to_num made +inf 1.8e308)
     return np.ascontiguousarray(data)
 
 
-def read_image(path: str | Path) -> tuple[np.ndarray, float]:
+def read_image(path: str | Path, notes: list[str] | None = None) -> tuple[np.ndarray, float]:
     """Pixels (H, W) or (H, W, C) of a PNG, TIFF or FITS file (else anything Pillow reads) and its top code.
 
     The top code is the file's largest possible value (255 for 8-bit, 65535 for
     16-bit data), or the largest value present for float data.  ``ImageError``
-    with a one-line message naming the file for anything unreadable.
+    with a one-line message naming the file for anything unreadable.  Non-finite
+    float pixels (NaN, +-inf: a FITS frame's masked or overflowed pixels) are set to
+    the median of the finite ones, with a line appended to ``notes``.
     """
     p = Path(path)
     try:
@@ -126,6 +129,15 @@ def read_image(path: str | Path) -> tuple[np.ndarray, float]:
         arr = arr[..., 0]
     if arr.ndim not in (2, 3) or arr.shape[0] < 8 or arr.shape[1] < 8:
         raise ImageError(f"{p}: not an image of at least 8 x 8 pixels (shape {arr.shape})")
+    if np.issubdtype(arr.dtype, np.floating):
+        bad = ~np.isfinite(arr)
+        count = int(np.count_nonzero(bad))
+        if count == bad.size:
+            raise ImageError(f"{p}: no finite pixel (every one is NaN or inf)")
+        if count:
+            arr = np.where(bad, np.median(arr[~bad]), arr)
+            if notes is not None:
+                notes.append(f"{p}: {count} non-finite pixel{'s' if count > 1 else ''} (NaN or inf) set to the frame's median")
     return arr, _int_max(arr)
 
 
@@ -252,7 +264,10 @@ def solve_file(image: str | Path, fov_deg: float, *, catalog: str | Path | None 
         raise UsageError(f"the catalogue has {len(stars)} stars at mag <= {mag_limit:g}; at least 50 needed")
     if epoch is not None:
         epoch_database(stars, fov_deg, epoch)  # a catalogue without proper motions fails before the image is read
-    pixels, code = read_image(image)
+    notes: list[str] = []
+    pixels, code = read_image(image, notes)
+    for note in notes:
+        print(f"starnav: note: {note}", file=sys.stderr)
     sol, _ = solve_pixels(pixels, fov_deg, code, stars, distortion=distortion, max_stars=max_stars,
                           psf_sigma=psf_sigma, epoch=epoch)
     log(format_line(sol))

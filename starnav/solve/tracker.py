@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import io
 import itertools
 import math
 import os
@@ -221,6 +222,30 @@ def build_database(unit: np.ndarray, mag: np.ndarray, fov_deg: float) -> Pattern
 _MEMORY: dict[str, PatternDatabase] = {}
 
 
+def _note(line: str) -> None:
+    """One line on stderr: the pattern cache's troubles are notes, never errors (the database lives in memory)."""
+    import sys
+
+    print(f"starnav: note: {line}", file=sys.stderr)
+
+
+def _write_cache(path: Path, db: PatternDatabase) -> None:
+    """Write ``db``'s patterns to ``path`` atomically; a failure (full disk, read-only cache) is a note, no file left."""
+    from starnav.errors import DatasetError
+    from starnav.io.atomic import atomic_file
+
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        buf = io.BytesIO()  # in memory first: np.savez's own ZipFile on a full disk fails again in its __del__ (a traceback)
+        np.savez(buf, quads=db.quads, ratios=db.ratios, largest=db.largest, keys=db.keys, nbins=np.int64(db.nbins))
+        with atomic_file(path) as tmp:
+            tmp.write_bytes(buf.getbuffer())
+    except DatasetError as exc:  # names the file: "PATH: cannot write it: No space left on device"
+        _note(f"{exc} (the pattern cache); solving without it")
+    except OSError as exc:
+        _note(f"{path}: pattern cache not written ({exc.strerror or exc}); solving without it")
+
+
 def load_database(stars, fov_deg: float, use_cache: bool = True) -> PatternDatabase:
     """The database for the bucket of ``fov_deg`` from a StarTable: memory, disk cache, or built now."""
     order = np.argsort(np.asarray(stars.mag), kind="stable")
@@ -239,19 +264,13 @@ def load_database(stars, fov_deg: float, use_cache: bool = True) -> PatternDatab
             with np.load(path) as z:
                 db = PatternDatabase(fov_deg=bucket, unit=unit, mag=mag, quads=z["quads"], ratios=z["ratios"],
                                      largest=z["largest"], keys=z["keys"], nbins=int(z["nbins"]), source=str(path))
-        except (OSError, KeyError, ValueError):
+        except Exception as exc:  # noqa: BLE001 - a cut, empty or foreign file (EOFError, BadZipFile, KeyError, ...)
+            _note(f"{path}: unreadable pattern cache ({type(exc).__name__}: {exc or 'empty'}); rebuilding it")
             db = None
     if db is None:
         db = build_database(unit, mag, bucket)
         if use_cache:
-            try:
-                path.parent.mkdir(parents=True, exist_ok=True)
-                tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.npz")
-                np.savez(tmp, quads=db.quads, ratios=db.ratios, largest=db.largest, keys=db.keys,
-                         nbins=np.int64(db.nbins))
-                os.replace(tmp, path)
-            except OSError:
-                pass  # a read-only cache is not an error; the database lives in memory
+            _write_cache(path, db)
     _MEMORY[key] = db
     return db
 
