@@ -17,7 +17,7 @@ from starnav.config import GenConfig
 from starnav.data.layout import ShardWriter
 from starnav.errors import ConfigError, DatasetError
 from starnav.machine import describe_machine
-from starnav.options import USAGE_ERROR, UsageError, parse_config
+from starnav.options import USAGE_ERROR, UsageError, check_image_memory, parse_config
 from starnav.parallel import fork_map, shared
 from starnav.plan import RunPlan, plan_run
 from starnav.probe.poses import Pose, pose_of
@@ -74,6 +74,7 @@ def run(config: GenConfig, log=print) -> dict[str, Any]:
     """
     t0 = time.perf_counter()
     plan = plan_run(config)
+    check_image_memory(config, plan.rig)  # before anything is written: a too-large image is one line, no shard JSON
     sky = plan.sky
     renderer = make_renderer(plan)
     build_s = time.perf_counter() - t0

@@ -106,8 +106,7 @@ def _validate_probe(c: GenConfig) -> None:
         raise ConfigError(f"--radius {c.radius} must exceed the probe's reach: the probe would leave the star sphere")
     if c.aberration and c.velocity == "none" and c.preset not in ("physical", "solar"):
         raise ConfigError("--aberration needs a velocity (--velocity orbital or uniform:KMS)")
-    rig = load_rig(c.rig, c.resolution, c.fov_deg)  # raises ConfigError naming the rig file and field
-    check_image_memory(c, rig)
+    load_rig(c.rig, c.resolution, c.fov_deg)  # raises ConfigError naming the rig file and field
     if c.bodies != "none" or c.epoch is not None or c.epoch_range is not None:
         check_bodies(c)
     if (c.sensor != "ideal" or c.randomize is not None or c.raw) and c.rig != "seed" and c.engine != "reference":
@@ -128,7 +127,8 @@ def check_image_memory(c: GenConfig, rig: Any) -> None:
     """ConfigError (one line, naming --resolution or the rig file's camera) when the largest image cannot fit in memory.
 
     The need is :data:`IMAGE_BYTES_PER_PIXEL` (and the extras) times the largest camera's pixels, per worker, plus
-    :data:`PROCESS_BYTES`; the room is :func:`starnav.machine.available_memory`.  Checked before anything is written.
+    :data:`PROCESS_BYTES`; the room is :func:`starnav.machine.available_memory`.  The generator checks it before it
+    writes anything (:func:`starnav.generate.run`); reading a dataset's configuration (``solve``, ``observe``) does not.
     """
     from starnav.machine import available_memory
 
