@@ -75,6 +75,14 @@ def test_bad_randomize_files_are_one_line_and_write_nothing(case, tmp_path):
     assert not (tmp_path / "d").exists()
 
 
+def test_a_binary_rig_file_is_one_line(tmp_path):
+    path = tmp_path / "rig.toml"
+    path.write_bytes(b"\xd0\xff\x00garbage" * 50)
+    proc = starnav(*GEN, "--rig", str(path), "--out", str(tmp_path / "d"), timeout=60)
+    assert_one_line(proc, f"--rig {path}: not a TOML text file (byte 0 is not UTF-8)")
+    assert not (tmp_path / "d").exists()
+
+
 def test_sensor_limits_against_the_physics():
     """The limits' figures from first principles: the built-ins pass, hits per pixel = rate x t x pixel area."""
     import dataclasses

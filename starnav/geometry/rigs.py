@@ -178,8 +178,10 @@ def load_rig_file(path: str | Path) -> Rig:
         data = tomllib.loads(p.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise ConfigError(f"--rig {p}: no such rig file (built-in rigs: {', '.join(BUILTIN_RIGS)})") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"--rig {p}: cannot read ({exc})") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"--rig {p}: not a TOML text file (byte {exc.start} is not UTF-8)") from None
+    except OSError as exc:
+        raise ConfigError(f"--rig {p}: cannot read ({exc.strerror or exc})") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{p}: not valid TOML ({exc})") from None
     unknown = sorted(set(data) - {"name", "camera"})
