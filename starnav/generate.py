@@ -17,7 +17,7 @@ from starnav.config import GenConfig
 from starnav.data.layout import ShardWriter
 from starnav.errors import ConfigError, DatasetError
 from starnav.machine import describe_machine
-from starnav.options import USAGE_ERROR, UsageError, parse_config
+from starnav.options import USAGE_ERROR, UsageError, check_image_memory, parse_config
 from starnav.parallel import fork_map, shared
 from starnav.plan import RunPlan, plan_run
 from starnav.probe.poses import Pose, pose_of
@@ -74,6 +74,7 @@ def run(config: GenConfig, log=print) -> dict[str, Any]:
     """
     t0 = time.perf_counter()
     plan = plan_run(config)
+    check_image_memory(config, plan.rig)  # before anything is written: a too-large image is one line, no shard JSON
     sky = plan.sky
     renderer = make_renderer(plan)
     build_s = time.perf_counter() - t0
@@ -145,6 +146,13 @@ def main(argv: Sequence[str] | None = None, prog: str = "starnav gen", default_e
         run(config)
     except (UsageError, ConfigError, DatasetError, CatalogError) as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
+        return USAGE_ERROR
+    except OSError as exc:  # a write outside the atomic writers (a folder on a full disk): one line naming it
+        print(f"{prog}: error: {exc.filename or '--out'}: {exc.strerror or exc}", file=sys.stderr)
+        return USAGE_ERROR
+    except MemoryError:
+        print(f"{prog}: error: out of memory while rendering (see starnav.options.check_image_memory): "
+              f"lower --resolution or --workers", file=sys.stderr)
         return USAGE_ERROR
     except KeyboardInterrupt:
         print(f"{prog}: interrupted; rerun the same command to resume", file=sys.stderr)
