@@ -194,8 +194,8 @@ def small_disk(tmp_path):
 
 
 def _leftovers(folder: Path) -> list[str]:
-    """Temporary files (``.NAME.tmpPID.EXT``) left under ``folder``."""
-    return sorted(str(p) for p in folder.rglob(".*") if p.is_file())
+    """Temporary files (``.NAME.tmpPID.EXT``) left under ``folder`` (the shard and folder lock files stay by design)."""
+    return sorted(str(p) for p in folder.rglob(".*") if p.is_file() and p.suffix != ".lock")
 
 
 def _assert_whole(folder: Path) -> None:
@@ -247,7 +247,7 @@ def test_a_full_disk_in_training_is_one_line_naming_the_checkpoint(small_disk, t
 
 def test_incomplete_images_are_told_from_whole_ones(tmp_path):
     """Every cut of a real PNG and EXR (reference and Blender renders) is caught; the whole files pass."""
-    from starnav.io.complete import incomplete
+    from starnav.io.verify import incomplete
 
     for options in ([], ["--engine", "cycles", "--samples", "1"]):
         out = tmp_path / f"d{len(options)}"

@@ -2,7 +2,7 @@
 
 A write that fails (a full disk, a quota, a read-only folder) removes its temporary file and ends in a
 :class:`starnav.errors.DatasetError` naming the final file: one line, nothing half-written left behind.  A PNG or
-OpenEXR file is checked whole before it takes its name (:func:`starnav.io.complete.incomplete`): Blender's writer
+OpenEXR file is checked whole before it takes its name (:func:`starnav.io.verify.incomplete`): Blender's writer
 leaves a cut file on a full disk and reports nothing.
 """
 
@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Iterator
 
 from starnav.errors import DatasetError
-from starnav.io.complete import incomplete
+from starnav.io.verify import incomplete
 
 
 def temp_path(final: Path) -> Path:

@@ -4,7 +4,10 @@ A resumed shard runs these on every image it would skip (:meth:`starnav.data.lay
 so they read a few dozen bytes of a PNG and the header and offset table of an EXR: enough to
 find an empty, truncated or wrong-size file.  Damage inside a file that keeps its length
 (flipped bits) is left to ``starnav data check``, which checks CRCs and the zlib stream.
-Each returns None for a sound file, else a short phrase (no file name).
+Each returns None for a sound file, else a short phrase (no file name).  The same checks guard every
+image writer before a file takes its final name (:func:`incomplete`, used by :func:`starnav.io.atomic.atomic_file`):
+a writer that does not report a failed write (Blender's ``save_render`` on a full disk leaves a cut or an
+empty file and carries on) is caught there.
 """
 
 from __future__ import annotations
@@ -32,8 +35,8 @@ def _size(path: Path) -> int | str:
         return f"unreadable image file ({exc.strerror})"
 
 
-def png_complete(path: Path | str, width: int, height: int, depth: int) -> str | None:
-    """None if the PNG has the expected IHDR (size and bit depth) and ends with its IEND chunk."""
+def png_complete(path: Path | str, width: int | None = None, height: int | None = None, depth: int | None = None) -> str | None:
+    """None if the PNG has the expected IHDR (size and bit depth, where given) and ends with its IEND chunk."""
     size = _size(Path(path))
     if isinstance(size, str):
         return size
@@ -50,17 +53,17 @@ def png_complete(path: Path | str, width: int, height: int, depth: int) -> str |
         w, h, d, _ = png_header(head)
     except ValueError as exc:
         return str(exc)
-    if (w, h) != (width, height):
+    if width is not None and (w, h) != (width, height):
         return f"{w}x{h} px, not {width}x{height}"
-    if d != depth:
+    if depth is not None and d != depth:
         return f"{d}-bit PNG, not {depth}-bit"
     if tail != PNG_IEND or size < 33 + len(PNG_IEND):
         return "truncated PNG (it does not end with its IEND chunk)"
     return None
 
 
-def exr_complete(path: Path | str, width: int, height: int) -> str | None:
-    """None if a scanline OpenEXR file has the expected data window and holds every chunk its offset table names."""
+def exr_complete(path: Path | str, width: int | None = None, height: int | None = None) -> str | None:
+    """None if a scanline OpenEXR file has the expected data window (where given) and holds every chunk its offset table names."""
     size = _size(Path(path))
     if isinstance(size, str):
         return size
@@ -73,7 +76,7 @@ def exr_complete(path: Path | str, width: int, height: int) -> str | None:
         return f"unreadable image file ({exc.strerror})"
 
 
-def _exr_problem(fh, size: int, width: int, height: int) -> str | None:
+def _exr_problem(fh, size: int, width: int | None, height: int | None) -> str | None:
     head = fh.read(min(size, 1 << 16))
     if head[:4] != EXR_MAGIC:
         return "not an OpenEXR file"
@@ -102,18 +105,30 @@ def _exr_problem(fh, size: int, width: int, height: int) -> str | None:
         lines = EXR_LINES_PER_CHUNK[attrs[b"compression"][0]]
     except (KeyError, struct.error, IndexError):
         return "OpenEXR header lacks a dataWindow or a known compression"
-    if (xmax - xmin + 1, ymax - ymin + 1) != (width, height):
+    if width is not None and (xmax - xmin + 1, ymax - ymin + 1) != (width, height):
         return f"{xmax - xmin + 1}x{ymax - ymin + 1} px, not {width}x{height}"
     chunks = -(-(ymax - ymin + 1) // lines)
     if pos + 8 * chunks > size:
         return "truncated OpenEXR (cut inside the offset table)"
     fh.seek(pos)
     offsets = struct.unpack(f"<{chunks}Q", fh.read(8 * chunks))
+    if min(offsets) < pos + 8 * chunks:
+        return "truncated OpenEXR (its offset table was never filled in)"
     last = max(offsets)
     if last + 8 > size:
         return "truncated OpenEXR (a chunk lies past the end of the file)"
     fh.seek(last)
     _, nbytes = struct.unpack("<ii", fh.read(8))
-    if last + 8 + nbytes > size:
-        return "truncated OpenEXR (the last chunk is cut)"
+    if last + 8 + nbytes != size:
+        return "truncated OpenEXR (the last chunk does not end the file)"
+    return None
+
+
+def incomplete(path: Path | str) -> str | None:
+    """Why the PNG or OpenEXR file at ``path`` is not whole (a short phrase), or None: whole, or another kind of file."""
+    suffix = Path(path).suffix.lower()
+    if suffix == ".png":
+        return png_complete(path)
+    if suffix == ".exr":
+        return exr_complete(path)
     return None
