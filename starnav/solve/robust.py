@@ -2,10 +2,10 @@
 
 Grey or RGB data of any depth: background and noise maps (:mod:`starnav.solve.background`),
 a matched Gaussian filter (:mod:`starnav.solve.gaussian`), its local maxima above a number of
-noise sigmas, non-maximum suppression (:func:`_suppress`), hot-pixel and cosmic-ray rejection
+noise sigmas, non-maximum suppression (:func:`~starnav.solve.suppress.suppress`), hot-pixel and cosmic-ray rejection
 by shape, Gaussian-windowed centroids and optionally a PSF fit (:mod:`starnav.solve.psffit`).
 Where it applies, a 2x2-binned screen (:func:`_screened_peaks`) confines the filter to the
-blocks where a star can be.  numpy, and scipy's k-d tree.
+blocks where a star can be.  Pure numpy.
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ from starnav.solve.components import _NEIGHBOURS_8
 from starnav.solve.detections import Detections
 from starnav.solve.gaussian import _gauss_folded, _gauss_kernel, gaussian_filter, kernel_noise_gain
 from starnav.solve.psffit import psf_fit_centroids
+from starnav.solve.suppress import suppress
 
 HOT_PIXEL_SHARPNESS = 0.6
 """A peak holding more than this fraction of its 3x3 sum is a hot pixel or a cosmic ray, not a star."""
@@ -191,7 +192,7 @@ def detect_stars_robust(
             sat_r[i] = math.sqrt(int(box.sum()) / math.pi)
     # non-maximum suppression, brightest first (greedy: a kept peak removes the fainter ones within its radius)
     radius = np.maximum(min_separation, sat_r * 1.5 + 1.0)
-    keep = _suppress(r0, c0, radius)
+    keep = suppress(r0, c0, radius)
     r0, c0, sat_r, strength = r0[keep], c0[keep], sat_r[keep], strength[keep]
     # hot pixels and cosmic rays: shape tests on the raw residual around the brightest pixel
     hw = 2
@@ -335,29 +336,3 @@ def _screened_peaks(lum: np.ndarray, bg: _Bilinear, noise: _Bilinear, psf_sigma:
     flat = pr[ok] * w + pc[ok]
     o = np.argsort(flat, kind="stable")  # raster order, as on the whole frame
     return flat[o], val[ok][o]
-
-
-def _suppress(r0: np.ndarray, c0: np.ndarray, radius: np.ndarray) -> np.ndarray:
-    """Greedy non-maximum suppression of peaks sorted brightest first: peak i, if kept, drops every later j within ``radius[i]``.
-
-    The same result as visiting every peak in turn; only the pairs closer than the
-    largest radius (a k-d tree finds them) are visited.
-    """
-    keep = np.ones(r0.size, dtype=bool)
-    if r0.size < 2:
-        return keep
-    from scipy.spatial import cKDTree
-
-    pts = np.stack([r0, c0], axis=1).astype(np.float64)
-    pairs = cKDTree(pts).query_pairs(float(radius.max()) * (1 + 1e-9) + 1e-9, output_type="ndarray")
-    if pairs.size == 0:
-        return keep
-    i, j = pairs.min(axis=1), pairs.max(axis=1)
-    d2 = (r0[j] - r0[i]) ** 2 + (c0[j] - c0[i]) ** 2
-    close = ~(d2 > radius[i] ** 2)
-    i, j = i[close], j[close]
-    o = np.lexsort((j, i))
-    for a, b in zip(i[o].tolist(), j[o].tolist()):
-        if keep[a]:
-            keep[b] = False
-    return keep
