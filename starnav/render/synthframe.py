@@ -11,9 +11,13 @@ Hipparcos stars, and then applies what a cheap or a star camera does to them:
 * ``cos^4`` vignetting of stars and sky;
 * a sky background with a linear gradient across the frame;
 * photon (Poisson) noise, Gaussian read noise, hot pixels;
+* warm pixels (an exponential dark excess on chosen pixels: noise peaks by the thousand);
 * an ADC of 8 (sRGB-encoded, as consumer cameras store), 12, 14 or 16 bits, with
-  clipping at full scale (bright stars saturate);
+  clipping at full scale (bright stars saturate), optionally stored scaled to a wider
+  integer (a 12-bit camera's 16-bit TIFF: steps of ~16, clipped stars at 65535);
 * optionally a mirrored image (columns reversed).
+
+:func:`star_camera` gives the :class:`FrameSpec` settings of a real star camera (issue 32's).
 
 Roll follows tetra3: the angle of celestial north counter-clockwise from image
 up.  With roll 0 north is up and east is LEFT (the sky seen from inside).
@@ -99,6 +103,36 @@ class FrameSpec:
     """Random field stars of mag ``mag_limit``..``faint_mag_max`` per square degree: real stars the catalogue lacks."""
     faint_mag_max: float = 8.0
     """Faintest magnitude of the random field stars."""
+    container_bits: int = 0
+    """Store the ``bits``-bit ADC codes scaled to the full range of a wider integer (16: a 12-bit camera's
+    16-bit TIFF, steps of ~16, clipped stars at 65535); 0 keeps the codes as they are."""
+    warm_pixels: int = 0
+    """Warm pixels: single pixels with an exponentially distributed dark excess of mean ``warm_e``."""
+    warm_e: float = 0.0
+    """Mean excess (electrons) of a warm pixel."""
+
+
+STAR_CAMERA = {"fov_deg": 11.4, "width": 1024, "height": 768, "bits": 12, "container_bits": 16, "full_well": 4095.0,
+               "mag_zero": 6.5, "hot_pixels": 40, "warm_pixels": 20000, "warm_e": 150.0}
+"""A real star camera's fixed settings (issue 32's frames): 1024 x 768 px, 11.4 deg, a 12-bit ADC in a 16-bit file,
+one electron a code, stars of Hp ~8 at 6-10 sigma and the brightest clipped; 40 hot and 3,000 warm pixels."""
+
+STAR_CAMERA_SKY_CODES = (190.0, 400.0)
+"""Sky level range (12-bit codes): 3,000-6,400 counts in the 16-bit file."""
+
+STAR_CAMERA_READ_CODES = (22.0, 58.0)
+"""Read-noise range (12-bit codes): with the sky's shot noise, 400-1,000 counts in the 16-bit file."""
+
+
+def star_camera(rng: np.random.Generator) -> dict:
+    """:class:`FrameSpec` keywords of the real star camera (:data:`STAR_CAMERA`), its sky and read noise drawn from ``rng``.
+
+    The sky level and the read noise are uniform in :data:`STAR_CAMERA_SKY_CODES` and
+    :data:`STAR_CAMERA_READ_CODES` (12-bit codes, one electron each).
+    """
+    gain = STAR_CAMERA["full_well"] / 4095.0
+    return {**STAR_CAMERA, "sky_e": float(rng.uniform(*STAR_CAMERA_SKY_CODES)) * gain,
+            "read_noise_e": float(rng.uniform(*STAR_CAMERA_READ_CODES)) * gain}
 
 
 @dataclass
@@ -171,6 +205,9 @@ def render_frame(spec: FrameSpec, stars=None) -> Frame:
     if spec.hot_pixels:
         idx = rng.choice(w * h, size=int(spec.hot_pixels), replace=False)
         electrons_img.ravel()[idx] += rng.uniform(0.05, 1.5, size=idx.size) * spec.full_well
+    if spec.warm_pixels:
+        idx = rng.choice(w * h, size=int(spec.warm_pixels), replace=False)
+        electrons_img.ravel()[idx] += rng.exponential(spec.warm_e, size=idx.size)
     level = np.clip(electrons_img / spec.full_well, 0.0, 1.0)
     if spec.bits == 8:
         pixels = quantise(srgb_encode(level), 8)
@@ -180,6 +217,12 @@ def render_frame(spec: FrameSpec, stars=None) -> Frame:
         pixels = np.clip(np.rint(level * max_code), 0, max_code).astype(np.uint16)
     else:
         raise ValueError(f"bits must be 8, 12, 14 or 16, got {spec.bits}")
+    if spec.container_bits:
+        if not spec.bits < spec.container_bits <= 16:
+            raise ValueError(f"container_bits must be above bits ({spec.bits}) and at most 16, got {spec.container_bits}")
+        top = (1 << spec.container_bits) - 1
+        pixels = np.rint(pixels * (top / max_code)).astype(np.uint16)
+        max_code = top
     if spec.mirror:
         pixels = pixels[:, ::-1]
     if spec.rgb:
