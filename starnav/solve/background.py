@@ -113,8 +113,12 @@ def background_map(lum: np.ndarray, mesh: int = 32, quantum: float = 0.0,
     (the rounding noise of an integer image whose code step is ``quantum``).
     ``codes``: see :func:`background_grids`.
     """
-    h, w = lum.shape
-    med, sig, mesh = background_grids(lum, mesh, quantum, codes)
+    return maps_from_grids(*background_grids(lum, mesh, quantum, codes), lum.shape)
+
+
+def maps_from_grids(med: np.ndarray, sig: np.ndarray, mesh: int, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`background_map`'s (H, W) background and noise maps from :func:`background_grids`' cell grids."""
+    h, w = shape
     ny, nx = med.shape
     my, mx = _interp_matrix(h, ny, mesh), _interp_matrix(w, nx, mesh)
     bg = my @ med.astype(np.float32) @ mx.T

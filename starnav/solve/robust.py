@@ -13,9 +13,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
 
 from starnav.io.imaging import LUMA
-from starnav.solve.background import _Bilinear, background_grids, background_map
+from starnav.solve.background import _Bilinear, background_grids, background_map, maps_from_grids
 from starnav.solve.components import _NEIGHBOURS_8
 from starnav.solve.detections import Detections
 from starnav.solve.gaussian import _gauss_folded, _gauss_kernel, gaussian_filter, kernel_noise_gain
@@ -131,10 +132,10 @@ def detect_stars_robust(
         return none
     gn = kernel_noise_gain(psf_sigma)
     codes = raw if raw.ndim == 2 else None
-    found = None
+    found = grids = None
     if not (psf_fit or columns) and psf_sigma >= SCREEN_MIN_PSF_SIGMA and min(h, w) >= SCREEN_MIN_SIZE:
-        med, sig, mesh_px = background_grids(lum, mesh, quantum, codes)
-        bg_grid, noise_grid = _Bilinear(med, mesh_px), _Bilinear(sig, mesh_px)
+        grids = background_grids(lum, mesh, quantum, codes)
+        bg_grid, noise_grid = _Bilinear(grids[0], grids[2]), _Bilinear(grids[1], grids[2])
         found = _screened_peaks(lum, bg_grid, noise_grid, psf_sigma, nsigma)
     if found is not None:  # the matched filter evaluated near the screened blocks only
         cand, strength_all = found
@@ -149,7 +150,7 @@ def detect_stars_robust(
         r0, c0 = np.divmod(cand, w)
         strength = strength_all
     else:  # the whole frame: full background, noise and filtered images
-        bg, noise = background_map(lum, mesh, quantum, codes)
+        bg, noise = maps_from_grids(*grids, lum.shape) if grids is not None else background_map(lum, mesh, quantum, codes)
         if columns:  # fixed column offsets (a CMOS readout's): each column's median residual, stars being few
             lum = lum - np.median(lum - bg, axis=0)[None, :].astype(np.float32)
             bg, noise = background_map(lum, mesh, quantum)
@@ -304,10 +305,11 @@ def _screened_peaks(lum: np.ndarray, bg: _Bilinear, noise: _Bilinear, psf_sigma:
     # laid out (row, column, block) so that every step runs over all blocks at once
     bi, bj = np.divmod(blocks, wb)
     k, rad = _gauss_kernel(psf_sigma)
-    offs = np.arange(-1 - rad, 3 + rad)
-    rows = np.clip(2 * bi[None, :] + offs[:, None], 0, h - 1)
-    cols = np.clip(2 * bj[None, :] + offs[:, None], 0, w - 1)
-    patch = lum.ravel().take(rows[:, None, :] * w + cols[None, :, :])  # (4 + 2R, 4 + 2R, M)
+    span = 4 + 2 * rad  # pixels 2I - 1 - R .. 2I + 2 + R, edges replicated: the edge-padded frame from 2I
+    runs = sliding_window_view(np.pad(lum, 1 + rad, mode="edge"), span, axis=1)  # every row's runs of span pixels
+    patch = np.empty((span, span, bi.size), dtype=np.float32)  # (4 + 2R, 4 + 2R, M)
+    for t in range(span):
+        patch[t] = runs[2 * bi + t, 2 * bj].T
     vert = k[0] * patch[0:4]
     for t in range(1, 2 * rad + 1):
         vert += k[t] * patch[t:t + 4]
