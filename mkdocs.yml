@@ -84,6 +84,7 @@ nav:
           - The sensor model's numpy floor: results/sensor_floor.md
           - "solve-image against tetra3: the epoch": results/solve_image_epoch.md
           - "solve-image against tetra3: speed": results/solve_image_speed.md
+          - "solve-image on real star-camera frames": results/solve_image_real_frames.md
   - API reference:
       - reference/index.md
       - catalogs: reference/catalogs.md
