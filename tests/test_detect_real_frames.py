@@ -149,3 +149,41 @@ def test_solve_image_imports_no_scipy_torch_or_trainer(stars, tmp_path) -> None:
     assert json.loads(out.read_text())["status"] == "solved"
     heavy = [m for m in modules if m.split(".")[0] in ("scipy", "torch", "trainer", "numba")]
     assert heavy == []
+
+
+def test_non_finite_pixels_are_sky(stars, tmp_path) -> None:
+    """A float FITS frame with a NaN, a +inf and a -inf pixel: the same detections as the clean frame away from
+    them (none lost to a poisoned background cell), no warning, and ``solve_file`` solves it as it does the clean one."""
+    import warnings
+
+    from astropy.io import fits
+
+    from starnav.solve.image import read_image, solve_file
+
+    frame = render_frame(FrameSpec(ra_deg=83.8, dec_deg=-1.2, roll_deg=10.0, fov_deg=20.0, bits=16, seed=3), stars)
+    clean = frame.pixels.astype(np.float64) / 65535.0
+    bad = clean.copy()
+    spots = [(100, 200), (400, 700), (650, 90)]
+    for (r, c), v in zip(spots, (np.inf, np.nan, -np.inf)):
+        bad[r, c] = v
+    ref = detect_stars_robust(clean)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        got = detect_stars_robust(bad)
+    def away(d):
+        far = np.ones(len(d), dtype=bool)
+        for r, c in spots:
+            far &= np.hypot(d.col - (c + 0.5), d.row - (r + 0.5)) > 8
+        return np.stack([d.col[far], d.row[far]], axis=1)
+    assert len(ref) > 100
+    np.testing.assert_allclose(away(got), away(ref), atol=1e-9)
+    paths = []
+    for name, data in (("clean", clean), ("bad", bad)):
+        path = tmp_path / f"{name}.fits"
+        fits.PrimaryHDU(data).writeto(path)
+        paths.append(path)
+    pixels, code = read_image(paths[1])
+    assert math.isfinite(code) and code < 2.0
+    sols = [solve_file(p, 20.0, log=lambda _line: None) for p in paths]
+    assert [s.status for s in sols] == ["solved", "solved"]
+    assert sols[1].detected >= sols[0].detected - 3 and abs(sols[1].ra_deg - sols[0].ra_deg) < 1e-3

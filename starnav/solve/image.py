@@ -44,7 +44,11 @@ class UsageError(Exception):
 
 
 def _int_max(a: np.ndarray) -> float:
-    return float(np.iinfo(a.dtype).max) if np.issubdtype(a.dtype, np.integer) else max(float(np.nanmax(a)), 1e-30)
+    """The top code: the dtype's largest integer, or the largest finite float32-range value of float data (>= 1e-30)."""
+    if np.issubdtype(a.dtype, np.integer):
+        return float(np.iinfo(a.dtype).max)
+    finite = a[np.abs(a) <= np.finfo(np.float32).max]  # what the detector counts as pixels (NaN and inf not)
+    return max(float(finite.max()), 1e-30) if finite.size else 1e-30
 
 
 def _read_pillow(path: Path, kind: str) -> np.ndarray:

@@ -47,9 +47,32 @@ SCREEN_MAX_BLOCKS = 1 / 16
 """Above this fraction of the blocks passing the screen (a frame of texture, not stars) the whole frame is filtered."""
 
 
+FLOAT32_MAX = float(np.finfo(np.float32).max)
+"""Float pixels beyond this magnitude count as non-finite: the detector works in float32."""
+
+
+def _finite(img: np.ndarray) -> np.ndarray:
+    """Float data with its non-finite values (NaN, +-inf: dead, flagged or overflowed pixels) set to the median of the rest.
+
+    A non-finite pixel would poison its background cell and every filtered pixel within the kernel's reach;
+    as sky it is simply no star.  Integer data and all-finite float data are returned as they are.
+    """
+    if not np.issubdtype(img.dtype, np.floating):
+        return img
+    bad = ~(np.abs(img) <= FLOAT32_MAX)  # NaN, +-inf, and what float32 would make inf (a FITS reader's nan_to_num)
+    if not bad.any():
+        return img
+    good = img[~bad]
+    out = img.copy()
+    out[bad] = np.median(good) if good.size else 0.0
+    return out
+
+
 def _as_luminance(image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """float32 (H, W) luminance of grey or RGB(A) data of any numeric type, and the (H, W) channel maximum."""
-    img = np.asarray(image)
+    """float32 (H, W) luminance of grey or RGB(A) data of any numeric type, and the (H, W) channel maximum.
+
+    Non-finite float values are replaced first (:func:`_finite`)."""
+    img = _finite(np.asarray(image))
     if img.ndim == 3 and img.shape[2] == 1:
         img = img[..., 0]
     if img.ndim == 2:
@@ -77,7 +100,7 @@ def detect_stars_robust(
     gain: float | np.ndarray | None = None,
     columns: bool = False,
 ) -> Detections:
-    """Stars in a real photograph: grey or RGB, any integer depth or float, any size.
+    """Stars in a real photograph: grey or RGB, any integer depth or float, any size (non-finite float pixels are sky).
 
     Steps: luminance; background and noise maps
     (:func:`~starnav.solve.background.background_map`);
