@@ -80,7 +80,7 @@ def test_detector_finds_the_rendered_stars_on_a_noisy_frame(stars, seed, ra, dec
     assert want.sum() >= 10
     dd = np.hypot(col[:, None] - det.col[None], row[:, None] - det.row[None])
     err = dd.min(axis=1)[want]
-    assert (err < 1.5).all(), np.sort(err)[-5:]  # found (a warm pixel beside a star may pull it by ~1 px)
+    assert (err < 0.5).all(), np.sort(err)[-5:]
     assert np.median(err) < 0.15 and np.percentile(err, 90) < 0.5
     away = dd.min(axis=0) > 2.0  # detections (brightest first) away from every star: warm-pixel clusters
     k = int(((col > 0) & (col < spec.width) & (row > 0) & (row < spec.height) & (snr > 12)).sum())

@@ -26,6 +26,11 @@ from starnav.solve.suppress import suppress
 HOT_PIXEL_SHARPNESS = 0.6
 """A peak holding more than this fraction of its 3x3 sum is a hot pixel or a cosmic ray, not a star."""
 
+SPIKE_RATIO = 3.0
+SPIKE_NSIGMA = 8.0
+"""A centroid-window pixel at least this many times its largest neighbour (more for narrow PSFs) and this many
+noise sigmas above it is a spike: a hot or warm pixel or a cosmic-ray hit beside a star, not starlight."""
+
 MIN_MINOR_VARIANCE = 0.12
 """Smallest second moment (px^2) of a star's minor axis; a one-pixel-wide streak has ~0."""
 
@@ -109,7 +114,9 @@ def detect_stars_robust(
     ``min_separation`` px (or within a saturated blob).  A peak is dropped as a
     hot pixel or cosmic ray when its brightest pixel holds more than
     ``HOT_PIXEL_SHARPNESS`` of its 3x3 sum or its minor-axis second moment is below
-    ``MIN_MINOR_VARIANCE``.  Centroids are Gaussian-windowed (iterated), in the
+    ``MIN_MINOR_VARIANCE``.  Without ``psf_fit``, a single-pixel spike in a star's centroid window
+    (a hot or warm pixel beside it, :func:`_repair_spikes`) is replaced by its neighbours' mean
+    first.  Centroids are Gaussian-windowed (iterated), in the
     frames pixel convention (centre of the top-left pixel at (0.5, 0.5)); a
     saturated star takes the plain centroid of a window covering its plateau.
     ``flux`` is the background-subtracted window sum in units of ``max_code``
@@ -251,6 +258,9 @@ def detect_stars_robust(
     cc = np.clip(c0[:, None, None] + offs[None, None, :], 0, w - 1)
     inside = ((r0[:, None, None] + offs[None, :, None]) == rr) & ((c0[:, None, None] + offs[None, None, :]) == cc)
     win = np.where(inside, resid_at(rr, cc), 0.0).astype(np.float64)
+    noise_pk = noise_at(np.clip(r0, 0, h - 1), np.clip(c0, 0, w - 1))
+    if not psf_fit:  # (the PSF fit weighs every pixel of the residual itself; its starting points stay as they were)
+        win = _repair_spikes(win, noise_pk, max(SPIKE_RATIO, 2.0 * math.exp(0.5 / psf_sigma ** 2)))
     py, px = rr + 0.5, cc + 0.5
     yc, xc = r0 + 0.5, c0 + 0.5
     s2 = 2.0 * psf_sigma ** 2
@@ -263,7 +273,6 @@ def detect_stars_robust(
         yc = yc + np.clip(2.0 * dy, -1.0, 1.0)
         xc = xc + np.clip(2.0 * dx, -1.0, 1.0)
     flux = win.sum(axis=(1, 2))
-    noise_pk = noise_at(np.clip(r0, 0, h - 1), np.clip(c0, 0, w - 1))
     npix = (win > nsigma * noise_pk[:, None, None]).sum(axis=(1, 2))
     for i in np.flatnonzero(saturated):
         rad = int(min(15, math.ceil(sat_r[i] * 1.5) + hw))
@@ -287,6 +296,28 @@ def detect_stars_robust(
     return Detections(col=xc[rank], row=yc[rank], flux=flux[rank] / max_code, peak=snr_peak[rank],
                       npix=npix[rank].astype(np.int64), saturated=saturated[rank],
                       sigma=None if sigma is None else sigma[rank])
+
+
+def _repair_spikes(win: np.ndarray, noise: np.ndarray, ratio: float) -> np.ndarray:
+    """Centroid windows with single-pixel spikes (hot or warm pixels, cosmic-ray hits beside a star) replaced.
+
+    A pixel more than ``ratio`` times the largest of its 8 neighbours and more than
+    ``SPIKE_NSIGMA`` noise sigmas above it cannot be part of the PSF (the caller passes twice a
+    Gaussian's peak-to-neighbour ratio ``exp(1 / (2 sigma^2))``, at least ``SPIKE_RATIO``); it takes
+    the mean of its 4 neighbours.  ``win`` is (N, K, K) residuals, ``noise`` the N windows' noise.
+    Windows without spikes are returned unchanged.
+    """
+    n, k, _ = win.shape
+    pad = np.pad(win, ((0, 0), (1, 1), (1, 1)), constant_values=-np.inf)
+    near = np.full(win.shape, -np.inf)
+    for dr, dc in _NEIGHBOURS_8:
+        np.maximum(near, pad[:, 1 + dr:1 + dr + k, 1 + dc:1 + dc + k], out=near)
+    spike = (win > ratio * np.maximum(near, 0.0)) & (win - near > SPIKE_NSIGMA * noise[:, None, None])
+    if not spike.any():
+        return win
+    cross = np.where(np.isfinite(pad), pad, 0.0)
+    mean4 = (cross[:, :-2, 1:-1] + cross[:, 2:, 1:-1] + cross[:, 1:-1, :-2] + cross[:, 1:-1, 2:]) / 4.0
+    return np.where(spike, mean4, win)
 
 
 def _screened_peaks(lum: np.ndarray, bg: _Bilinear, noise: _Bilinear, psf_sigma: float,
