@@ -2,10 +2,10 @@
 
 Grey or RGB data of any depth: background and noise maps (:mod:`starnav.solve.background`),
 a matched Gaussian filter (:mod:`starnav.solve.gaussian`), its local maxima above a number of
-noise sigmas, non-maximum suppression (:func:`_suppress`), hot-pixel and cosmic-ray rejection
+noise sigmas, non-maximum suppression (:func:`~starnav.solve.suppress.suppress`), hot-pixel and cosmic-ray rejection
 by shape, Gaussian-windowed centroids and optionally a PSF fit (:mod:`starnav.solve.psffit`).
 Where it applies, a 2x2-binned screen (:func:`_screened_peaks`) confines the filter to the
-blocks where a star can be.  numpy, and scipy's k-d tree.
+blocks where a star can be.  Pure numpy.
 """
 
 from __future__ import annotations
@@ -13,16 +13,23 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
 
 from starnav.io.imaging import LUMA
-from starnav.solve.background import _Bilinear, background_grids, background_map
+from starnav.solve.background import _Bilinear, background_grids, background_map, maps_from_grids
 from starnav.solve.components import _NEIGHBOURS_8
 from starnav.solve.detections import Detections
 from starnav.solve.gaussian import _gauss_folded, _gauss_kernel, gaussian_filter, kernel_noise_gain
 from starnav.solve.psffit import psf_fit_centroids
+from starnav.solve.suppress import suppress
 
 HOT_PIXEL_SHARPNESS = 0.6
 """A peak holding more than this fraction of its 3x3 sum is a hot pixel or a cosmic ray, not a star."""
+
+SPIKE_RATIO = 3.0
+SPIKE_NSIGMA = 8.0
+"""A centroid-window pixel at least this many times its largest neighbour (more for narrow PSFs) and this many
+noise sigmas above it is a spike: a hot or warm pixel or a cosmic-ray hit beside a star, not starlight."""
 
 MIN_MINOR_VARIANCE = 0.12
 """Smallest second moment (px^2) of a star's minor axis; a one-pixel-wide streak has ~0."""
@@ -45,9 +52,32 @@ SCREEN_MAX_BLOCKS = 1 / 16
 """Above this fraction of the blocks passing the screen (a frame of texture, not stars) the whole frame is filtered."""
 
 
+FLOAT32_MAX = float(np.finfo(np.float32).max)
+"""Float pixels beyond this magnitude count as non-finite: the detector works in float32."""
+
+
+def _finite(img: np.ndarray) -> np.ndarray:
+    """Float data with its non-finite values (NaN, +-inf: dead, flagged or overflowed pixels) set to the median of the rest.
+
+    A non-finite pixel would poison its background cell and every filtered pixel within the kernel's reach;
+    as sky it is simply no star.  Integer data and all-finite float data are returned as they are.
+    """
+    if not np.issubdtype(img.dtype, np.floating):
+        return img
+    bad = ~(np.abs(img) <= FLOAT32_MAX)  # NaN, +-inf, and what float32 would make inf (a FITS reader's nan_to_num)
+    if not bad.any():
+        return img
+    good = img[~bad]
+    out = img.copy()
+    out[bad] = np.median(good) if good.size else 0.0
+    return out
+
+
 def _as_luminance(image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """float32 (H, W) luminance of grey or RGB(A) data of any numeric type, and the (H, W) channel maximum."""
-    img = np.asarray(image)
+    """float32 (H, W) luminance of grey or RGB(A) data of any numeric type, and the (H, W) channel maximum.
+
+    Non-finite float values are replaced first (:func:`_finite`)."""
+    img = _finite(np.asarray(image))
     if img.ndim == 3 and img.shape[2] == 1:
         img = img[..., 0]
     if img.ndim == 2:
@@ -75,7 +105,7 @@ def detect_stars_robust(
     gain: float | np.ndarray | None = None,
     columns: bool = False,
 ) -> Detections:
-    """Stars in a real photograph: grey or RGB, any integer depth or float, any size.
+    """Stars in a real photograph: grey or RGB, any integer depth or float, any size (non-finite float pixels are sky).
 
     Steps: luminance; background and noise maps
     (:func:`~starnav.solve.background.background_map`);
@@ -84,7 +114,9 @@ def detect_stars_robust(
     ``min_separation`` px (or within a saturated blob).  A peak is dropped as a
     hot pixel or cosmic ray when its brightest pixel holds more than
     ``HOT_PIXEL_SHARPNESS`` of its 3x3 sum or its minor-axis second moment is below
-    ``MIN_MINOR_VARIANCE``.  Centroids are Gaussian-windowed (iterated), in the
+    ``MIN_MINOR_VARIANCE``.  Without ``psf_fit``, a single-pixel spike in a star's centroid window
+    (a hot or warm pixel beside it, :func:`_repair_spikes`) is replaced by its neighbours' mean
+    first.  Centroids are Gaussian-windowed (iterated), in the
     frames pixel convention (centre of the top-left pixel at (0.5, 0.5)); a
     saturated star takes the plain centroid of a window covering its plateau.
     ``flux`` is the background-subtracted window sum in units of ``max_code``
@@ -130,10 +162,10 @@ def detect_stars_robust(
         return none
     gn = kernel_noise_gain(psf_sigma)
     codes = raw if raw.ndim == 2 else None
-    found = None
+    found = grids = None
     if not (psf_fit or columns) and psf_sigma >= SCREEN_MIN_PSF_SIGMA and min(h, w) >= SCREEN_MIN_SIZE:
-        med, sig, mesh_px = background_grids(lum, mesh, quantum, codes)
-        bg_grid, noise_grid = _Bilinear(med, mesh_px), _Bilinear(sig, mesh_px)
+        grids = background_grids(lum, mesh, quantum, codes)
+        bg_grid, noise_grid = _Bilinear(grids[0], grids[2]), _Bilinear(grids[1], grids[2])
         found = _screened_peaks(lum, bg_grid, noise_grid, psf_sigma, nsigma)
     if found is not None:  # the matched filter evaluated near the screened blocks only
         cand, strength_all = found
@@ -148,7 +180,7 @@ def detect_stars_robust(
         r0, c0 = np.divmod(cand, w)
         strength = strength_all
     else:  # the whole frame: full background, noise and filtered images
-        bg, noise = background_map(lum, mesh, quantum, codes)
+        bg, noise = maps_from_grids(*grids, lum.shape) if grids is not None else background_map(lum, mesh, quantum, codes)
         if columns:  # fixed column offsets (a CMOS readout's): each column's median residual, stars being few
             lum = lum - np.median(lum - bg, axis=0)[None, :].astype(np.float32)
             bg, noise = background_map(lum, mesh, quantum)
@@ -191,7 +223,7 @@ def detect_stars_robust(
             sat_r[i] = math.sqrt(int(box.sum()) / math.pi)
     # non-maximum suppression, brightest first (greedy: a kept peak removes the fainter ones within its radius)
     radius = np.maximum(min_separation, sat_r * 1.5 + 1.0)
-    keep = _suppress(r0, c0, radius)
+    keep = suppress(r0, c0, radius)
     r0, c0, sat_r, strength = r0[keep], c0[keep], sat_r[keep], strength[keep]
     # hot pixels and cosmic rays: shape tests on the raw residual around the brightest pixel
     hw = 2
@@ -226,6 +258,9 @@ def detect_stars_robust(
     cc = np.clip(c0[:, None, None] + offs[None, None, :], 0, w - 1)
     inside = ((r0[:, None, None] + offs[None, :, None]) == rr) & ((c0[:, None, None] + offs[None, None, :]) == cc)
     win = np.where(inside, resid_at(rr, cc), 0.0).astype(np.float64)
+    noise_pk = noise_at(np.clip(r0, 0, h - 1), np.clip(c0, 0, w - 1))
+    if not psf_fit:  # (the PSF fit weighs every pixel of the residual itself; its starting points stay as they were)
+        win = _repair_spikes(win, noise_pk, max(SPIKE_RATIO, 2.0 * math.exp(0.5 / psf_sigma ** 2)))
     py, px = rr + 0.5, cc + 0.5
     yc, xc = r0 + 0.5, c0 + 0.5
     s2 = 2.0 * psf_sigma ** 2
@@ -238,7 +273,6 @@ def detect_stars_robust(
         yc = yc + np.clip(2.0 * dy, -1.0, 1.0)
         xc = xc + np.clip(2.0 * dx, -1.0, 1.0)
     flux = win.sum(axis=(1, 2))
-    noise_pk = noise_at(np.clip(r0, 0, h - 1), np.clip(c0, 0, w - 1))
     npix = (win > nsigma * noise_pk[:, None, None]).sum(axis=(1, 2))
     for i in np.flatnonzero(saturated):
         rad = int(min(15, math.ceil(sat_r[i] * 1.5) + hw))
@@ -262,6 +296,28 @@ def detect_stars_robust(
     return Detections(col=xc[rank], row=yc[rank], flux=flux[rank] / max_code, peak=snr_peak[rank],
                       npix=npix[rank].astype(np.int64), saturated=saturated[rank],
                       sigma=None if sigma is None else sigma[rank])
+
+
+def _repair_spikes(win: np.ndarray, noise: np.ndarray, ratio: float) -> np.ndarray:
+    """Centroid windows with single-pixel spikes (hot or warm pixels, cosmic-ray hits beside a star) replaced.
+
+    A pixel more than ``ratio`` times the largest of its 8 neighbours and more than
+    ``SPIKE_NSIGMA`` noise sigmas above it cannot be part of the PSF (the caller passes twice a
+    Gaussian's peak-to-neighbour ratio ``exp(1 / (2 sigma^2))``, at least ``SPIKE_RATIO``); it takes
+    the mean of its 4 neighbours.  ``win`` is (N, K, K) residuals, ``noise`` the N windows' noise.
+    Windows without spikes are returned unchanged.
+    """
+    n, k, _ = win.shape
+    pad = np.pad(win, ((0, 0), (1, 1), (1, 1)), constant_values=-np.inf)
+    near = np.full(win.shape, -np.inf)
+    for dr, dc in _NEIGHBOURS_8:
+        np.maximum(near, pad[:, 1 + dr:1 + dr + k, 1 + dc:1 + dc + k], out=near)
+    spike = (win > ratio * np.maximum(near, 0.0)) & (win - near > SPIKE_NSIGMA * noise[:, None, None])
+    if not spike.any():
+        return win
+    cross = np.where(np.isfinite(pad), pad, 0.0)
+    mean4 = (cross[:, :-2, 1:-1] + cross[:, 2:, 1:-1] + cross[:, 1:-1, :-2] + cross[:, 1:-1, 2:]) / 4.0
+    return np.where(spike, mean4, win)
 
 
 def _screened_peaks(lum: np.ndarray, bg: _Bilinear, noise: _Bilinear, psf_sigma: float,
@@ -303,10 +359,11 @@ def _screened_peaks(lum: np.ndarray, bg: _Bilinear, noise: _Bilinear, psf_sigma:
     # laid out (row, column, block) so that every step runs over all blocks at once
     bi, bj = np.divmod(blocks, wb)
     k, rad = _gauss_kernel(psf_sigma)
-    offs = np.arange(-1 - rad, 3 + rad)
-    rows = np.clip(2 * bi[None, :] + offs[:, None], 0, h - 1)
-    cols = np.clip(2 * bj[None, :] + offs[:, None], 0, w - 1)
-    patch = lum.ravel().take(rows[:, None, :] * w + cols[None, :, :])  # (4 + 2R, 4 + 2R, M)
+    span = 4 + 2 * rad  # pixels 2I - 1 - R .. 2I + 2 + R, edges replicated: the edge-padded frame from 2I
+    runs = sliding_window_view(np.pad(lum, 1 + rad, mode="edge"), span, axis=1)  # every row's runs of span pixels
+    patch = np.empty((span, span, bi.size), dtype=np.float32)  # (4 + 2R, 4 + 2R, M)
+    for t in range(span):
+        patch[t] = runs[2 * bi + t, 2 * bj].T
     vert = k[0] * patch[0:4]
     for t in range(1, 2 * rad + 1):
         vert += k[t] * patch[t:t + 4]
@@ -335,29 +392,3 @@ def _screened_peaks(lum: np.ndarray, bg: _Bilinear, noise: _Bilinear, psf_sigma:
     flat = pr[ok] * w + pc[ok]
     o = np.argsort(flat, kind="stable")  # raster order, as on the whole frame
     return flat[o], val[ok][o]
-
-
-def _suppress(r0: np.ndarray, c0: np.ndarray, radius: np.ndarray) -> np.ndarray:
-    """Greedy non-maximum suppression of peaks sorted brightest first: peak i, if kept, drops every later j within ``radius[i]``.
-
-    The same result as visiting every peak in turn; only the pairs closer than the
-    largest radius (a k-d tree finds them) are visited.
-    """
-    keep = np.ones(r0.size, dtype=bool)
-    if r0.size < 2:
-        return keep
-    from scipy.spatial import cKDTree
-
-    pts = np.stack([r0, c0], axis=1).astype(np.float64)
-    pairs = cKDTree(pts).query_pairs(float(radius.max()) * (1 + 1e-9) + 1e-9, output_type="ndarray")
-    if pairs.size == 0:
-        return keep
-    i, j = pairs.min(axis=1), pairs.max(axis=1)
-    d2 = (r0[j] - r0[i]) ** 2 + (c0[j] - c0[i]) ** 2
-    close = ~(d2 > radius[i] ** 2)
-    i, j = i[close], j[close]
-    o = np.lexsort((j, i))
-    for a, b in zip(i[o].tolist(), j[o].tolist()):
-        if keep[a]:
-            keep[b] = False
-    return keep
