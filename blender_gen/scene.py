@@ -5,7 +5,8 @@
 * :mod:`blender_gen.materials`: the black world and the transparent emission shaders;
 * :mod:`blender_gen.points`: the star mesh (one vertex per star) and the geometry-nodes quads;
 * :mod:`blender_gen.bodies`: the Sun, Moon and planets (``--bodies``; docs/guides/blender.md);
-* :mod:`blender_gen.settings`: Cycles / EEVEE, samples and seeds, colour management, output formats.
+* :mod:`blender_gen.settings`: Cycles / EEVEE, samples and seeds, colour management, output formats;
+* :mod:`blender_gen.exr`: linear EXRs read and written by Blender (the sensor model's input and ``--exr`` frames).
 
 The scene: one Blender camera per rig camera (named ``starnav_<camera>``) at the world origin, its
 field of view the rig camera's ``hfov`` on the horizontal sensor fit, and ``resolution_x/y`` set to
@@ -31,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from blender_gen import exr
 from blender_gen import geometry as geo
 from blender_gen.bodies import BodyObjects
 from blender_gen.geometry import PREFIX, RENDER_RADIUS, camera_matrix
@@ -236,6 +238,14 @@ class BlenderRenderer:
         result = self.bpy.data.images["Render Result"]
         with atomic_file(Path(final)) as tmp:
             result.save_render(filepath=os.fspath(tmp), scene=self.scene)
+
+    def read_exr(self, path: str | Path) -> np.ndarray:
+        """An EXR's RGB as (H, W, 3) float32, read by Blender (no OpenEXR module in Blender's Python)."""
+        return exr.read_exr(self.bpy, path)
+
+    def write_exr(self, path: str | Path, linear_rgb: np.ndarray) -> None:
+        """Write (H, W, 3) linear floats as a float32 ZIP OpenEXR file, by Blender."""
+        exr.write_exr(self.bpy, path, linear_rgb)
 
     def render_pair(self, pose: Pose, paths: dict[tuple[str, str], Path]) -> None:
         """Render every rig camera ``paths`` asks for (in rig order); write each requested (camera, ext) file atomically.

@@ -22,7 +22,8 @@ centroid bound.  The seed rig under a yaw attitude keeps the square-image code p
 its frames are those of the seed's square cameras, pixel for pixel.  The electrons per unit of signal are the
 sensor's (aperture, transmission, QE, band, exposure) behind every camera alike.
 
-Pure numpy (OpenEXR only when an EXR is touched).
+Pure numpy (OpenEXR only when an EXR is touched; a renderer with its own ``read_exr`` and
+``write_exr``, as the Blender engines have, reads and writes its EXRs itself: Blender's Python has no OpenEXR).
 """
 
 from __future__ import annotations
@@ -379,9 +380,11 @@ def _luminance_and_support(renderer: Any, pose: Any, camera: str, config: GenCon
 
 def render_pair_with_sensor(renderer: Any, config: GenConfig, pose: Any, paths: dict[tuple[str, str], Path]) -> None:
     """Render every requested camera through the sample's sensor and write its files atomically."""
+    from starnav.io import imaging
     from starnav.io.atomic import atomic_file
-    from starnav.io.imaging import read_exr, write_exr
 
+    read_exr = getattr(renderer, "read_exr", imaging.read_exr)
+    write_exr = getattr(renderer, "write_exr", imaging.write_exr)
     sensor = sample_sensor(config, pose.index)
     cameras = list(dict.fromkeys(cam for cam, _ in paths))
     sky = renderer.sky
