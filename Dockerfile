@@ -1,28 +1,40 @@
 # starnav: one image for dataset generation (pip bpy, Cycles/EEVEE on CPU) and training (torch).
 #
-#   docker build -t starnav .
+#   docker build -t starnav .                                         # or: podman build -t starnav .
 #   docker run --rm -v "$PWD/data:/data" starnav                      # one generator shard (index 0)
 #   docker run --rm -e JOB_COMPLETION_INDEX=3 -v "$PWD/data:/data" starnav
 #   docker run --rm -v "$PWD:/work" starnav starnav-train /work/data --out /work/runs/r1
 #
 # CUDA: pip's default torch wheel for Linux x86_64 already carries the CUDA runtime, so the
 # same image trains on GPUs given the NVIDIA container runtime (docker run --gpus all ...).
-# For a smaller CPU-only image, or another CUDA, point pip at the matching PyTorch wheel index
-# with --build-arg PIP_EXTRA_INDEX_URL=...; BASE may be any Debian image with Python 3.11.
+# CPU-only (about 5 GB smaller; docs/guides/container.md):
+#   --build-arg PIP_EXTRA_INDEX_URL=https://download.pytorch.org/whl/cpu --build-arg TORCH="torch==2.14.1+cpu"
+# TORCH is a pip constraint on torch (any specifier); PIP_FIND_LINKS adds a folder of wheels.
+# BASE may be any Debian image with Python 3.11 and its venv module (python:3.11-slim-bookworm, or
+# Debian bookworm with python3, python3-pip and python3-venv: scripts/check_container.sh builds one).
+# Everything is installed into a venv (/opt/venv, first on PATH): Debian's own pip refuses
+# system-wide installs (PEP 668).
 ARG BASE=python:3.11-slim-bookworm
 FROM ${BASE}
 
+# Build-time only (ARGs reach RUN steps as environment variables; none stays in the image):
 ARG PIP_EXTRA_INDEX_URL=""
-ENV PYTHONUNBUFFERED=1 PIP_NO_CACHE_DIR=1 PIP_DISABLE_PIP_VERSION_CHECK=1
+ARG PIP_FIND_LINKS=""
+ARG TORCH=""
+ARG PIP_CONSTRAINT=/tmp/constraints.txt
+# pip's CA bundle: the system's (a TLS-inspecting proxy's CA: bind-mount it and point PIP_CERT at it)
+ARG PIP_CERT=/etc/ssl/certs/ca-certificates.crt
+ENV PYTHONUNBUFFERED=1 PIP_NO_CACHE_DIR=1 PIP_DISABLE_PIP_VERSION_CHECK=1 \
+    VIRTUAL_ENV=/opt/venv PATH=/opt/venv/bin:$PATH
 
 COPY apt-packages.txt /tmp/apt-packages.txt
 # README "Install", step 1 (system libraries for pip bpy):
 RUN apt-get update && apt-get install -y --no-install-recommends $(grep -v '^#' /tmp/apt-packages.txt) && rm -rf /var/lib/apt/lists/*
 
-RUN useradd --create-home --uid 1000 starnav
+RUN useradd --create-home --uid 1000 starnav && python3 -m venv /opt/venv && printf '%s\n' "$TORCH" > "$PIP_CONSTRAINT"
 WORKDIR /opt/starnav
 COPY --chown=starnav:starnav . /opt/starnav
-# README "Install", step 2:
+# README "Install", step 2 (pip is the venv's):
 RUN pip install -e ".[all]"
 
 USER starnav
