@@ -8,17 +8,17 @@
 #   sudo VARIANT=cpu scripts/check_container.sh     # CPU-only torch
 #
 # Needs root, podman (buildah inside) and, for the local base, debootstrap:
-#   apt-get install -y podman buildah debootstrap
+#   apt-get install -y podman buildah debootstrap runc
 # Environment:
 #   BASE      base image; default: a Debian bookworm made here with debootstrap (python3,
 #             python3-pip, python3-venv), imported as localhost/bookworm-python.  Set
 #             BASE=python:3.11-slim-bookworm where an image registry is reachable.
 #   WORK      scratch folder (rootfs, data); default /var/tmp/starnav-container
-#   VARIANT   default | cpu.  cpu: TORCH (default torch==2.13.0+cpu) from PIP_FIND_LINKS (default
-#             /opt/wheels, bind-mounted into the build) or PIP_EXTRA_INDEX_URL (e.g.
-#             https://download.pytorch.org/whl/cpu)
+#   VARIANT   default | cpu.  cpu: torch and torchvision from TORCH_INDEX_URL (default
+#             https://download.pytorch.org/whl/cpu); or, offline, TORCH_INDEX_URL= TORCH=torch==X+cpu
+#             with PIP_FIND_LINKS, a folder of wheels (bind-mounted into the build)
 #   CA_BUNDLE CA certificates pip trusts in the build (default: the host's PIP_CERT or pip's global.cert)
-#   TORCH     pip constraint on torch for the build (default: none, i.e. pip's newest)
+#   TORCH     pip constraints for the build, space-separated (default: none, i.e. pip's newest torch)
 #   BUILD_IMAGE=0  reuse an existing image of the variant instead of building it
 #   KEEP=1    keep the image afterwards (default: removed, with its build cache)
 #   RUNNER    podman | chroot; default: podman run if it can start a container, else a chroot
@@ -52,7 +52,7 @@ summary() {
 }
 
 for tool in podman; do
-    command -v "$tool" >/dev/null || { echo "check_container.sh: $tool is not installed (apt-get install -y podman buildah debootstrap)" >&2; exit 2; }
+    command -v "$tool" >/dev/null || { echo "check_container.sh: $tool is not installed (apt-get install -y podman buildah debootstrap runc)" >&2; exit 2; }
 done
 mkdir -p "$WORK"
 
@@ -81,11 +81,17 @@ fi
 # ---------------------------------------------------------------- 2. the build
 declare -a BUILD=(--isolation chroot --build-arg "BASE=$BASE" -t "$IMAGE" -f "$REPO/Dockerfile")
 TORCH=${TORCH:-}
-if [ "$VARIANT" = cpu ]; then
-    TORCH=${TORCH:-torch==2.13.0+cpu}
-    PIP_FIND_LINKS=${PIP_FIND_LINKS:-/opt/wheels}
-fi
+[ "$VARIANT" = cpu ] && TORCH_INDEX_URL=${TORCH_INDEX_URL-https://download.pytorch.org/whl/cpu}
+TORCH_INDEX_URL=${TORCH_INDEX_URL:-}
 [ -n "$TORCH" ] && BUILD+=(--build-arg "TORCH=$TORCH")
+if [ -n "$TORCH_INDEX_URL" ]; then
+    case $TORCH_INDEX_URL in
+        http*) if ! curl -sfI --max-time 30 "${TORCH_INDEX_URL%/}/torch/" > /dev/null 2>&1; then
+                   record "TORCH_INDEX_URL $TORCH_INDEX_URL is not reachable from here" 1; summary; exit 1
+               fi ;;
+    esac
+    BUILD+=(--build-arg "TORCH_INDEX_URL=$TORCH_INDEX_URL")
+fi
 if [ -n "${PIP_FIND_LINKS:-}" ]; then
     BUILD+=(--build-arg "PIP_FIND_LINKS=$PIP_FIND_LINKS")
     [ -d "$PIP_FIND_LINKS" ] && BUILD+=(-v "$PIP_FIND_LINKS:$PIP_FIND_LINKS:ro")
