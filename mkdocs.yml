@@ -58,6 +58,7 @@ nav:
       - Solving a photograph: guides/solve-image.md
       - What a star camera can tell: guides/observe.md
       - Running at scale: guides/scale.md
+      - The container image: guides/container.md
   - Concepts:
       - Frames and conventions: concepts/frames.md
       - Dataset format: concepts/dataset-format.md
