@@ -8,6 +8,8 @@ Public API::
 
     DEFAULT_MAG_LIMIT = 6.5
     DEFAULT_TABLE                       # Path of catalogs/data/hip2_hp6.5.csv
+    DEEP_MAG_LIMIT = 8.0, DEEP_TABLE    # catalogs/data/hip2_hp8.csv (star cameras of 10-20 degrees)
+    bundled_table(mag_limit) -> Path    # the committed table that serves mag_limit
     class CatalogError(Exception)
     load_catalog(path=None, mag_limit=DEFAULT_MAG_LIMIT) -> StarTable
     detect_format(path) -> str
@@ -22,9 +24,19 @@ every record; a bad record raises ``CatalogError("<file>: line N: field <name>: 
 from __future__ import annotations
 
 from .errors import CatalogError
-from .loader import DEFAULT_MAG_LIMIT, DEFAULT_TABLE, detect_format, expected_star_count, load_catalog
+from .loader import (
+                     DEEP_MAG_LIMIT,
+                     DEEP_TABLE,
+                     DEFAULT_MAG_LIMIT,
+                     DEFAULT_TABLE,
+                     bundled_table,
+                     detect_format,
+                     expected_star_count,
+                     load_catalog,
+)
 from .propermotion import at_epoch, proper_motions
 from .table import DEFAULT_BV, FAR_DISTANCE_PC, StarTable
 
-__all__ = ["CatalogError", "DEFAULT_BV", "DEFAULT_MAG_LIMIT", "DEFAULT_TABLE", "FAR_DISTANCE_PC",
-           "StarTable", "at_epoch", "detect_format", "expected_star_count", "load_catalog", "proper_motions"]
+__all__ = ["CatalogError", "DEEP_MAG_LIMIT", "DEEP_TABLE", "DEFAULT_BV", "DEFAULT_MAG_LIMIT", "DEFAULT_TABLE",
+           "FAR_DISTANCE_PC", "StarTable", "at_epoch", "bundled_table", "detect_format", "expected_star_count",
+           "load_catalog", "proper_motions"]

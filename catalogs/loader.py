@@ -19,6 +19,18 @@ DEFAULT_MAG_LIMIT = 6.5
 DEFAULT_TABLE = Path(__file__).resolve().parent / "data" / "hip2_hp6.5.csv"
 """The committed Hipparcos 2 table (Hp <= 6.5, epoch J2000.0)."""
 
+DEEP_MAG_LIMIT = 8.0
+"""The depth of the deeper committed table: about tetra3's default database, what a 10-20 degree star camera sees."""
+
+DEEP_TABLE = DEFAULT_TABLE.with_name(f"hip2_hp{DEEP_MAG_LIMIT:g}.csv")
+"""The committed Hipparcos 2 table to Hp <= 8 (37,622 stars, epoch J2000.0); both are built by ``catalogs.build``."""
+
+
+def bundled_table(mag_limit: float) -> Path:
+    """The committed table that serves ``mag_limit``: the Hp 6.5 one when it is deep enough (smaller, quicker to
+    read: the generator's default sky), else the Hp 8 one (fainter limits than that raise in :func:`load_catalog`)."""
+    return DEFAULT_TABLE if mag_limit <= DEFAULT_MAG_LIMIT + 1e-9 else DEEP_TABLE
+
 FORMATS = ("starnav-table", "bsc5-binary", "bsc5-v50", "xplanet-bsc")
 
 SKY_COUNTS_HP = ((0.0, 2), (0.5, 10), (1.0, 15), (1.5, 23), (2.0, 46), (2.5, 89), (3.0, 165),
@@ -118,8 +130,8 @@ def _built_limit(table: StarTable, path: Path) -> float:
 def load_catalog(path: str | Path | None = None, mag_limit: float = DEFAULT_MAG_LIMIT) -> StarTable:
     """Load a star catalogue and keep the stars with magnitude <= ``mag_limit``.
 
-    ``path=None`` loads the committed Hipparcos 2 table (name ``"hipparcos2"``,
-    magnitudes in Hp).  A path is read in whichever supported format it is in
+    ``path=None`` loads a committed Hipparcos 2 table (name ``"hipparcos2"``,
+    magnitudes in Hp): :func:`bundled_table` picks the Hp 6.5 or the Hp 8 one.  A path is read in whichever supported format it is in
     (starnav table, BSC5 binary, VizieR V/50 ``catalog``, xplanet ``BSC``).  A
     starnav table cannot serve a fainter limit than it was built with.  Every
     file problem raises ``CatalogError`` with a one-line message naming the file
@@ -134,7 +146,7 @@ def load_catalog(path: str | Path | None = None, mag_limit: float = DEFAULT_MAG_
     limit = float(mag_limit)
     if math.isnan(limit):
         raise ValueError("mag_limit must be a number, not NaN")
-    p = DEFAULT_TABLE if path is None else Path(path)
+    p = bundled_table(limit) if path is None else Path(path)
     fmt = "starnav-table" if path is None else detect_format(p)
     if fmt == "starnav-table":
         table = tablefile.read_table(p)
@@ -152,7 +164,7 @@ def load_catalog(path: str | Path | None = None, mag_limit: float = DEFAULT_MAG_
     out = table.brighter_than(limit)
     out.meta["format"] = fmt
     out.meta["mag_limit_applied"] = f"{limit:g}"
-    if path is not None and p.resolve() != DEFAULT_TABLE:
+    if path is not None and p.resolve() not in (DEFAULT_TABLE, DEEP_TABLE):
         message = count_warning(p, len(out), limit)
         if message is not None:
             out.meta["count_warning"] = message

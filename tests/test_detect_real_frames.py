@@ -187,3 +187,47 @@ def test_non_finite_pixels_are_sky(stars, tmp_path) -> None:
     sols = [solve_file(p, 20.0, log=lambda _line: None) for p in paths]
     assert [s.status for s in sols] == ["solved", "solved"]
     assert sols[1].detected >= sols[0].detected - 3 and abs(sols[1].ra_deg - sols[0].ra_deg) < 1e-3
+
+
+def test_a_narrow_field_matches_the_deep_committed_table_by_default(tmp_path) -> None:
+    """An 11.4 deg frame of the real sky to Hp 8 (what issue 32's camera sees): ``solve_file``'s default depth is the
+    committed Hp 8 table, which matches at least 1.5x the stars of the Hp 6.5 one, within 5" of the truth; a field
+    wider than ~16.6 deg keeps the Hp 6.5 table."""
+    from PIL import Image
+
+    from catalogs import load_catalog
+    from starnav.solve.image import field_mag_limit, solve_file
+
+    assert field_mag_limit(11.4) == 8.0 and field_mag_limit(20.0) == 6.5 and field_mag_limit(16.0) == 8.0
+    sky = load_catalog(None, 8.0)
+    for seed, (ra, dec) in enumerate([(213.9, 19.2), (30.0, -40.0)]):
+        frame = camera_frame(sky, seed, ra, dec)
+        tif = tmp_path / f"f{seed}.tif"
+        Image.fromarray(frame.pixels).save(tif)
+        deep = solve_file(tif, 11.4, log=lambda _line: None)
+        shallow = solve_file(tif, 11.4, mag_limit=6.5, log=lambda _line: None)
+        assert deep.solved and shallow.solved
+        assert deep.matched >= 1.5 * shallow.matched, (deep.matched, shallow.matched)
+        truth = np.array([np.cos(np.radians(dec)) * np.cos(np.radians(ra)),
+                          np.cos(np.radians(dec)) * np.sin(np.radians(ra)), np.sin(np.radians(dec))])
+        got = np.array([np.cos(np.radians(deep.dec_deg)) * np.cos(np.radians(deep.ra_deg)),
+                        np.cos(np.radians(deep.dec_deg)) * np.sin(np.radians(deep.ra_deg)), np.sin(np.radians(deep.dec_deg))])
+        assert np.degrees(np.arccos(np.clip(truth @ got, -1, 1))) * 3600 < 5.0
+
+
+def test_a_camera_that_sees_only_the_shallow_table_still_solves_by_default(stars, tmp_path, capfd) -> None:
+    """A narrow frame showing only Hp <= 6.5 stars plus uncatalogued ones fails the deep table's verification; the
+    default falls back to the Hp 6.5 table and says so on stderr."""
+    from PIL import Image
+
+    from catalogs import load_catalog
+    from starnav.solve.image import solve_file, solve_pixels
+
+    frame = camera_frame(stars, 5, 213.9, 19.2, faint_per_deg2=1.0)
+    alone, _ = solve_pixels(frame.pixels, 11.4, frame.max_code, load_catalog(None, 8.0))
+    assert not alone.solved  # the case the fallback exists for
+    tif = tmp_path / "frame.tif"
+    Image.fromarray(frame.pixels).save(tif)
+    sol = solve_file(tif, 11.4, log=lambda _line: None)
+    assert sol.solved
+    assert "solved with the Hp 6.5 table" in capfd.readouterr().err

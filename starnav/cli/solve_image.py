@@ -21,8 +21,11 @@ help does not import (numpy); tests/test_solve_image.py checks that the two agre
 @click.argument("image", metavar="IMAGE")
 @click.option("--fov", type=float, required=True, metavar="DEG",
               help=f"horizontal field of view in degrees, {FOV_RANGE_HELP}, known to 5%")
-@click.option("--catalog", default=None, metavar="PATH", help="star catalogue (default: bundled Hipparcos, Hp <= 6.5)")
-@click.option("--mag-limit", type=float, default=6.5, help="faintest catalogue magnitude used (default 6.5)")
+@click.option("--catalog", default=None, metavar="PATH",
+              help="star catalogue (default: the bundled Hipparcos 2 tables, Hp <= 6.5 and Hp <= 8)")
+@click.option("--mag-limit", type=float, default=None,
+              help="faintest catalogue magnitude used (default: Hp 8 for fields narrower than ~16.6 deg, "
+                   "else 6.5; 6.5 with --catalog)")
 @click.option("--json", "json_path", default=None, metavar="PATH", help="also write the result as JSON")
 @click.option("--max-stars", type=int, default=60, help="brightest detections used (default 60)")
 @click.option("--psf-sigma", type=float, default=1.2, help="matched-filter width in px (default 1.2)")
@@ -31,7 +34,7 @@ help does not import (numpy); tests/test_solve_image.py checks that the two agre
                    "by their proper motions (default: J2000.0 positions)")
 @click.option("--distortion/--no-distortion", default=True, help="fit radial distortion k1 (default on)")
 @click.pass_context
-def solve_image(ctx: click.Context, image: str, fov: float, catalog: str | None, mag_limit: float, json_path: str | None,
+def solve_image(ctx: click.Context, image: str, fov: float, catalog: str | None, mag_limit: float | None, json_path: str | None,
                 max_stars: int, psf_sigma: float, epoch: float | None, distortion: bool) -> None:
     """Lost-in-space attitude of one photograph of the sky: boresight RA/Dec (ICRS), roll (north counter-clockwise
     from image up), refined field of view.

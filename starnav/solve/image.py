@@ -32,6 +32,14 @@ import numpy as np
 from starnav.solve.detect import detect_stars_robust
 from starnav.solve.tracker import FOV_MAX, FOV_MIN, MIN_STARS, PatternDatabase, Solution, at_positions, load_database, solve
 
+FIELD_STARS_WANTED = 40.0
+"""Catalogue stars an average field should hold at the default depth: with fewer, the pattern match and its
+verification run short of stars in sparse fields (an 11.4 x 8.6 degree field holds about 19 stars of the Hp 6.5
+table on average, and as few as 7)."""
+
+FIELD_ASPECT = 0.75
+"""Height / width of the field assumed when the default depth is chosen (before the image is read): 4:3."""
+
 SATURATED_FRACTION = 0.5
 """A frame with this fraction of its pixels at the top code is called saturated."""
 
@@ -239,14 +247,26 @@ def format_line(sol: Solution) -> str:
             f"rmse {sol.rmse_arcsec:.1f} arcsec, {sol.seconds:.3f} s")
 
 
-def solve_file(image: str | Path, fov_deg: float, *, catalog: str | Path | None = None, mag_limit: float = 6.5,
+def field_mag_limit(fov_deg: float) -> float:
+    """The default catalogue depth of the bundled Hipparcos tables for a field ``fov_deg`` wide: Hp 6.5 where an
+    average field (:data:`FIELD_ASPECT`) holds :data:`FIELD_STARS_WANTED` of its stars (fields wider than ~16.6
+    degrees), else the deeper committed table's Hp 8, about what such a star camera sees and tetra3's default depth."""
+    from catalogs import DEEP_MAG_LIMIT, DEFAULT_MAG_LIMIT, expected_star_count
+
+    sky_deg2 = 4 * math.pi * (180 / math.pi) ** 2
+    in_field = expected_star_count(DEFAULT_MAG_LIMIT) * fov_deg ** 2 * FIELD_ASPECT / sky_deg2
+    return DEFAULT_MAG_LIMIT if in_field >= FIELD_STARS_WANTED else DEEP_MAG_LIMIT
+
+
+def solve_file(image: str | Path, fov_deg: float, *, catalog: str | Path | None = None, mag_limit: float | None = None,
                json_path: str | Path | None = None, max_stars: int = 60, psf_sigma: float = 1.2,
                epoch: float | None = None, distortion: bool = True, log: Callable[[str], object] = print) -> Solution:
     """`starnav solve-image`: check the settings, read and solve ``image``, log its line, write ``json_path``.
 
     ``fov_deg`` is the horizontal field of view (:data:`~starnav.solve.tracker.FOV_MIN` to
     :data:`~starnav.solve.tracker.FOV_MAX`, known to 5%); ``catalog`` a star table (None: the
-    bundled Hipparcos) cut at ``mag_limit``; ``epoch`` a Julian year (see :func:`solve_pixels`).
+    bundled Hipparcos) cut at ``mag_limit`` (None: :func:`field_mag_limit` for the bundled tables, 6.5 for
+    ``catalog``); ``epoch`` a Julian year (see :func:`solve_pixels`).
     Returns the :class:`Solution`, solved or failed.  A bad setting raises :class:`UsageError`,
     an unreadable image :class:`ImageError`, a bad catalogue ``CatalogError`` (or ``ValueError``
     for an epoch it cannot serve), each with a one-line message.
@@ -259,6 +279,9 @@ def solve_file(image: str | Path, fov_deg: float, *, catalog: str | Path | None 
         raise UsageError(f"--max-stars must be at least {MIN_STARS}, got {max_stars}")
     if not (math.isfinite(psf_sigma) and 0.3 <= psf_sigma <= 10):
         raise UsageError(f"--psf-sigma must be between 0.3 and 10 px, got {psf_sigma:g}")
+    auto_deep = mag_limit is None and catalog is None and field_mag_limit(fov_deg) > 6.5
+    if mag_limit is None:
+        mag_limit = field_mag_limit(fov_deg) if catalog is None else 6.5
     if not math.isfinite(mag_limit):
         raise UsageError(f"--mag-limit must be a number, got {mag_limit}")
     if epoch is not None and not (math.isfinite(epoch) and 1800.0 <= epoch <= 2200.0):
@@ -274,6 +297,16 @@ def solve_file(image: str | Path, fov_deg: float, *, catalog: str | Path | None 
         print(f"starnav: note: {note}", file=sys.stderr)
     sol, _ = solve_pixels(pixels, fov_deg, code, stars, distortion=distortion, max_stars=max_stars,
                           psf_sigma=psf_sigma, epoch=epoch)
+    if auto_deep and not sol.solved and sol.detected >= MIN_STARS:
+        # A camera that sees less deep than Hp 8 (a short exposure) can miss the deep table's verification:
+        # the Hp 6.5 table's fewer, brighter stars are its field.
+        shallow, _ = solve_pixels(pixels, fov_deg, code, load_catalog(None, 6.5), distortion=distortion,
+                                  max_stars=max_stars, psf_sigma=psf_sigma, epoch=epoch)
+        if shallow.solved:
+            print(f"starnav: note: {image}: solved with the Hp 6.5 table ({sol.status} with the Hp 8 one)",
+                  file=sys.stderr)
+            shallow.seconds += sol.seconds
+            sol = shallow
     log(format_line(sol))
     if json_path:
         try:
