@@ -34,11 +34,10 @@ from starnav.errors import ConfigError, DatasetError
 from starnav.geometry.frames import UNITS_KM
 from starnav.io.atomic import write_text_atomic
 from starnav.parallel import fork_map, shared
+from starnav.solve.calibration import CONFIDENT_SIGMAS, sigma_figures
 from starnav.solve.solver import PoseSolver, SolveResult, load_linear
 
 SOLVE_SPLITS = ("all",) + SPLITS
-CONFIDENT_SIGMAS = 5.0
-"""A solved pose whose yaw is off by more than this many of its own sigmas (and 1 arcsec) is counted as confidently wrong."""
 
 
 @dataclass(frozen=True)
@@ -311,7 +310,7 @@ def summarise(config: GenConfig, solver: PoseSolver, samples: list[Sample], resu
         "attitude_median_arcsec": q(np.abs(e["yaw"]), np.median), "attitude_model": "yaw" if solver.yaw_only else "any",
         "velocity_rmse_kms": q(e["vel"], lambda a: np.sqrt(np.mean(a**2))), "velocity_fitted": bool(solver.fit_velocity),
         "position_sigma_median_km": q(e["sigma_pos"], np.median), "yaw_sigma_median_arcsec": q(e["sigma_yaw"], np.median),
-        "confident_wrong": int(np.sum((np.abs(e["yaw"]) > CONFIDENT_SIGMAS * e["sigma_yaw"]) & (np.abs(e["yaw"]) > 1.0))),
+        **sigma_figures(samples, results, solver.yaw_only),
         "seconds_per_pair": float(np.mean([results[s.index].seconds for s in samples])) if samples else math.nan,
         "wall_seconds": wall, "centroid_sigma_px": sigma_px, "prior": prior,
         "position_observable": bool(solver.position_free),
@@ -344,8 +343,13 @@ def format_summary(s: dict[str, Any]) -> str:
             pos = "from the stars alone unobservable (held where fewer than two bodies are usable)"
         lines.append(f"  position {pos}; fit 1-sigma median {s['position_sigma_median_km']:.4g} km")
         lines.append(f"  {'yaw' if s['attitude_model'] == 'yaw' else 'attitude'} RMSE {s['attitude_rmse_arcsec']:.3f} arcsec, "
-                     f"median {s['attitude_median_arcsec']:.3f} arcsec; "
-                     f"confidently wrong: {s['confident_wrong']}")
+                     f"median {s['attitude_median_arcsec']:.3f} arcsec; 1-sigma median {s['yaw_sigma_median_arcsec']:.4g} arcsec")
+        pos_rms = s["normalised_position_rms"]
+        lines.append(f"  sigmas: normalised error RMS {s['normalised_rms']:.2f} (position "
+                     + (f"{pos_rms:.2f}" if math.isfinite(pos_rms) else "not fitted") + f", attitude {s['normalised_attitude_rms']:.2f}); "
+                     f"confidently wrong (beyond {CONFIDENT_SIGMAS:g} sigma): "
+                     f"{s['confident_wrong']} ({100 * s['confident_wrong_fraction']:.1f}% of solved)"
+                     + (f", indices {' '.join(map(str, s['confident_wrong_indices']))}" if s["confident_wrong"] else ""))
         if "crb_x_km" in s:
             lines.append(f"  bound at the measured centroid noise {s['centroid_sigma_px']:.4f} px: x {s['crb_x_km']:.4g} km, "
                          f"z {s['crb_z_km']:.4g} km, " + (f"yaw {s['crb_yaw_arcsec']:.4g} arcsec" if s["attitude_model"] == "yaw" and
