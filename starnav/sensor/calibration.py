@@ -36,6 +36,22 @@ def effective_psf_sigma(sensor: Sensor, render_sigma: float) -> float:
     return math.sqrt(render_sigma ** 2 + max(var - 1.0 / 12.0, 0.0))
 
 
+def psf_centroid_offset(sensor: Sensor) -> tuple[float, float]:
+    """(col, row) px by which the optics' PSF kernel moves a star's centroid: its first moment (0 for a symmetric kernel).
+
+    The generator convolves with :func:`starnav.sensor.optics.psf_kernel` as it is, so a kernel whose
+    sampled disc or ring is not exactly symmetric (a sample on its rim decided by rounding) shifts every
+    star by the same sub-pixel amount; a solver subtracts it from its centroids.
+    """
+    k = psf_kernel(sensor)
+    if k is None:
+        return 0.0, 0.0
+    r = k.shape[0] // 2
+    g = np.arange(-r, r + 1, dtype=np.float64)
+    total = float(k.sum())
+    return float((k.sum(axis=0) * g).sum() / total), float((k.sum(axis=1) * g).sum() / total)
+
+
 def saturation_e(sensor: Sensor) -> float:
     """Electrons at which a pixel stops responding: the full well or the ADC's top code, whichever comes first."""
     return float(min(sensor.full_well_e, (sensor.adc_max - 0.5 - sensor.bias_adu) * sensor.gain_e_per_adu))

@@ -6,7 +6,7 @@ import numpy as np
 
 from starnav.config import GenConfig
 from starnav.errors import ConfigError
-from starnav.sensor.calibration import calibrated_linear, effective_psf_sigma
+from starnav.sensor.calibration import calibrated_linear, effective_psf_sigma, psf_centroid_offset
 from starnav.sensor.render import base_sensor, camera_psf_sigma, electrons_per_unit_map, frame_camera, rig_of, sensor_active, simple_pinhole
 
 
@@ -18,7 +18,8 @@ def detect_for_config(config: GenConfig, image: np.ndarray, camera: str | None =
     renderers' linear unit with the nominal sensor (bias, gain, electrons per unit,
     vignetting flat field of the frame's own rig camera) and searched by
     :func:`starnav.solve.robust.detect_stars_robust` (background mesh, matched filter with the
-    camera's PSF, hot-pixel and cosmic-ray rejection by shape).  ``camera``: the rig camera's
+    camera's PSF, hot-pixel and cosmic-ray rejection by shape); the centroids are corrected by the optics'
+    PSF kernel's own centroid offset (a kernel that is not exactly symmetric moves every star).  ``camera``: the rig camera's
     name (default: found by the image size, :func:`frame_camera`).
     """
     from starnav.solve.detect import detect
@@ -46,7 +47,17 @@ def detect_for_config(config: GenConfig, image: np.ndarray, camera: str | None =
     gain = electrons_per_unit_map(sensor, config.zero_point_mag, config.fov_deg, lin.shape[0], model)
     det = detect(lin, "robust", nsigma=5.0, psf_sigma=psf, max_code=1.0, saturation=saturation * 0.98,
                  psf_fit=True, gain=gain, columns=sensor.column_offset_adu > 0)
-    return reject_non_stellar(det, lin, psf, smeared=any(sensor.rate_deg_s))
+    det = reject_non_stellar(det, lin, psf, smeared=any(sensor.rate_deg_s))
+    return unshift(det, *psf_centroid_offset(sensor))
+
+
+def unshift(det, dcol: float, drow: float):
+    """Detections with the optics' PSF centroid offset (:func:`starnav.sensor.calibration.psf_centroid_offset`) taken off."""
+    if (dcol == 0.0 and drow == 0.0) or len(det) == 0:
+        return det
+    from dataclasses import replace
+
+    return replace(det, col=det.col - dcol, row=det.row - drow)
 
 
 SHAPE_NSIGMA = 2.5
