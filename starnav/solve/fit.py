@@ -52,6 +52,8 @@ class CameraMatches:
     """Per-star centroid 1-sigma (px) from the detector, when it estimates one: the fit then weights each star by 1/sigma^2."""
     camera: str | None = None
     """The camera, when the matches' key is not its name (body matches are keyed ``camera:bodies``)."""
+    saturated: np.ndarray | None = None
+    """Per star, whether its detection is saturated (its ``sigma`` then is at least SATURATED_SIGMA_PX in a calibrated fit)."""
     bodies: bool = False
     """True: ``star`` indexes the model's :class:`Beacons` (solar-system bodies), and ``sigma`` is each one's
     absolute centroid 1-sigma in px (required): the fit weights them by it and its covariance uses it."""
@@ -232,6 +234,99 @@ def star_scales(matches: Mapping[str, CameraMatches]) -> np.ndarray | None:
     return s * math.sqrt(float(np.mean(1.0 / s**2)))
 
 
+SATURATED_SIGMA_PX = 0.04
+"""Centroid 1-sigma per axis (px) of a saturated star at least: its clipped, bloomed profile is fitted with the
+unsaturated PSF's, and the detector's own sigma for it (0.003-0.008 px) is 6-10x below the scatter of its
+residuals at the true pose (0.017-0.052 px per axis at 128 px, 0.002-0.012 px at 512 px, `startracker` and
+`cheap` frames, seed 0: docs/results/solve_sigmas.md).  The same bright stars are in view pose after pose,
+so their error is a bias the fit would otherwise trust (a mean yaw error of -11" at 128 px)."""
+
+
+def star_sigmas(matches: Mapping[str, CameraMatches]) -> np.ndarray | None:
+    """Per-star centroid 1-sigma (px per axis) when every camera's matches carry one (else None): the detector's, and
+    at least SATURATED_SIGMA_PX for a saturated star.
+
+    Non-finite or non-positive sigmas take the largest finite one.
+    """
+    parts = [m.sigma for m in matches.values()]
+    if not parts or any(p is None for p in parts):
+        return None
+    s = np.concatenate([np.asarray(p, dtype=np.float64) for p in parts])
+    ok = np.isfinite(s) & (s > 0)
+    if not ok.any():
+        return None
+    s = np.where(ok, s, s[ok].max())
+    sat = np.concatenate([np.zeros(len(m), dtype=bool) if m.saturated is None else np.asarray(m.saturated, dtype=bool)
+                          for m in matches.values()])
+    return np.where(sat, np.maximum(s, SATURATED_SIGMA_PX), s)
+
+
+FLOOR_TRIM = 25.0
+"""Stars whose squared residual length is beyond this many per-axis variances (5 sigma) do not set the floor."""
+
+
+def centroid_floor_variance(resid: np.ndarray, jac: np.ndarray, var: np.ndarray, rounds: int = 8) -> float:
+    """The variance (px^2 per axis) added to every star's so that the fit's residuals are those of the noise.
+
+    The detector's per-star sigma is its photon-noise bound; flat-field and pixel-phase errors, a PSF unlike
+    the fitted one or saturation add a scatter it does not know of, which matters most for the bright stars
+    that would otherwise carry the fit.  ``resid``: the (col, row) residuals after the fit (2n), ``jac``: the
+    fit's Jacobian in its free parameters (2n x p), ``var``: the detector's per-axis variances (n).  Each
+    squared residual length is divided by ``1 - h`` (``h`` its leverage in the weighted fit: a star that
+    pulls the fit to itself leaves a small residual) and ``f2 >= 0`` is the maximum-likelihood floor of
+    ``var + f2`` for those residuals, with stars beyond FLOOR_TRIM variances (wrong matches) left out.
+    0 when the detector's sigmas already explain the residuals.
+    """
+    n = var.size
+    if n == 0 or jac.shape[0] != 2 * n:
+        return 0.0
+    norm2 = resid[0::2] ** 2 + resid[1::2] ** 2
+    f2 = max(0.0, float(np.median(0.5 * norm2 - var)))  # a robust start: the trim then keeps the bright stars
+    for _ in range(rounds):
+        w = np.repeat(1.0 / (var + f2), 2)
+        a = jac.T @ (jac * w[:, None])
+        try:
+            a_inv = np.linalg.pinv(a)
+        except np.linalg.LinAlgError:
+            return f2
+        h = np.einsum("ij,jk,ik->i", jac, a_inv, jac) * w  # leverage of each coordinate
+        lev = np.clip(0.5 * (h[0::2] + h[1::2]), 0.0, 0.95)
+        t = norm2 / (1.0 - lev)
+        keep = t <= FLOOR_TRIM * (var + f2)
+        if keep.sum() < 3:
+            return f2
+        new = _ml_floor(t[keep], var[keep])
+        if abs(new - f2) <= 1e-3 * max(new, 1e-30):
+            return new
+        f2 = new
+    return f2
+
+
+def _ml_floor(t: np.ndarray, v: np.ndarray) -> float:
+    """The f2 >= 0 where the log-likelihood of squared lengths ``t`` (2 dof each) of per-axis variance ``v + f2`` peaks."""
+    def score(f: float) -> float:  # 2 d log L / d f2
+        return float(np.sum(t / (v + f) ** 2 - 2.0 / (v + f)))
+
+    if score(0.0) <= 0.0:
+        return 0.0
+    lo, hi = 0.0, float(np.max(t)) + 1e-30
+    for _ in range(60):  # bisection on the score's sign
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if score(mid) > 0.0 else (lo, mid)
+    return 0.5 * (lo + hi)
+
+
+def _information_inverse(jac: np.ndarray, w2: np.ndarray) -> np.ndarray:
+    """``(J^T W J)^-1`` with Jacobi scaling; parameters the data cannot fix come back with huge variances, never NaN."""
+    a = jac.T @ (jac * w2[:, None])
+    d = np.sqrt(np.clip(np.diag(a), 1e-300, None))
+    try:
+        inv = np.linalg.inv(a / np.outer(d, d) + 1e-15 * np.eye(len(d)))
+    except np.linalg.LinAlgError:
+        inv = np.linalg.pinv(a / np.outer(d, d))
+    return inv / np.outer(d, d)
+
+
 def huber_weights(residual_norm: np.ndarray, scale: float, k: float = HUBER_K) -> np.ndarray:
     """Huber IRLS weights of per-star residual lengths for a robust scale."""
     t = residual_norm / max(scale, 1e-12)
@@ -279,12 +374,21 @@ def fit_pose(
     free: tuple[bool, ...] | None = None,
     iterations: int = 12,
     tol: float = 1e-7,
+    calibrate: bool = False,
 ) -> PoseFit:
     """Robust weighted Levenberg-Marquardt fit of the free parameters to matched centroids.
 
     Parameters not ``free`` stay at ``theta0``; their covariance is still reported
     (from the information the matches hold about them), so an unobservable
     position comes back with a huge 1-sigma, never a confident number.
+
+    ``calibrate`` (the final fit of matches known to be right; stars only, each with the
+    detector's sigma): every star's variance is the detector's (at least SATURATED_SIGMA_PX
+    for a saturated one) plus a floor estimated from the fit's own residuals
+    (:func:`centroid_floor_variance`), the pose fitted again with those weights and the
+    covariance the weighted fit's ``(J^T W J)^-1`` times its chi^2 per degree of freedom
+    where that exceeds 1.  Otherwise the stars are weighted by their relative sigmas and the
+    covariance is the sandwich of :func:`_covariance`.
     """
     theta = np.asarray(theta0, dtype=np.float64).copy()
     freemask = np.ones(theta.size, dtype=bool) if free is None else np.asarray(free, dtype=bool)
@@ -292,11 +396,10 @@ def fit_pose(
     n = obs.size // 2
     if n < 2:
         raise ValueError("at least two matched stars are needed")
-    lam = 1e-3
-    w2 = np.ones(2 * n)
     isbody = np.concatenate([np.full(len(m), bool(m.bodies)) for m in matches.values()])
     with_bodies = bool(isbody.any())
     known_var = None
+    absolute = star_sigmas(matches) if calibrate and not with_bodies else None
     if not with_bodies:
         scale = star_scales(matches)  # None: uniform weights (the plain detector); else each star by 1/sigma^2
         inv2 = np.ones(n) if scale is None else 1.0 / scale**2
@@ -321,9 +424,46 @@ def fit_pose(
         w[isbody] = (s / body_sigma) ** 2
         return np.repeat(w, 2)
 
+    theta, it, full_jac, jac_at = _iterate(model, matches, obs, theta, freemask, weights, iterations, tol)
+    floor2 = 0.0
+    if absolute is not None:  # the detector's sigmas plus a floor from this frame's own residuals, then fitted again
+        resid = model.predict(theta, matches) - obs
+        floor2 = centroid_floor_variance(resid, full_jac[:, freemask], absolute**2)
+        sigma_i = np.sqrt(absolute**2 + floor2)
+        inv2, unit = 1.0 / sigma_i**2, sigma_i
+        theta, more, full_jac, jac_at = _iterate(model, matches, obs, theta, freemask, weights, iterations, tol, full_jac, jac_at)
+        it += more
+    resid = model.predict(theta, matches) - obs
+    norm = np.hypot(resid[0::2], resid[1::2])
+    w2 = weights(norm)
+    dof = max(2 * n - int(freemask.sum()), 1)
+    s2 = float(np.sum(w2 * resid**2) / dof)
+    jac = model.jacobian(theta, matches) if np.any(np.abs(theta - jac_at) > model.steps) else full_jac
+    if absolute is not None:  # each star's variance known (detector + floor): the model's covariance, scaled by chi^2/dof >= 1
+        s2 = max(1.0, s2)
+        cov = _information_inverse(jac, w2) * s2
+        s2 *= 1.0 / float(np.mean(inv2))  # sigma_px: the uniform-weight equivalent centroid sigma
+    else:
+        cov = _covariance(jac, w2, resid, known_var)
+    if with_bodies:  # the stars' RMS (the acceptance test's); the bodies' residuals are in ``residuals``
+        norm = norm[~isbody]
+    per_camera, at = {}, 0
+    for camera, m in matches.items():
+        per_camera[camera] = resid[at:at + 2 * len(m)].reshape(-1, 2)
+        at += 2 * len(m)
+    return PoseFit(theta=theta, cov=cov, rms_px=float(np.sqrt(np.mean(norm**2))), sigma_px=math.sqrt(s2),
+                   matched={c: len(m) for c, m in matches.items()}, residuals=per_camera,
+                   free=tuple(bool(f) for f in freemask), iterations=it)
+
+
+def _iterate(model: PoseModel, matches: Mapping[str, CameraMatches], obs: np.ndarray, theta: np.ndarray, freemask: np.ndarray,
+             weights, iterations: int, tol: float, full_jac: np.ndarray | None = None,
+             jac_at: np.ndarray | None = None) -> tuple[np.ndarray, int, np.ndarray, np.ndarray]:
+    """Levenberg-Marquardt steps with IRLS weights ``weights(norm)``; (theta, iterations, Jacobian, where it was taken)."""
+    lam = 1e-3
+    if full_jac is None or jac_at is None:
+        full_jac, jac_at = model.jacobian(theta, matches), theta.copy()
     it = 0
-    full_jac = model.jacobian(theta, matches)
-    jac_at = theta.copy()
     for it in range(1, iterations + 1):
         resid = model.predict(theta, matches) - obs
         norm = np.hypot(resid[0::2], resid[1::2])
@@ -350,19 +490,4 @@ def fit_pose(
             lam *= 10
         if step is None or np.all(np.abs(step) <= tol * (1.0 + np.abs(theta[freemask]))):
             break
-    resid = model.predict(theta, matches) - obs
-    norm = np.hypot(resid[0::2], resid[1::2])
-    w2 = weights(norm)
-    dof = max(2 * n - int(freemask.sum()), 1)
-    s2 = float(np.sum(w2 * resid**2) / dof)
-    cov = _covariance(model.jacobian(theta, matches) if np.any(np.abs(theta - jac_at) > model.steps) else full_jac, w2, resid,
-                      known_var)
-    if with_bodies:  # the stars' RMS (the acceptance test's); the bodies' residuals are in ``residuals``
-        norm = norm[~isbody]
-    per_camera, at = {}, 0
-    for camera, m in matches.items():
-        per_camera[camera] = resid[at:at + 2 * len(m)].reshape(-1, 2)
-        at += 2 * len(m)
-    return PoseFit(theta=theta, cov=cov, rms_px=float(np.sqrt(np.mean(norm**2))), sigma_px=math.sqrt(s2),
-                   matched={c: len(m) for c, m in matches.items()}, residuals=per_camera,
-                   free=tuple(bool(f) for f in freemask), iterations=it)
+    return theta, it, full_jac, jac_at

@@ -116,8 +116,9 @@ def associate(model: PoseModel, theta: np.ndarray, detections: Mapping[str, Dete
         d, r = mutual_matches(det.col[dsel], det.row[dsel], col, row, gate)
         d = dsel[d]
         sigma = getattr(det, "sigma", None)
+        saturated = getattr(det, "saturated", None)
         out[camera] = CameraMatches(col=det.col[d], row=det.row[d], star=idx[r], eligible=eligible,
-                                    sigma=None if sigma is None else sigma[d])
+                                    sigma=None if sigma is None else sigma[d], saturated=None if saturated is None else saturated[d])
     return out
 
 

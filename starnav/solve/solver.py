@@ -42,6 +42,7 @@ from starnav.config import GenConfig
 from starnav.geometry.frames import CAMERAS, UNITS_KM, matrix_to_quaternion, quaternion_to_matrix
 from starnav.probe.poses import position_bounds
 from starnav.sky.stars import Sky
+from starnav.solve.camera_check import camera_check
 from starnav.solve.detect import Detections, detect_stars  # noqa: F401
 from starnav.solve.fit import Beacons, CameraMatches, PoseFit, PoseModel, fit_pose
 from starnav.solve.identify import (
@@ -296,9 +297,12 @@ class PoseSolver:
         best: tuple[int, PoseFit | None, str] = (-1, None, "no pose hypothesis (no consistent star pattern)")
         while True:
             for theta0 in starts:
-                fit, why = self._refine(theta0, usable)
+                fit, why, left_out = self._refine(theta0, usable)
                 n = sum(fit.matched.values()) if fit is not None else 0
                 if why is None:
+                    notes += [text for _, text in left_out]
+                    usable = {c: d for c, d in usable.items() if c not in dict(left_out)}
+                    detections = {c: d for c, d in detections.items() if c not in dict(left_out)}
                     observable = None
                     if self.use_bodies:
                         fit, observable, fix = self._with_bodies(fit, detections, usable, prior, epoch_tdb, notes, prior_sigma)
@@ -354,10 +358,13 @@ class PoseSolver:
             starts.append((np.r_[self.centre, 0.0, 0.0, 0.0, np.zeros(3 * self.fit_velocity)], axes.T @ cam.mount))
         return starts
 
-    def _refine(self, start: tuple, detections: Mapping[str, Detections]) -> tuple[PoseFit | None, str | None]:
-        """Associate and fit with shrinking gates from a start; (fit, None) when it is accepted, else (fit, why).
+    def _refine(self, start: tuple, detections: Mapping[str, Detections]
+                ) -> tuple[PoseFit | None, str | None, list[tuple[str, str]]]:
+        """Associate and fit with shrinking gates from a start; (fit, None, left out) when accepted, else (fit, why, left out).
 
-        ``start``: (theta, reference attitude[, index of the first gate in GATES]).
+        ``start``: (theta, reference attitude[, index of the first gate in GATES]).  ``left out``: the
+        (camera, note) of each camera that failed its own check (:func:`starnav.solve.camera_check.camera_check`) and was left
+        out of the final fit.
         """
         theta0, reference = start[0], start[1]
         self.model.reference = reference
@@ -371,20 +378,33 @@ class PoseSolver:
             matches = associate(self.model, theta, detections, self.candidates, gate, limit)
             n = sum(len(m) for m in matches.values())
             if n < MIN_STARS:
-                return fit, f"{n} stars matched within {gate:g} px, {MIN_STARS} needed"
+                return fit, f"{n} stars matched within {gate:g} px, {MIN_STARS} needed", []
             eligible = sum(m.eligible for m in matches.values())
             matches = {c: m for c, m in matches.items() if len(m)}
             last = k == len(GATES) - 1
-            fit = fit_pose(self.model, matches, theta, free, iterations=10 if last else 4)
+            fit = fit_pose(self.model, matches, theta, free, iterations=10 if last else 4, calibrate=last)
             theta = fit.theta
             # converged far inside this gate (a good prior): go straight to the final gate
             k = len(GATES) - 1 if not last and fit.rms_px < SKIP_TO_FINAL * GATES[-1][0] else k + 1
+        left_out: list[tuple[str, str]] = []
+        while True:  # a camera that fails its own check is left out and the rest fitted again
+            bad = camera_check(fit, matches, GATES[-1][0], MIN_MATCHED_FRACTION)
+            if bad is None:
+                break
+            left_out.append(bad)
+            detections = {c: d for c, d in detections.items() if c != bad[0]}
+            matches = {c: m for c, m in associate(self.model, theta, detections, self.candidates, GATES[-1][0]).items() if len(m)}
+            if sum(len(m) for m in matches.values()) < MIN_STARS:
+                return fit, f"{bad[1]}; the other cameras match fewer than {MIN_STARS} stars", left_out
+            eligible = sum(m.eligible for m in matches.values())
+            fit = fit_pose(self.model, matches, theta, free, iterations=10, calibrate=True)
+            theta = fit.theta
         n = sum(fit.matched.values())
         if n < MIN_MATCHED_FRACTION * eligible:
-            return fit, f"{n} of {eligible} matchable catalogue stars matched ({100 * MIN_MATCHED_FRACTION:.0f}% needed)"
+            return fit, f"{n} of {eligible} matchable catalogue stars matched ({100 * MIN_MATCHED_FRACTION:.0f}% needed)", left_out
         if not fit.rms_px < MAX_RMS_PX:
-            return fit, f"residual {fit.rms_px:.2f} px RMS (at most {MAX_RMS_PX:g})"
-        return fit, None
+            return fit, f"residual {fit.rms_px:.2f} px RMS (at most {MAX_RMS_PX:g})", left_out
+        return fit, None, left_out
 
     # ------------------------------------------------------------------ bodies as beacons
 
