@@ -217,10 +217,16 @@ def observed(matches: Mapping[str, CameraMatches]) -> np.ndarray:
     return np.concatenate(parts) if parts else np.zeros(0)
 
 
+MIN_STAR_SIGMA_PX = 0.002
+"""No star's centroid 1-sigma is taken below this (px per axis): the detector now and then reports a sigma a million
+times below the others' (3e-7 px for a faint star near the border; one such star pinned a 512 px fit 1.2e6 km from
+the truth), where the brightest unsaturated stars' honest sigmas are 0.005-0.01 px (docs/results/solve_sigmas.md)."""
+
+
 def star_scales(matches: Mapping[str, CameraMatches]) -> np.ndarray | None:
     """Per-star relative centroid sigmas (mean 1/s^2 = 1) when every camera's matches carry ``sigma``, else None.
 
-    Non-finite sigmas take the largest finite one; the normalisation keeps ``sigma_px``
+    Non-finite sigmas take the largest finite one, none is below MIN_STAR_SIGMA_PX; the normalisation keeps ``sigma_px``
     in px (the uniform-weight equivalent).
     """
     parts = [m.sigma for m in matches.values()]
@@ -230,7 +236,7 @@ def star_scales(matches: Mapping[str, CameraMatches]) -> np.ndarray | None:
     ok = np.isfinite(s) & (s > 0)
     if not ok.any():
         return None
-    s = np.where(ok, s, s[ok].max())
+    s = np.maximum(np.where(ok, s, s[ok].max()), MIN_STAR_SIGMA_PX)
     return s * math.sqrt(float(np.mean(1.0 / s**2)))
 
 
@@ -246,7 +252,7 @@ def star_sigmas(matches: Mapping[str, CameraMatches]) -> np.ndarray | None:
     """Per-star centroid 1-sigma (px per axis) when every camera's matches carry one (else None): the detector's, and
     at least SATURATED_SIGMA_PX for a saturated star.
 
-    Non-finite or non-positive sigmas take the largest finite one.
+    Non-finite or non-positive sigmas take the largest finite one; none is below MIN_STAR_SIGMA_PX.
     """
     parts = [m.sigma for m in matches.values()]
     if not parts or any(p is None for p in parts):
@@ -255,7 +261,7 @@ def star_sigmas(matches: Mapping[str, CameraMatches]) -> np.ndarray | None:
     ok = np.isfinite(s) & (s > 0)
     if not ok.any():
         return None
-    s = np.where(ok, s, s[ok].max())
+    s = np.maximum(np.where(ok, s, s[ok].max()), MIN_STAR_SIGMA_PX)
     sat = np.concatenate([np.zeros(len(m), dtype=bool) if m.saturated is None else np.asarray(m.saturated, dtype=bool)
                           for m in matches.values()])
     return np.where(sat, np.maximum(s, SATURATED_SIGMA_PX), s)
