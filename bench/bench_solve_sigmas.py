@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -37,8 +38,8 @@ from starnav.machine import describe_machine  # noqa: E402
 from starnav.solve.calibration import normalised_errors, read_solve_csv, sigma_figures  # noqa: E402
 
 
-def _run(cmd: list[str], env: dict[str, str] | None = None) -> None:
-    done = subprocess.run(cmd, env=env, capture_output=True, text=True)
+def _run(cmd: list[str], env: dict[str, str] | None = None, cwd: Path | None = None) -> None:
+    done = subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=cwd)
     if done.returncode != 0:
         raise SystemExit(f"{' '.join(cmd)} failed:\n{done.stdout}\n{done.stderr}")
 
@@ -64,7 +65,7 @@ def score(root: Path, csv_path: Path) -> dict:
     for s in samples:
         r = results[s.index]
         if not r.solved:
-            key = r.status.split(" (")[0][:70]
+            key = re.sub(r"\d+", "N", r.status.split(" (")[0])[:90]
             reasons[key] = reasons.get(key, 0) + 1
     out.update(n=len(samples), solved=len(solved), position_rmse_km=rms(dpos), position_sigma_median_km=med(spos),
                yaw_rmse_arcsec=rms(dyaw), yaw_sigma_median_arcsec=med(syaw), reasons=reasons,
@@ -111,6 +112,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--baseline-src", type=Path, default=None, help="a source tree whose solver is scored too")
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--calibrate", action="store_true", help="measure centroid errors at the true pose per class of star")
+    ap.add_argument("--reuse", action="store_true", help="score a solve CSV already in the dataset folder instead of solving again")
     a = ap.parse_args(argv)
     starnav = [sys.executable, "-m", "starnav"]
     print(f"command: python bench/bench_solve_sigmas.py {' '.join(argv if argv is not None else sys.argv[1:])}")
@@ -128,10 +130,12 @@ def main(argv: list[str] | None = None) -> int:
             for name, src in trees:
                 csv_path = root / f"solve_{'new' if src is None else 'baseline'}.csv"
                 env = dict(os.environ)
-                if src is not None:
+                if src is not None:  # run from the other tree (python -m puts the working directory first on sys.path)
                     env["PYTHONPATH"] = str(Path(src).resolve())
-                _run(starnav + ["solve", str(root), "--quiet", "--workers", str(a.workers), "--out", str(csv_path),
-                                "--json", str(csv_path.with_suffix(".json"))], env=env)
+                if not (a.reuse and csv_path.is_file()):
+                    _run(starnav + ["solve", str(root.resolve()), "--quiet", "--workers", str(a.workers), "--out", str(csv_path.resolve()),
+                                    "--json", str(csv_path.with_suffix(".json").resolve())], env=env,
+                         cwd=None if src is None else Path(src).resolve())
                 rows.append((sensor, res, name, score(root, csv_path)))
     if a.calibrate:
         print("\n| dataset | stars | matched | residual RMS col (px) | row (px) | detector's sigma, median (px) |")
