@@ -80,6 +80,7 @@ nav:
           - "Solar: network and solver": results/solar_hybrid.md
           - "Solar: the whole ecliptic (ecliptic6)": results/solar6_network.md
           - The solver with bodies as beacons: results/solve_bodies.md
+          - "Solver sigmas on sensor frames": results/solve_sigmas.md
           - The sensor model compiled: results/sensor_kernels.md
           - The sensor model's numpy floor: results/sensor_floor.md
           - "solve-image against tetra3: the epoch": results/solve_image_epoch.md
