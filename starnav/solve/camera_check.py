@@ -18,11 +18,12 @@ from starnav.solve.fit import CameraMatches, PoseFit
 
 CAMERA_RMS_RATIO = 3.0
 """A camera of a multi-camera rig fails its own check when it matches less than the solver's matched share of the catalogue
-stars it could match and its residual RMS is beyond this many times the other cameras' together (or beyond
-CAMERA_CHANCE_SHARE of what chance matches in the final gate leave): its matches are chance ones (a mirrored or
+stars it could match and its residual RMS is beyond this many times the other cameras' together and beyond
+CAMERA_CHANCE_SHARE of what chance matches in the final gate leave: its matches are chance ones (a mirrored or
 foreign image, a camera knocked out of its mount).  It is left out of the fit and named in the note."""
 CAMERA_CHANCE_SHARE = 0.5
-"""...chance matches spread evenly over the final gate's disc leave an RMS residual of gate / sqrt(2)."""
+"""...chance matches spread evenly over the final gate's disc leave an RMS residual of gate / sqrt(2); a camera with few
+but real matches (0.05-0.2 px) is kept however sharp the others are."""
 
 
 def camera_check(fit: PoseFit, matches: Mapping[str, CameraMatches], gate_px: float, min_fraction: float) -> tuple[str, str] | None:
@@ -30,7 +31,7 @@ def camera_check(fit: PoseFit, matches: Mapping[str, CameraMatches], gate_px: fl
 
     A camera fails when it matches fewer than ``min_fraction`` of the catalogue stars it could
     match and its RMS residual length is beyond CAMERA_RMS_RATIO times the other cameras'
-    together or beyond CAMERA_CHANCE_SHARE of chance matches' in the final gate ``gate_px``.
+    together and beyond CAMERA_CHANCE_SHARE of chance matches' in the final gate ``gate_px``.
     Only where at least two cameras have matches: one camera alone is judged by the acceptance
     tests of the whole solution.
     """
@@ -46,7 +47,7 @@ def camera_check(fit: PoseFit, matches: Mapping[str, CameraMatches], gate_px: fl
         rms = float(np.sqrt(np.mean(np.sum(fit.residuals[c] ** 2, axis=1))))
         rest = np.concatenate([fit.residuals[o] for o in cams if o != c])
         others = float(np.sqrt(np.mean(np.sum(rest**2, axis=1))))
-        if not (rms > CAMERA_RMS_RATIO * others or rms > CAMERA_CHANCE_SHARE * chance):
+        if not (rms > CAMERA_RMS_RATIO * others and rms > CAMERA_CHANCE_SHARE * chance):
             continue
         ratio = rms / max(others, 1e-12)
         if worst is None or ratio > worst[0]:
