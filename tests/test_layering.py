@@ -22,7 +22,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 STARNAV_LAYERS: tuple[tuple[str, ...], ...] = (
     # settings as data, errors, the numba switch, the fork pool, one-line click errors, the label column names
-    ("version", "errors", "config", "machine", "jit", "parallel", "oneline", "columns"),
+    ("version", "errors", "config", "machine", "jit", "parallel", "oneline", "columns", "tomlfile"),
     ("geometry",),  # frames, camera models, rigs
     ("io",),  # PNG, deflate, EXR, atomic writes
     ("sky",),  # stars, ephemeris, solar-system body physics

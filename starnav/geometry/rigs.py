@@ -46,6 +46,7 @@ import numpy as np
 from starnav.columns import reserved_column
 from starnav.errors import ConfigError
 from starnav.geometry.frames import SEED_MOUNTS, CameraModel, mount_from
+from starnav.tomlfile import read_toml
 
 BUILTIN_RIGS = ("seed", "tracker3", "ecliptic4", "ecliptic6")
 _NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_-]{0,31}$")
@@ -174,19 +175,10 @@ def camera_from_table(path: str, k: int, table: dict[str, Any], default_psf: flo
 
 def load_rig_file(path: str | Path) -> Rig:
     """A rig from a TOML file; ConfigError naming the file (and camera and field) for any mistake."""
-    import tomllib
-
     p = Path(path)
-    try:
-        data = tomllib.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ConfigError(f"--rig {p}: no such rig file (built-in rigs: {', '.join(BUILTIN_RIGS)})") from None
-    except UnicodeDecodeError as exc:
-        raise ConfigError(f"--rig {p}: not a TOML text file (byte {exc.start} is not UTF-8)") from None
-    except OSError as exc:
-        raise ConfigError(f"--rig {p}: cannot read ({exc.strerror or exc})") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{p}: not valid TOML ({exc})") from None
+    if not p.exists():
+        raise ConfigError(f"--rig {p}: no such rig file (built-in rigs: {', '.join(BUILTIN_RIGS)})")
+    data = read_toml(p, f"--rig {p}")
     unknown = sorted(set(data) - {"name", "camera"})
     if unknown:
         raise ConfigError(f"{p}: unknown field {unknown[0]} (a rig file has name and [[camera]] tables)")

@@ -27,12 +27,14 @@ _EXR_SINGLE_PART_FLAGS = 0x200 | 0x800 | 0x1000  # tiled, deep, multipart: not w
 
 
 def _size(path: Path) -> int | str:
+    """The file's size in bytes, or why there is none to check (missing, unreadable, empty)."""
     try:
-        return os.path.getsize(path)
+        size = os.path.getsize(path)
     except FileNotFoundError:
         return "missing image file"
     except OSError as exc:
         return f"unreadable image file ({exc.strerror})"
+    return size if size else "empty file"
 
 
 def png_complete(path: Path | str, width: int | None = None, height: int | None = None, depth: int | None = None) -> str | None:
@@ -40,8 +42,6 @@ def png_complete(path: Path | str, width: int | None = None, height: int | None 
     size = _size(Path(path))
     if isinstance(size, str):
         return size
-    if size == 0:
-        return "empty file"
     try:
         with open(path, "rb") as fh:
             head = fh.read(33)
@@ -67,8 +67,6 @@ def exr_complete(path: Path | str, width: int | None = None, height: int | None 
     size = _size(Path(path))
     if isinstance(size, str):
         return size
-    if size == 0:
-        return "empty file"
     try:
         with open(path, "rb") as fh:
             return _exr_problem(fh, size, width, height)

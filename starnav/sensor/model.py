@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -26,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from starnav.errors import ConfigError
+from starnav.tomlfile import read_toml
 
 PSFS = ("none", "gaussian", "airy", "defocus")
 VIGNETTING = ("none", "cos4", "poly")
@@ -262,20 +262,6 @@ def list_sensors() -> list[str]:
 
 
 _FILE_CACHE: dict[str, Sensor] = {}
-
-
-def read_toml(path: Path, where: str) -> dict[str, Any]:
-    """The table of a TOML file; ConfigError starting with ``where`` when it is missing, not a file, not UTF-8 text or not TOML."""
-    try:
-        if path.exists() and not path.is_file():
-            raise ConfigError(f"{where}: not a file")
-        return tomllib.loads(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise ConfigError(f"{where}: cannot read ({exc.strerror})") from None
-    except UnicodeDecodeError as exc:
-        raise ConfigError(f"{where}: not a TOML text file (byte {exc.start} is not UTF-8)") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{where}: not valid TOML ({exc})") from None
 
 
 def load_sensor(spec: str) -> Sensor:

@@ -229,6 +229,13 @@ def star_scales(matches: Mapping[str, CameraMatches]) -> np.ndarray | None:
     Non-finite sigmas take the largest finite one, none is below MIN_STAR_SIGMA_PX; the normalisation keeps ``sigma_px``
     in px (the uniform-weight equivalent).
     """
+    s = _detector_sigmas(matches)
+    return None if s is None else s * math.sqrt(float(np.mean(1.0 / s**2)))
+
+
+def _detector_sigmas(matches: Mapping[str, CameraMatches]) -> np.ndarray | None:
+    """The matches' centroid sigmas in camera order (px), when every camera carries them: non-finite or non-positive
+    ones take the largest finite one, none is below MIN_STAR_SIGMA_PX; None when any camera has none."""
     parts = [m.sigma for m in matches.values()]
     if not parts or any(p is None for p in parts):
         return None
@@ -236,8 +243,7 @@ def star_scales(matches: Mapping[str, CameraMatches]) -> np.ndarray | None:
     ok = np.isfinite(s) & (s > 0)
     if not ok.any():
         return None
-    s = np.maximum(np.where(ok, s, s[ok].max()), MIN_STAR_SIGMA_PX)
-    return s * math.sqrt(float(np.mean(1.0 / s**2)))
+    return np.maximum(np.where(ok, s, s[ok].max()), MIN_STAR_SIGMA_PX)
 
 
 SATURATED_SIGMA_PX = 0.04
@@ -254,14 +260,9 @@ def star_sigmas(matches: Mapping[str, CameraMatches]) -> np.ndarray | None:
 
     Non-finite or non-positive sigmas take the largest finite one; none is below MIN_STAR_SIGMA_PX.
     """
-    parts = [m.sigma for m in matches.values()]
-    if not parts or any(p is None for p in parts):
+    s = _detector_sigmas(matches)
+    if s is None:
         return None
-    s = np.concatenate([np.asarray(p, dtype=np.float64) for p in parts])
-    ok = np.isfinite(s) & (s > 0)
-    if not ok.any():
-        return None
-    s = np.maximum(np.where(ok, s, s[ok].max()), MIN_STAR_SIGMA_PX)
     sat = np.concatenate([np.zeros(len(m), dtype=bool) if m.saturated is None else np.asarray(m.saturated, dtype=bool)
                           for m in matches.values()])
     return np.where(sat, np.maximum(s, SATURATED_SIGMA_PX), s)
