@@ -21,7 +21,8 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def starnav(*args: str, **kw) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "starnav", *args], capture_output=True, text=True, cwd=REPO, timeout=300, **kw)
+    return subprocess.run([sys.executable, "-m", "starnav", *args], capture_output=True, text=True, timeout=300,
+                          **{"cwd": REPO, **kw})
 
 
 def gen_cmd(out: Path, n: int, *extra: str) -> list[str]:
@@ -281,3 +282,21 @@ def test_an_input_file_edited_between_shards_is_refused_and_data_check_notices(t
     assert not (out / "labels" / "0000002.csv").exists()
     check = starnav("data", "check", str(out))
     assert check.returncode != 0 and f"{path}: {field} file changed since shard 0 was written" in check.stdout, check.stdout
+
+
+def test_a_dataset_made_with_a_relative_rig_path_solves_from_any_folder(tmp_path: Path) -> None:
+    """``gen --rig rig.toml`` in one folder, ``solve`` and ``data check`` from another: the dataset is read through
+    the rig file's recorded absolute path (it was ``--rig rig.toml: no such rig file`` from the other folder)."""
+    made, elsewhere = tmp_path / "made", tmp_path / "elsewhere"
+    made.mkdir()
+    elsewhere.mkdir()
+    _rig_file(made / "rig.toml")
+    data = tmp_path / "d"
+    gen = starnav("gen", "--n", "2", "--resolution", "32", "--rig", "rig.toml", "--out", str(data), "--quiet", cwd=made)
+    assert gen.returncode == 0, gen.stderr
+    for args in (("data", "check", str(data)), ("solve", str(data))):
+        proc = starnav(*args, cwd=elsewhere)
+        assert proc.returncode == 0, (args, proc.stderr)
+    from starnav.data.check import check_dataset
+
+    assert check_dataset(data).config["rig"] == str((made / "rig.toml").resolve())

@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from starnav.data.inputs import changed_on_disk, content_differences
+from starnav.data.inputs import changed_on_disk, content_differences, with_recorded_paths
 from starnav.data.layout import LABELS_DIR, SHARDS_DIR, config_differences, label_cameras, read_label_rows
 from starnav.errors import DatasetError
 from starnav.io.png import png_header, png_integrity
@@ -77,6 +77,7 @@ class DatasetCheck:
 
     root: Path
     config: dict[str, Any]
+    """The reference shard's configuration, its input files named by their recorded absolute paths where they exist."""
     manifests: dict[int, dict[str, Any]]
     samples: list[Sample]
     problems: list[Problem] = field(default_factory=list)
@@ -362,7 +363,7 @@ def check_dataset(root: Path | str, input_kind: str = "png", decode: bool = True
     samples = [_sample(p, where) for p, where, _ in rows if where not in bad]
     samples.sort(key=lambda s: s.index)
     bad_rows = total - len(samples)
-    return DatasetCheck(root=root, config=config, manifests=manifests, samples=samples, problems=problems,
+    return DatasetCheck(root=root, config=with_recorded_paths(config, ref_inputs), manifests=manifests, samples=samples, problems=problems,
                         bad_rows=bad_rows, total_rows=total, changed_inputs=changed_inputs)
 
 

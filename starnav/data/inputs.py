@@ -86,3 +86,15 @@ def changed_on_disk(inputs: dict[str, Any], where: str) -> list[tuple[str, str]]
                                      f"(sha256 {_short(record.get('sha256'))} then, {_short(now)} now); "
                                      f"solve and the trainer read it: restore it, or generate the dataset again"))
     return found
+
+
+def with_recorded_paths(config: dict[str, Any], inputs: dict[str, Any]) -> dict[str, Any]:
+    """``config`` with each file field that a shard recorded (``inputs``) naming the recorded absolute path, where that
+    file is still there: a dataset made with ``--rig rig.toml`` is then read the same from any working folder.  A field
+    whose recorded file is gone keeps its path as given."""
+    out = dict(config)
+    for field in FILE_FIELDS:
+        record = inputs.get(field)
+        if isinstance(record, dict) and record.get("path") and out.get(field) and Path(record["path"]).is_file():
+            out[field] = record["path"]
+    return out
