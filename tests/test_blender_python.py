@@ -193,6 +193,7 @@ def test_bodies_without_jplephem_are_one_line(bare, tmp_path, args):
     proc = _make(bare, tmp_path / "d", "--n", "1", "--resolution", "32", "--samples", "1", *args)
     lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
     assert proc.returncode == 2 and len(lines) == 1 and "jplephem" in lines[0], proc.stderr[-2000:]
+    assert f"{bare} -m pip install jplephem skyfield-data" in lines[0]  # how to add it to the Python that ran make.py
     assert not (tmp_path / "d" / "images").exists() or not any((tmp_path / "d" / "images").iterdir())
 
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import re
+import sys
 from functools import lru_cache
 from pathlib import Path
 
@@ -68,13 +69,17 @@ def format_epoch(jd_tdb: float) -> str:
     return t.strftime("%Y-%m-%dT%H:%M:%S.%f")
 
 
+INSTALL_HINT = (f'pip install "starnav[solar]", or into this Python (Blender\'s own too): '
+                f"{sys.executable} -m pip install jplephem skyfield-data")
+"""How to add the ephemeris packages, as the error lines say it (see docs/guides/blender.md for Blender's Python)."""
+
+
 def kernel_path() -> Path:
     """The installed DE421 kernel (from ``skyfield-data``); EphemerisUnavailable when absent."""
     try:
         import skyfield_data
     except ImportError:
-        raise EphemerisUnavailable("bodies and epochs need the DE421 kernel: pip install \"starnav[solar]\" "
-                                   "(jplephem and skyfield-data)") from None
+        raise EphemerisUnavailable(f"bodies and epochs need the DE421 kernel (skyfield-data): {INSTALL_HINT}") from None
     path = Path(skyfield_data.__file__).parent / "data" / KERNEL_NAME
     if not path.is_file():
         raise EphemerisUnavailable(f"skyfield-data is installed but holds no {KERNEL_NAME} ({path})")
@@ -88,7 +93,7 @@ class Ephemeris:
         try:
             from jplephem.spk import SPK
         except ImportError:
-            raise EphemerisUnavailable("bodies and epochs need jplephem: pip install \"starnav[solar]\"") from None
+            raise EphemerisUnavailable(f"bodies and epochs need jplephem: {INSTALL_HINT}") from None
         self.path = Path(path) if path is not None else kernel_path()
         self.kernel = SPK.open(str(self.path))
         self.segments = {(s.center, s.target): s for s in self.kernel.segments}
