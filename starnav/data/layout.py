@@ -154,7 +154,8 @@ def _acquire(lock: FileLock, wait_s: float = 0.0) -> bool:
     try:
         return lock.acquire(wait_s)
     except OSError as exc:
-        raise DatasetError(f"{lock.path}: cannot open the lock file ({exc.strerror})") from None
+        raise DatasetError(f"{lock.path}: cannot open or lock the lock file ({exc.strerror}; "
+                           "a network filesystem needs working file locks)") from None
 
 
 class ShardWriter:
@@ -202,10 +203,11 @@ class ShardWriter:
 
         The shard's lock (:func:`shard_lock_path`) is held until :meth:`close` or :meth:`release`: a second
         run of the same shard is refused, naming the folder, before it touches anything.  The checks
-        against the other shards' manifests run under the folder's lock (:data:`FOLDER_LOCK`, held for
-        this call only), so shards started together see each other.  Only then are this shard's stale
-        temporaries removed.  A finished sample is kept only when its label row is sound (finite numbers,
-        its own image paths) and its images pass :func:`starnav.io.verify.png_complete` /
+        against the other shards' manifests and the shard's registration (its "running" manifest) run under
+        the folder's lock (:data:`FOLDER_LOCK`, held for those steps only), so shards started together see
+        each other.  Then, under the shard's lock alone, this shard's stale temporaries are removed.  A
+        finished sample is kept only when its label row is sound (finite numbers, its own image paths) and
+        its images pass :func:`starnav.io.verify.png_complete` /
         :func:`~starnav.io.verify.exr_complete`; the others are re-rendered (:attr:`repairs` says why).
         """
         try:
@@ -227,14 +229,19 @@ class ShardWriter:
                                    "or give another --out or --offset")
             try:
                 self._check_other_shards(lo, hi)
-                self._remove_stale_temporaries()
-                self._load_sound_rows(lo, hi)
-                self._write_manifest(status="running")
+                self._write_manifest(status="running")  # registered: a shard opened after this one sees it
             except BaseException:
                 self._lock.release()
                 raise
         finally:
             folder.release()
+        try:  # under the shard's lock alone: the folder's other shards open meanwhile
+            self._remove_stale_temporaries()
+            self._load_sound_rows(lo, hi)
+            self._write_manifest(status="running")
+        except BaseException:
+            self._lock.release()
+            raise
         return [i for i in self.indices if i not in self.rows]
 
     def _check_other_shards(self, lo: int, hi: int) -> None:

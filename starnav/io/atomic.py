@@ -67,8 +67,8 @@ def atomic_file(final: Path) -> Iterator[Path]:
             raise DatasetError(f"{final}: cannot write it: No space left on device") from exc
         raise
     finally:
-        if tmp.exists():
-            tmp.unlink()
+        with contextlib.suppress(OSError):  # a failing clean-up must not hide the error the user should see
+            tmp.unlink(missing_ok=True)
 
 
 def check_writable(final: Path, option: str = "") -> None:

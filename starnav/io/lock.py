@@ -2,8 +2,9 @@
 
 A lock is an empty file that stays in place (deleting it would let a second process lock
 a new file of the same name while the first still holds the old one).  The lock belongs to
-the open file: forked workers share it, and a killed process drops it at once, so a stale
-lock never blocks a rerun.  Where ``fcntl`` is missing (Windows) locking is a no-op.
+the open file: forked workers share it, and it is dropped when the last process holding the
+file ends (a killed run whose render workers were killed with it at once), so a stale lock
+never blocks a rerun; orphaned workers still running hold it until they end.  Where ``fcntl`` is missing (Windows) locking is a no-op.
 On NFS, Linux maps ``flock`` to the server's byte-range locks (NFSv4 locking must work).
 """
 
@@ -49,6 +50,9 @@ class FileLock:
                     return False
                 time.sleep(poll_s)
                 continue
+            except OSError:  # e.g. ENOLCK: a filesystem without locking (NFS without lockd)
+                os.close(fd)
+                raise
             self._fd = fd
             return True
 

@@ -74,28 +74,39 @@ def exr_complete(path: Path | str, width: int | None = None, height: int | None 
         return f"unreadable image file ({exc.strerror})"
 
 
+def _exr_header(head: bytes) -> tuple[int, dict[bytes, bytes]] | None:
+    """(offset just past the header, its attributes), or None when ``head`` ends inside the header."""
+    pos, attrs = 8, {}
+    while True:  # name\0 type\0 int32 size, value; the header ends with an empty name
+        end = head.find(b"\0", pos)
+        if end < 0:
+            return None
+        if end == pos:
+            return pos + 1, attrs
+        tend = head.find(b"\0", end + 1)
+        if tend < 0 or tend + 5 > len(head):
+            return None
+        (n,) = struct.unpack("<i", head[tend + 1:tend + 5])
+        if n < 0:
+            return None  # a corrupt size: reported as a cut header
+        attrs[head[pos:end]] = head[tend + 5:tend + 5 + n]
+        pos = tend + 5 + n
+        if pos > len(head):
+            return None
+
+
 def _exr_problem(fh, size: int, width: int | None, height: int | None) -> str | None:
     head = fh.read(min(size, 1 << 16))
     if head[:4] != EXR_MAGIC:
         return "not an OpenEXR file"
     (version,) = struct.unpack("<I", head[4:8])
-    pos, attrs = 8, {}
-    while True:  # name\0 type\0 int32 size, value; the header ends with an empty name
-        end = head.find(b"\0", pos)
-        if end < 0:
-            return "truncated OpenEXR (cut inside the header)"
-        if end == pos:
-            pos += 1
-            break
-        name = head[pos:end]
-        tend = head.find(b"\0", end + 1)
-        if tend < 0 or tend + 5 > len(head):
-            return "truncated OpenEXR (cut inside the header)"
-        (n,) = struct.unpack("<i", head[tend + 1:tend + 5])
-        attrs[name] = head[tend + 5:tend + 5 + n]
-        pos = tend + 5 + n
-        if pos > len(head):
-            return "truncated OpenEXR (cut inside the header)"
+    parsed = _exr_header(head)
+    while parsed is None and len(head) < size:  # a header with large metadata: read on to its end
+        head += fh.read(len(head))
+        parsed = _exr_header(head)
+    if parsed is None:
+        return "truncated OpenEXR (cut inside the header)"
+    pos, attrs = parsed
     if version & _EXR_SINGLE_PART_FLAGS:
         return None  # tiled, deep or multi-part: not ours; the header is whole, the rest is data check's job
     try:
