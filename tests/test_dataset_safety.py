@@ -300,3 +300,23 @@ def test_a_dataset_made_with_a_relative_rig_path_solves_from_any_folder(tmp_path
     from starnav.data.check import check_dataset
 
     assert check_dataset(data).config["rig"] == str((made / "rig.toml").resolve())
+
+
+def test_a_moved_rig_file_is_checked_where_readers_fall_back_to(tmp_path: Path) -> None:
+    """The recorded absolute rig file is gone and another ``rig.toml`` stands at the given relative path: ``data
+    check`` and ``solve`` refuse it by content (they would have read the other file unchecked)."""
+    made = tmp_path / "made"
+    made.mkdir()
+    _rig_file(made / "rig.toml")
+    data = tmp_path / "d"
+    gen = starnav("gen", "--n", "2", "--resolution", "32", "--rig", "rig.toml", "--out", str(data), "--quiet", cwd=made)
+    assert gen.returncode == 0, gen.stderr
+    moved = tmp_path / "moved"
+    moved.mkdir()
+    (made / "rig.toml").rename(moved / "rig.toml")
+    other = tmp_path / "other"
+    other.mkdir()
+    _rig_file(other / "rig.toml", hfov=30.0)
+    for args in (("data", "check", str(data)), ("solve", str(data))):
+        proc = starnav(*args, cwd=other)
+        assert proc.returncode != 0 and "rig file changed" in proc.stderr + proc.stdout, (args, proc.stdout, proc.stderr)

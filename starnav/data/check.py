@@ -233,7 +233,7 @@ def check_dataset(root: Path | str, input_kind: str = "png", decode: bool = True
             problems.append(Problem(str(root / SHARDS_DIR / f"{offset:07d}.json"),
                                     f"config differs from {ref_name} ({'; '.join(diffs[:4])})"))
     changed_inputs: list[str] = []  # the files solve and the trainer read: the reference shard's
-    for path, message in changed_on_disk(ref_inputs, f"shard {ref_offset}"):
+    for path, message in changed_on_disk(ref_inputs, f"shard {ref_offset}", config):
         changed_inputs.append(f"{path}: {message}")
         problems.append(Problem(path, message))
     if input_kind == "exr" and not config.get("exr"):

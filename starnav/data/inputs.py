@@ -69,14 +69,20 @@ def content_differences(theirs: dict[str, Any], their_inputs: dict[str, Any], mi
     return messages, by_content
 
 
-def changed_on_disk(inputs: dict[str, Any], where: str) -> list[tuple[str, str]]:
-    """(path, message) for every recorded input file whose content differs now; a missing file is not a change."""
+def changed_on_disk(inputs: dict[str, Any], where: str, config: dict[str, Any] | None = None) -> list[tuple[str, str]]:
+    """(path, message) for every recorded input file whose content differs now.
+
+    Where the recorded absolute path is gone, the path as the configuration gives it (``config``) is the one
+    readers fall back to (:func:`with_recorded_paths`), so that file is checked instead; a file missing at both is
+    not a change (readers then fail on it by name)."""
     found = []
     for field in FILE_FIELDS:
         record = inputs.get(field)
         if not isinstance(record, dict) or not record.get("path"):
             continue
         path = Path(record["path"])
+        if not path.is_file() and config and config.get(field) and Path(str(config[field])).is_file():
+            path = Path(str(config[field]))
         try:
             now = sha256_file(path)
         except OSError:
