@@ -199,6 +199,9 @@ def test_a_narrow_field_matches_the_deep_committed_table_by_default(tmp_path) ->
     from starnav.solve.image import field_mag_limit, solve_file
 
     assert field_mag_limit(11.4) == 8.0 and field_mag_limit(20.0) == 6.5 and field_mag_limit(16.0) == 8.0
+    # the threshold the help and docs quote (~16.6 deg): 40 stars of the 7,982 in an average 4:3 field
+    threshold = math.degrees(math.sqrt(40 / 7982 * 4 * math.pi / 0.75))
+    assert 16.55 < threshold < 16.65 and field_mag_limit(threshold - 0.05) == 8.0 and field_mag_limit(threshold + 0.05) == 6.5
     sky = load_catalog(None, 8.0)
     for seed, (ra, dec) in enumerate([(213.9, 19.2), (30.0, -40.0)]):
         frame = camera_frame(sky, seed, ra, dec)

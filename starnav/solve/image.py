@@ -271,7 +271,7 @@ def solve_file(image: str | Path, fov_deg: float, *, catalog: str | Path | None 
     an unreadable image :class:`ImageError`, a bad catalogue ``CatalogError`` (or ``ValueError``
     for an epoch it cannot serve), each with a one-line message.
     """
-    from catalogs import load_catalog
+    from catalogs import DEFAULT_MAG_LIMIT, load_catalog
 
     if not (math.isfinite(fov_deg) and FOV_MIN <= fov_deg <= FOV_MAX):
         raise UsageError(f"--fov must be between {FOV_MIN:g} and {FOV_MAX:g} degrees, got {fov_deg:g}")
@@ -279,9 +279,9 @@ def solve_file(image: str | Path, fov_deg: float, *, catalog: str | Path | None 
         raise UsageError(f"--max-stars must be at least {MIN_STARS}, got {max_stars}")
     if not (math.isfinite(psf_sigma) and 0.3 <= psf_sigma <= 10):
         raise UsageError(f"--psf-sigma must be between 0.3 and 10 px, got {psf_sigma:g}")
-    auto_deep = mag_limit is None and catalog is None and field_mag_limit(fov_deg) > 6.5
+    auto_deep = mag_limit is None and catalog is None and field_mag_limit(fov_deg) > DEFAULT_MAG_LIMIT
     if mag_limit is None:
-        mag_limit = field_mag_limit(fov_deg) if catalog is None else 6.5
+        mag_limit = field_mag_limit(fov_deg) if catalog is None else DEFAULT_MAG_LIMIT
     if not math.isfinite(mag_limit):
         raise UsageError(f"--mag-limit must be a number, got {mag_limit}")
     if epoch is not None and not (math.isfinite(epoch) and 1800.0 <= epoch <= 2200.0):
@@ -300,7 +300,7 @@ def solve_file(image: str | Path, fov_deg: float, *, catalog: str | Path | None 
     if auto_deep and not sol.solved and sol.detected >= MIN_STARS:
         # A camera that sees less deep than Hp 8 (a short exposure) can miss the deep table's verification:
         # the Hp 6.5 table's fewer, brighter stars are its field.
-        shallow, _ = solve_pixels(pixels, fov_deg, code, load_catalog(None, 6.5), distortion=distortion,
+        shallow, _ = solve_pixels(pixels, fov_deg, code, load_catalog(None, DEFAULT_MAG_LIMIT), distortion=distortion,
                                   max_stars=max_stars, psf_sigma=psf_sigma, epoch=epoch)
         if shallow.solved:
             print(f"starnav: note: {image}: solved with the Hp 6.5 table ({sol.status} with the Hp 8 one)",
