@@ -320,3 +320,19 @@ def test_a_moved_rig_file_is_checked_where_readers_fall_back_to(tmp_path: Path) 
     for args in (("data", "check", str(data)), ("solve", str(data))):
         proc = starnav(*args, cwd=other)
         assert proc.returncode != 0 and "rig file changed" in proc.stderr + proc.stdout, (args, proc.stdout, proc.stderr)
+
+
+def test_a_changed_input_file_is_refused_even_when_bad_rows_are_skipped(tmp_path: Path) -> None:
+    """The trainer's ``--skip-bad`` drops bad rows; a changed rig file is not a bad row (every row is read through it):
+    ``load_checked`` refuses it in one line whatever ``skip_bad`` says."""
+    from starnav.data.check import load_checked
+    from starnav.errors import DatasetError
+
+    rig = _rig_file(tmp_path / "rig.toml")
+    data = tmp_path / "d"
+    gen = starnav("gen", "--n", "2", "--resolution", "32", "--rig", str(rig), "--out", str(data), "--quiet")
+    assert gen.returncode == 0, gen.stderr
+    _rig_file(rig, hfov=30.0)
+    with pytest.raises(DatasetError, match="rig file changed since shard 0") as err:
+        load_checked(data, skip_bad=True, log=lambda _m: None)
+    assert "\n" not in str(err.value)

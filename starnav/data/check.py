@@ -379,8 +379,13 @@ def _sample(p: dict[str, Any], where: str) -> Sample:
 
 
 def load_checked(root: Path | str, input_kind: str = "png", skip_bad: bool = False, log=print) -> DatasetCheck:
-    """check_dataset, then raise DataProblems unless skip_bad (which logs how many rows were dropped)."""
+    """check_dataset, then raise DataProblems unless skip_bad (which logs how many rows were dropped).
+
+    An input file (rig, sensor, randomisation, catalogue) changed since the dataset was made is refused even with
+    skip_bad: every row would be read through it, not just some."""
     check = check_dataset(root, input_kind)
+    if check.changed_inputs:
+        raise DatasetError(check.changed_inputs[0])
     if check.problems and not skip_bad:
         raise DataProblems(check)
     if check.problems:
