@@ -30,6 +30,7 @@ from typing import Callable
 import numpy as np
 
 from starnav.solve.detect import detect_stars_robust
+from starnav.solve.robust import unusable_pixels
 from starnav.solve.tracker import FOV_MAX, FOV_MIN, MIN_STARS, PatternDatabase, Solution, at_positions, load_database, solve
 
 FIELD_STARS_WANTED = 40.0
@@ -114,7 +115,8 @@ def read_image(path: str | Path, notes: list[str] | None = None) -> tuple[np.nda
     16-bit data), or the largest value present for float data.  ``ImageError``
     with a one-line message naming the file for anything unreadable.  Non-finite
     float pixels (NaN, +-inf: a FITS frame's masked or overflowed pixels) are set to
-    the median of the finite ones, with a line appended to ``notes``.
+    the median of the others (:func:`starnav.solve.robust.unusable_pixels`: beyond float32 too), with a line
+    appended to ``notes``.
     """
     p = Path(path)
     try:
@@ -141,15 +143,15 @@ def read_image(path: str | Path, notes: list[str] | None = None) -> tuple[np.nda
         arr = arr[..., 0]
     if arr.ndim not in (2, 3) or arr.shape[0] < 8 or arr.shape[1] < 8:
         raise ImageError(f"{p}: not an image of at least 8 x 8 pixels (shape {arr.shape})")
-    if np.issubdtype(arr.dtype, np.floating):
-        bad = ~np.isfinite(arr)
-        count = int(np.count_nonzero(bad))
-        if count == bad.size:
-            raise ImageError(f"{p}: no finite pixel (every one is NaN or inf)")
-        if count:
-            arr = np.where(bad, np.median(arr[~bad]), arr)
-            if notes is not None:
-                notes.append(f"{p}: {count} non-finite pixel{'s' if count > 1 else ''} (NaN or inf) set to the frame's median")
+    bad = unusable_pixels(arr)  # the detector's own rule (it would set them to sky again, unannounced)
+    count = int(np.count_nonzero(bad))
+    if count == bad.size:
+        raise ImageError(f"{p}: no finite pixel (every one is NaN, inf or beyond float32)")
+    if count:
+        arr = np.where(bad, np.median(arr[~bad]), arr)
+        if notes is not None:
+            notes.append(f"{p}: {count} non-finite pixel{'s' if count > 1 else ''} (NaN, inf or beyond float32) "
+                         "set to the frame's median")
     return arr, _int_max(arr)
 
 

@@ -56,15 +56,21 @@ FLOAT32_MAX = float(np.finfo(np.float32).max)
 """Float pixels beyond this magnitude count as non-finite: the detector works in float32."""
 
 
+def unusable_pixels(img: np.ndarray) -> np.ndarray:
+    """Mask of float pixels no detector can use: NaN, +-inf and values float32 would make inf (a FITS reader's
+    nan_to_num); all False for integer data."""
+    if not np.issubdtype(img.dtype, np.floating):
+        return np.zeros(img.shape, dtype=bool)
+    return ~(np.abs(img) <= FLOAT32_MAX)
+
+
 def _finite(img: np.ndarray) -> np.ndarray:
     """Float data with its non-finite values (NaN, +-inf: dead, flagged or overflowed pixels) set to the median of the rest.
 
     A non-finite pixel would poison its background cell and every filtered pixel within the kernel's reach;
     as sky it is simply no star.  Integer data and all-finite float data are returned as they are.
     """
-    if not np.issubdtype(img.dtype, np.floating):
-        return img
-    bad = ~(np.abs(img) <= FLOAT32_MAX)  # NaN, +-inf, and what float32 would make inf (a FITS reader's nan_to_num)
+    bad = unusable_pixels(img)
     if not bad.any():
         return img
     good = img[~bad]
