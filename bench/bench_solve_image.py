@@ -142,7 +142,7 @@ PRESETS = {
 """Frame regimes, their bench options; ``real`` is issue 32's star camera (:func:`starnav.render.synthframe.star_camera`)."""
 
 
-def solve_cli(frame, given_fov: float, epoch: float, catalog: Path | None, mag: float, tmp: Path, i: int) -> tuple[dict, float]:
+def solve_cli(frame, given_fov: float, epoch: float, catalog: Path | None, mag: float | None, tmp: Path, i: int) -> tuple[dict, float]:
     """One fresh ``starnav solve-image`` process on the frame written as TIFF: its JSON record and its wall time (s)."""
     from PIL import Image
 
@@ -150,7 +150,10 @@ def solve_cli(frame, given_fov: float, epoch: float, catalog: Path | None, mag: 
     Image.fromarray(frame.pixels).save(tif)
     cmd = [sys.executable, "-m", "starnav", "solve-image", str(tif), "--fov", f"{given_fov:.6f}", "--epoch", f"{epoch:g}",
            "--json", str(out)]
-    cmd += ["--mag-limit", f"{mag:g}"] if catalog is None else ["--catalog", str(catalog), "--mag-limit", f"{mag:g}"]
+    if catalog is not None:
+        cmd += ["--catalog", str(catalog), "--mag-limit", f"{mag:g}"]
+    elif mag is not None:
+        cmd += ["--mag-limit", f"{mag:g}"]  # None: solve-image's own default depth (and its Hp 6.5 fallback)
     t0 = time.perf_counter()
     subprocess.run(cmd, check=False, capture_output=True)
     wall = time.perf_counter() - t0
@@ -184,6 +187,7 @@ def main() -> None:
     ap.set_defaults(**{k: v for k, v in preset.items() if k in ("fov", "size", "height", "bits", "k1")})
     a = ap.parse_args(argv)
     a.height = a.height or a.size
+    cli_mag = a.match_mag  # None: the fresh processes run solve-image's default path, fallback included
     if a.match_mag is None:
         a.match_mag = field_mag_limit(a.fov)  # what `starnav solve-image` uses by default
     try:
@@ -271,7 +275,7 @@ def main() -> None:
         ours_j2000.add(spec, sol0.ra_deg if sol0.solved else None, sol0.dec_deg, sol0.roll_deg, sol0.fov_deg,
                        t1 - t0, t3b - t2b, sol0.matched)
         if i < a.cli:
-            rec, wall = solve_cli(frame, given, epoch, match_path, a.match_mag, tmp, i)
+            rec, wall = solve_cli(frame, given, epoch, match_path, cli_mag, tmp, i)
             cli_wall.append(wall * 1e3)
             ok = rec["status"] == "solved"
             cli.add(spec, rec["ra_deg"] if ok else None, rec["dec_deg"], rec["roll_deg"], rec["fov_deg"], 0.0,
