@@ -334,7 +334,8 @@ def test_a_fits_frame_with_non_finite_pixels_solves_as_the_clean_one(frame_png, 
         results[path.stem] = (json.loads(js.read_text()), proc.stderr.strip().splitlines())
     (ok, ok_err), (rec, err) = results["clean"], results["dirty"]
     assert ok_err == []
-    assert err == [f"starnav: note: {dirty}: 3 non-finite pixels (NaN, inf or beyond float32) set to the frame's median"]  # no RuntimeWarning
+    note = f"starnav: note: {dirty}: 3 non-finite pixels (NaN, inf or beyond float32) set to the frame's median"
+    assert err == [note]  # and no RuntimeWarning
     assert rec["status"] == "solved" and rec["detected"] == ok["detected"] and rec["matched"] == ok["matched"]
     assert abs(rec["ra_deg"] - ok["ra_deg"]) < 1e-4 and abs(rec["dec_deg"] - ok["dec_deg"]) < 1e-4
     only_bad = tmp_path / "nan.fits"
