@@ -248,6 +248,8 @@ def test_cli_failed_solve_exit_1_with_json(tmp_path) -> None:
     (["{img}", "--fov", "20", "--catalog", "{tmp}/nocat.csv"], "nocat.csv"),
     (["{img}", "--fov", "20", "--bogus"], "--bogus"),
     (["{img}", "--fov", "20", "--epoch", "3000"], "--epoch must be a year between 1800 and 2200"),
+    (["{img}", "--fov", "11.4", "--mag-limit", "9"], "hip2_hp8.csv: table was built to magnitude 8, fainter limit 9"),
+    (["{img}", "--fov", "11.4", "--mag-limit", "nan"], "--mag-limit must be a number"),
     (["{img}", "--fov", "20", "--epoch", "2024", "--catalog", "{tmp}/nopm.csv"], "nopm_pm.csv not found"),
 ])
 def test_usage_errors_one_line_exit_2(tmp_path, args, needle) -> None:
