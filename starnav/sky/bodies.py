@@ -180,6 +180,8 @@ class BodyView:
     """(n,) total linear signal ``10 ** (-0.4 (mag - zero_point_mag))``."""
     rgb: np.ndarray
     """(n, 3) linear colour at unit luminance."""
+    to_sun: np.ndarray | None = None
+    """(n, 3) unit vectors from each body (where it was when its light left) to the Sun: the phase's direction."""
 
     def index(self, name: str) -> int:
         """Position of body ``name`` (ValueError when it is not drawn)."""
@@ -217,7 +219,8 @@ def body_view(config: Any, pose: Any, names: tuple[str, ...] | None = None, aber
     mag = np.array(mags, dtype=np.float64)
     rgb = np.asarray(bv_to_linear_rgb(np.array([BV[n] for n in names], dtype=np.float64)), dtype=np.float64).reshape(-1, 3)
     return BodyView(names=names, unit=unit.reshape(-1, 3), distance=dist, angular_radius=radius, mag=mag,
-                    phase_deg=np.array(phases), flux=10.0 ** (-0.4 * (mag - config.zero_point_mag)), rgb=rgb)
+                    phase_deg=np.array(phases), flux=10.0 ** (-0.4 * (mag - config.zero_point_mag)), rgb=rgb,
+                    to_sun=-helio.reshape(-1, 3) / np.maximum(np.linalg.norm(helio.reshape(-1, 3), axis=1), 1e-300)[:, None])
 
 
 def sun_in_view(config: Any, pose: Any, cameras: tuple[CameraModel, ...]) -> list[bool]:
