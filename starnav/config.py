@@ -54,8 +54,9 @@ PRESET_VALUES: dict[str, Preset] = {
     # The real sky: each star at its Hipparcos distance; stellar aberration on (with --velocity).
     "physical": Preset(frame="ecliptic", distance_model="catalogue", sampler="uniform", aberration=True),
     # The real sky with the solar system: Hipparcos distances, Sun, Moon and planets from DE421 at epochs
-    # uniform in 2025..2035, orbital velocity with aberration, and the ecliptic4 rig (cameras along the ecliptic).
-    "solar": Preset(frame="ecliptic", distance_model="catalogue", sampler="uniform", aberration=True, rig="ecliptic4",
+    # uniform in 2025..2035, orbital velocity with aberration, and the ecliptic6 rig (six 60 deg cameras around the
+    # ecliptic band, where the planets are: issue 29; ecliptic4 saw 1.6 bodies per pose, ecliptic6 sees 4.9).
+    "solar": Preset(frame="ecliptic", distance_model="catalogue", sampler="uniform", aberration=True, rig="ecliptic6",
                     velocity="orbital", bodies="all", epoch_range="2025-01-01/2035-01-01"),
 }
 

@@ -235,12 +235,13 @@ def test_solar_dataset_labels_identical_to_the_reference(tmp_path, engine: str =
     header = ref_csv.splitlines()[0].split(",")
     flags = [header.index(c) for c in header if c.startswith("sun_in_view_")]
     values = {line.split(",")[k] for line in ref_csv.splitlines()[1:] for k in flags}
-    assert len(flags) == 4 and values == {"0", "1"}, (flags, values)
+    cams = [header[k][len("sun_in_view_"):] for k in flags]
+    assert len(flags) == 6 and values == {"0", "1"}, (flags, values)  # the solar preset's ecliptic6 rig
     # The images are the same sky: every lit camera correlates with the reference's.
     lit = 0
     for line in ref_csv.splitlines()[1:]:
         row = dict(zip(header, line.split(",")))
-        for cam in ("top", "bottom", "fore", "aft"):
+        for cam in cams:
             a = linear_from_png_pixels(read_png(tmp_path / "ref" / row[cam]))
             b = linear_from_png_pixels(read_png(tmp_path / "blender" / row[cam]))
             if a.sum() > 0.5:

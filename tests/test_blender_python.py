@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from starnav.config import PRESET_VALUES
 from starnav.geometry.rigs import load_rig
 from starnav.io.imaging import read_exr
 from starnav.io.png import read_png
@@ -202,7 +203,7 @@ def test_bodies_render_once_jplephem_and_skyfield_data_are_added(tmp_path):
     python = _venv_with(tmp_path, ("bpy", "numpy", "jplephem", "skyfield_data"))
     proc = _make(python, tmp_path / "d", "--preset", "solar", "--n", "1", "--resolution", "32", "--samples", "1")
     assert proc.returncode == 0, proc.stderr[-3000:]
-    _check_shard(tmp_path / "d", "ecliptic4", 32, range(1), ("png",))
+    _check_shard(tmp_path / "d", PRESET_VALUES["solar"].rig, 32, range(1), ("png",))
 
 
 def test_blender_reads_and_writes_the_values_openexr_does(tmp_path):

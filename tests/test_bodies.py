@@ -267,12 +267,15 @@ def test_solar_preset_writes_epochs_and_sun_flags_and_checks_clean(tmp_path: Pat
     rows = list(csv.DictReader(open(out / "labels" / "0000000.csv")))
     header = list(rows[0])
     assert header[header.index("vz") + 1] == "epoch_tdb"
-    assert header[-4:] == [f"sun_in_view_{c}" for c in ("top", "bottom", "fore", "aft")]
+    cams = [f"az{a:03d}" for a in range(0, 360, 60)]  # ecliptic6: six 60 deg cameras around the ecliptic band
+    assert header[-6:] == [f"sun_in_view_{c}" for c in cams]
     for row in rows:
         jd = parse_epoch(row["epoch_tdb"])
         assert parse_epoch("2025-01-01") <= jd <= parse_epoch("2035-01-01")
         assert format_epoch(jd) == row["epoch_tdb"]
-        assert row["sun_in_view_top"] == "0" and row["sun_in_view_bottom"] == "0"  # the ecliptic poles
+        flags = [row[f"sun_in_view_{c}"] for c in cams]
+        # the Sun lies in the ecliptic band, within 30 deg of some boresight (flagged) and 150 deg or more from another
+        assert "1" in flags and "0" in flags, flags
         assert row["epoch_tdb"] == pose_of(resolve({"preset": "solar"}), int(row["index"])).epoch_tdb
     check = check_dataset(out, decode=True)
     assert check.ok, check.problem_lines()

@@ -31,7 +31,9 @@ from starnav.solve.solver import PoseSolver
 
 @pytest.fixture(scope="module")
 def solar():
-    config = resolve({"preset": "solar", "resolution": 512, "n": 1, "out": "unused"})
+    """The solar preset on the ecliptic4 rig (four cameras, two along the ecliptic), where poses with no body, one
+    body and two bodies in view are all common: the poses below were chosen on it."""
+    config = resolve({"preset": "solar", "rig": "ecliptic4", "resolution": 512, "n": 1, "out": "unused"})
     sky = load_sky(config)
     return config, sky, ReferenceRenderer(config, sky), PoseSolver(config, sky)
 

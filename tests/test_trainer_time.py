@@ -18,11 +18,14 @@ import torch
 from click.testing import CliRunner
 
 from starnav.cli.main import cli
+from starnav.config import PRESET_VALUES
 from starnav.generate import main as generate
+from starnav.geometry.rigs import builtin_rig
 from trainer.timeinput import TimeModel, TimeScaling, build_time_model, scaling_for, scaling_from_meta
 
 REPO = Path(__file__).resolve().parents[1]
-CAMERAS = ("top", "bottom", "fore", "aft")
+SOLAR_RIG = PRESET_VALUES["solar"].rig
+CAMERAS = tuple(c.name for c in builtin_rig(SOLAR_RIG, 32, 60.0).cameras)  # the solar preset's cameras
 TRAIN = ("--arch", "resnet18", "--batch-size", "8", "--image-size", "32", "--workers", "0", "--device", "cpu")
 J2000 = dt.datetime(2000, 1, 1, 12)
 
@@ -56,7 +59,7 @@ def _images(data: Path, index: int) -> list[Path]:
 
 @pytest.fixture(scope="module")
 def solar(tmp_path_factory) -> Path:
-    """24 samples of the solar preset (ecliptic4 rig, bodies, epochs 2025-2035) at 32 px."""
+    """24 samples of the solar preset (ecliptic6 rig, bodies, epochs 2025-2035) at 32 px."""
     out = tmp_path_factory.mktemp("solar") / "data"
     assert generate(["--preset", "solar", "--resolution", "32", "--n", "24", "--out", str(out), "--quiet"]) == 0
     return out
@@ -227,7 +230,7 @@ def test_predict_refusals_are_one_line(time_run, solar):
 
 def test_eval_of_a_time_run_on_a_dataset_without_epochs_is_one_line(time_run, tmp_path):
     plain = tmp_path / "plain"
-    assert generate(["--rig", "ecliptic4", "--velocity", "orbital", "--aberration", "--resolution", "32", "--n", "4",
+    assert generate(["--rig", SOLAR_RIG, "--velocity", "orbital", "--aberration", "--resolution", "32", "--n", "4",
                      "--out", str(plain), "--quiet"]) == 0
     _one_line(_starnav("eval", time_run, plain, "--split", "all", "--device", "cpu", code=2), str(plain), "no epochs")
 
@@ -235,7 +238,7 @@ def test_eval_of_a_time_run_on_a_dataset_without_epochs_is_one_line(time_run, tm
 @pytest.fixture(scope="module")
 def fixed_epoch(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("fixed") / "data"
-    assert generate(["--rig", "ecliptic4", "--bodies", "planets", "--epoch", "2030-01-01", "--resolution", "32", "--n", "4",
+    assert generate(["--rig", SOLAR_RIG, "--bodies", "planets", "--epoch", "2030-01-01", "--resolution", "32", "--n", "4",
                      "--out", str(out), "--quiet"]) == 0
     return out
 
