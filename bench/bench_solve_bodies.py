@@ -35,14 +35,20 @@ from starnav.options import resolve  # noqa: E402
 from starnav.solve.dataset import _label_prior, _pose, solve_samples, solver_for, summarise  # noqa: E402
 
 
-def run(n: int, resolution: int, priors: list[str], root: Path, show_poses: bool) -> None:
-    """Generate, solve and print."""
-    data = root / f"solar_{resolution}"
+def render(n: int, resolution: int, seed: int, root: Path) -> Path:
+    """The `solar` dataset of the bench (rendered once into ``root``, reused after)."""
+    data = root / f"solar_{resolution}_seed{seed}"
     if not (data / "labels").exists():
         t = time.perf_counter()
-        generate(resolve({"preset": "solar", "n": n, "out": str(data), "resolution": resolution, "quiet": True}),
+        generate(resolve({"preset": "solar", "n": n, "out": str(data), "resolution": resolution, "quiet": True, "seed": seed}),
                  log=lambda *_: None)
-        print(f"rendered {n} solar pairs at {resolution} px in {time.perf_counter() - t:.1f} s")
+        print(f"rendered {n} solar samples at {resolution} px in {time.perf_counter() - t:.1f} s")
+    return data
+
+
+def run(n: int, resolution: int, seed: int, priors: list[str], root: Path, show_poses: bool) -> None:
+    """Generate, solve and print."""
+    data = render(n, resolution, seed, root)
     check = check_dataset(data, decode=False)
     config, solver = solver_for(check.config, data)
     samples = check.samples[:n]
@@ -76,6 +82,16 @@ def run(n: int, resolution: int, priors: list[str], root: Path, show_poses: bool
             own = math.hypot(r.sigma_x, r.sigma_z) * UNITS_KM if r.solved else math.nan
             bodies = {b.split(":", 1)[1] for b in g["bodies_in_view"]}
             rows.append((smp.index, len(bodies), r.solved and r.position_observable, err, own, crb, r.note.split("bodies: ")[-1]))
+        norm = np.array([((results[m.index].x - m.x) / results[m.index].sigma_x, (results[m.index].z - m.z) / results[m.index].sigma_z)
+                         for m in samples if results[m.index].solved and results[m.index].position_observable]).reshape(-1, 2)
+        fitted = [row for row in rows if row[2]]
+        if len(norm):
+            rmse = math.sqrt(np.mean([row[3] ** 2 for row in fitted]))
+            bound_rms = math.sqrt(np.mean([row[5] ** 2 for row in fitted]))
+            print(f"goals ({len(norm)} positions fitted): median error / bound {np.median([row[3] / row[5] for row in fitted]):.2f} "
+                  f"(<= 1.5), RMSE / bound RMS {rmse / bound_rms:.2f} (<= 2), normalised errors' RMS "
+                  f"{math.sqrt(np.mean(norm ** 2)):.2f} (0.7-1.5), beyond 5 sigma {100 * np.mean(np.abs(norm).max(axis=1) > 5):.1f}% "
+                  f"(<= 0.5%), bound median over all poses {np.median([row[5] for row in rows]):.3g} km")
         print("\nby bodies in view (the bound's count): poses, position fitted, median error / bound of the fitted")
         for k in sorted({row[1] for row in rows}):
             sel = [row for row in rows if row[1] == k]
@@ -89,17 +105,14 @@ def run(n: int, resolution: int, priors: list[str], root: Path, show_poses: bool
                 print(f"{row[0]:5d} {row[1]:2d} {int(row[2])} {row[3]:11.4g} {row[4]:11.4g} {row[5]:11.4g}  {row[6][:100]}")
 
 
-def calibrate(n: int, resolution: int, root: Path) -> None:
+def calibrate(n: int, resolution: int, seed: int, root: Path) -> None:
     """Per-axis centroid errors of the bodies' candidate detections at the true poses, by kind of blob."""
     from starnav.sky.bodies import body_view
     from starnav.solve.fit import Beacons
     from starnav.solve.identify import body_candidates
     from starnav.solve.solver import BLEND_PX, CROWD_CONTRAST, CROWD_PX, load_linear
 
-    data = root / f"solar_{resolution}"
-    if not (data / "labels").exists():
-        generate(resolve({"preset": "solar", "n": n, "out": str(data), "resolution": resolution, "quiet": True}),
-                 log=lambda *_: None)
+    data = render(n, resolution, seed, root)
     check = check_dataset(data, decode=False)
     config, solver = solver_for(check.config, data)
     rows = []
@@ -150,18 +163,19 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--n", type=int, default=150)
     p.add_argument("--resolution", type=int, default=512)
+    p.add_argument("--seed", type=int, default=0, help="the dataset's --seed")
     p.add_argument("--priors", default="none", help="comma-separated: none, labels")
     p.add_argument("--keep", type=Path, default=None, help="render into (and reuse) this folder")
     p.add_argument("--poses", action="store_true", help="print every pose")
     p.add_argument("--calibrate", action="store_true", help="measure the bodies' centroid errors instead")
     a = p.parse_args()
-    print(f"command: python bench/bench_solve_bodies.py --n {a.n} --resolution {a.resolution} --priors {a.priors}"
+    print(f"command: python bench/bench_solve_bodies.py --n {a.n} --resolution {a.resolution} --seed {a.seed} --priors {a.priors}"
           + (" --poses" if a.poses else "") + (" --calibrate" if a.calibrate else ""))
     print(f"machine: {describe_machine()}")
     print(f"load average: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     priors = [q.strip() for q in a.priors.split(",") if q.strip()]
-    job = (lambda root: calibrate(a.n, a.resolution, root)) if a.calibrate else \
-        (lambda root: run(a.n, a.resolution, priors, root, a.poses))
+    job = (lambda root: calibrate(a.n, a.resolution, a.seed, root)) if a.calibrate else \
+        (lambda root: run(a.n, a.resolution, a.seed, priors, root, a.poses))
     if a.keep is not None:
         a.keep.mkdir(parents=True, exist_ok=True)
         job(a.keep)

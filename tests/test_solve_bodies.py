@@ -202,3 +202,19 @@ def test_the_whole_ecliptic_in_view_fixes_most_positions_lost_in_space():
         else:
             assert math.hypot(r.sigma_x, r.sigma_z) * 1e6 > 1e8  # held, and says so
     assert fixed >= 4
+
+
+@pytest.mark.parametrize("index", [1, 2, 3])
+def test_lost_in_space_at_2048_px_starts_from_the_median_vote_and_ignores_a_washed_out_camera(index):
+    """At 2048 px a 2 deg yaw bin is 62 px, beyond the first 16 px gate: lost in space starts from the cell's median
+    yaw (these poses failed with 2-5 stars matched from the bin's centre).  Pose 2's az060 is washed out by the Sun's
+    glare (0 detections, not a saturated frame): a bright planet predicted there is not demanded."""
+    config = resolve({"preset": "solar", "resolution": 2048, "seed": 31, "n": 1, "out": "unused"})
+    sky = load_sky(config)
+    renderer, solver = ReferenceRenderer(config, sky), PoseSolver(config, sky)
+    pose = pose_of(config, index)
+    r = solver.solve(_images(renderer, pose), None, pose.epoch_tdb)
+    assert r.solved, (r.status, r.note)
+    assert abs((r.yaw_deg - pose.yaw_deg + 180.0) % 360.0 - 180.0) * 3600.0 < 1.0
+    assert r.position_observable, r.note
+    assert _error_km(r, pose) < 5.0 * math.hypot(r.sigma_x, r.sigma_z) * 1e6, r.note

@@ -249,12 +249,21 @@ def _hypotheses(votes: np.ndarray, grid: np.ndarray, y: float, hypotheses: int) 
 
 
 def lost_in_space(model: PoseModel, detections: Mapping[str, Detections], bounds: Mapping[str, tuple[float, float]],
-                  candidates: Mapping[str, np.ndarray], hypotheses: int = 4) -> list[Hypothesis]:
-    """Candidate poses, best first, from polar-angle matching over a position grid and yaw voting."""
+                  candidates: Mapping[str, np.ndarray], hypotheses: int = 4, median_yaw: bool = False) -> list[Hypothesis]:
+    """Candidate poses, best first, from polar-angle matching over a position grid and yaw voting.
+
+    ``median_yaw``: each candidate's yaw is its cell's median vote (:func:`_median_yaw`) instead of its bin's
+    centre, which can be a bin (YAW_BIN_DEG) from the truth: more pixels than a first association gate reaches
+    in a sharp camera (2 deg is 62 px at 2048 px and 60 deg).
+    """
     reach = _reach(bounds)
     max_shift = float(np.max(np.arcsin(np.minimum(1.0, reach / model.sky.distance))))
     grid = _position_grid(bounds, max_shift, reach)
-    return _hypotheses(_vote(model, _voters(model, detections, candidates), grid), grid, 0.5 * sum(bounds["y"]), hypotheses)
+    voters = _voters(model, detections, candidates)
+    out = _hypotheses(_vote(model, voters, grid), grid, 0.5 * sum(bounds["y"]), hypotheses)
+    if not median_yaw:
+        return out
+    return [Hypothesis(theta=np.r_[h.theta[:3], _median_yaw(model, voters, h.theta)], votes=h.votes) for h in out]
 
 
 WINDOW_SIGMAS = 3.0

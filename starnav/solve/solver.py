@@ -48,6 +48,7 @@ from starnav.solve.fit import Beacons, CameraMatches, PoseFit, PoseModel, fit_po
 from starnav.solve.identify import (
     FLUX_FACTOR,
     WINDOW_SIGMAS,
+    YAW_BIN_DEG,
     associate,
     body_candidates,
     body_position_hypotheses,
@@ -339,7 +340,10 @@ class PoseSolver:
         """Starting poses without a prior: yaw voting over a position grid, or a star tracker per camera."""
         if self.yaw_only:
             tail = np.zeros(3 * self.fit_velocity)
-            return [(np.r_[h.theta, tail], np.eye(3)) for h in lost_in_space(self.model, usable, self.bounds, self.candidates)]
+            # a yaw bin wider than the first gate in px (above ~512 px at 60 deg): start from the cell's median vote
+            median = math.radians(YAW_BIN_DEG) * max(cam.fx for cam in self.rig.cameras) > GATES[0][0]
+            return [(np.r_[h.theta, tail], np.eye(3))
+                    for h in lost_in_space(self.model, usable, self.bounds, self.candidates, median_yaw=median)]
         from starnav.geometry.frames import equatorial_to_ecliptic_matrix
         from starnav.solve import tracker
 
@@ -613,9 +617,13 @@ class PoseSolver:
         order = np.lexsort((miss, -score))  # most bodies on candidates, then the closest
         return [hyps[i] for i in order if score[i] >= MIN_BODIES]
 
-    def _associate_bodies(self, theta: np.ndarray, view, cands, detections, gate: float,
-                          sigma_px: float) -> tuple[dict[str, CameraMatches], list[str], str | None]:
-        """Body matches per camera (keyed ``camera:bodies``), the 'camera:body' names, and why the position is wrong (or None)."""
+    def _associate_bodies(self, theta: np.ndarray, view, cands, detections, gate: float, sigma_px: float,
+                          usable: Mapping[str, Detections]) -> tuple[dict[str, CameraMatches], list[str], str | None]:
+        """Body matches per camera (keyed ``camera:bodies``), the 'camera:body' names, and why the position is wrong (or None).
+
+        A bright body predicted in a camera must be detected there, unless the camera is not ``usable`` (fewer than
+        MIN_STARS detections: a frame washed out by the Sun's glare shows neither its stars nor its bodies).
+        """
         out: dict[str, CameraMatches] = {}
         seen: list[str] = []
         index = np.arange(len(view.names))
@@ -626,7 +634,7 @@ class PoseSolver:
             inside &= usable & (col > BODY_EDGE_PX) & (col < cam.width - BODY_EDGE_PX)
             inside &= (row > BODY_EDGE_PX) & (row < cam.height - BODY_EDGE_PX)
             det = detections[c]
-            for b in np.flatnonzero(inside & (view.mag <= MISSING_MAG)):
+            for b in np.flatnonzero(inside & (view.mag <= MISSING_MAG)) if c in usable else ():
                 blended = np.sum(np.hypot(col[inside] - col[b], row[inside] - row[b]) < BLEND_PX) > 1
                 reach = BLEND_PX if blended else max(gate, 2.0)  # a blend's blob is centred between its bodies
                 if not len(det) or np.min(np.hypot(det.col - col[b], det.row - row[b])) > reach:
@@ -679,7 +687,7 @@ class PoseSolver:
             view = body_view_at(self.config, epoch_tdb, theta[:3], self.body_names)
             self.model_names = view.names
             self.model.beacons = Beacons(vectors=view.unit * view.distance[:, None], origin=theta[:3].copy())
-            bodies, seen, wrong = self._associate_bodies(theta, view, cands, detections, gate, sigma_px)
+            bodies, seen, wrong = self._associate_bodies(theta, view, cands, detections, gate, sigma_px, usable)
             if wrong:
                 return None, wrong
             names = {s.split(":", 1)[1] for s in seen}
