@@ -20,7 +20,7 @@ from starnav.errors import ConfigError
 from starnav.geometry.frames import SPEED_OF_LIGHT_KMS, equatorial_to_ecliptic_matrix, matrix_to_quaternion
 from starnav.options import resolve
 from starnav.probe.poses import Pose, pose_of
-from starnav.render.bodies import disc_points
+from starnav.render.bodies import camera_bodies, disc_points, ideal_body_floor
 from starnav.render.psf import splat_sparse
 from starnav.render.reference import ReferenceRenderer
 from starnav.sky.bodies import (
@@ -233,10 +233,14 @@ def test_the_sun_flags_its_camera_saturates_it_and_leaves_the_opposite_camera_al
     bottom_with = renderer.render_linear(pose, "bottom")
     stars_only = ReferenceRenderer(resolve({**config.to_dict(), "bodies": "none", "epoch": None, "extra": {}}), renderer.sky)
     differ = np.argwhere(np.abs(bottom_with - stars_only.render_linear(pose, "bottom")).max(axis=2) > 0)
-    view = body_view(config, pose)
-    col, row, _ = renderer.rig.camera("bottom").project(view.unit, pose.attitude)
-    near = np.hypot(differ[:, 1, None] + 0.5 - col[None, :], differ[:, 0, None] + 0.5 - row[None, :]).min(axis=1)
-    assert np.all(near < 5.0)  # no glare away from the Sun: only the planets' own stamps differ
+    cam = renderer.rig.camera("bottom")
+    drawn = camera_bodies(body_view(config, pose), cam, pose.attitude, renderer.sigma("bottom"),
+                          ideal_body_floor(config.png16, config.exr))
+    assert drawn and not any(b.name == "sun" for b in drawn)
+    col, row, _ = cam.project(np.array([b.light for b in drawn]), pose.attitude, 100.0)
+    reach = np.array([b.stamp + 1.0 for b in drawn])
+    near = ((np.abs(differ[:, 1, None] + 0.5 - col[None, :]) <= reach) & (np.abs(differ[:, 0, None] + 0.5 - row[None, :]) <= reach))
+    assert np.all(near.any(axis=1))  # no glare away from the Sun: only the planets' own (grown) stamps differ
 
 
 def test_luminance_rendering_with_bodies_is_the_luminance_of_the_rgb_render():

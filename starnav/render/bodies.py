@@ -15,21 +15,33 @@ DISC_STEP_PX = 0.25
 """Spacing of a resolved disc's sample points in px (finer than the PSF: the blurred disc is smooth)."""
 
 
+CRESCENT_STEPS = 8.0
+"""A crescent (phase beyond 90 deg) is sampled with at least this many points across its width, (1 + cos a) radii."""
+
+
 DISC_MAX_POINTS = 60000
 """A larger disc (only the Sun, close) is sampled more coarsely: its interior is saturated many times over."""
 
 
 def disc_points(cam: CameraModel, attitude: np.ndarray, unit: np.ndarray, radius_rad: float, flux: float,
-                margin: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(col, row, flux) of sample points filling a uniformly bright disc of angular radius ``radius_rad``.
+                margin: float, to_sun: np.ndarray | None = None, phase_rad: float = 0.0
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(col, row, flux) of sample points filling a disc of angular radius ``radius_rad``.
 
     Points on a square grid in the tangent plane at ``unit`` within ``tan(radius)``, each
     weighted by its solid angle, so their fluxes sum to ``flux``; only those that land
-    within ``margin`` px of the image are returned.
+    within ``margin`` px of the image are returned.  With ``to_sun`` (the body's unit vector to
+    the Sun) the disc is a Lambert sphere at phase ``phase_rad``: each point also weighted by
+    :func:`starnav.sky.phase.lambert_brightness` at its disc coordinates (``u`` along
+    :func:`starnav.sky.phase.bright_limb_direction`, in units of ``tan(radius)``), so the dark side
+    is black and the terminator drawn; the fluxes still sum to ``flux`` (the magnitude holds the phase).
+    Without it: uniformly bright.
     """
     t = math.tan(min(radius_rad, math.radians(89.0)))
     f = max(cam.fx, cam.fy)
     step = DISC_STEP_PX / f
+    if to_sun is not None and phase_rad > math.pi / 2:  # a crescent (1 + cos a) radii wide: CRESCENT_STEPS points across
+        step = min(step, t * (1.0 + math.cos(phase_rad)) / CRESCENT_STEPS)
     if (2 * t / step) ** 2 > DISC_MAX_POINTS * 4 / math.pi:
         step = 2 * t / math.sqrt(DISC_MAX_POINTS * 4 / math.pi)
     k = int(math.ceil(t / step))
@@ -46,6 +58,17 @@ def disc_points(cam: CameraModel, attitude: np.ndarray, unit: np.ndarray, radius
     dirs = unit[None, :] + a[:, None] * e1[None, :] + b[:, None] * e2[None, :]
     dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
     weight = (1.0 + a * a + b * b) ** -1.5  # solid angle of a tangent-plane cell
+    if to_sun is not None:
+        from starnav.sky.phase import bright_limb_direction, lambert_brightness
+
+        limb = bright_limb_direction(unit, to_sun)
+        across = np.cross(unit, limb)
+        u = (a * float(e1 @ limb) + b * float(e2 @ limb)) / t
+        v = (a * float(e1 @ across) + b * float(e2 @ across)) / t
+        lambert = weight * lambert_brightness(u, v, phase_rad)
+        if lambert.sum() > 0.0:  # the dark side's points carry nothing: left out (phase 180 deg: the light spread uniformly)
+            on = lambert > 0.0
+            weight, dirs = lambert[on], dirs[on]
     weight *= flux / weight.sum()
     col, row, inside = cam.project(dirs, attitude, margin)
     return col[inside], row[inside], weight[inside]
@@ -96,54 +119,79 @@ def merge_lit(lit_a: np.ndarray, values_a: np.ndarray, lit_b: np.ndarray, values
     return lit, values
 
 
-def render_bodies(renderer: Any, pose: Any, camera: str) -> tuple[np.ndarray, np.ndarray]:
+BODY_FLOOR_FRACTION = 0.1
+"""On the ideal path a body's stamp grows until the light it leaves out per pixel is below this fraction of the output's
+quantisation noise at black (one code step at black / sqrt(12)): :func:`ideal_body_floor`."""
+
+
+def ideal_body_floor(png16: bool = False, exr: bool = False) -> float:
+    """The linear floor per pixel below which the ideal path may drop a body's PSF wing (:func:`body_stamp_radius`'s ``floor``).
+
+    ``BODY_FLOOR_FRACTION`` of the quantisation noise at black of the finest output written: the
+    sRGB PNG's first code step is ``1 / (12.92 (2^bits - 1))`` linear (8 bits by default, 16 with
+    ``--png16``); the float32 EXR (``--exr``, written beside the PNG) holds values down to float
+    precision, so its step is taken at full scale, ``2^-24`` (float32's spacing just below 1.0, the
+    largest value it holds).  Noise of a uniform step: step / sqrt(12).
+    """
+    step = 2.0 ** -24 if exr else 1.0 / (12.92 * ((1 << (16 if png16 else 8)) - 1))
+    return BODY_FLOOR_FRACTION * step / math.sqrt(12.0)
+
+
+def render_bodies(renderer: Any, pose: Any, camera: str, floor: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The bodies' sparse image (flat indices, linear values (3, n)) in one camera of the reference renderer.
 
-    Unresolved bodies are splatted exactly like stars; resolved ones as PSF-blurred
-    uniform discs (:func:`disc_points`); the Sun adds its glare (:func:`glare`).
+    :func:`draw_bodies` of the pose's :func:`starnav.sky.bodies.body_view` (cached for the last pose);
+    ``floor`` defaults to :func:`ideal_body_floor` of the renderer's outputs.
     """
-    from starnav.render.psf import splat_sparse, stamp_radius
-
     cache = renderer.__dict__.setdefault("_body_views", {})
     key = (pose.index, pose.epoch_tdb, pose.x, pose.z, pose.y)
     if key not in cache:
         cache.clear()
         cache[key] = body_view(renderer.config, pose)
-    view = cache[key]
-    cam = renderer.rig.camera(camera)
-    sigma = renderer.sigma(camera)
+    pixels = renderer.__dict__.setdefault("_pixel_dirs", {})
+    if floor is None:
+        floor = ideal_body_floor(renderer.config.png16, renderer.config.exr)
+    return draw_bodies(cache[key], renderer.rig.camera(camera), pose.attitude, renderer.sigma(camera), floor,
+                       renderer.config.sun_exclusion_deg, pixels.setdefault(camera, {}))
+
+
+def draw_bodies(view: BodyView, cam: CameraModel, attitude: np.ndarray, sigma: float, floor: float,
+                exclusion_deg: float, cache: dict[str, Any] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The sparse image (flat indices, linear values (3, n)) of the bodies of ``view`` in camera ``cam``.
+
+    The bodies :func:`camera_bodies` draws: unresolved ones as point sources at their centre of
+    light, resolved ones as PSF-blurred Lambert discs with their phase (:func:`disc_points`), each
+    splatted over its own grown stamp (``CameraBody.stamp``), so that no more than ``floor`` per pixel
+    of its light is left out; the Sun adds its glare (:func:`glare`).  ``cache``: a dict kept per
+    camera between calls (its pixel directions, for the glare).
+    """
+    from starnav.render.psf import splat_sparse
+
     w, h = cam.width, cam.height
-    margin = stamp_radius(sigma) + 1.0
-    att = pose.attitude
-    cols, rows, fluxes, rgbs = [], [], [], []
-    col, row, inside = cam.project(view.unit, att, margin)
-    radius_px = view.angular_radius * max(cam.fx, cam.fy)
-    for k in range(len(view.names)):
-        if view.distance[k] * UNITS_KM <= RADIUS_KM[view.names[k]]:
-            continue  # a probe inside a body (never drawn by the samplers' ranges but for the Sun's core): not drawn
-        if radius_px[k] < RESOLVED_RADIUS_PX:
-            if inside[k]:
-                cols.append(col[k:k + 1]), rows.append(row[k:k + 1]), fluxes.append(view.flux[k:k + 1])
-                rgbs.append(view.rgb[k:k + 1])
-            continue
-        off = math.acos(max(-1.0, min(1.0, float(cam.axes(att)[2] @ view.unit[k]))))
-        if off - view.angular_radius[k] > math.atan(cam.half_diagonal_tan) + margin / cam.fx + 0.05:
-            continue  # the disc is nowhere near the image
-        c, r, f = disc_points(cam, att, view.unit[k], float(view.angular_radius[k]), float(view.flux[k]), margin)
-        cols.append(c), rows.append(r), fluxes.append(f), rgbs.append(np.repeat(view.rgb[k:k + 1], len(c), axis=0))
+    groups: dict[int, list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]] = {}
+    for body in camera_bodies(view, cam, attitude, sigma, floor):
+        margin = body.stamp + 1.0
+        if body.resolved:
+            c, r, f = disc_points(cam, attitude, body.unit, body.angular_radius, body.flux, margin, body.to_sun, body.phase_rad)
+        else:
+            c, r, _ = cam.project(body.light[None, :], attitude, margin)
+            f = np.array([body.flux])
+        groups.setdefault(body.stamp, []).append((c, r, f, np.repeat(body.rgb[None, :], len(c), axis=0)))
     lit = np.zeros(0, dtype=np.int64)
     values = np.zeros((3, 0))
-    if cols:
-        c, r = np.concatenate(cols), np.concatenate(rows)
+    for stamp in sorted(groups):  # one splat per stamp size
+        parts = groups[stamp]
+        c = np.concatenate([p[0] for p in parts])
         if c.size:
-            lit, values = splat_sparse(c, r, np.concatenate(fluxes), np.concatenate(rgbs), w, sigma, height=h)
+            r, f, rgb = (np.concatenate([p[i] for p in parts]) for i in (1, 2, 3))
+            lit, values = merge_lit(lit, values, *splat_sparse(c, r, f, rgb, w, sigma, height=h, radius=stamp, tails=True))
     if "sun" in view.names:
         k = view.index("sun")
-        pixels = renderer.__dict__.setdefault("_pixel_dirs", {})
-        if camera not in pixels:
-            pixels[camera] = PixelDirections(cam)
-        halo = glare(cam, pixels[camera], att, view.unit[k], float(view.angular_radius[k]), float(view.flux[k]),
-                     renderer.config.sun_exclusion_deg)
+        cache = {} if cache is None else cache
+        if "pixels" not in cache:
+            cache["pixels"] = PixelDirections(cam)
+        halo = glare(cam, cache["pixels"], attitude, view.unit[k], float(view.angular_radius[k]), float(view.flux[k]),
+                     exclusion_deg)
         if halo is not None:
             on = np.flatnonzero(halo >= 1e-6)
             lit, values = merge_lit(lit, values, on, halo[on][None, :] * view.rgb[k][:, None])
@@ -156,7 +204,7 @@ class CameraBody:
 
     name: str
     unit: np.ndarray
-    """Apparent unit direction, world frame (light time, and aberration when on)."""
+    """Apparent unit direction of its centre (of figure), world frame (light time, and aberration when on)."""
     angular_radius: float
     """Radians."""
     flux: float
@@ -164,35 +212,62 @@ class CameraBody:
     rgb: np.ndarray
     """Linear colour at unit luminance."""
     resolved: bool
+    light: np.ndarray
+    """Unit direction of its centre of light (:func:`starnav.sky.phase.centre_of_light`): where a point source is drawn."""
+    stamp: int
+    """Half-width in px of its splats (:func:`starnav.render.psf.body_stamp_radius` of its flux, or of a disc's light in a
+    2x2 px patch at its brightest)."""
+    to_sun: np.ndarray | None
+    """Unit vector from the body to the Sun (None for the Sun itself: drawn uniformly bright)."""
+    phase_rad: float
+    """Phase angle (Sun-body-probe), radians."""
 
 
-def camera_bodies(view: BodyView, cam: CameraModel, attitude: np.ndarray, sigma: float) -> list[CameraBody]:
-    """The bodies of ``view`` that :func:`render_bodies` draws in camera ``cam``, with its classification.
+def camera_bodies(view: BodyView, cam: CameraModel, attitude: np.ndarray, sigma: float,
+                  floor: float | None = None) -> list[CameraBody]:
+    """The bodies of ``view`` that :func:`render_bodies` draws in camera ``cam``, with its classification and stamps.
 
-    Unresolved (radius below ``RESOLVED_RADIUS_PX`` px): drawn when it projects within the
-    PSF stamp's margin of the image.  Resolved: drawn unless the disc is nowhere near the
-    image.  A probe inside a body draws nothing of it.  (The Sun's glare: :func:`camera_glare`.)
+    Unresolved (radius below ``RESOLVED_RADIUS_PX`` px): drawn when its centre of light projects
+    within its grown stamp's margin (``stamp + 1`` px) of the image.  Resolved: drawn unless the disc
+    is nowhere near the image (its limb beyond the half-diagonal plus that margin).  A probe inside a
+    body draws nothing of it.  ``floor``: the linear signal per pixel below which a wing may be cut
+    (default :func:`ideal_body_floor`, the default 8-bit PNG's).  (The Sun's glare: :func:`camera_glare`.)
     """
-    from starnav.render.psf import stamp_radius
+    from starnav.render.psf import body_stamp_radius
+    from starnav.sky.phase import centre_of_light, lit_fraction
 
-    margin = stamp_radius(sigma) + 1.0
-    inside = cam.project(view.unit, attitude, margin)[2]
-    radius_px = view.angular_radius * max(cam.fx, cam.fy)
+    floor = ideal_body_floor() if floor is None else float(floor)
+    f_px = max(cam.fx, cam.fy)
+    radius_px = view.angular_radius * f_px
     fwd = cam.axes(attitude)[2]
+    to_sun_all = getattr(view, "to_sun", None)
     out = []
     for k, name in enumerate(view.names):
         if view.distance[k] * UNITS_KM <= RADIUS_KM[name]:
             continue
+        unit = np.array(view.unit[k], dtype=np.float64)
+        flux, radius = float(view.flux[k]), float(view.angular_radius[k])
+        phase = math.radians(float(view.phase_deg[k]))
+        to_sun = None if name == "sun" or to_sun_all is None else np.array(to_sun_all[k], dtype=np.float64)
         resolved = bool(radius_px[k] >= RESOLVED_RADIUS_PX)
-        if not resolved and not inside[k]:
-            continue
         if resolved:
-            off = math.acos(max(-1.0, min(1.0, float(fwd @ view.unit[k]))))
-            if off - view.angular_radius[k] > math.atan(cam.half_diagonal_tan) + margin / cam.fx + 0.05:
+            # the disc's light in a 2x2 px patch at its brightest (a pixel beyond every point's stamp gets wings from a
+            # half-plane of points): a Lambert disc's mean brightness is 2/3 lit_fraction of its peak (at most 1)
+            mean = flux / (math.pi * float(radius_px[k]) ** 2)
+            peak = mean if to_sun is None else mean * 1.5 / max(lit_fraction(phase), 1e-3)
+            stamp = body_stamp_radius(sigma, 4.0 * peak, floor)
+            light = unit
+            off = math.acos(max(-1.0, min(1.0, float(fwd @ unit))))
+            if off - radius > math.atan(cam.half_diagonal_tan) + (stamp + 1.0) / cam.fx + 0.05:
                 continue
-        out.append(CameraBody(name=name, unit=np.array(view.unit[k], dtype=np.float64),
-                              angular_radius=float(view.angular_radius[k]), flux=float(view.flux[k]),
-                              rgb=np.array(view.rgb[k], dtype=np.float64), resolved=resolved))
+        else:
+            stamp = body_stamp_radius(sigma, flux, floor)
+            light = unit if to_sun is None else centre_of_light(unit, to_sun, radius, phase)
+            if not cam.project(light[None, :], attitude, stamp + 1.0)[2][0]:
+                continue
+        out.append(CameraBody(name=name, unit=unit, angular_radius=radius, flux=flux,
+                              rgb=np.array(view.rgb[k], dtype=np.float64), resolved=resolved, light=light, stamp=stamp,
+                              to_sun=to_sun, phase_rad=phase))
     return out
 
 

@@ -45,9 +45,53 @@ def pixel_weights(centre: np.ndarray, sigma: float, radius: int) -> tuple[np.nda
     return first, np.diff(cdf, axis=1)
 
 
+def tail_pixel_weights(centre: np.ndarray, sigma: float, radius: int) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`pixel_weights` accurate in the far wings: each fraction a difference of Gaussian tail masses (``erfc``).
+
+    :func:`erf`'s absolute error (1.5e-7) is the stars' budget, but a wing pixel of a body of flux
+    1e4 would carry 1e-3 of that error: here each pixel's fraction is the difference of the tails
+    beyond its two edges on the side away from the centre (``scipy.special.erfc``, relative
+    precision), the central pixel one minus both tails.  For bodies' grown stamps.
+    """
+    from scipy.special import erfc
+
+    first = np.floor(centre).astype(np.int64) - radius
+    edges = first[:, None] + np.arange(2 * radius + 2)[None, :]
+    x = (edges - centre[:, None]) / (math.sqrt(2.0) * sigma)
+    tail = 0.5 * erfc(np.abs(x))  # mass beyond each edge, on the side away from the centre
+    below = np.where(x <= 0.0, tail, 1.0 - tail)  # the cdf, for the central pixel
+    left, right = x[:, :-1], x[:, 1:]
+    frac = np.where(right <= 0.0, tail[:, 1:] - tail[:, :-1], np.where(left >= 0.0, tail[:, :-1] - tail[:, 1:],
+                                                                        below[:, 1:] - below[:, :-1]))
+    return first, frac
+
+
 def stamp_radius(sigma: float) -> int:
     """Half-width in px of the stamp a star is splatted over (>= 3.5 sigma: >99.9% of the flux)."""
     return int(math.ceil(3.5 * sigma))
+
+
+BODY_STAMP_MAX = 64
+"""Largest half-width in px of a body's grown stamp (a PSF of sigma 0.8 px reaches a 1e-30 floor well within 10 px)."""
+
+
+def body_stamp_radius(sigma: float, flux: float, floor: float) -> int:
+    """Half-width in px of the stamp a body of total ``flux`` is splatted over: its light is cut only below ``floor``.
+
+    The smallest ``R >= stamp_radius(sigma)`` with ``flux * erfc(R / (sigma sqrt 2)) / 2 <= floor``: every
+    pixel left outside a stamp of half-width R lies beyond R px of the source along one axis, so it
+    would hold at most the Gaussian's one-sided tail mass beyond R times the flux (``math.erfc``:
+    accurate in the far tail, where ``1 - erf`` is not).  ``floor`` is a linear signal per pixel (the
+    output's quantisation noise at black on the ideal path, 1 DN on the sensor path); capped at
+    ``BODY_STAMP_MAX``.
+    """
+    if not floor > 0.0:
+        raise ValueError(f"body stamp floor must be positive, got {floor!r}")
+    r = stamp_radius(sigma)
+    s = math.sqrt(2.0) * float(sigma)
+    while r < BODY_STAMP_MAX and float(flux) * 0.5 * math.erfc(r / s) > floor:
+        r += 1
+    return r
 
 
 def splat(
@@ -72,7 +116,7 @@ def splat_with_support(
 
 def splat_sparse(
     col: np.ndarray, row: np.ndarray, flux: np.ndarray, rgb: np.ndarray, resolution: int, sigma: float,
-    slot: np.ndarray | None = None, height: int | None = None,
+    slot: np.ndarray | None = None, height: int | None = None, radius: int | None = None, tails: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`splat` on the covered pixels only: their distinct flat indices ``lit`` (unsorted) and values (C, len(lit)).
 
@@ -83,14 +127,18 @@ def splat_sparse(
     weights (equal to the same sums up to float64 rounding).
     ``slot``: optional scratch int array of W * H entries (contents ignored), reused between calls.
     ``resolution`` is the width W; ``height`` H defaults to it (square images).
+    ``radius``: the stamps' half-width in px (default :func:`stamp_radius`, the stars'; bodies pass
+    :func:`body_stamp_radius`).  ``tails``: the weights from :func:`tail_pixel_weights` (accurate far
+    wings, for bodies) instead of :func:`pixel_weights` (the stars').
     """
     width = resolution
     height = resolution if height is None else int(height)
-    radius = stamp_radius(sigma)
+    radius = stamp_radius(sigma) if radius is None else int(radius)
     size = 2 * radius + 1
     npix = width * height
     n = len(col)
-    first, w = pixel_weights(np.concatenate([col, row]), sigma, radius)  # one pass over both axes
+    weights = tail_pixel_weights if tails else pixel_weights
+    first, w = weights(np.concatenate([col, row]), sigma, radius)  # one pass over both axes
     c0, r0, wc, wr = first[:n], first[n:], w[:n], w[n:]
     steps = np.arange(size)
     cc = c0[:, None] + steps[None, :]

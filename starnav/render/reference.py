@@ -110,7 +110,7 @@ class ReferenceRenderer:
         return self.rig.camera(camera).project(dirs, pose.attitude, margin)
 
     def render_lit(self, pose: Pose, camera: str, luminance: bool = False,
-                   leave_out: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                   leave_out: np.ndarray | None = None, body_floor: float | None = None) -> tuple[np.ndarray, np.ndarray]:
         """The distinct flat indices (unsorted) of the pixels any star reaches, and their unclipped linear values (3, n).
 
         The same numbers as :meth:`render_planes` at those pixels; every other pixel is 0.
@@ -118,6 +118,9 @@ class ReferenceRenderer:
         the RGB values, splatted as each star's luminance (equal up to float64 rounding; a
         third of the work, for monochrome sensors).  ``leave_out``: sky indices of stars not
         rendered (a sensor's missing stars, :func:`starnav.sensor.render.missing_stars`).
+        ``body_floor``: the linear signal per pixel below which a body's PSF wing may be cut (its
+        grown stamp, :func:`starnav.render.bodies.render_bodies`; default: the ideal outputs' floor,
+        :func:`starnav.render.bodies.ideal_body_floor`; the sensor path passes its 1 DN).
         """
         near = self.candidates[camera] if leave_out is None else self._candidates_without(camera, leave_out)
         sigma = self.sigma(camera)
@@ -132,7 +135,7 @@ class ReferenceRenderer:
             return stars
         from starnav.render.bodies import merge_lit, render_bodies  # the Sun, Moon and planets (starnav/sky/bodies.py)
 
-        body_lit, body_values = render_bodies(self, pose, camera)
+        body_lit, body_values = render_bodies(self, pose, camera, body_floor)
         return merge_lit(*stars, body_lit, (LUMA @ body_values)[None, :] if luminance else body_values)
 
     def _candidates_without(self, camera: str, leave_out: np.ndarray) -> np.ndarray:

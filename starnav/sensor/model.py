@@ -93,6 +93,13 @@ class Sensor:
         return (self.zero_point_photons * self.band_A * 10.0 ** (-0.4 * zero_point_mag) * area_cm2
                 * self.transmission * self.qe * self.exposure_s)
 
+    def dn_signal(self, zero_point_mag: float) -> float:
+        """One DN (ADU) as the renderers' linear signal: ``gain_e_per_adu / electrons_per_unit`` (before vignetting and PRNU).
+
+        The floor below which the sensor path may cut a body's PSF wing (:func:`starnav.render.psf.body_stamp_radius`).
+        """
+        return self.gain_e_per_adu / self.electrons_per_unit(zero_point_mag)
+
     def star_electrons(self, mag: float | np.ndarray) -> float | np.ndarray:
         """Expected photo-electrons of a star of magnitude ``mag`` (before vignetting and PRNU)."""
         return self.electrons_per_unit(0.0) * 10.0 ** (-0.4 * np.asarray(mag, dtype=np.float64))

@@ -360,15 +360,18 @@ def linear_luminance(renderer: Any, pose: Any, camera: str, config: GenConfig, t
 
 
 def _luminance_and_support(renderer: Any, pose: Any, camera: str, config: GenConfig, sparse: bool = False,
-                           leave_out: np.ndarray | None = None) -> tuple[Any, Any]:
+                           leave_out: np.ndarray | None = None, sensor: Sensor | None = None) -> tuple[Any, Any]:
     """:func:`linear_luminance` and (the flat indices of its lit pixels, its values there) (None when the renderer gives planes).
 
     ``sparse``: the image as a :class:`starnav.sensor.sparse.SparseImage` where the renderer gives lit pixels.
     ``leave_out``: sky stars the renderer leaves out (a sensor's missing stars; renderers with lit pixels only).
+    ``sensor``: the sensor the image is for; bodies' PSF wings are then drawn down to its 1 DN (:meth:`Sensor.dn_signal`)
+    instead of the ideal outputs' floor.
     """
     w, h = renderer.size(camera)
     if isinstance(renderer, InMemoryRenderer):  # the sparse pixels the stars reach, rendered as luminance (one plane)
-        lit, values = renderer.render_lit(pose, camera, luminance=True, leave_out=leave_out)
+        floor = None if sensor is None or sensor.ideal else sensor.dn_signal(config.zero_point_mag)  # bodies' stamps: to 1 DN
+        lit, values = renderer.render_lit(pose, camera, luminance=True, leave_out=leave_out, body_floor=floor)
         at = values[0].astype(np.float32)
         if sparse:
             return SparseImage((h, w), np.asarray(lit, dtype=np.int64), at), (np.asarray(lit), at)
@@ -396,7 +399,8 @@ def render_pair_with_sensor(renderer: Any, config: GenConfig, pose: Any, paths: 
         missing = missing_stars(sky, config.seed, sensor.missing_star_fraction)
     if in_memory:
         for camera in cameras:
-            lums[camera], supports[camera] = _luminance_and_support(renderer, pose, camera, config, sparse=True, leave_out=missing)
+            lums[camera], supports[camera] = _luminance_and_support(renderer, pose, camera, config, sparse=True, leave_out=missing,
+                                                                        sensor=sensor)
     else:  # a Blender engine: its linear output via temporary EXRs (Blender clips nothing in EXR)
         with tempfile.TemporaryDirectory(prefix="starnav-sensor-") as tmp:
             tmp_paths = {(camera, "exr"): Path(tmp) / f"{camera}.exr" for camera in cameras}
