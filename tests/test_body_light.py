@@ -63,13 +63,14 @@ def _image(lit: np.ndarray, values: np.ndarray, w: int, h: int) -> np.ndarray:
 
 
 def _attitude_towards(direction: np.ndarray, cam: CameraModel) -> np.ndarray:
-    """A body-to-world matrix under which ``cam``'s boresight looks along ``direction`` (tilted a little off it)."""
+    """A body-to-world rotation under which ``cam`` (whose boresight is the body's +b3) looks along ``direction``."""
+    assert np.allclose(cam.mount[2], [0.0, 0.0, 1.0])
     d = direction / np.linalg.norm(direction)
     a = np.cross(d, [0.0, 0.0, 1.0])
     a /= np.linalg.norm(a)
-    b = np.cross(d, a)
-    world_axes = np.stack([a, b, d], axis=1)  # camera (right, up, forward) in the world
-    return world_axes @ np.asarray(cam.mount, dtype=np.float64)
+    att = np.stack([a, np.cross(d, a), d], axis=1)
+    assert np.isclose(np.linalg.det(att), 1.0) and np.allclose(cam.axes(att)[2], d)
+    return att
 
 
 # ------------------------------------------------------------------------------------------------ grown stamps
