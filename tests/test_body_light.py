@@ -248,3 +248,20 @@ def test_an_unresolved_body_is_drawn_at_its_centre_of_light(phase_deg: int):
     centre, d = _sun_image_direction(cam, att, unit, across)
     expected = centre + _own_lambert_offset(a) * radius_px * d
     assert np.linalg.norm(_centroid(got) - expected) <= 0.005
+
+
+def test_the_suns_saturated_disc_keeps_its_flux_and_reaches_as_far_as_its_grown_stamp():
+    """The Sun (uniform, 1e9 a pixel) is drawn on a coarser grid with its interior over the stars' stamp: its total is its flux,
+    and its light reaches past the limb as far as a planet's grown stamp would (no 7x7 edge)."""
+    cam, att, unit, _, radius, _ = _disc_setup(8.0, 1.0, 0.0)
+    flux = 1e9 * math.pi * 64.0
+    view = BodyView(names=("sun",), unit=unit[None, :], distance=np.array([150.0]), angular_radius=np.array([radius]),
+                    mag=np.array([-26.7]), phase_deg=np.array([0.0]), flux=np.array([flux]), rgb=np.ones((1, 3)), to_sun=None)
+    [drawn] = camera_bodies(view, cam, att, SIGMA, FLOOR)
+    assert drawn.resolved and drawn.stamp >= 7
+    lit, values = draw_bodies(view, cam, att, SIGMA, FLOOR, -180.0)  # no glare (no exclusion angle flags it): the disc alone
+    got = _image(lit, values, cam.width, cam.height)
+    assert got.sum() == pytest.approx(flux, rel=0.01)
+    dist = _distance_map(cam, att, unit)
+    assert got[dist > 8.0 + 4.5].max() > 1.0  # lit beyond any 7x7 stamp of its points (which end 3.5-4 px past the limb)
+    assert got[dist > 8.0 + drawn.stamp + 2.0].max() < FLOOR  # and ends where its stamp ends, under the floor

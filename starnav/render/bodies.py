@@ -24,8 +24,8 @@ DISC_MAX_POINTS = 60000
 
 
 def disc_points(cam: CameraModel, attitude: np.ndarray, unit: np.ndarray, radius_rad: float, flux: float,
-                margin: float, to_sun: np.ndarray | None = None, phase_rad: float = 0.0
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                margin: float, to_sun: np.ndarray | None = None, phase_rad: float = 0.0, with_rho: bool = False,
+                step_px: float = DISC_STEP_PX) -> tuple[np.ndarray, ...]:
     """(col, row, flux) of sample points filling a disc of angular radius ``radius_rad``.
 
     Points on a square grid in the tangent plane at ``unit`` within ``tan(radius)``, each
@@ -35,11 +35,12 @@ def disc_points(cam: CameraModel, attitude: np.ndarray, unit: np.ndarray, radius
     :func:`starnav.sky.phase.lambert_brightness` at its disc coordinates (``u`` along
     :func:`starnav.sky.phase.bright_limb_direction`, in units of ``tan(radius)``), so the dark side
     is black and the terminator drawn; the fluxes still sum to ``flux`` (the magnitude holds the phase).
-    Without it: uniformly bright.
+    Without it: uniformly bright.  ``with_rho``: also each point's distance from the centre in the
+    tangent plane, in units of ``tan(radius)`` (a fourth array).  ``step_px``: the grid's spacing in px.
     """
     t = math.tan(min(radius_rad, math.radians(89.0)))
     f = max(cam.fx, cam.fy)
-    step = DISC_STEP_PX / f
+    step = step_px / f
     if to_sun is not None and phase_rad > math.pi / 2:  # a crescent (1 + cos a) radii wide: CRESCENT_STEPS points across
         step = min(step, t * (1.0 + math.cos(phase_rad)) / CRESCENT_STEPS)
     if (2 * t / step) ** 2 > DISC_MAX_POINTS * 4 / math.pi:
@@ -51,6 +52,7 @@ def disc_points(cam: CameraModel, attitude: np.ndarray, unit: np.ndarray, radius
     if not keep.any():
         a, b, keep = np.zeros(1), np.zeros(1), np.ones(1, dtype=bool)
     a, b = a[keep], b[keep]
+    rho = np.sqrt(a * a + b * b) / t
     helper = np.array([1.0, 0.0, 0.0]) if abs(unit[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
     e1 = np.cross(unit, helper)
     e1 /= np.linalg.norm(e1)
@@ -68,9 +70,11 @@ def disc_points(cam: CameraModel, attitude: np.ndarray, unit: np.ndarray, radius
         lambert = weight * lambert_brightness(u, v, phase_rad)
         if lambert.sum() > 0.0:  # the dark side's points carry nothing: left out (phase 180 deg: the light spread uniformly)
             on = lambert > 0.0
-            weight, dirs = lambert[on], dirs[on]
+            weight, dirs, rho = lambert[on], dirs[on], rho[on]
     weight *= flux / weight.sum()
     col, row, inside = cam.project(dirs, attitude, margin)
+    if with_rho:
+        return col[inside], row[inside], weight[inside], rho[inside]
     return col[inside], row[inside], weight[inside]
 
 
@@ -124,6 +128,18 @@ BODY_FLOOR_FRACTION = 0.1
 quantisation noise at black (one code step at black / sqrt(12)): :func:`ideal_body_floor`."""
 
 
+SATURATED_DISC_LEVEL = 1e3
+"""A uniformly bright disc (the Sun) of at least this mean linear signal per pixel is saturated on every output (the ideal
+images clip at 1.0, the sensors' full wells are about 1), so it is drawn at less cost: on a grid of SATURATED_DISC_STEP_PX,
+and its points more than their grown stamp (+ 1.5 px) inside the limb over the stars' stamp; the little light that
+cuts off there (<0.04%) lands inside the disc, on pixels saturated a thousand times over or more, and what reaches
+beyond the limb is under the floor as for any body.  (The Sun's disc: most of a blinded frame's cost otherwise.)"""
+
+
+SATURATED_DISC_STEP_PX = 0.5
+"""Grid spacing in px of a saturated disc's points (0.625 sigma at sigma 0.8: a blurred sum of them is smooth to ~1e-22)."""
+
+
 def ideal_body_floor(png16: bool = False, exr: bool = False) -> float:
     """The linear floor per pixel below which the ideal path may drop a body's PSF wing (:func:`body_stamp_radius`'s ``floor``).
 
@@ -165,14 +181,22 @@ def draw_bodies(view: BodyView, cam: CameraModel, attitude: np.ndarray, sigma: f
     of its light is left out; the Sun adds its glare (:func:`glare`).  ``cache``: a dict kept per
     camera between calls (its pixel directions, for the glare).
     """
-    from starnav.render.psf import splat_sparse
+    from starnav.render.psf import splat_sparse, stamp_radius
 
     w, h = cam.width, cam.height
     groups: dict[int, list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]] = {}
     for body in camera_bodies(view, cam, attitude, sigma, floor):
         margin = body.stamp + 1.0
         if body.resolved:
-            c, r, f = disc_points(cam, attitude, body.unit, body.angular_radius, body.flux, margin, body.to_sun, body.phase_rad)
+            radius_px = math.tan(body.angular_radius) * max(cam.fx, cam.fy)
+            saturated = body.to_sun is None and body.flux / (math.pi * radius_px**2) >= SATURATED_DISC_LEVEL  # the Sun
+            c, r, f, rho = disc_points(cam, attitude, body.unit, body.angular_radius, body.flux, margin, body.to_sun, body.phase_rad,
+                                       with_rho=True, step_px=SATURATED_DISC_STEP_PX if saturated else DISC_STEP_PX)
+            if saturated:  # its interior: the stars' stamp
+                deep = rho * radius_px < radius_px - body.stamp - 1.5
+                small = stamp_radius(sigma)
+                groups.setdefault(small, []).append((c[deep], r[deep], f[deep], np.repeat(body.rgb[None, :], int(deep.sum()), axis=0)))
+                c, r, f = c[~deep], r[~deep], f[~deep]
         else:
             c, r, _ = cam.project(body.light[None, :], attitude, margin)
             f = np.array([body.flux])
