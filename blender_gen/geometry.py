@@ -23,16 +23,16 @@ functions take and return numpy arrays and numbers, so they run without Blender)
   ``1 / cos``: 1.29 at the corner of a 60 degree image).
 * A star's peak emission is ``flux / (2 pi s^2 (1 - e^-K))`` (:func:`star_radiance_scale`):
   the truncated Gaussian quad then records a total signal of exactly ``sky.flux``.
-* Bodies (:func:`body_layout`): unresolved ones are Gaussian quads like the stars at
-  ``POINT_RADIUS``; a resolved one is a sphere at ``DISC_DISTANCE`` whose surface brightness
-  ``flux cos^3 / integral`` records its total flux; the Sun's glare is an image on a screen at
-  ``GLARE_DISTANCE`` (:func:`glare_rgba`, :func:`glare_matrix`).
+* Bodies (:func:`body_layout`): unresolved ones are Gaussian quads at ``POINT_RADIUS``, at their
+  centre of light, as wide as the core's grown stamp (``CameraBody.stamp`` px) with the PSF's own
+  sigma (:func:`body_quad_k`, :func:`body_radiance_scale`); the resolved discs (with their phase) and
+  the Sun's glare are the core's per-pixel image on a screen at ``GLARE_DISTANCE``
+  (:func:`glare_rgba`, :func:`glare_matrix`).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -51,14 +51,9 @@ PROFILE_K = PROFILE_SIGMAS ** 2 / 2.0
 POINT_RADIUS = 0.8 * RENDER_RADIUS
 """Distance (Blender units) of unresolved bodies' quads: in front of the star shell (they add up all the same)."""
 
-DISC_DISTANCE = 0.5 * RENDER_RADIUS
-"""Distance (Blender units) of resolved bodies' emissive spheres."""
-
-DISC_PROFILE_SAMPLES = 1024
-"""Samples of a resolved body's radial profile table (starnav.render.bodies.disc_profile)."""
-
 GLARE_DISTANCE = 0.3 * RENDER_RADIUS
-"""Distance (Blender units) of the glare screen: in front of the bodies and stars, which add over it.  (Behind the
+"""Distance (Blender units) of the screen of the glare and the resolved discs: in front of the stars and unresolved bodies,
+which add over it.  (Behind the
 star shell, or as the world, the glare does not show through the stars' quads in Cycles 5.0: measured.)"""
 
 EMISSION_CAP = 1.0e4
@@ -185,78 +180,60 @@ def star_instances(cam: CameraModel, axes: np.ndarray, dirs: np.ndarray, rho: fl
     return co.ravel(), radius.astype(np.float32), show
 
 
-@dataclass(frozen=True, eq=False)
-class DiscPlacement:
-    """Where and how bright one resolved body's sphere is in one camera."""
+def body_quad_k(stamp_px: float, sigma_px: float) -> float:
+    """The exponent K of an unresolved body's quad profile ``exp(-K |q|^2)``: a Gaussian of ``sigma_px`` cut at ``stamp_px``.
 
-    name: str
-    table: np.ndarray
-    """The blurred-disc radial profile over [0, chord_max] (starnav.render.bodies.disc_profile)."""
-    table_key: tuple[float, ...]
-    """Identifies the table: the sphere's profile image is replaced only when this changes."""
-    u: tuple[float, float, float]
-    """The body's (placed) unit direction."""
-    scale: float
-    """1 / chord_max: the chord from ``u`` times this is the table coordinate."""
-    colour: tuple[float, float, float]
-    """Linear RGB x surface brightness (capped at EMISSION_CAP)."""
-    location: tuple[float, float, float]
-    size: float
-    """The sphere's radius in Blender units: larger than the table's reach."""
+    On a quad of half-width ``stamp_px``, ``q`` in units of it: ``K = (stamp / sigma)^2 / 2`` (the stars' quads: PROFILE_K).
+    """
+    return 0.5 * (float(stamp_px) / float(sigma_px)) ** 2
+
+
+def body_radiance_scale(sigma_px: float, k: float) -> float:
+    """Peak emission per unit of flux of a Gaussian of ``sigma_px`` px cut at ``|q| = 1`` of a quad of exponent ``k``.
+
+    The truncated Gaussian integrates to ``2 pi s^2 (1 - exp(-k))`` px (:func:`star_radiance_scale` at PROFILE_K).
+    """
+    return 1.0 / (2.0 * math.pi * sigma_px * sigma_px * (1.0 - math.exp(-k)))
 
 
 def body_layout(drawn: list[Any], names: list[str], cam: CameraModel, axes: np.ndarray,
-                sigma: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[DiscPlacement]]:
-    """The bodies one camera draws (starnav.render.bodies.camera_bodies) as point-mesh arrays and disc placements.
+                sigma: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The unresolved bodies one camera draws (starnav.render.bodies.camera_bodies) as point-mesh arrays.
 
-    Returns ``(co, radius, show, emit, discs)``: one vertex per name of ``names`` (unresolved bodies shown
-    as Gaussian quads at ``POINT_RADIUS``), and the resolved bodies' spheres in drawing order.  For a
-    remapped camera each body moves to its pinhole direction (and is left out where that is invalid).
+    Returns ``(co, radius, show, emit)``: one vertex per name of ``names``, shown for an unresolved body:
+    a Gaussian quad at ``POINT_RADIUS`` towards its centre of light (``CameraBody.light``), of
+    half-width its grown stamp (``CameraBody.stamp`` px on the axis, shrunk by cos^1.5 off axis as
+    the stars'), emission ``rgb x flux x body_radiance_scale`` (capped at EMISSION_CAP) and, in the
+    alpha channel, its profile's exponent over the stars' (``body_quad_k / PROFILE_K``, read by
+    :func:`blender_gen.materials.body_point_material`).  For a remapped camera each body moves to its
+    pinhole direction (and is left out where that is invalid).  (Resolved bodies: the core's image on
+    the screen, :func:`starnav.render.bodies.camera_screen`.)
     """
-    from starnav.render.bodies import disc_profile
-
     n = len(names)
     co = np.zeros((n, 3), dtype=np.float32)
     radius = np.zeros(n, dtype=np.float32)
     show = np.zeros(n, dtype=bool)
     emit = np.zeros((n, 4), dtype=np.float32)
-    discs: list[DiscPlacement] = []
-    rho, f = rho_axis(cam, sigma), cam.fx
+    f = cam.fx
     for body in drawn:
+        if body.resolved:
+            continue
         if needs_remap(cam):
-            placed, valid = pinhole_directions(cam, axes, body.unit[None, :])
+            placed, valid = pinhole_directions(cam, axes, body.light[None, :])
             if not valid[0]:
                 continue
             u = placed[0]
         else:
-            u = body.unit
+            u = body.light
         cos = float(np.clip(u @ axes[2], 0.0, 1.0))
-        if not body.resolved:
-            k = names.index(body.name)
-            co[k] = u * POINT_RADIUS
-            radius[k] = POINT_RADIUS * math.tan(rho * cos ** 1.5)
-            show[k] = True
-            emit[k, :3] = body.rgb * min(body.flux * star_radiance_scale(sigma), EMISSION_CAP)
-            emit[k, 3] = 1.0
-            continue
-        r_max, table, integral = disc_profile(body.angular_radius * f, sigma, DISC_PROFILE_SAMPLES)
-        theta_max = r_max / f
-        chord_max = 2.0 * math.sin(theta_max / 2.0)
-        # A pinhole shows a solid angle cos^3 times larger off axis: the surface brightness that records
-        # the body's total flux is flux cos^3 / integral (px^2), capped (the image clips at 1.0 anyway).
-        level = min(body.flux * cos ** 3 / integral, EMISSION_CAP)
-        discs.append(DiscPlacement(
-            name=body.name, table=table, table_key=(r_max, table.size, float(table[0]), float(table[table.size // 2])),
-            u=tuple(float(v) for v in u), scale=1.0 / chord_max, colour=tuple(float(v) for v in body.rgb * level),
-            location=tuple(float(v) for v in u * DISC_DISTANCE), size=DISC_DISTANCE * math.sin(min(1.1 * theta_max + 1e-6, 1.2))))
-    return co.ravel(), radius, show, emit.ravel(), discs
-
-
-def profile_rgba(table: np.ndarray) -> np.ndarray:
-    """A radial profile table as a one-row float32 RGBA image: the value in R, G and B, alpha 1."""
-    rgba = np.repeat(table.astype(np.float32)[:, None], 4, axis=1)
-    rgba[:, 3] = 1.0
-    return rgba
+        k = names.index(body.name)
+        co[k] = u * POINT_RADIUS
+        radius[k] = POINT_RADIUS * math.tan(body.stamp / f * cos ** 1.5)
+        show[k] = True
+        quad_k = body_quad_k(body.stamp, sigma)
+        emit[k, :3] = body.rgb * min(body.flux * body_radiance_scale(sigma, quad_k), EMISSION_CAP)
+        emit[k, 3] = quad_k / PROFILE_K
+    return co.ravel(), radius, show, emit.ravel()
 
 
 def glare_rgba(halo: np.ndarray, cam: CameraModel) -> np.ndarray:

@@ -1,4 +1,4 @@
-"""The scene's shaders: the black world, and the transparent emission materials of stars, glare and discs.
+"""The scene's shaders: the black world, and the transparent emission materials of stars, bodies and the glare screen.
 
 Every material is emission added to a clear transparent BSDF (:func:`transparent_emission`), so
 overlapping stars and bodies add up instead of hiding each other, and nothing is lit by them.
@@ -6,10 +6,11 @@ overlapping stars and bodies add up instead of hiding each other, and nothing is
 * Stars (and unresolved bodies): :func:`star_material` emits ``colour * exp(-PROFILE_K |q|^2)``
   inside the unit disc of the quad coordinates ``q``: on a quad of half-width ``r = PROFILE_SIGMAS s``
   a Gaussian ``exp(-b^2 / 2 s^2)`` cut at ``b = PROFILE_SIGMAS s`` and otherwise transparent.
-* The Sun's glare: :func:`glare_material` shows an image looked up in window coordinates, so each
+* The Sun's glare and the resolved discs: :func:`glare_material` shows an image looked up in window coordinates, so each
   pixel gets exactly its own value.
-* A resolved body: :func:`disc_material` looks the core's PSF-blurred uniform-disc profile up by the
-  chord from the body's direction, front faces only.
+* Unresolved bodies: :func:`body_point_material`, the stars' quads with each point's own exponent (a
+  quad as wide as the core's grown stamp, the Gaussian of the PSF's sigma).
+* Resolved bodies are drawn on the glare's screen: the core's per-pixel image of the discs with their phase.
 
 Blender 4.x materials and worlds get their node tree from ``use_nodes`` (a no-op in 5.0, where the
 tree always exists).  The functions take the ``bpy`` module; this module does not import it.
@@ -75,7 +76,21 @@ def star_material(bpy: Any) -> Any:
     ``PROFILE_SIGMAS`` sigmas.  The surface is transparent, so overlapping stars add up instead
     of hiding each other.
     """
-    mat = _node_material(bpy, f"{PREFIX}_star")
+    return _quad_material(bpy, f"{PREFIX}_star", per_point_k=False)
+
+
+def body_point_material(bpy: Any) -> Any:
+    """:func:`star_material` with each point's own exponent: ``colour * exp(-PROFILE_K a |q|^2)``, ``a`` the ``ATTRIBUTE``'s alpha.
+
+    An unresolved body's quad is as wide as the core's grown stamp; ``a = body_quad_k / PROFILE_K``
+    keeps its Gaussian at the PSF's sigma (:func:`blender_gen.geometry.body_layout`).
+    """
+    return _quad_material(bpy, f"{PREFIX}_body_point", per_point_k=True)
+
+
+def _quad_material(bpy: Any, name: str, per_point_k: bool) -> Any:
+    """The Gaussian quads' material; ``per_point_k``: the exponent scaled by the point attribute's alpha."""
+    mat = _node_material(bpy, name)
     nodes, links = mat.node_tree.nodes, mat.node_tree.links
 
     def math_node(op: str, a: Any, b: Any = None) -> Any:
@@ -105,7 +120,10 @@ def star_material(bpy: Any) -> Any:
     q.operation = "DOT_PRODUCT"
     links.new(centred.outputs["Vector"], q.inputs[0])
     links.new(centred.outputs["Vector"], q.inputs[1])
-    profile = math_node("EXPONENT", math_node("MULTIPLY", q.outputs["Value"], -PROFILE_K))
+    exponent = math_node("MULTIPLY", q.outputs["Value"], -PROFILE_K)
+    if per_point_k:
+        exponent = math_node("MULTIPLY", exponent, attr.outputs["Alpha"])
+    profile = math_node("EXPONENT", exponent)
     weight = math_node("MULTIPLY", profile, math_node("LESS_THAN", q.outputs["Value"], 1.0))
     tint = nodes.new("ShaderNodeVectorMath")
     tint.operation = "SCALE"
@@ -126,53 +144,6 @@ def glare_material(bpy: Any) -> tuple[Any, Any]:
     links.new(coords.outputs["Window"], tex.inputs["Vector"])
     transparent_emission(mat, tex.outputs["Color"])
     return mat, tex
-
-
-def disc_material(bpy: Any, name: str, engine: str) -> tuple[Any, dict[str, Any]]:
-    """A resolved body's material: front faces emit its blurred-disc profile, looked up by the chord from its direction.
-
-    The shader takes the ray direction ``n`` (the camera sits at the origin), the chord
-    ``|n - u|`` to the body's direction ``u`` (2 sin(theta / 2), theta the angle from its
-    centre), and looks the profile up in a float table over [0, chord_max].  Returns the material
-    and its inputs: ``u`` (the direction), ``scale`` (1 / chord_max), ``colour`` (RGB x surface
-    brightness) and ``tex`` (the table's image-texture node).
-    """
-    mat = _node_material(bpy, f"{PREFIX}_disc_{name}")
-    nodes, links = mat.node_tree.nodes, mat.node_tree.links
-    geo = nodes.new("ShaderNodeNewGeometry")
-    norm = nodes.new("ShaderNodeVectorMath")
-    norm.operation = "NORMALIZE"
-    links.new(geo.outputs["Position"], norm.inputs[0])
-    chord = nodes.new("ShaderNodeVectorMath")
-    chord.operation = "DISTANCE"
-    links.new(norm.outputs["Vector"], chord.inputs[0])
-    x = nodes.new("ShaderNodeMath")
-    x.operation = "MULTIPLY"
-    links.new(chord.outputs["Value"], x.inputs[0])
-    uv = nodes.new("ShaderNodeCombineXYZ")
-    links.new(x.outputs[0], uv.inputs["X"])
-    uv.inputs["Y"].default_value = 0.5
-    tex = nodes.new("ShaderNodeTexImage")
-    # EEVEE samples a linearly interpolated texture through its mipmaps, which blur a table this
-    # fine (many texels per pixel): it looks the nearest sample up instead (1024 over the reach).
-    tex.interpolation = "Linear" if engine == "cycles" else "Closest"
-    tex.extension = "EXTEND"
-    links.new(uv.outputs["Vector"], tex.inputs["Vector"])
-    tint = nodes.new("ShaderNodeVectorMath")
-    tint.operation = "MULTIPLY"
-    links.new(tex.outputs["Color"], tint.inputs[0])
-    front = nodes.new("ShaderNodeMath")
-    front.operation = "SUBTRACT"
-    front.inputs[0].default_value = 1.0
-    links.new(geo.outputs["Backfacing"], front.inputs[1])
-    only_front = nodes.new("ShaderNodeVectorMath")
-    only_front.operation = "SCALE"
-    links.new(tint.outputs["Vector"], only_front.inputs[0])
-    links.new(front.outputs[0], only_front.inputs["Scale"])
-    transparent_emission(mat, only_front.outputs["Vector"])
-    if hasattr(mat, "use_backface_culling"):
-        mat.use_backface_culling = True
-    return mat, {"u": chord.inputs[1], "scale": x.inputs[1], "colour": tint.inputs[1], "tex": tex}
 
 
 def replace_image(bpy: Any, tex: Any, name: str, rgba: np.ndarray) -> None:

@@ -138,7 +138,7 @@ class BlenderRenderer:
         mod.node_group = points_node_group(bpy, f"{PREFIX}_stars", material)
         self.cameras = {cam.name: self._camera(cam) for cam in self.rig.cameras}
         if self.has_bodies:
-            self.bodies = BodyObjects(bpy, scene, self.config, mod.node_group)
+            self.bodies = BodyObjects(bpy, scene, self.config)
         if self.config.engine == "cycles":
             self.gpu_device = cycles_settings(bpy, scene, self.config)
         else:

@@ -4,10 +4,13 @@ Real pip-bpy renders of a 48 x 40, 6 degree camera (fx = 458 px), 8 samples, at 
 attitude chosen from the core's own body directions (``starnav.sky.bodies.body_view``, light time included):
 
 * Jupiter from 3.6e6 km beyond the Earth: an unresolved point (0.036 px radius) about 6 px right and 4 px
-  down of the centre: the centroid of each engine's EXR must lie within 0.25 px of the reference's;
-* the Moon from 161,000 km: a resolved disc of 4.96 px radius near the centre: its radius, measured from
-  the image's second moment (``<r^2> = R^2 / 2 + 2 sigma^2`` for a uniform disc blurred by a Gaussian),
-  within 0.5 px of the reference's, and the centroid within 0.25 px;
+  down of the centre, drawn over the core's grown stamp (4 px half-width here): the centroid of each engine's
+  EXR within the stamp must lie within 0.25 px of the reference's, its total within 5 % of the reference's,
+  and the reference's total within 1 % of the planet's flux;
+* the Moon from 161,000 km: a resolved Lambert disc of 4.58 px radius near the centre, with its phase (the
+  core's image on Blender's screen): its second-moment radius and half-maximum radius within 0.5 px of the
+  reference's, the centroid within 0.25 px, and the reference's light centroid where the Lambert law (the
+  test's own integral) puts it towards the projected Sun;
 * the Sun, 5 px off the boresight: a saturated disc in a camera flagged ``sun_in_view`` and so blinded by
   the glare: the glare (the core's ``glare``) within 3 % of the reference's pixel by pixel, and the
   saturated region's radius within 0.5 px.
@@ -38,7 +41,8 @@ from starnav.io.imaging import linear_from_png_pixels, read_exr
 from starnav.io.png import read_png
 from starnav.options import resolve
 from starnav.probe.poses import Pose
-from starnav.render.bodies import camera_bodies, camera_glare
+from starnav.render.bodies import camera_bodies, camera_glare, ideal_body_floor
+from starnav.render.psf import stamp_radius
 from starnav.render.reference import ReferenceRenderer
 from starnav.sky.bodies import body_view, heliocentric_positions, sun_in_view
 from starnav.sky.stars import load_sky
@@ -119,6 +123,26 @@ def renders(request, tmp_path_factory):
     return engine, config, ref, result
 
 
+def _own_lambert_offset(phase_rad: float, n: int = 800) -> float:
+    """The centre of light of a Lambert sphere, in radii towards the bright limb, by a midpoint sum over the unit disc."""
+    g = (np.arange(n) + 0.5) / n * 2.0 - 1.0
+    x, y = np.meshgrid(g, g)
+    z = np.sqrt(np.clip(1.0 - x * x - y * y, 0.0, None))
+    b = np.where(x * x + y * y <= 1.0, np.maximum(x * math.sin(phase_rad) + z * math.cos(phase_rad), 0.0), 0.0)
+    return float((x * b).sum() / b.sum())
+
+
+def _sun_side(cam, pose: Pose, view, k: int) -> tuple[float, float]:
+    """The unit image-plane direction of a small step from body ``k`` towards the Sun (the camera's own projection)."""
+    u = view.unit[k]
+    s = view.to_sun[k] - (view.to_sun[k] @ u) * u
+    step = u + 1e-6 * s / np.linalg.norm(s)
+    col, row, _ = cam.project(np.stack([u, step / np.linalg.norm(step)]), pose.attitude)
+    d = np.array([col[1] - col[0], row[1] - row[0]])
+    d /= np.linalg.norm(d)
+    return float(d[0]), float(d[1])
+
+
 def moments(image: np.ndarray, centre: tuple[float, float], half: float) -> tuple[float, float, float, float]:
     """(total, col, row, <r^2>) of the luminance within ``half`` px of ``centre`` (pixel centres at +0.5)."""
     lum = image.sum(axis=2)
@@ -151,16 +175,24 @@ def test_unresolved_planet_centroid_within_a_quarter_pixel(renders, camera) -> N
     pose, mine, theirs, _ = result[("jupiter", camera)]
     cam = ref.rig.camera(camera)
     mine, theirs = without_glare(mine, config, pose, cam), without_glare(theirs, config, pose, cam)
-    drawn = camera_bodies(body_view(config, pose), cam, pose.attitude, config.psf_sigma)
-    assert ("jupiter", False) in [(b.name, b.resolved) for b in drawn]
+    view = body_view(config, pose)
+    drawn = {b.name: b for b in camera_bodies(view, cam, pose.attitude, config.psf_sigma, ideal_body_floor(config.png16, config.exr))}
+    assert "jupiter" in drawn and not drawn["jupiter"].resolved
+    stamp = drawn["jupiter"].stamp
+    assert stamp > stamp_radius(config.psf_sigma)  # bright (zero point -9 mag): the stamp grown beyond the stars' 7x7
     col, row, radius = projected(ref, config, pose, "jupiter", camera)
     assert radius < 0.1 and math.hypot(col - cam.width / 2, row - cam.height / 2) > 5  # a point, well off axis
-    t_mine, c_mine, r_mine, _ = moments(mine, (col, row), 4.0)
-    t_ref, c_ref, r_ref, _ = moments(theirs, (col, row), 4.0)
+    half = stamp + 1.0  # the whole grown stamp
+    t_mine, c_mine, r_mine, _ = moments(mine, (col, row), half)
+    t_ref, c_ref, r_ref, _ = moments(theirs, (col, row), half)
     offset = math.hypot(c_mine - c_ref, r_mine - r_ref)
-    print(f"{engine} {camera} jupiter: centroid offset to the reference {offset:.4f} px, flux ratio {t_mine / t_ref:.4f}")
+    k = view.index("jupiter")
+    flux = float(view.flux[k]) * float(view.rgb[k].sum())  # moments() sums R + G + B; rgb is the colour at unit luminance
+    print(f"{engine} {camera} jupiter: stamp {stamp} px, centroid offset to the reference {offset:.4f} px, flux ratio "
+          f"{t_mine / t_ref:.4f}, reference / flux {t_ref / flux:.5f}")
     assert offset <= 0.25, (engine, offset)
     assert math.hypot(c_ref - col, r_ref - row) < 0.05  # the reference is on the projection (a check of the measure)
+    assert abs(t_ref / flux - 1) < 0.01  # the reference's grown stamp holds the planet's whole flux
     assert abs(t_mine / t_ref - 1) < 0.05, (engine, t_mine, t_ref)  # drawn at its flux, not just somewhere
 
 
@@ -185,8 +217,13 @@ def test_resolved_disc_radius_within_half_a_pixel(renders, camera) -> None:
     offset = math.hypot(c_mine - c_ref, r_mine - r_ref)
     print(f"{engine} {camera} moon: disc radius {radius_mine:.3f} px against the reference's {radius_ref:.3f} "
           f"(core {radius:.3f}), centroid offset {offset:.4f} px, flux ratio {t_mine / t_ref:.4f}")
-    if camera == "nav":  # on axis, the measure recovers the core's radius on the reference image
-        assert abs(radius_ref - radius) < 0.2
+    if camera == "nav":  # on axis: the reference's light centroid lies towards the Sun by the Lambert law (the test's own)
+        view = body_view(config, pose)
+        k = view.index("moon")
+        side = np.array(_sun_side(cam, pose, view, k))
+        shift = np.array([c_ref - col, r_ref - row])
+        law = _own_lambert_offset(math.radians(float(view.phase_deg[k]))) * radius
+        assert abs(shift @ side - law) < 0.05 * radius and abs(shift @ np.array([-side[1], side[0]])) < 0.05 * radius
     assert abs(radius_mine - radius_ref) <= 0.5, (engine, radius_mine, radius_ref)
     assert offset <= 0.25, (engine, offset)
     assert abs(t_mine / t_ref - 1) < 0.03, (engine, t_mine, t_ref)

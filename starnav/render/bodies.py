@@ -172,20 +172,23 @@ def render_bodies(renderer: Any, pose: Any, camera: str, floor: float | None = N
 
 
 def draw_bodies(view: BodyView, cam: CameraModel, attitude: np.ndarray, sigma: float, floor: float,
-                exclusion_deg: float, cache: dict[str, Any] | None = None) -> tuple[np.ndarray, np.ndarray]:
+                exclusion_deg: float, cache: dict[str, Any] | None = None, points: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """The sparse image (flat indices, linear values (3, n)) of the bodies of ``view`` in camera ``cam``.
 
     The bodies :func:`camera_bodies` draws: unresolved ones as point sources at their centre of
     light, resolved ones as PSF-blurred Lambert discs with their phase (:func:`disc_points`), each
     splatted over its own grown stamp (``CameraBody.stamp``), so that no more than ``floor`` per pixel
     of its light is left out; the Sun adds its glare (:func:`glare`).  ``cache``: a dict kept per
-    camera between calls (its pixel directions, for the glare).
+    camera between calls (its pixel directions, for the glare).  ``points`` False: the resolved discs and
+    the glare only (what Blender shows on its screen, :func:`camera_screen`).
     """
     from starnav.render.psf import splat_sparse, stamp_radius
 
     w, h = cam.width, cam.height
     groups: dict[int, list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]] = {}
     for body in camera_bodies(view, cam, attitude, sigma, floor):
+        if not points and not body.resolved:
+            continue
         margin = body.stamp + 1.0
         if body.resolved:
             radius_px = math.tan(body.angular_radius) * max(cam.fx, cam.fy)
@@ -295,37 +298,16 @@ def camera_bodies(view: BodyView, cam: CameraModel, attitude: np.ndarray, sigma:
     return out
 
 
-DISC_PROFILE_SAMPLES = 256
-"""Radial samples of :func:`disc_profile`'s table."""
-
-
-def disc_profile(radius_px: float, sigma_px: float, samples: int = DISC_PROFILE_SAMPLES) -> tuple[float, np.ndarray, float]:
-    """The radial profile of a disc of unit surface brightness and radius ``radius_px`` blurred by a Gaussian of ``sigma_px``.
-
-    Returns ``(r_max, values, integral)``: ``values[i]`` at ``r = (i + 0.5) r_max / samples`` px
-    from the centre, ``r_max = radius_px + stamp_radius(sigma_px) + 1`` (the reference's reach: its
-    disc points are splatted over stamps of that half-width), the last value 0, and ``integral`` the
-    table's image integral ``sum 2 pi r P(r) dr`` in px^2 (about ``pi radius_px^2``), by which a
-    total flux is divided to give the surface brightness.  Exact up to quadrature: ``P(r)`` is the
-    Gaussian's mass over the disc, ``int g(x - r) erf(sqrt(R^2 - x^2) / (sigma sqrt 2)) dx`` over
-    ``x = R sin t``.
-    """
-    from starnav.render.psf import erf, stamp_radius
-
-    R, s = float(radius_px), float(sigma_px)
-    r_max = R + stamp_radius(s) + 1.0
-    dr = r_max / samples
-    r = (np.arange(samples) + 0.5) * dr
-    m = 512
-    t = (np.arange(m) + 0.5) / m * math.pi - math.pi / 2.0
-    x = R * np.sin(t)
-    chord = R * np.cos(t)
-    dx = R * np.cos(t) * (math.pi / m)
-    g = np.exp(-((x[None, :] - r[:, None]) ** 2) / (2.0 * s * s)) / (math.sqrt(2.0 * math.pi) * s)
-    values = (g * erf(chord / (math.sqrt(2.0) * s))[None, :] * dx[None, :]).sum(axis=1)
-    values[-1] = 0.0
-    integral = float((values * 2.0 * math.pi * r).sum() * dr)
-    return r_max, values, integral
+def camera_screen(view: BodyView, cam: CameraModel, attitude: np.ndarray, sigma: float, floor: float, exclusion_deg: float,
+                  cache: dict[str, Any] | None = None) -> np.ndarray | None:
+    """The resolved discs (with their phase) and the Sun's glare as :func:`draw_bodies` draws them: linear (H, W, 3), row 0 at
+    the top, or None where there are none (the image Blender shows on its screen in front of the camera)."""
+    lit, values = draw_bodies(view, cam, attitude, sigma, floor, exclusion_deg, cache, points=False)
+    if lit.size == 0:
+        return None
+    planes = np.zeros((3, cam.width * cam.height))
+    planes[:, lit] = values
+    return planes.T.reshape(cam.height, cam.width, 3)
 
 
 def camera_glare(view: BodyView, cam: CameraModel, attitude: np.ndarray, exclusion_deg: float,
