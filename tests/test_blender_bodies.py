@@ -299,3 +299,36 @@ def test_without_bodies_the_scene_has_no_body_objects() -> None:
     names = sorted(o.name for o in bpy.data.objects)
     assert names == sorted(["starnav_stars"] + [f"starnav_{c}" for c in renderer.camera_names]), names
     assert not bpy.data.images.get("starnav_glare") and len(bpy.data.materials) == 1
+
+
+@pytest.mark.parametrize("engine", ["cycles", "eevee"])
+def test_a_bright_planets_quad_reaches_as_far_as_the_reference_stamp(tmp_path, engine: str) -> None:
+    """Jupiter at a zero point of +4 mag (flux ~500, stamp 6 px at the PNG's floor): its wings beyond the stars' 4-sigma quad
+    (3.2 px) are drawn by the grown quad, as much light there as the reference's (within 10 %), and the total within 5 %."""
+    from blender_gen.scene import BlenderRenderer
+
+    config = dataclasses.replace(body_config(tmp_path, engine), zero_point_mag=4.0, exr=True, png16=False)
+    sky = load_sky(config)
+    ref = ReferenceRenderer(dataclasses.replace(config, engine="reference"), sky)
+    centre = heliocentric_positions(config, EPOCH, ("earth",))[0]
+    index, _, offset, tilt = CASES["jupiter"]
+    pose = pose_towards(config, index, centre + np.array(offset), "jupiter", tilt)
+    BlenderRenderer(config, sky).render_pair(pose, {("nav", ext): tmp_path / f"bright.{ext}" for ext in ("exr", "png")})
+    cam = ref.rig.camera("nav")
+    mine = read_exr(tmp_path / "bright.exr").astype(np.float64)
+    theirs = ref.render_planes(pose, "nav").T.reshape(cam.height, cam.width, 3)
+    view = body_view(config, pose)
+    [jupiter] = [b for b in camera_bodies(view, cam, pose.attitude, config.psf_sigma, ideal_body_floor(config.png16, config.exr))
+                 if b.name == "jupiter"]
+    assert jupiter.stamp >= 6
+    col, row, _ = projected(ref, config, pose, "jupiter")
+    lum_m, lum_r = mine.sum(axis=2), theirs.sum(axis=2)
+    rows, cols = np.mgrid[: lum_r.shape[0], : lum_r.shape[1]] + 0.5
+    d = np.hypot(cols - col, rows - row)
+    wing = (d > 3.7) & (d < jupiter.stamp)  # beyond the stars' quad (4 sigma = 3.2 px) and its pixel's reach
+    whole = d < jupiter.stamp + 1.0
+    assert lum_r[wing].max() > 100 * ideal_body_floor(config.png16, config.exr)  # the reference has light there, far above its floor
+    print(f"{engine} bright jupiter: stamp {jupiter.stamp} px, wing ratio {lum_m[wing].sum() / lum_r[wing].sum():.4f}, "
+          f"total ratio {lum_m[whole].sum() / lum_r[whole].sum():.4f}")
+    assert abs(lum_m[wing].sum() / lum_r[wing].sum() - 1) < 0.10, (engine, lum_m[wing].sum(), lum_r[wing].sum())
+    assert abs(lum_m[whole].sum() / lum_r[whole].sum() - 1) < 0.05
