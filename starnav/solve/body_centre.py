@@ -39,8 +39,6 @@ SEARCH_PX = 3.0
 """How far (px) the body may lie from its guess: the first window's extra margin."""
 BLEND_GAP_FWHM = 1.0
 """Two bodies whose discs come closer than this many PSF FWHM (edge to edge) are a blend (see the bench)."""
-NEAR_CLIP_SIGMAS = 3.0
-"""Pixels within this many noise sigmas below the saturation level are left out too (their noise is cut off by the clip)."""
 DETECT_SNR = 5.0
 """The fitted flux must exceed this many of its own sigmas, else ``rejected`` (no signal)."""
 SATURATED_FLOOR_PX = 0.002
@@ -181,7 +179,7 @@ def measure_body(image: np.ndarray, guess_col: float, guess_row: float, radius_p
         return _rejected(main.col, main.row, "the window is off the image")
     data = img[r0:r1, c0:c1].astype(np.float64)
     var = (noise if noise.ndim == 0 else noise[r0:r1, c0:c1]) ** 2 * np.ones_like(data)
-    clipped = data >= saturation - NEAR_CLIP_SIGMAS * np.sqrt(var)
+    clipped = data >= saturation
     valid = np.isfinite(data) & ~clipped
     if clipped.any():  # the wings alone carry the centre: the model on a finer subgrid, the models' floor added below
         main.grid = body_subgrid(r_main, phase_rad, main.limb, fine=True)
