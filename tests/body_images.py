@@ -70,3 +70,39 @@ def point_at_light(size: int, col: float, row: float, radius: float, phase: floa
     """An unresolved body as the renderer draws it: a point at its centre of light (the offset by :func:`numeric_light_offset`)."""
     k = numeric_light_offset(phase) * radius
     return point_image(size, col + k * math.cos(limb_angle), row + k * math.sin(limb_angle), flux, sigma)
+
+
+def camera_body_image(cam, attitude: np.ndarray, unit: np.ndarray, angular_radius: float, to_sun: np.ndarray, flux: float,
+                      sigma: float = 0.8, sub: int = 16, spacing_px: float = 0.04) -> np.ndarray:
+    """(H, W) image of a Lambert sphere as camera ``cam`` sees it anywhere in its field (off axis, through its lens).
+
+    Independent of starnav's body code: the sphere's tangent plane at ``unit`` is sampled
+    ``spacing_px`` apart within ``tan(angular_radius)``, each sample's brightness computed here
+    and weighted by its solid angle, the samples placed by ``cam.project`` (the label geometry),
+    summed on a grid ``sub`` times finer than the pixels, blurred by the Gaussian PSF
+    (scipy.ndimage) and summed back to pixels.
+    """
+    from scipy.ndimage import gaussian_filter
+
+    unit = np.asarray(unit, dtype=np.float64) / np.linalg.norm(unit)
+    s = np.asarray(to_sun, dtype=np.float64) / np.linalg.norm(to_sun)
+    b = s - (s @ unit) * unit
+    b /= np.linalg.norm(b)
+    p = np.cross(unit, b)
+    phase = math.acos(float(np.clip(-(unit @ s), -1.0, 1.0)))
+    t = math.tan(angular_radius)
+    n = int(math.ceil(2.0 * t * max(cam.fx, cam.fy) / spacing_px))
+    g = (np.arange(n) + 0.5) / n * 2.0 - 1.0
+    uu, vv = np.meshgrid(g, g)
+    inside = uu * uu + vv * vv <= 1.0
+    uu, vv = uu[inside], vv[inside]
+    z = np.sqrt(np.clip(1.0 - uu * uu - vv * vv, 0.0, None))
+    w = np.maximum(uu * math.sin(phase) + z * math.cos(phase), 0.0) * (1.0 + (t * uu) ** 2 + (t * vv) ** 2) ** -1.5
+    d = unit + t * (uu[:, None] * b + vv[:, None] * p)
+    col, row, _ = cam.project(d / np.linalg.norm(d, axis=1, keepdims=True), attitude)
+    width, height = cam.width, cam.height
+    fc, fr = np.floor(col * sub).astype(np.int64), np.floor(row * sub).astype(np.int64)
+    ok = (fc >= 0) & (fc < width * sub) & (fr >= 0) & (fr < height * sub)
+    fine = np.bincount(fr[ok] * width * sub + fc[ok], weights=w[ok], minlength=width * height * sub * sub)
+    fine = gaussian_filter(fine.reshape(height * sub, width * sub), sigma * sub, mode="constant", truncate=6.0)
+    return fine.reshape(height, sub, width, sub).sum(axis=(1, 3)) * (flux / w.sum())

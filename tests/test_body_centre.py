@@ -226,3 +226,44 @@ def test_the_assumed_radius_error_enters_the_covariance():
     loose = _measure(img, col, row, 6.0, 90, angle, 0.01, radius_sigma_frac=0.02, phase_sigma_rad=0.0, limb_sigma_rad=0.0)
     assert _norm2(tight, col, row) > 3.0 ** 2
     assert _norm2(loose, col, row) < 3.0 ** 2
+
+
+def _off_axis(cam, off_deg, radius_px, phase_deg):
+    att = np.eye(3)
+    right, up, fwd = cam.axes(att)
+    th = math.radians(off_deg)
+    unit = math.cos(th) * fwd + math.sin(th) * (0.8 * right + 0.6 * up)
+    across = np.cross(unit, up)
+    across /= np.linalg.norm(across)
+    a = math.radians(phase_deg)
+    to_sun = -math.cos(a) * unit + math.sin(a) * across
+    return att, unit, radius_px / max(cam.fx, cam.fy), to_sun
+
+
+@pytest.mark.parametrize("lens", ["pinhole", "distorted"])
+@pytest.mark.parametrize(("off_deg", "radius", "phase_deg"), [(25, 10.0, 90), (25, 20.0, 60), (25, 20.0, 120), (28, 1.5, 90),
+                                                          (25, 6.0, 150)])
+def test_off_axis_bodies_are_centred_through_the_camera_model(lens, off_deg, radius, phase_deg):
+    """Near the edge of a 60 deg camera (stretched, tilted by cos^3, through a lens): the image of the centre within the goals.
+
+    With the camera's shape (project_body) the error is within 0.02 px (measured <= 0.005; the goal is
+    0.1 px resolved, a dropped cos^3 or lens-area factor gives 0.03-0.1 px); drawn as a circle of the
+    renderer's radius the same fit misses by far more (the reason the shape exists).
+    """
+    from starnav.geometry.frames import CameraModel, mount_from
+    from starnav.solve.body_geometry import project_body
+    from tests.body_images import camera_body_image
+
+    dist = dict(k1=-0.08, k2=0.01) if lens == "distorted" else {}
+    cam = CameraModel("c", mount_from([0, 0, 1], [0, 1, 0]), 160, 160, 60.0, 60.0, **dist)
+    att, unit, rho, to_sun = _off_axis(cam, off_deg, radius, phase_deg)
+    img = camera_body_image(cam, att, unit, rho, to_sun, 1.0, SIGMA)
+    img *= 0.5 / img.max()
+    pb = project_body(cam, att, unit, rho, to_sun)
+    col, row = (float(x[0]) for x in cam.project(unit[None, :], att)[:2])
+    assert (pb.col, pb.row) == (col, row) and pb.phase_rad == pytest.approx(math.radians(phase_deg), abs=1e-9)
+    m = measure_body(img, col + 0.4, row - 0.3, pb.radius_px, pb.phase_rad, pb.limb_dir, SIGMA, 1.0, 0.01, shape=pb.shape)
+    assert m.usable, m.note
+    assert math.hypot(m.col - col, m.row - row) <= 0.02
+    circle = measure_body(img, col + 0.4, row - 0.3, pb.radius_px, pb.phase_rad, pb.limb_dir, SIGMA, 1.0, 0.01)
+    assert math.hypot(circle.col - col, circle.row - row) > 0.15

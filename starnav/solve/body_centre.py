@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from starnav.sky.phase import centre_of_light_offset
-from starnav.solve.body_model import Subgrid, body_subgrid, limb_frame, scaled, window_model
+from starnav.solve.body_model import DiscShape, RotatedShape, Subgrid, body_subgrid, scaled, window_model
 
 LIMB_RADIUS_PX = 2.5
 """A body of at least this radius (5 px across) is a resolved disc (kind ``limb``); smaller ones kind ``psf``."""
@@ -70,6 +70,8 @@ class Neighbour:
     radius_px: float
     phase_rad: float = 0.0
     limb_dir: tuple[float, float] = (1.0, 0.0)
+    shape: DiscShape | None = None
+    """Its disc's layout on the pixels (:func:`starnav.solve.body_geometry.project_body`); None: a circle lit towards ``limb_dir``."""
 
 
 @dataclass(frozen=True)
@@ -114,14 +116,15 @@ class _Body:
     row: float
     radius: float
     phase: float
-    limb: np.ndarray
+    shape: DiscShape
     grid: Subgrid
     flux: float = 0.0
 
 
 def measure_body(image: np.ndarray, guess_col: float, guess_row: float, radius_px: float, phase_rad: float,
                  limb_dir: Sequence[float] | np.ndarray, psf_sigma: float, saturation: float, noise_sigma: float | np.ndarray,
-                 others: Sequence[Neighbour] = (), *, gain: float | None = None, search_px: float = SEARCH_PX,
+                 others: Sequence[Neighbour] = (), *, shape: DiscShape | None = None, gain: float | None = None,
+                 search_px: float = SEARCH_PX,
                  radius_sigma_frac: float = RADIUS_SIGMA_FRAC, phase_sigma_rad: float = PHASE_SIGMA_RAD,
                  limb_sigma_rad: float = LIMB_SIGMA_RAD) -> BodyCentre:
     """Centre of figure of a body near (``guess_col``, ``guess_row``) in ``image``, with its covariance.
@@ -155,10 +158,13 @@ def measure_body(image: np.ndarray, guess_col: float, guess_row: float, radius_p
     reach = r_main + WING_SIGMAS * psf_sigma
     if not (-reach <= guess_col <= width + reach and -reach <= guess_row <= height + reach):
         return _rejected(guess_col, guess_row, "off the image")
-    main = _Body(float(guess_col), float(guess_row), r_main, float(phase_rad), limb_frame(limb_dir),
-                 body_subgrid(r_main, phase_rad, limb_dir))
-    nbs = [_Body(float(o.col), float(o.row), float(o.radius_px), float(o.phase_rad), limb_frame(o.limb_dir),
-                 body_subgrid(o.radius_px, o.phase_rad, o.limb_dir)) for o in others]
+    shape = DiscShape(r_main, limb_dir) if shape is None else shape
+    main = _Body(float(guess_col), float(guess_row), r_main, float(phase_rad), shape, body_subgrid(r_main, phase_rad, shape))
+    nbs = []
+    for o in others:
+        o_shape = DiscShape(o.radius_px, o.limb_dir) if o.shape is None else o.shape
+        nbs.append(_Body(float(o.col), float(o.row), float(o.radius_px), float(o.phase_rad), o_shape,
+                         body_subgrid(o.radius_px, o.phase_rad, o_shape)))
 
     # Start: the background-subtracted centroid of the light near the guess (the centre of light), moved to the figure.
     start = _centroid_start(img, main, nbs, psf_sigma, saturation, noise, search_px)
@@ -166,12 +172,12 @@ def measure_body(image: np.ndarray, guess_col: float, guess_row: float, radius_p
         return _rejected(guess_col, guess_row, "no signal near the guess")
     main.col, main.row, n_sat, r_sat = start
     # The window: the disc, the saturated core and WING_SIGMAS PSF sigmas around it; neighbours reaching it join the fit.
-    half = r_main + r_sat + WING_SIGMAS * psf_sigma + 1.0
+    half = _extent(main) + r_sat + WING_SIGMAS * psf_sigma + 1.0
     c0, c1 = int(math.floor(main.col - half)), int(math.ceil(main.col + half))
     r0, r1 = int(math.floor(main.row - half)), int(math.ceil(main.row + half))
     joint = [b for b in nbs if _reaches(b, psf_sigma, c0, c1, r0, r1)]
     for b in joint:
-        hb = b.radius + WING_SIGMAS * psf_sigma + 1.0
+        hb = _extent(b) + WING_SIGMAS * psf_sigma + 1.0
         c0, c1 = min(c0, int(math.floor(b.col - hb))), max(c1, int(math.ceil(b.col + hb)))
         r0, r1 = min(r0, int(math.floor(b.row - hb))), max(r1, int(math.ceil(b.row + hb)))
     c0, c1, r0, r1 = max(c0, 0), min(c1, width), max(r0, 0), min(r1, height)
@@ -182,7 +188,7 @@ def measure_body(image: np.ndarray, guess_col: float, guess_row: float, radius_p
     clipped = data >= saturation
     valid = np.isfinite(data) & ~clipped
     if clipped.any():  # the wings alone carry the centre: the model on a finer subgrid, the models' floor added below
-        main.grid = body_subgrid(r_main, phase_rad, main.limb, fine=True)
+        main.grid = body_subgrid(r_main, phase_rad, main.shape, fine=True)
     bodies = [main, *joint]
     n_params = 3 * len(bodies) + 1
     if int(valid.sum()) < n_params + 4:
@@ -217,9 +223,14 @@ def measure_body(image: np.ndarray, guess_col: float, guess_row: float, radius_p
     return BodyCentre(col=main.col, row=main.row, cov=cov, kind=kind, note=note, **kw)
 
 
+def _extent(b: _Body) -> float:
+    """Half the largest extent (px) of a body's disc on the pixels."""
+    return max(b.radius, b.shape.half_col, b.shape.half_row)
+
+
 def _reaches(b: _Body, sigma: float, c0: int, c1: int, r0: int, r1: int) -> bool:
     """Whether a neighbour's light (disc plus WING_SIGMAS PSF sigmas) reaches the window [c0, c1) x [r0, r1)."""
-    hb = b.radius + WING_SIGMAS * sigma
+    hb = _extent(b) + WING_SIGMAS * sigma
     return b.col + hb > c0 and b.col - hb < c1 and b.row + hb > r0 and b.row - hb < r1
 
 
@@ -227,7 +238,7 @@ def _centroid_start(img: np.ndarray, main: _Body, nbs: list[_Body], sigma: float
                     search_px: float) -> tuple[float, float, int, float] | None:
     """(col, row) start of the centre of figure, the clipped pixels near it and their radius; None without signal."""
     height, width = img.shape
-    half = main.radius + WING_SIGMAS * sigma + search_px
+    half = _extent(main) + WING_SIGMAS * sigma + search_px
     c0, c1 = max(int(math.floor(main.col - half)), 0), min(int(math.ceil(main.col + half)), width)
     r0, r1 = max(int(math.floor(main.row - half)), 0), min(int(math.ceil(main.row + half)), height)
     if c1 - c0 < 3 or r1 - r0 < 3:
@@ -242,9 +253,9 @@ def _centroid_start(img: np.ndarray, main: _Body, nbs: list[_Body], sigma: float
     ring = border & finite & (data < saturation)
     bkg = float(np.median(data[ring])) if ring.any() else 0.0
     mine = finite.copy()
-    d_main = np.hypot(cols - main.col, rows - main.row) - main.radius
+    d_main = np.hypot(cols - main.col, rows - main.row) - _extent(main)
     for b in nbs:  # pixels nearer another body's disc are its own
-        mine &= d_main <= np.hypot(cols - b.col, rows - b.row) - b.radius
+        mine &= d_main <= np.hypot(cols - b.col, rows - b.row) - _extent(b)
     signal = np.where(mine, np.minimum(data, saturation) - bkg, 0.0)
     lit = signal > 3.0 * nz
     if not lit.any() or float(signal[lit].sum()) < DETECT_SNR * float(np.sqrt(np.sum((nz * np.ones_like(data))[lit] ** 2))):
@@ -252,7 +263,7 @@ def _centroid_start(img: np.ndarray, main: _Body, nbs: list[_Body], sigma: float
     s = np.where(lit, signal, 0.0)
     total = float(s.sum())
     col_l, row_l = float((s * cols).sum() / total), float((s * rows).sum() / total)
-    off = centre_of_light_offset(main.phase) * main.radius * main.limb
+    off = main.shape.from_disc(centre_of_light_offset(main.phase), 0.0)
     clipped = mine & finite & (data >= saturation)
     n_sat = int(clipped.sum())
     r_sat = math.sqrt(n_sat / math.pi) if n_sat else 0.0
@@ -346,11 +357,9 @@ def _systematics(main: _Body, ginv: np.ndarray, jac: np.ndarray, w: np.ndarray, 
         perturbed.append((scaled(main.grid, 1.0 + _FD), radius_frac / _FD))
     if phase_sigma > 0 and main.radius > 0:
         a = main.phase + _FD if main.phase + _FD <= math.pi else main.phase - _FD
-        perturbed.append((body_subgrid(main.radius, a, main.limb, fine), phase_sigma / _FD))
+        perturbed.append((body_subgrid(main.radius, a, main.shape, fine), phase_sigma / _FD))
     if limb_sigma > 0 and main.radius > 0 and main.phase > 0:
-        c, s = math.cos(_FD), math.sin(_FD)
-        rot = np.array([c * main.limb[0] - s * main.limb[1], s * main.limb[0] + c * main.limb[1]])
-        perturbed.append((body_subgrid(main.radius, main.phase, rot, fine), limb_sigma / _FD))
+        perturbed.append((body_subgrid(main.radius, main.phase, RotatedShape(main.shape, _FD), fine), limb_sigma / _FD))
     for grid, scale in perturbed:
         dm = (window_model(grid, main.col, main.row, c0, r0, shape[1], shape[0], sigma)[0] - base)[valid] * main.flux
         shift = (ginv @ (jac.T @ (w * dm)))[:2] * scale  # the fitted centre's change for a 1-sigma error

@@ -54,37 +54,99 @@ def limb_frame(limb_dir: np.ndarray | tuple[float, float]) -> np.ndarray:
     return np.array([1.0, 0.0]) if not np.isfinite(n) or n < 1e-12 else d / n
 
 
-def body_subgrid(radius_px: float, phase_rad: float, limb_dir: np.ndarray | tuple[float, float], fine: bool = False) -> Subgrid:
-    """The body's light as a :class:`Subgrid`: a Lambert disc of ``radius_px`` at phase ``phase_rad``, lit towards ``limb_dir``.
+class DiscShape:
+    """How a body's disc lies on the pixels, around the image of its centre.
 
-    Below ``RESOLVED_RADIUS_PX`` the body is one point at its centre of light,
-    ``centre_of_light_offset(phase) * radius`` from the centre towards the bright limb, as the
-    renderer draws it.  A disc with no lit pixel (phase 180 deg) falls back to that point too.
-    ``fine``: cells ``SUBGRID_FINE_STEP_PX`` apart instead of ``SUBGRID_STEP_PX``.
+    :meth:`to_disc` maps pixel offsets (from the image of the body's centre) to disc
+    coordinates (u towards the bright limb, v across, in body radii) and each point's share of
+    light per pixel area (relative); :meth:`from_disc` maps disc coordinates back to pixel
+    offsets; ``half_col``/``half_row`` bound the disc's image.  This base class is a circle of
+    ``radius_px`` lit towards ``limb_dir`` (the on-axis image; :mod:`starnav.solve.body_geometry`
+    gives a camera's exact projection off axis).
     """
-    d = limb_frame(limb_dir)
+
+    def __init__(self, radius_px: float, limb_dir: np.ndarray | tuple[float, float] = (1.0, 0.0)):
+        self.radius_px = float(radius_px)
+        self.limb = limb_frame(limb_dir)
+        self.half_col = self.half_row = self.radius_px
+
+    def to_disc(self, dcol: np.ndarray, drow: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | float]:
+        """(u, v, relative light per pixel area) at pixel offsets (dcol, drow)."""
+        d, r = self.limb, max(self.radius_px, 1e-300)
+        return (dcol * d[0] + drow * d[1]) / r, (-dcol * d[1] + drow * d[0]) / r, 1.0
+
+    def from_disc(self, u: float, v: float) -> tuple[float, float]:
+        """Pixel offset of disc coordinates (u, v) (body radii)."""
+        d, r = self.limb, self.radius_px
+        return r * (u * d[0] - v * d[1]), r * (u * d[1] + v * d[0])
+
+    def disc_grid(self, key: tuple, fc: np.ndarray, fr: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | float]:
+        """:meth:`to_disc` on a subgrid's sample points, kept for the same ``key`` (the phase's and limb's responses reuse it)."""
+        cache = self.__dict__.setdefault("_grids", {})
+        if key not in cache:
+            if len(cache) >= 2:
+                cache.clear()
+            cache[key] = self.to_disc(fc, fr)
+        return cache[key]
+
+
+class RotatedShape(DiscShape):
+    """A shape whose bright limb is turned by ``angle`` rad (the response to an error of the limb's direction)."""
+
+    def __init__(self, base: DiscShape, angle: float):
+        self.base, self.c, self.s = base, math.cos(angle), math.sin(angle)
+        self.radius_px, self.half_col, self.half_row = base.radius_px, base.half_col, base.half_row
+
+    def to_disc(self, dcol, drow):
+        u, v, w = self.base.to_disc(dcol, drow)
+        return self.c * u + self.s * v, -self.s * u + self.c * v, w
+
+    def from_disc(self, u, v):
+        return self.base.from_disc(self.c * u - self.s * v, self.s * u + self.c * v)
+
+    def disc_grid(self, key, fc, fr):
+        u, v, w = self.base.disc_grid(key, fc, fr)
+        return self.c * u + self.s * v, -self.s * u + self.c * v, w
+
+
+def body_subgrid(radius_px: float, phase_rad: float, shape: DiscShape | np.ndarray | tuple[float, float],
+                 fine: bool = False) -> Subgrid:
+    """The body's light as a :class:`Subgrid`: a Lambert disc of ``radius_px`` at phase ``phase_rad``, laid out by ``shape``.
+
+    ``shape``: a :class:`DiscShape`, or the bright limb's (col, row) direction for a circle.
+    Below ``POINT_RADIUS_PX`` the body is one point at its centre of light
+    (``centre_of_light_offset(phase)`` radii towards the bright limb), as the renderer draws it.
+    A disc with no lit pixel (phase 180 deg) falls back to that point too.  ``fine``: cells
+    ``SUBGRID_FINE_STEP_PX`` apart instead of ``SUBGRID_STEP_PX``.
+    """
+    if not isinstance(shape, DiscShape):
+        shape = DiscShape(radius_px, shape)
     r = float(radius_px)
     if r < POINT_RADIUS_PX:
-        return point_subgrid(r, phase_rad, d)
-    m = max(SUBGRID_MIN_CELLS, int(math.ceil(2.0 * r / (SUBGRID_FINE_STEP_PX if fine else SUBGRID_STEP_PX))))
-    step = 2.0 * r / m
-    q = SUBGRID_OVERSAMPLE if m <= SUBGRID_LARGE_CELLS else 2
-    centres = (np.arange(m) + 0.5) * step - r
-    fine = ((np.arange(m * q) + 0.5) * (step / q) - r) / r  # in body radii
-    fc, fr = np.meshgrid(fine, fine)  # fc along columns, fr along rows
-    u = fc * d[0] + fr * d[1]
-    v = -fc * d[1] + fr * d[0]
-    b = lambert_brightness(u, v, phase_rad).reshape(m, q, m, q).sum(axis=(1, 3))
+        return point_subgrid(phase_rad, shape)
+    spacing = SUBGRID_FINE_STEP_PX if fine else SUBGRID_STEP_PX
+    axes = []
+    for half in (shape.half_col, shape.half_row):
+        m = max(SUBGRID_MIN_CELLS, int(math.ceil(2.0 * half / spacing)))
+        axes.append((m, 2.0 * half / m, half))
+    step = min(a[1] for a in axes)
+    axes = [(int(math.ceil(2.0 * half / step)), half) for _, _, half in axes]
+    q = SUBGRID_OVERSAMPLE if max(a[0] for a in axes) <= SUBGRID_LARGE_CELLS else 2
+    centres = [(np.arange(m) + 0.5) * step - 0.5 * m * step for m, _ in axes]
+    fine_c, fine_r = (((np.arange(m * q) + 0.5) * (step / q) - 0.5 * m * step) for m, _ in axes)
+    fc, fr = np.meshgrid(fine_c, fine_r)  # fc along columns, fr along rows
+    u, v, w = shape.disc_grid((axes[0][0], axes[1][0], step, q), fc, fr)
+    b = (lambert_brightness(u, v, phase_rad) * w).reshape(axes[1][0], q, axes[0][0], q).sum(axis=(1, 3))
     total = float(b.sum())
     if total <= 0.0:
-        return point_subgrid(r, phase_rad, d)
-    return Subgrid(dcol=centres, drow=centres.copy(), weight=b / total, step=step)
+        return point_subgrid(phase_rad, shape)
+    return Subgrid(dcol=centres[0], drow=centres[1], weight=b / total, step=step)
 
 
-def point_subgrid(radius_px: float, phase_rad: float, limb_dir: np.ndarray) -> Subgrid:
-    """One point at the centre of light (``centre_of_light_offset(phase) * radius`` towards ``limb_dir``)."""
-    off = centre_of_light_offset(phase_rad) * float(radius_px) * limb_frame(limb_dir)
-    return Subgrid(dcol=np.array([off[0]]), drow=np.array([off[1]]), weight=np.ones((1, 1)))
+def point_subgrid(phase_rad: float, shape: DiscShape) -> Subgrid:
+    """One point at the centre of light (``centre_of_light_offset(phase)`` radii towards the bright limb)."""
+    dc, dr = shape.from_disc(centre_of_light_offset(phase_rad), 0.0)
+    return Subgrid(dcol=np.array([float(dc)]), drow=np.array([float(dr)]), weight=np.ones((1, 1)))
 
 
 def scaled(grid: Subgrid, factor: float) -> Subgrid:
