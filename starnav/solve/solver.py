@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Mapping
 
@@ -39,7 +38,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from starnav.config import GenConfig
-from starnav.geometry.frames import CAMERAS, UNITS_KM, matrix_to_quaternion, quaternion_to_matrix
+from starnav.geometry.frames import UNITS_KM, matrix_to_quaternion, quaternion_to_matrix
 from starnav.probe.poses import position_bounds
 from starnav.sky.stars import Sky
 from starnav.solve.camera_check import camera_check
@@ -57,6 +56,7 @@ from starnav.solve.identify import (
     reachable_stars,
     window_search,
 )
+from starnav.solve.result import SolveResult, _failed  # noqa: F401  (SolveResult: re-exported)
 from starnav.solve.sensor_detect import detect_for_config
 
 MIN_STARS = 6
@@ -118,71 +118,6 @@ POSITION_SIGMA_MAX = 0.2
 """A position fitted from bodies with a 1-sigma above this share of the position range is held as unobservable."""
 
 
-@dataclass
-class SolveResult:
-    """One sample's solution (NaN pose when failed)."""
-
-    status: str
-    x: float = math.nan
-    z: float = math.nan
-    y: float = math.nan
-    yaw_deg: float = math.nan
-    sigma_x: float = math.nan
-    sigma_z: float = math.nan
-    sigma_y: float = math.nan
-    sigma_yaw_deg: float = math.nan
-    quat: tuple[float, float, float, float] | None = None
-    """Body-to-world unit quaternion (w, x, y, z) of the solved attitude (any attitude model)."""
-    sigma_attitude_arcsec: tuple[float, float, float] | None = None
-    """1-sigma of the attitude about the body axes b1, b2, b3 (general attitudes)."""
-    velocity: tuple[float, float, float] | None = None
-    """The velocity fitted from stellar aberration (km/s, world), when the dataset has one."""
-    sigma_velocity_kms: tuple[float, float, float] | None = None
-    matched: dict[str, int] = field(default_factory=dict)
-    detected: dict[str, int] = field(default_factory=dict)
-    rms_px: float = math.nan
-    sigma_px: float = math.nan
-    seconds: float = 0.0
-    mode: str = "lost-in-space"
-    position_observable: bool = True
-    position_fix: str = ""
-    """How the position was fixed: "stars" (a star distance model that makes it observable), "bodies" (two or more,
-    from the images alone), "body+prior" (one body's line of sight with an uncertain prior: across the line from the
-    image, along it the prior's) or "" (held)."""
-    note: str = ""
-
-    @property
-    def solved(self) -> bool:
-        """True for status 'solved'."""
-        return self.status == "solved"
-
-    def row(self, cameras: tuple[str, ...] = CAMERAS) -> dict[str, object]:
-        """A flat dict for a CSV row (positions in 1e6 km, sigmas in km and arcsec as well)."""
-        out: dict[str, object] = {
-            "x": self.x, "z": self.z, "y": self.y, "yaw_deg": self.yaw_deg,
-            "sigma_x_km": self.sigma_x * UNITS_KM, "sigma_z_km": self.sigma_z * UNITS_KM,
-            "sigma_y_km": self.sigma_y * UNITS_KM, "sigma_yaw_arcsec": self.sigma_yaw_deg * 3600.0,
-        }
-        q = self.quat or (math.nan,) * 4
-        a = self.sigma_attitude_arcsec or (math.nan,) * 3
-        out.update(qw=q[0], qx=q[1], qy=q[2], qz=q[3], sigma_att1_arcsec=a[0], sigma_att2_arcsec=a[1], sigma_att3_arcsec=a[2])
-        v = self.velocity or (math.nan,) * 3
-        sv = self.sigma_velocity_kms or (math.nan,) * 3
-        out.update(vx=v[0], vy=v[1], vz=v[2], sigma_vx_kms=sv[0], sigma_vy_kms=sv[1], sigma_vz_kms=sv[2])
-        for c in cameras:
-            out[f"matched_{c}"] = self.matched.get(c, 0)
-        for c in cameras:
-            out[f"detected_{c}"] = self.detected.get(c, 0)
-        out.update(rms_px=self.rms_px, status=self.status, mode=self.mode,
-                   position_observable=int(self.position_observable), position_fix=self.position_fix,
-                   seconds=round(self.seconds, 5), note=self.note)
-        return out
-
-
-def _failed(reason: str, **kw) -> SolveResult:
-    return SolveResult(status=f"failed: {reason}", **kw)
-
-
 class PoseSolver:
     """Solver for the samples of one dataset configuration (its sky, cameras and pose range)."""
 
@@ -199,6 +134,13 @@ class PoseSolver:
         self.body_names = tuple(n for n in body_names(config.bodies) if n != "sun")
         """The bodies used as beacons (the Sun never: it is a saturated disc and blinds its camera)."""
         self.use_bodies = bool(self.body_names)
+        self.measure_bodies = True
+        """Bodies centred by fitting their images (starnav.solve.body_measure); False: the blobs' centroids (the old way)."""
+        self._measurer = None
+        """A sample's :class:`~starnav.solve.body_measure.BodyMeasurer` while it is solved (None: blob centroids)."""
+        self._body_kinds: dict[str, str] = {}
+        self._body_left: dict[str, str] = {}
+        """Per 'camera:body' of the hypothesis being fitted: how its centre was measured, or why it was left out."""
         self.model_names: tuple[str, ...] = self.body_names
         """The names of the model's Beacons, in their order (set with them)."""
         moving = bool(config.aberration and config.velocity != "none")
@@ -256,7 +198,16 @@ class PoseSolver:
         prior: the labels).
         """
         t0 = time.perf_counter()
-        result = self._solve(images, None if prior is None else np.asarray(prior, dtype=np.float64), epoch_tdb, prior_sigma)
+        self._measurer = None
+        if self.use_bodies and self.measure_bodies:
+            from starnav.solve.body_measure import BodyMeasurer
+
+            c = self.config
+            self._measurer = BodyMeasurer(images, None if (c.exr or c.sensor != "ideal") else 16 if c.png16 else 8)
+        try:
+            result = self._solve(images, None if prior is None else np.asarray(prior, dtype=np.float64), epoch_tdb, prior_sigma)
+        finally:
+            self._measurer = None
         result.seconds = time.perf_counter() - t0
         return result
 
@@ -562,12 +513,12 @@ class PoseSolver:
         if prior is not None:
             hyps = np.concatenate([np.asarray(prior[:3], dtype=np.float64)[None, :], hyps])
         ranked = self._rank_positions(hyps, helio, attitude, cands)
-        accepted: list[tuple[PoseFit, list[str]]] = []
+        accepted: list[tuple[PoseFit, list[str], list[str]]] = []
         reasons: list[str] = []
         saved_steps = self.model.steps.copy()
         try:
             for p in ranked[:HYPOTHESES_REFINED]:
-                if any(np.linalg.norm(p - a.theta[:3]) < max(1.0, 5.0 * float(np.max(a.std[:2]))) for a, _ in accepted):
+                if any(np.linalg.norm(p - a.theta[:3]) < max(1.0, 5.0 * float(np.max(a.std[:2]))) for a, _, _ in accepted):
                     continue  # the same solution from another pair of lines of sight
                 got, why = self._fit_bodies(theta, p, cands, detections, usable, epoch_tdb, fit.sigma_px)
                 if got is not None:
@@ -581,8 +532,8 @@ class PoseSolver:
             notes.append(f"bodies: {why}; position held")
             return fit, False
         accepted.sort(key=lambda a: -len(a[1]))
-        best, seen = accepted[0]
-        for other, other_seen in accepted[1:]:
+        best, seen, detail = accepted[0]
+        for other, other_seen, _ in accepted[1:]:
             apart = np.linalg.norm(other.theta[:3] - best.theta[:3])
             if len(other_seen) == len(seen) and apart > max(1.0, 5.0 * float(np.max(best.std[:2]))):
                 notes.append(f"bodies: two positions {apart * UNITS_KM:.3g} km apart explain {len(seen)} bodies; position held")
@@ -592,7 +543,7 @@ class PoseSolver:
         if not sigma <= POSITION_SIGMA_MAX * span:
             notes.append(f"bodies: {' '.join(seen)} fix the position only to {sigma * UNITS_KM:.3g} km; position held")
             return fit, False
-        notes.append(f"bodies: {' '.join(seen)}")
+        notes.append(f"bodies: {' '.join(detail)}")
         return best, True
 
     def _rank_positions(self, hyps: np.ndarray, helio: np.ndarray, attitude: np.ndarray, cands) -> list[np.ndarray]:
@@ -667,15 +618,59 @@ class PoseSolver:
                 d, r = d[clear], r[clear]
             if not len(d):
                 continue
-            sigma = np.hypot(np.maximum(sigma_px, [saturated_sigma(int(n)) if sat else 0.0
-                                                    for n, sat in zip(k.npix[d], k.saturated[d])]), widen[r])
-            out[f"{c}:bodies"] = CameraMatches(col=k.col[d], row=k.row[d], star=sel[r], sigma=sigma, camera=c, bodies=True)
-            seen += [f"{c}:{view.names[b]}" for b in sel[r]]
+            if self._measurer is not None:  # each body's centre of figure and covariance from its image
+                mcol, mrow, star, sigma = self._measured(c, theta, view, k, d, sel[r], np.flatnonzero(inside), col, row, sel)
+            else:  # the blobs' centroids, with sigmas measured on the renders of the 7 x 7 px stamps
+                mcol, mrow, star = k.col[d], k.row[d], sel[r]
+                sigma = np.hypot(np.maximum(sigma_px, [saturated_sigma(int(n)) if sat else 0.0
+                                                        for n, sat in zip(k.npix[d], k.saturated[d])]), widen[r])
+            if not len(star):
+                continue
+            out[f"{c}:bodies"] = CameraMatches(col=mcol, row=mrow, star=star, sigma=sigma, camera=c, bodies=True)
+            seen += [f"{c}:{view.names[b]}" for b in star]
         return out, seen, None
+
+    def _measured(self, c: str, theta: np.ndarray, view, k, d: np.ndarray, matched: np.ndarray, inside: np.ndarray,
+                  col: np.ndarray, row: np.ndarray, sel: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(col, row, body index, sigma) of the matched bodies' centres of figure in camera ``c`` (:mod:`body_measure`).
+
+        A fainter body that was one blob with a matched brighter one (``inside`` but not in ``sel``) is measured too,
+        from the brighter one's offset: resolvable pairs give both.  Blends and failed fits are left out, with a note.
+        """
+        from starnav.solve.body_measure import PredictedBody, centre_sigma
+
+        cam = self.rig.camera(c)
+        attitude = self.model.attitude(theta)
+        psf = self.rig.camera(c).psf_sigma or self.config.psf_sigma
+        predicted = {int(b): PredictedBody(int(b), float(col[b]), float(row[b]), float(view.angular_radius[b] * max(cam.fx, cam.fy)))
+                     for b in inside}
+        todo = [(int(b), (float(k.col[j]), float(k.row[j]))) for j, b in zip(d, matched)]
+        for b, guess in list(todo):
+            for other in inside:
+                if int(other) not in sel and int(other) != b and math.hypot(col[other] - col[b], row[other] - row[b]) < BLEND_PX:
+                    todo.append((int(other), (guess[0] + col[other] - col[b], guess[1] + row[other] - row[b])))
+        out = []
+        for b, guess in todo:
+            got = self._measurer.measure(c, cam, attitude, view, predicted[b], guess, psf, list(predicted.values()))
+            name = f"{c}:{view.names[b]}"
+            if got.kind in ("psf", "limb", "saturated"):
+                out.append((got.col, got.row, b, centre_sigma(got)))
+                self._body_kinds[name] = got.kind
+            else:
+                self._body_left[name] = got.note
+        if not out:
+            return np.zeros(0), np.zeros(0), np.zeros(0, dtype=np.int64), np.zeros(0)
+        a = np.array(out)
+        return a[:, 0], a[:, 1], a[:, 2].astype(np.int64), a[:, 3]
 
     def _fit_bodies(self, theta0: np.ndarray, p: np.ndarray, cands, detections, usable, epoch_tdb: str,
                     sigma_px: float) -> tuple[tuple[PoseFit, list[str]] | None, str | None]:
-        """Stars and bodies fitted together from position ``p``: ((fit, bodies seen), None) when accepted, else (None, why)."""
+        """Stars and bodies fitted together from position ``p``: ((fit, bodies seen, detail), None) when accepted, else (None, why).
+
+        ``detail``: per body used, 'camera:body' with how its centre was measured and its residual (px and in its own
+        sigmas) (:meth:`_body_detail`); then the bodies left out and why (a blend, a failed centre fit, a residual
+        beyond BODY_RESIDUAL_SIGMAS).
+        """
         from starnav.sky.bodies import body_view_at
 
         theta = np.asarray(theta0, dtype=np.float64).copy()
@@ -683,6 +678,7 @@ class PoseSolver:
         if not self.free_with_position[2]:
             theta[2] = theta0[2]
         fit, seen = None, []
+        self._body_kinds, self._body_left = {}, {}
         for n_pass, gate in enumerate(BODY_GATES):
             view = body_view_at(self.config, epoch_tdb, theta[:3], self.body_names)
             self.model_names = view.names
@@ -713,11 +709,15 @@ class PoseSolver:
             worst = max(((float(np.max(np.abs(fit.residuals[key]) / (m.sigma[:, None] + BODY_RESIDUAL_FLOOR_PX))), key, j)
                          for key, m in bodies.items() for j in range(len(m))), default=(0.0, None, 0))
             if worst[0] <= BODY_RESIDUAL_SIGMAS:
-                return (fit, seen), None
+                detail = self._body_detail(fit, bodies)
+                if self._body_left:
+                    detail.append("; bodies left out: " + ", ".join(f"{n} ({why})" for n, why in self._body_left.items()))
+                return (fit, seen, detail), None
             key, j = worst[1], worst[2]
             m = bodies[key]
             name = f"{m.camera}:{self.model_names[int(m.star[j])]}"
             rest = [b for b in seen if b != name]
+            self._body_left[name] = f"residual {worst[0]:.1f} sigma"
             if len({b.split(":", 1)[1] for b in rest}) < MIN_BODIES:
                 return None, f"{name}'s residual is {worst[0]:.1f} sigma, and {MIN_BODIES} bodies are needed without it"
             keep = np.arange(len(m)) != j
@@ -729,6 +729,17 @@ class PoseSolver:
                 del bodies[key]
             seen = rest
             fit = fit_pose(self.model, {**stars, **bodies}, fit.theta, self.free_with_position, iterations=10)
+
+    def _body_detail(self, fit: PoseFit, bodies: Mapping[str, CameraMatches]) -> list[str]:
+        """The solve note's per-body entries: 'camera:body[how its centre was measured,residual px,residual / its sigma]'."""
+        out = []
+        for key, m in bodies.items():
+            for j in range(len(m)):
+                name = f"{m.camera}:{self.model_names[int(m.star[j])]}"
+                res = float(np.hypot(*fit.residuals[key][j]))
+                kind = self._body_kinds.get(name, "blob")
+                out.append(f"{name}[{kind},{res:.3f}px,{res / float(m.sigma[j]):.1f}sig]")
+        return out
 
     def _result(self, fit: PoseFit, detected: dict[str, int], usable, mode: str, notes: list[str],
                 observable: bool | None = None, fix: str = "") -> SolveResult:
