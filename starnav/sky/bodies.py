@@ -16,8 +16,10 @@ For a sample (its epoch and pose) each body gets, from :mod:`starnav.sky.ephemer
   term).  Never NaN.
 * its **angular radius** ``asin(R / delta)`` (IAU mean radii; Saturn without its rings).  A body
   whose radius is at least ``RESOLVED_RADIUS_PX`` px (a disc of at least a pixel across) is a
-  *resolved* disc: uniformly bright (no phase shape or limb darkening; the phase is in the
-  magnitude), blurred by the camera's PSF.  Smaller ones are point sources with the stars' PSF.
+  *resolved* disc: a Lambert sphere lit from ``to_sun`` (:mod:`starnav.sky.phase`; its total is the
+  magnitude's flux, which holds the phase), blurred by the camera's PSF.  Smaller ones are point
+  sources with the stars' PSF at their centre of light, over a stamp grown with their flux
+  (:mod:`starnav.render.bodies`).
 * **the Sun** is a resolved disc always saturated at any distance inside the planets' orbits,
   plus a **glare** halo: a fraction ``SUN_GLARE_FRACTION`` of its signal spread as
   ``S(theta) = eta F rho / (2 pi theta^3)`` per steradian beyond the limb (``rho`` its angular radius,
