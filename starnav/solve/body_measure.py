@@ -27,6 +27,9 @@ NEIGHBOUR_PX = 12.0
 """Bodies predicted within this many px (plus both radii) of a body are fitted with it."""
 NOISE_FLOOR = 1e-7
 """Smallest per-pixel noise (linear) given to the fit (a float EXR without noise)."""
+STAR_MASK_FLOOR = 1e-4
+"""A catalogue star's pixels are left out of a body's fit where its PSF is above this (linear; a third of an 8-bit
+code at black): the fit models the body alone, and a faint star in its wings would pull it."""
 NOISE_SUBSAMPLE = 4
 """The background's robust sigma is estimated on every NOISE_SUBSAMPLE-th row and column."""
 
@@ -72,20 +75,53 @@ class BodyMeasurer:
         self._planes: dict[str, np.ndarray] = {}
         self._noise: dict[str, np.ndarray] = {}
         self._cache: dict[tuple, BodyCentre] = {}
+        self._masked: set[str] = set()
 
     def plane(self, camera: str) -> np.ndarray:
-        """The camera's image as one linear luminance plane."""
+        """The camera's image as one linear luminance plane; a pixel with any colour channel clipped reads as clipped.
+
+        (A red planet's red channel clips first: its luminance then is below full scale but no longer its light.)
+        """
         if camera not in self._planes:
             image = np.asarray(self.images[camera], dtype=np.float64)
-            self._planes[camera] = image @ LUMA if image.ndim == 3 else image
+            if image.ndim == 3:
+                plane = image @ LUMA
+                plane[image.max(axis=2) >= SATURATION_LEVEL] = 1.0
+            else:
+                plane = image.copy()
+            self._planes[camera] = plane
         return self._planes[camera]
 
+    def mask_stars(self, camera: str, col: np.ndarray, row: np.ndarray, flux: np.ndarray, psf_sigma: float) -> None:
+        """Leave the pixels of catalogue stars (predicted at ``col``, ``row`` with ``flux``) out of the camera's fits (once)."""
+        if camera in self._masked:
+            return
+        self._masked.add(camera)
+        plane = self.plane(camera).copy()
+        h, w = plane.shape
+        peak = np.asarray(flux, dtype=np.float64) / (2.0 * math.pi * psf_sigma**2)
+        reach = psf_sigma * np.sqrt(2.0 * np.log(np.maximum(peak / STAR_MASK_FLOOR, 1.0)))
+        for c, r, rad in zip(col, row, reach):
+            if rad <= 0:
+                continue
+            c0, c1 = max(int(c - rad), 0), min(int(c + rad) + 2, w)
+            r0, r1 = max(int(r - rad), 0), min(int(r + rad) + 2, h)
+            if c0 >= c1 or r0 >= r1:
+                continue
+            cc, rr = np.meshgrid(np.arange(c0, c1) + 0.5, np.arange(r0, r1) + 0.5)
+            patch = plane[r0:r1, c0:c1]
+            patch[np.hypot(cc - c, rr - r) <= rad] = np.nan
+        self._planes[camera] = plane
+
     def noise(self, camera: str) -> np.ndarray:
-        """Per-pixel noise 1-sigma of the camera's plane: its rounding, and its background's scatter (a sensor's)."""
+        """Per-pixel noise 1-sigma of the camera's plane: each channel's rounding, and its background's scatter (a sensor's)."""
         if camera not in self._noise:
-            plane = self.plane(camera)
-            q = quantisation_sigma(plane, self.bits)
-            self._noise[camera] = np.maximum(np.sqrt(q * q + background_sigma(plane) ** 2), NOISE_FLOOR)
+            image = np.asarray(self.images[camera], dtype=np.float64)
+            if image.ndim == 3:
+                q2 = sum((LUMA[ch] * quantisation_sigma(image[..., ch], self.bits)) ** 2 for ch in range(3))
+            else:
+                q2 = quantisation_sigma(image, self.bits) ** 2
+            self._noise[camera] = np.maximum(np.sqrt(q2 + background_sigma(self.plane(camera)) ** 2), NOISE_FLOOR)
         return self._noise[camera]
 
     def measure(self, camera: str, cam: CameraModel, attitude: np.ndarray, view, body: PredictedBody, guess: tuple[float, float],

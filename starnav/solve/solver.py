@@ -642,6 +642,8 @@ class PoseSolver:
         cam = self.rig.camera(c)
         attitude = self.model.attitude(theta)
         psf = self.rig.camera(c).psf_sigma or self.config.psf_sigma
+        scol, srow, sin = self.model.pixels(theta, c, self.candidates[c])
+        self._measurer.mask_stars(c, scol[sin], srow[sin], self.sky.flux[self.candidates[c][sin]], psf)
         predicted = {int(b): PredictedBody(int(b), float(col[b]), float(row[b]), float(view.angular_radius[b] * max(cam.fx, cam.fy)))
                      for b in inside}
         todo = [(int(b), (float(k.col[j]), float(k.row[j]))) for j, b in zip(d, matched)]
