@@ -106,3 +106,16 @@ def test_the_saturated_planet_blooms_along_its_column_and_keeps_unsaturated_wing
             assert frame[r, c] - sensor.bias_adu > 20.0 * noise, (r, c, frame[r, c])
             sd = math.sqrt(sensor.background_variance_e() + e) / sensor.gain_e_per_adu
             assert abs(frame[r, c] - (sensor.bias_adu + e / sensor.gain_e_per_adu)) < 5.0 * sd + 0.03 * e / sensor.gain_e_per_adu + 2.0
+
+
+def test_a_saturated_core_reads_the_full_well_with_the_read_noise_only(jupiter_frame: dict):
+    """A pixel at the full well holds the full well: its shot noise went into the spill, so only the read noise is left
+    (before the fix the unclipped charge's shot noise was added after the cap: the core read 3437-4095 ADU)."""
+    f = jupiter_frame
+    sensor, frame = f["sensor"], f["frame"]
+    expected = f["planet"].astype(np.float64) * sensor.electrons_per_unit(ZERO_POINT_MAG)
+    core = expected > 2.0 * sensor.full_well_e  # certainly full, whatever its noise
+    assert core.sum() >= 9
+    full = sensor.bias_adu + sensor.full_well_e / sensor.gain_e_per_adu
+    read = sensor.read_noise_e / sensor.gain_e_per_adu
+    assert np.all(np.abs(frame[core] - full) < 5.0 * read + 1.0), (frame[core].min(), frame[core].max(), full)

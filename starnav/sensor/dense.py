@@ -76,6 +76,7 @@ def apply_sensor_dense(signal: np.ndarray, sensor: Sensor, zero_point_mag: float
     var = bg
     if sensor.read_noise_e > 0:
         var += read2
+    var[e >= np.float32(sensor.full_well_e)] = read2  # at the full well: its shot noise went into the spill, only the read noise left
     if dead is not None:
         e[dead] = 0.0
         var[dead] = read2  # a dead pixel collects nothing: read noise only

@@ -281,6 +281,8 @@ def _exact_codes(uq: np.ndarray, bg: np.ndarray, stray: np.ndarray, stray_gain: 
         i = pixels[j]
         ej = e[j]
         vj = var[j]
+        if ej >= full:  # at the full well: its shot noise went into the spill (or was cut off), only the read noise is left
+            vj = read2
         if with_dead and dead[i]:
             ej = zero
             vj = read2

@@ -576,8 +576,9 @@ def _clear_scratch(f: _Frame) -> None:
 
 
 def _exact_adu(f: _Frame, uq: np.ndarray, e: np.ndarray, var: np.ndarray) -> np.ndarray:
-    """The exact pixels' ADU before truncation: dead pixels hold read noise only, then (sqrt(var) x z + e) / gain + offset,
-    clipped to 0..adc_max."""
+    """The exact pixels' ADU before truncation: pixels at the full well and dead pixels hold read noise only, then
+    (sqrt(var) x z + e) / gain + offset, clipped to 0..adc_max."""
+    var[e >= f.full] = f.read2  # at the full well: its shot noise went into the spill (or was cut off), only the read noise left
     if f.plan["dead"] is not None:
         is_dead = f.plan["dead_mask"][uq]
         e[is_dead] = 0.0
