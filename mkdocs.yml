@@ -81,6 +81,7 @@ nav:
           - "Solar: network and solver": results/solar_hybrid.md
           - "Solar: the whole ecliptic (ecliptic6)": results/solar6_network.md
           - The solver with bodies as beacons: results/solve_bodies.md
+          - "Body centres: figure and covariance": results/body_centres.md
           - "Solver sigmas on sensor frames": results/solve_sigmas.md
           - The sensor model compiled: results/sensor_kernels.md
           - The sensor model's numpy floor: results/sensor_floor.md
