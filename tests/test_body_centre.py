@@ -267,3 +267,29 @@ def test_off_axis_bodies_are_centred_through_the_camera_model(lens, off_deg, rad
     assert math.hypot(m.col - col, m.row - row) <= 0.02
     circle = measure_body(img, col + 0.4, row - 0.3, pb.radius_px, pb.phase_rad, pb.limb_dir, SIGMA, 1.0, 0.01)
     assert math.hypot(circle.col - col, circle.row - row) > 0.15
+
+
+def test_shot_noise_weights_keep_the_covariance_honest():
+    """A bright body in Poisson noise (gain 20 e-/unit) plus read noise: with ``gain`` the normalised RMS is within 0.7-1.5."""
+    rng = np.random.default_rng(21)
+    gain, read = 20.0, 0.01
+    norms = []
+    for radius, phase_deg in ((1.0, 60), (6.0, 120)):
+        img0, col, row, angle = _case(rng, 32, radius, phase_deg, 0.9)
+        for _ in range(15):
+            img = rng.poisson(img0 * gain) / gain + rng.normal(0.0, read, img0.shape)
+            m = _measure(img, col + 0.3, row + 0.3, radius, phase_deg, angle, read, gain=gain, **EXACT)
+            norms.append(_norm2(m, col, row))
+    assert 0.7 <= math.sqrt(np.mean(norms)) <= 1.5
+
+
+def test_a_saturated_neighbour_leaves_the_body_its_own_kind():
+    """A clipped companion 3 FWHM away: its pixels are left out, the faint body stays kind psf and within 0.02 px."""
+    a, limb = math.radians(60), (math.cos(0.7), math.sin(0.7))
+    c1, c2 = np.array([30.3, 31.6]), np.array([30.3, 31.6]) + (1.0 + 0.5 + 3 * FWHM) * np.array([0.6, 0.8])
+    img = disc_image(64, c1[0], c1[1], 1.0, a, 0.7, 1.0) * 0.5 / 0.35 + disc_image(64, c2[0], c2[1], 0.5, a, 0.7, 60.0)
+    img = np.minimum(img, 1.0)
+    assert (img >= 1.0).sum() > 5 and img[int(c1[1]), int(c1[0])] < 1.0
+    m = measure_body(img, c1[0] + 0.2, c1[1], 1.0, a, limb, SIGMA, 1.0, 0.003, others=[Neighbour(c2[0], c2[1], 0.5, a, limb)])
+    assert m.kind == "psf" and m.saturated > 5, m.note
+    assert math.hypot(m.col - c1[0], m.row - c1[1]) <= 0.02

@@ -172,7 +172,7 @@ def measure_body(image: np.ndarray, guess_col: float, guess_row: float, radius_p
         return _rejected(guess_col, guess_row, "no signal near the guess")
     main.col, main.row, n_sat, r_sat = start
     # The window: the disc, the saturated core and WING_SIGMAS PSF sigmas around it; neighbours reaching it join the fit.
-    half = _extent(main) + r_sat + WING_SIGMAS * psf_sigma + 1.0
+    half = max(_extent(main), r_sat) + WING_SIGMAS * psf_sigma + 2.0
     c0, c1 = int(math.floor(main.col - half)), int(math.ceil(main.col + half))
     r0, r1 = int(math.floor(main.row - half)), int(math.ceil(main.row + half))
     joint = [b for b in nbs if _reaches(b, psf_sigma, c0, c1, r0, r1)]
@@ -187,7 +187,8 @@ def measure_body(image: np.ndarray, guess_col: float, guess_row: float, radius_p
     var = (noise if noise.ndim == 0 else noise[r0:r1, c0:c1]) ** 2 * np.ones_like(data)
     clipped = data >= saturation
     valid = np.isfinite(data) & ~clipped
-    if clipped.any():  # the wings alone carry the centre: the model on a finer subgrid, the models' floor added below
+    own_clipped = int((clipped & _nearest_is_main(main, joint, c0, r0, data.shape)).sum())  # a neighbour's are its own
+    if own_clipped:  # the wings alone carry the centre: the model on a finer subgrid, the models' floor added below
         main.grid = body_subgrid(r_main, phase_rad, main.shape, fine=True)
     bodies = [main, *joint]
     n_params = 3 * len(bodies) + 1
@@ -204,8 +205,8 @@ def measure_body(image: np.ndarray, guess_col: float, guess_row: float, radius_p
     if not main.flux > DETECT_SNR * flux_sigma:
         return _rejected(main.col, main.row, f"no signal (flux {main.flux:.3g} at {main.flux / max(flux_sigma, 1e-300):.1f} sigma)", **kw)
     cov = cov + _systematics(main, ginv, jac, w, valid, c0, r0, data.shape, psf_sigma,
-                             radius_sigma_frac, phase_sigma_rad, limb_sigma_rad, fine=bool(clipped.any()))
-    if clipped.any():
+                             radius_sigma_frac, phase_sigma_rad, limb_sigma_rad, fine=bool(own_clipped))
+    if own_clipped:
         floor = SATURATED_FLOOR_PX if main.grid.step > 0 else max(SATURATED_FLOOR_PX, SATURATED_POINT_FLOOR * r_main)
         cov = cov + np.eye(2) * floor ** 2
     fwhm = 2.0 * math.sqrt(2.0 * math.log(2.0)) * psf_sigma
@@ -213,14 +214,23 @@ def measure_body(image: np.ndarray, guess_col: float, guess_row: float, radius_p
     if any(g < BLEND_GAP_FWHM * fwhm for g in gaps):
         return BodyCentre(col=main.col, row=main.row, cov=np.diag([np.inf, np.inf]), kind="blend",
                           note=f"blend: a body {min(gaps):.1f} px away edge to edge (< {BLEND_GAP_FWHM:g} FWHM)", **kw)
-    n_sat_core = int(clipped.sum())
-    kind = "saturated" if n_sat_core else ("psf" if r_main < LIMB_RADIUS_PX else "limb")
+    kind = "saturated" if own_clipped else ("psf" if r_main < LIMB_RADIUS_PX else "limb")
     note = f"{kind} fit, {steps} steps, chi2 {chi2:.2f}"
-    if n_sat_core:
-        note += f", {n_sat_core} clipped px left out"
+    if clipped.any():
+        note += f", {int(clipped.sum())} clipped px left out"
     if joint:
         note += f", fitted with {len(joint)} neighbour(s) {min(gaps):.1f} px away"
     return BodyCentre(col=main.col, row=main.row, cov=cov, kind=kind, note=note, **kw)
+
+
+def _nearest_is_main(main: _Body, others: list[_Body], c0: int, r0: int, shape: tuple[int, int]) -> np.ndarray:
+    """Window pixels nearer the main body's disc than any other's (distance to each disc's edge)."""
+    cols, rows = np.meshgrid(c0 + np.arange(shape[1]) + 0.5, r0 + np.arange(shape[0]) + 0.5)
+    d_main = np.hypot(cols - main.col, rows - main.row) - _extent(main)
+    mine = np.ones(shape, dtype=bool)
+    for b in others:
+        mine &= d_main <= np.hypot(cols - b.col, rows - b.row) - _extent(b)
+    return mine
 
 
 def _extent(b: _Body) -> float:
@@ -252,10 +262,7 @@ def _centroid_start(img: np.ndarray, main: _Body, nbs: list[_Body], sigma: float
     border[:, [0, -1]] = True
     ring = border & finite & (data < saturation)
     bkg = float(np.median(data[ring])) if ring.any() else 0.0
-    mine = finite.copy()
-    d_main = np.hypot(cols - main.col, rows - main.row) - _extent(main)
-    for b in nbs:  # pixels nearer another body's disc are its own
-        mine &= d_main <= np.hypot(cols - b.col, rows - b.row) - _extent(b)
+    mine = finite & _nearest_is_main(main, nbs, c0, r0, data.shape)  # pixels nearer another body's disc are its own
     signal = np.where(mine, np.minimum(data, saturation) - bkg, 0.0)
     lit = signal > 3.0 * nz
     if not lit.any() or float(signal[lit].sum()) < DETECT_SNR * float(np.sqrt(np.sum((nz * np.ones_like(data))[lit] ** 2))):
