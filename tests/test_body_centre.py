@@ -293,3 +293,21 @@ def test_a_saturated_neighbour_leaves_the_body_its_own_kind():
     m = measure_body(img, c1[0] + 0.2, c1[1], 1.0, a, limb, SIGMA, 1.0, 0.003, others=[Neighbour(c2[0], c2[1], 0.5, a, limb)])
     assert m.kind == "psf" and m.saturated > 5, m.note
     assert math.hypot(m.col - c1[0], m.row - c1[1]) <= 0.02
+
+
+def test_project_body_agrees_with_the_ephemeris_phase():
+    """For every body of a real BodyView (DE421), project_body's phase equals sky.bodies' own phase_deg, centred on axis."""
+    from starnav.geometry.frames import CameraModel, mount_from
+    from starnav.options import resolve
+    from starnav.probe.poses import Pose
+    from starnav.sky.bodies import body_view
+    from starnav.solve.body_geometry import project_body
+
+    epoch = "2030-03-01T00:00:00"
+    view = body_view(resolve({"bodies": "all", "epoch": epoch}), Pose(index=0, x=40.0, z=-150.0, y=2.0, yaw_deg=0.0, epoch_tdb=epoch))
+    for k, name in enumerate(view.names):
+        cam = CameraModel("c", mount_from(view.unit[k], [0, 0, 1]), 100, 100, 20.0, 20.0)
+        pb = project_body(cam, np.eye(3), view.unit[k], float(view.angular_radius[k]), view.to_sun[k])
+        assert (pb.col, pb.row) == pytest.approx((50.0, 50.0), abs=1e-9)
+        assert math.degrees(pb.phase_rad) == pytest.approx(0.0 if name == "sun" else float(view.phase_deg[k]), abs=1e-6), name
+        assert math.hypot(*pb.limb_dir) == pytest.approx(1.0)

@@ -99,7 +99,8 @@ def project_body(cam, attitude: np.ndarray, unit: np.ndarray, angular_radius: fl
     """
     shape = CameraDiscShape(cam, attitude, unit, angular_radius, to_sun)
     s = np.asarray(to_sun, dtype=np.float64)
-    phase = math.acos(float(np.clip(-(shape.unit @ s) / np.linalg.norm(s), -1.0, 1.0)))
+    norm = float(np.linalg.norm(s))  # 0 for the Sun itself (its own light: not a Lambert sphere, phase 0 as a stand-in)
+    phase = math.acos(float(np.clip(-(shape.unit @ s) / norm, -1.0, 1.0))) if norm > 1e-12 else 0.0
     dc, dr = shape.from_disc(1.0, 0.0)
     n = math.hypot(dc, dr)
     limb = (dc / n, dr / n) if n > 0 else (1.0, 0.0)
