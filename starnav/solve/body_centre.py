@@ -126,7 +126,7 @@ def measure_body(image: np.ndarray, guess_col: float, guess_row: float, radius_p
                  others: Sequence[Neighbour] = (), *, shape: DiscShape | None = None, gain: float | None = None,
                  search_px: float = SEARCH_PX,
                  radius_sigma_frac: float = RADIUS_SIGMA_FRAC, phase_sigma_rad: float = PHASE_SIGMA_RAD,
-                 limb_sigma_rad: float = LIMB_SIGMA_RAD) -> BodyCentre:
+                 limb_sigma_rad: float = LIMB_SIGMA_RAD, saturated_floor_px: float | None = None) -> BodyCentre:
     """Centre of figure of a body near (``guess_col``, ``guess_row``) in ``image``, with its covariance.
 
     ``image``: one linear plane (rows, cols), e.g. luminance; ``radius_px``: the body's apparent
@@ -138,7 +138,10 @@ def measure_body(image: np.ndarray, guess_col: float, guess_row: float, radius_p
     jointly when in the window; ``gain``: electrons per image unit for the body's own shot
     noise in the weights (None: background noise only); ``search_px``: how far from the guess
     the body may lie; the three ``*_sigma*``: assumed 1-sigma errors of the radius (relative),
-    phase and limb direction, propagated into the covariance.  Never raises for an image: a
+    phase and limb direction, propagated into the covariance; ``saturated_floor_px``: the per-axis 1-sigma added to
+    a clipped body's covariance for the model's error in the far wings (None: SATURATED_FLOOR_PX, and for a point
+    SATURATED_POINT_FLOOR per px of radius, measured on independent images of true discs; images drawn with this
+    model itself, as starnav's renderers draw bodies, need less).  Never raises for an image: a
     failure is a ``rejected`` :class:`BodyCentre` with a note; bad arguments raise ValueError.
     """
     img = np.asarray(image)
@@ -207,7 +210,10 @@ def measure_body(image: np.ndarray, guess_col: float, guess_row: float, radius_p
     cov = cov + _systematics(main, ginv, jac, w, valid, c0, r0, data.shape, psf_sigma,
                              radius_sigma_frac, phase_sigma_rad, limb_sigma_rad, fine=bool(own_clipped))
     if own_clipped:
-        floor = SATURATED_FLOOR_PX if main.grid.step > 0 else max(SATURATED_FLOOR_PX, SATURATED_POINT_FLOOR * r_main)
+        if saturated_floor_px is not None:
+            floor = float(saturated_floor_px)
+        else:
+            floor = SATURATED_FLOOR_PX if main.grid.step > 0 else max(SATURATED_FLOOR_PX, SATURATED_POINT_FLOOR * r_main)
         cov = cov + np.eye(2) * floor ** 2
     fwhm = 2.0 * math.sqrt(2.0 * math.log(2.0)) * psf_sigma
     gaps = [math.hypot(b.col - main.col, b.row - main.row) - main.radius - b.radius for b in joint]

@@ -27,6 +27,12 @@ NEIGHBOUR_PX = 12.0
 """Bodies predicted within this many px (plus both radii) of a body are fitted with it."""
 NOISE_FLOOR = 1e-7
 """Smallest per-pixel noise (linear) given to the fit (a float EXR without noise)."""
+SATURATED_FLOOR_PX = 0.0
+"""The model error added to a clipped body's covariance (measure_body's ``saturated_floor_px``): none, since starnav's
+renderers draw a body with the fit's own model (a point at the centre of light below 0.5 px, the Lambert disc above,
+the same PSF).  Measured on seed-0 `solar` renders at 512 px (tuning set): saturated centres' error RMS 0.0006 px
+against a median 1-sigma of 0.0010 px; the default for true discs (0.002 px, and 0.04 px per px of radius for a
+point) made the solved positions' normalised errors' RMS 0.32 (python bench/bench_solve_bodies.py --calibrate)."""
 STAR_MASK_FLOOR = 1e-4
 """A catalogue star's pixels are left out of a body's fit where its PSF is above this (linear; a third of an 8-bit
 code at black): the fit models the body alone, and a faint star in its wings would pull it."""
@@ -143,7 +149,8 @@ class BodyMeasurer:
                 others.append(Neighbour(col=n.col + guess[0] - body.col, row=n.row + guess[1] - body.row, radius_px=p.radius_px,
                                         phase_rad=p.phase_rad, limb_dir=p.limb_dir, shape=p.shape))
             self._cache[key] = measure_body(self.plane(camera), guess[0], guess[1], main.radius_px, main.phase_rad, main.limb_dir,
-                                            psf_sigma, SATURATION_LEVEL, self.noise(camera), others, shape=main.shape)
+                                            psf_sigma, SATURATION_LEVEL, self.noise(camera), others, shape=main.shape,
+                                            saturated_floor_px=SATURATED_FLOOR_PX)
         return self._cache[key]
 
     @staticmethod
@@ -154,8 +161,8 @@ class BodyMeasurer:
 
 
 def centre_sigma(centre: BodyCentre) -> float:
-    """One per-axis 1-sigma (px) for the fit from a centre's 2x2 covariance: the square root of its largest eigenvalue."""
+    """One per-axis 1-sigma (px) for the fit from a centre's 2x2 covariance: the RMS of its two axes, sqrt(trace / 2)."""
     cov = np.asarray(centre.cov, dtype=np.float64)
     if not np.all(np.isfinite(cov)):
         return math.inf
-    return float(math.sqrt(max(float(np.linalg.eigvalsh(0.5 * (cov + cov.T)).max()), 0.0)))
+    return float(math.sqrt(max(0.5 * float(np.trace(cov)), 0.0)))
