@@ -46,13 +46,16 @@ def render(n: int, resolution: int, seed: int, root: Path) -> Path:
     return data
 
 
-def run(n: int, resolution: int, seed: int, priors: list[str], root: Path, show_poses: bool) -> None:
+def run(n: int, resolution: int, seed: int, priors: list[str], root: Path, show_poses: bool, centres: list[str] = ("fit",)) -> None:
     """Generate, solve and print."""
     data = render(n, resolution, seed, root)
     check = check_dataset(data, decode=False)
     config, solver = solver_for(check.config, data)
     samples = check.samples[:n]
-    for prior in priors:
+    for prior, how in [(p, c) for c in centres for p in priors]:
+        solver.measure_bodies = how == "fit"
+        what = "fitted to the images (starnav.solve.body_measure)" if how == "fit" else "the blobs' centroids (before issue 29)"
+        print(f"\nbody centres: {what}")
         priors_by = {s.index: (_label_prior(s, solver) if prior == "labels" else None) for s in samples}
         t = time.perf_counter()
         results = solve_samples(solver, samples, priors_by)
@@ -156,6 +159,55 @@ def calibrate(n: int, resolution: int, seed: int, root: Path) -> None:
             continue
         print(f"| {kind} | {len(far)} | {int(far.sum())} | {np.sqrt(np.mean(e**2)):.4f} | {np.median(np.abs(e)) / 0.6745:.4f} | "
               f"{np.percentile(np.abs(e), 90):.4f} |")
+    calibrate_centres(config, solver, check.samples[:n])
+
+
+def calibrate_centres(config, solver, samples) -> None:
+    """Each body's fitted centre of figure at the true pose against the model's projection, by kind, with its own sigma."""
+    from collections import Counter
+
+    from starnav.sky.bodies import body_view
+    from starnav.solve.body_measure import BodyMeasurer, PredictedBody, centre_sigma
+    from starnav.solve.fit import Beacons
+    from starnav.solve.solver import load_linear
+
+    rows = []
+    c = config
+    for smp in samples:
+        pose = _pose(smp)
+        view = body_view(config, pose, solver.body_names, aberration=False)
+        solver.model.beacons = Beacons(view.unit * view.distance[:, None], pose.position.copy())
+        theta = np.r_[smp.x, smp.z, smp.y, smp.yaw_deg, smp.velocity]
+        images = {cam.name: load_linear(smp.image_paths[cam.name]) for cam in solver.rig.cameras}
+        measurer = BodyMeasurer(images, None if (c.exr or c.sensor != "ideal") else 16 if c.png16 else 8)
+        attitude = solver.model.attitude(theta)
+        for cam in solver.rig.cameras:
+            col, row, inside = solver.model.pixels(theta, cam.name, np.arange(len(view.names)), bodies=True)
+            inside &= (view.mag <= config.mag_limit) & (col > 3) & (col < cam.width - 3) & (row > 3) & (row < cam.height - 3)
+            if not inside.any() or np.mean(images[cam.name].max(axis=-1) >= 0.999) > 0.5:
+                continue
+            scol, srow, sin = solver.model.pixels(theta, cam.name, solver.candidates[cam.name])
+            measurer.mask_stars(cam.name, scol[sin], srow[sin], solver.sky.flux[solver.candidates[cam.name][sin]], config.psf_sigma)
+            preds = [PredictedBody(int(b), float(col[b]), float(row[b]), float(view.angular_radius[b] * cam.fx))
+                     for b in np.flatnonzero(inside)]
+            for p in preds:
+                got = measurer.measure(cam.name, cam, attitude, view, p, (p.col, p.row), config.psf_sigma, preds)
+                rows.append((got.kind, got.col - p.col, got.row - p.row, centre_sigma(got), got.note.split(" (")[0]))
+    print(f"\nfitted body centres at the true poses ({len(samples)} samples): error against the projection of the body's "
+          "centre, per axis (px), and the centre's own 1-sigma")
+    print("| kind | bodies | RMS error | median abs error | median own sigma | normalised RMS | beyond 5 sigma |")
+    print("| --- | --- | --- | --- | --- | --- | --- |")
+    for kind in ("psf", "limb", "saturated"):
+        e = np.array([(r[1], r[2]) for r in rows if r[0] == kind]).reshape(-1, 2)
+        sig = np.array([r[3] for r in rows if r[0] == kind])
+        if not len(e):
+            print(f"| {kind} | 0 | | | | | |")
+            continue
+        nrm = e / sig[:, None]
+        print(f"| {kind} | {len(e)} | {np.sqrt(np.mean(e ** 2)):.4f} | {np.median(np.abs(e)):.4f} | {np.median(sig):.4f} | "
+              f"{np.sqrt(np.mean(nrm ** 2)):.2f} | {int(np.sum(np.abs(nrm).max(axis=1) > 5))} |")
+    left = Counter(f"{r[0]}: {r[4]}" for r in rows if r[0] in ("blend", "rejected"))
+    print("left out: " + ", ".join(f"{k} ({v})" for k, v in left.most_common()))
 
 
 def main() -> None:
@@ -167,15 +219,16 @@ def main() -> None:
     p.add_argument("--priors", default="none", help="comma-separated: none, labels")
     p.add_argument("--keep", type=Path, default=None, help="render into (and reuse) this folder")
     p.add_argument("--poses", action="store_true", help="print every pose")
+    p.add_argument("--centres", default="fit", help="comma-separated: fit (the solver's body centres), blob (blob centroids)")
     p.add_argument("--calibrate", action="store_true", help="measure the bodies' centroid errors instead")
     a = p.parse_args()
     print(f"command: python bench/bench_solve_bodies.py --n {a.n} --resolution {a.resolution} --seed {a.seed} --priors {a.priors}"
-          + (" --poses" if a.poses else "") + (" --calibrate" if a.calibrate else ""))
+          + (" --poses" if a.poses else "") + (" --calibrate" if a.calibrate else "") + f" --centres {a.centres}")
     print(f"machine: {describe_machine()}")
     print(f"load average: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     priors = [q.strip() for q in a.priors.split(",") if q.strip()]
     job = (lambda root: calibrate(a.n, a.resolution, a.seed, root)) if a.calibrate else \
-        (lambda root: run(a.n, a.resolution, a.seed, priors, root, a.poses))
+        (lambda root: run(a.n, a.resolution, a.seed, priors, root, a.poses, [c.strip() for c in a.centres.split(",") if c.strip()]))
     if a.keep is not None:
         a.keep.mkdir(parents=True, exist_ok=True)
         job(a.keep)
