@@ -83,15 +83,20 @@ def test_fewer_than_two_bodies_leave_the_position_held_and_unobservable(solar, i
 
 def test_a_blinded_camera_is_left_out_and_a_wrong_epoch_never_gives_a_confident_position(solar):
     config, _, renderer, solver = solar
-    pose = pose_of(config, 2)  # aft is blinded by the Sun (a saturated frame); fore sees Jupiter and Earth
+    pose = pose_of(config, 18)  # fore is blinded by the Sun (a saturated frame); aft sees Mars and Jupiter (and Earth)
     images = _images(renderer, pose)
     r = solver.solve(images, None, pose.epoch_tdb)
-    assert r.solved and r.position_observable and "camera aft: saturated frame" in r.note
+    assert r.solved and r.position_observable and "camera fore: saturated frame" in r.note
     assert _error_km(r, pose) < 4.0 * math.hypot(r.sigma_x, r.sigma_z) * 1e6
     for days in (-200.0, 365.0):  # the bodies elsewhere: the images are not explained, position held
         wrong = solver.solve(images, None, format_epoch(parse_epoch(pose.epoch_tdb) + days))
         assert wrong.solved and not wrong.position_observable, wrong.note
     assert not solver.solve(images).position_observable  # no epoch, no beacons
+    # pose 2: aft blinded, fore sees Jupiter and the Earth 0.67 px from the Moon: one blob, left out, so one body remains
+    pose = pose_of(config, 2)
+    r = solver.solve(_images(renderer, pose), None, pose.epoch_tdb)
+    assert r.solved and not r.position_observable and "camera aft: saturated frame" in r.note, r.note
+    assert "fore:earth left out" in r.note and "fore:moon left out (blend" in r.note, r.note
 
 
 def test_line_of_sight_crossings_recover_a_position():
@@ -218,3 +223,22 @@ def test_lost_in_space_at_2048_px_starts_from_the_median_vote_and_ignores_a_wash
     assert abs((r.yaw_deg - pose.yaw_deg + 180.0) % 360.0 - 180.0) * 3600.0 < 1.0
     assert r.position_observable, r.note
     assert _error_km(r, pose) < 5.0 * math.hypot(r.sigma_x, r.sigma_z) * 1e6, r.note
+
+
+@pytest.mark.parametrize("index", [0, 1, 2, 3])
+def test_the_solar_preset_fixes_the_position_at_its_own_honest_sigma(index):
+    """The solar preset (ecliptic6) at 512 px: the bodies' centres of figure fitted in the images (phase, saturated cores,
+    neighbours; solve/body_measure.py) fix the position within a few of the fit's own 1-sigma, which is below the bound
+    at the stars' centroid noise (bright bodies are measured better than stars), and the note says how each was centred."""
+    config = resolve({"preset": "solar", "resolution": 512, "n": 1, "out": "unused"})
+    sky = load_sky(config)
+    renderer, solver = ReferenceRenderer(config, sky), PoseSolver(config, sky)
+    pose = pose_of(config, index)
+    r = solver.solve(_images(renderer, pose), None, pose.epoch_tdb)
+    assert r.solved and r.position_observable, (r.status, r.note)
+    err, sigma = _error_km(r, pose), math.hypot(r.sigma_x, r.sigma_z) * 1e6
+    bound = general_observability(sky, pose, config, r.sigma_px)
+    assert err < 4.0 * sigma, (err, sigma, r.note)
+    assert sigma < math.hypot(bound["crb_x_km"], bound["crb_z_km"]), (sigma, r.note)
+    used = [t for t in r.note.split("bodies: ")[-1].split() if "[" in t]
+    assert len(used) >= 2 and all(t.split("[")[1].split(",")[0] in ("psf", "limb", "saturated") for t in used), r.note

@@ -690,7 +690,8 @@ class PoseSolver:
                 return None, wrong
             names = {s.split(":", 1)[1] for s in seen}
             if len(names) < MIN_BODIES:
-                return None, f"{len(names)} bodies matched ({' '.join(seen) or 'none'}), {MIN_BODIES} needed"
+                left = "".join(f", {n} left out ({why})" for n, why in self._body_left.items())
+                return None, f"{len(names)} bodies matched ({' '.join(seen) or 'none'}){left}, {MIN_BODIES} needed"
             nearest = float(np.min(view.distance[[view.names.index(n) for n in names]]))
             self.model.steps = self.model.steps.copy()
             self.model.steps[:3] = min(0.5, 0.01 * nearest)
