@@ -27,12 +27,16 @@ NEIGHBOUR_PX = 12.0
 """Bodies predicted within this many px (plus both radii) of a body are fitted with it."""
 NOISE_FLOOR = 1e-7
 """Smallest per-pixel noise (linear) given to the fit (a float EXR without noise)."""
-SATURATED_FLOOR_PX = 0.0
-"""The model error added to a clipped body's covariance (measure_body's ``saturated_floor_px``): none, since starnav's
-renderers draw a body with the fit's own model (a point at the centre of light below 0.5 px, the Lambert disc above,
-the same PSF).  Measured on seed-0 `solar` renders at 512 px (tuning set): saturated centres' error RMS 0.0006 px
-against a median 1-sigma of 0.0010 px; the default for true discs (0.002 px, and 0.04 px per px of radius for a
-point) made the solved positions' normalised errors' RMS 0.32 (python bench/bench_solve_bodies.py --calibrate)."""
+SATURATED_POINT_FLOOR_PX = 0.0
+"""The model error added to a clipped point's covariance (measure_body's ``saturated_floor_px``): none, since starnav's
+renderers draw a body under RESOLVED_RADIUS_PX as the fit's own model (a point at its centre of light, the same PSF).
+Measured on seed-0 `solar` renders at 512 px (the tuning set): clipped points' error RMS 0.0006 px against a median
+1-sigma of 0.0010 px; the default for true discs (0.002 px, and 0.04 px per px of radius for a point) made the solved
+positions' normalised errors' RMS 0.32 (python bench/bench_solve_bodies.py --calibrate --seed 0)."""
+SATURATED_DISC_FLOOR = 0.05
+"""...and per px of radius for a clipped disc (radius of RESOLVED_RADIUS_PX or more): the renderer samples a disc on a
+0.25 px grid (render.bodies.DISC_STEP_PX) and the fit on its own, and with the core clipped only the wings tell; a
+0.58 px Venus at 81 deg phase with 45 clipped px was 0.032 px off at 2048 px (seed 31)."""
 STAR_MASK_FLOOR = 1e-4
 """A catalogue star's pixels are left out of a body's fit where its PSF is above this (linear; a third of an 8-bit
 code at black): the fit models the body alone, and a faint star in its wings would pull it."""
@@ -150,7 +154,7 @@ class BodyMeasurer:
                                         phase_rad=p.phase_rad, limb_dir=p.limb_dir, shape=p.shape))
             self._cache[key] = measure_body(self.plane(camera), guess[0], guess[1], main.radius_px, main.phase_rad, main.limb_dir,
                                             psf_sigma, SATURATION_LEVEL, self.noise(camera), others, shape=main.shape,
-                                            saturated_floor_px=SATURATED_FLOOR_PX)
+                                            saturated_floor_px=saturated_floor(main.radius_px))
         return self._cache[key]
 
     @staticmethod
@@ -158,6 +162,13 @@ class BodyMeasurer:
         """One body's disc in the camera (the Sun's direction from the view's ``to_sun``)."""
         to_sun = view.to_sun[index] if view.to_sun is not None else -np.asarray(view.unit[index])
         return project_body(cam, attitude, view.unit[index], float(view.angular_radius[index]), to_sun)
+
+
+def saturated_floor(radius_px: float) -> float:
+    """The model-error floor (px per axis) added to a clipped body's covariance: a point's, or a disc's per px of radius."""
+    from starnav.sky.bodies import RESOLVED_RADIUS_PX
+
+    return SATURATED_DISC_FLOOR * radius_px if radius_px >= RESOLVED_RADIUS_PX else SATURATED_POINT_FLOOR_PX
 
 
 def centre_sigma(centre: BodyCentre) -> float:
