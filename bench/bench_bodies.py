@@ -5,7 +5,7 @@
 For each resolution and centroid noise: ``starnav observe --preset solar``'s figures (medians over
 poses, best decile, the fraction of poses under 10,000 and 2,000 km) beside the stars alone; then the
 reference renderer's seconds per sample of the solar preset with and without bodies.  ``--rig``: another
-rig than the preset's ``ecliptic4`` (``ecliptic6``: the whole ecliptic in view).
+rig than the preset's ``ecliptic6`` (``ecliptic4``: the rig the preset had before issue 29).
 """
 
 from __future__ import annotations
@@ -73,7 +73,7 @@ def main() -> None:
     p.add_argument("--sigma", type=float, nargs="+", default=[0.05, 0.008])
     p.add_argument("--resolutions", type=int, nargs="+", default=[512, 2048])
     p.add_argument("--render", type=int, default=20, help="samples to time (0: skip)")
-    p.add_argument("--rig", default=None, help="a rig other than the preset's ecliptic4 (e.g. ecliptic6)")
+    p.add_argument("--rig", default=None, help="a rig other than the preset's ecliptic6 (e.g. ecliptic4)")
     a = p.parse_args()
     bound_rows(a.poses, a.sigma, a.resolutions, a.rig)
     if a.render:

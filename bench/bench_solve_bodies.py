@@ -34,6 +34,10 @@ from starnav.observe import general_observability  # noqa: E402
 from starnav.options import resolve  # noqa: E402
 from starnav.solve.dataset import _label_prior, _pose, solve_samples, solver_for, summarise  # noqa: E402
 
+NETWORK_PRIOR_ERROR = (26.0, 10.0)
+"""--priors network: 1-sigma per axis of the priors' position (1e6 km) and yaw (deg): the ResNet-18 on `solar` with
+`ecliptic6` (images + time), 36.8e6 km RMSE (26e6 km per axis) and 10.1 deg median (docs/results/solar6_network.md)."""
+
 
 def render(n: int, resolution: int, seed: int, root: Path) -> Path:
     """The `solar` dataset of the bench (rendered once into ``root``, reused after)."""
@@ -52,13 +56,23 @@ def run(n: int, resolution: int, seed: int, priors: list[str], root: Path, show_
     check = check_dataset(data, decode=False)
     config, solver = solver_for(check.config, data)
     samples = check.samples[:n]
+    by_prior = {}
     for prior, how in [(p, c) for c in centres for p in priors]:
         solver.measure_bodies = how == "fit"
         what = "fitted to the images (starnav.solve.body_measure)" if how == "fit" else "the blobs' centroids (before issue 29)"
         print(f"\nbody centres: {what}")
-        priors_by = {s.index: (_label_prior(s, solver) if prior == "labels" else None) for s in samples}
+        prior_sigma = None
+        if prior == "network":  # the labels off by a network's measured errors, as `starnav eval --refine` seeds the solver
+            rng = np.random.default_rng(seed)
+            pos, yaw = NETWORK_PRIOR_ERROR
+            priors_by = {s.index: np.array([s.x + rng.normal(0.0, pos), s.z + rng.normal(0.0, pos), s.y,
+                                            (s.yaw_deg + rng.normal(0.0, yaw)) % 360.0]) for s in samples}
+            prior_sigma = (pos, yaw)
+        else:
+            priors_by = {s.index: (_label_prior(s, solver) if prior == "labels" else None) for s in samples}
         t = time.perf_counter()
-        results = solve_samples(solver, samples, priors_by)
+        results = solve_samples(solver, samples, priors_by, prior_sigma=prior_sigma)
+        by_prior[(prior, how)] = results
         wall = time.perf_counter() - t
         s = summarise(config, solver, samples, results, prior, 100, wall)
         sigma = s["centroid_sigma_px"]
@@ -106,6 +120,28 @@ def run(n: int, resolution: int, seed: int, priors: list[str], root: Path, show_
             print("\nindex bodies fitted error_km own_sigma_km bound_km note")
             for row in rows:
                 print(f"{row[0]:5d} {row[1]:2d} {int(row[2])} {row[3]:11.4g} {row[4]:11.4g} {row[5]:11.4g}  {row[6][:100]}")
+    for how in centres:
+        if ("none", how) in by_prior and ("network", how) in by_prior:
+            compare_hybrid(samples, by_prior[("none", how)], by_prior[("network", how)])
+
+
+def compare_hybrid(samples, lis, hybrid) -> None:
+    """Where lost in space fixes the position from two or more bodies: the hybrid's error against lost in space's."""
+    def err(r, smp):
+        return math.hypot(r.x - smp.x, r.z - smp.z) * UNITS_KM
+
+    both = [(err(lis[s.index], s), err(hybrid[s.index], s)) for s in samples
+            if lis[s.index].solved and lis[s.index].position_fix == "bodies"]
+    if not both:
+        print("\nhybrid: no pose fixed by two bodies lost in space")
+        return
+    e = np.array(both)
+    fixed = sum(1 for s in samples if lis[s.index].solved and lis[s.index].position_fix == "bodies"
+                and hybrid[s.index].solved and hybrid[s.index].position_fix == "bodies")
+    print(f"\nhybrid (priors off by {NETWORK_PRIOR_ERROR[0]:g}e6 km per axis and {NETWORK_PRIOR_ERROR[1]:g} deg, their sigma) "
+          f"where lost in space fixes the position from the bodies ({len(e)} poses): also fixed by the bodies {fixed}, "
+          f"error at or below lost in space's (within 1 km or 1%) {int(np.sum(e[:, 1] <= np.maximum(e[:, 0] * 1.01, e[:, 0] + 1.0)))}, "
+          f"RMSE {math.sqrt(np.mean(e[:, 1] ** 2)):.4g} km against {math.sqrt(np.mean(e[:, 0] ** 2)):.4g} km")
 
 
 def calibrate(n: int, resolution: int, seed: int, root: Path) -> None:
@@ -216,7 +252,7 @@ def main() -> None:
     p.add_argument("--n", type=int, default=150)
     p.add_argument("--resolution", type=int, default=512)
     p.add_argument("--seed", type=int, default=0, help="the dataset's --seed")
-    p.add_argument("--priors", default="none", help="comma-separated: none, labels")
+    p.add_argument("--priors", default="none", help="comma-separated: none, labels, network (labels off by a network's errors)")
     p.add_argument("--keep", type=Path, default=None, help="render into (and reuse) this folder")
     p.add_argument("--poses", action="store_true", help="print every pose")
     p.add_argument("--centres", default="fit", help="comma-separated: fit (the solver's body centres), blob (blob centroids)")
