@@ -265,3 +265,13 @@ def test_the_suns_saturated_disc_keeps_its_flux_and_reaches_as_far_as_its_grown_
     dist = _distance_map(cam, att, unit)
     assert got[dist > 8.0 + 4.5].max() > 1.0  # lit beyond any 7x7 stamp of its points (which end 3.5-4 px past the limb)
     assert got[dist > 8.0 + drawn.stamp + 2.0].max() < FLOOR  # and ends where its stamp ends, under the floor
+
+
+def test_the_numpy_erfc_has_relative_precision_against_math_erfc():
+    """The grown stamps' tails (starnav.render.psf.erfc: numpy only, for Blender's Python) to math.erfc's precision."""
+    from starnav.render.psf import erfc
+
+    x = np.concatenate([np.linspace(0.0, 25.0, 50001), -np.linspace(0.0, 6.0, 601), [1.999999, 2.0, 2.000001]])
+    want = np.array([math.erfc(v) for v in x])
+    assert np.max(np.abs(erfc(x) - want) / want) < 1e-12
+    assert erfc(np.zeros((2, 3))).shape == (2, 3)

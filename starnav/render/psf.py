@@ -45,16 +45,47 @@ def pixel_weights(centre: np.ndarray, sigma: float, radius: int) -> tuple[np.nda
     return first, np.diff(cdf, axis=1)
 
 
+_ERFC_SERIES_TERMS = 60
+_ERFC_FRACTION_TERMS = 160
+
+
+def erfc(x: np.ndarray) -> np.ndarray:
+    """Complementary error function in numpy, to relative precision (within 3e-13 of ``math.erfc`` for |x| < 25).
+
+    Below |x| = 2: ``1 - erf`` from erf's Taylor series (60 terms); beyond: the continued fraction
+    ``exp(-x^2) / (sqrt(pi) (x + (1/2) / (x + 1 / (x + (3/2) / (x + ...)))))``, 160 terms evaluated backwards.
+    Numpy only (no scipy: Blender's own Python renders bodies too).
+    """
+    x = np.asarray(x, dtype=np.float64)
+    a = np.abs(x)
+    out = np.empty_like(a)
+    small = a < 2.0
+    if small.any():
+        xs = a[small]
+        x2 = xs * xs
+        term = xs.copy()
+        total = xs.copy()
+        for n in range(1, _ERFC_SERIES_TERMS):
+            term *= -x2 / n
+            total += term / (2 * n + 1)
+        out[small] = 1.0 - 2.0 / math.sqrt(math.pi) * total
+    if not small.all():
+        xb = a[~small]
+        k = xb.copy()
+        for n in range(_ERFC_FRACTION_TERMS, 0, -1):
+            k = xb + (0.5 * n) / k
+        out[~small] = np.exp(-xb * xb) / (math.sqrt(math.pi) * k)
+    return np.where(x < 0.0, 2.0 - out, out)
+
+
 def tail_pixel_weights(centre: np.ndarray, sigma: float, radius: int) -> tuple[np.ndarray, np.ndarray]:
     """:func:`pixel_weights` accurate in the far wings: each fraction a difference of Gaussian tail masses (``erfc``).
 
     :func:`erf`'s absolute error (1.5e-7) is the stars' budget, but a wing pixel of a body of flux
     1e4 would carry 1e-3 of that error: here each pixel's fraction is the difference of the tails
-    beyond its two edges on the side away from the centre (``scipy.special.erfc``, relative
+    beyond its two edges on the side away from the centre (:func:`erfc`, relative
     precision), the central pixel one minus both tails.  For bodies' grown stamps.
     """
-    from scipy.special import erfc
-
     first = np.floor(centre).astype(np.int64) - radius
     edges = first[:, None] + np.arange(2 * radius + 2)[None, :]
     x = (edges - centre[:, None]) / (math.sqrt(2.0) * sigma)
