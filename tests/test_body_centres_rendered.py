@@ -132,3 +132,19 @@ def test_earth_and_moon_in_one_blob_are_flagged_and_well_apart_both_are_measured
                 assert np.hypot(*err) <= 0.2, (which, err, got.note)
             else:
                 assert got.kind in ("blend", "rejected"), got.note  # no usable centre: the solver leaves it out
+
+
+def test_a_deeply_clipped_planet_is_centred_although_its_faintest_wings_round_to_zero():
+    """Venus at mag -8 (flux 27,458, ~40 clipped px): the 8-bit PNG rounds its faintest wing pixels to code 0; taken
+    as measurements of 0 they pulled the fit 0.003 px off with a claimed 0.0003-0.001 px; left out, it is unbiased."""
+    cam = _camera()
+    errors, sigmas = [], []
+    for off in ((3.3, -2.1), (0.25, 0.4), (-7.1, 5.55), (11.6, 8.3)):
+        unit, to_sun = _body(cam, off, 9.0, 30.0)
+        view = _view(["venus"], [unit], [to_sun], [0.07], [27458.0], cam)
+        got, err = _measure(view, cam, _png_image(view, cam))
+        assert got.kind == "saturated", got.note
+        errors.append(np.hypot(*err))
+        sigmas.append(centre_sigma(got))
+    assert max(errors) < 0.0015, errors
+    assert all(e < 5.0 * s for e, s in zip(errors, sigmas)), (errors, sigmas)

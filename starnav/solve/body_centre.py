@@ -126,7 +126,8 @@ def measure_body(image: np.ndarray, guess_col: float, guess_row: float, radius_p
                  others: Sequence[Neighbour] = (), *, shape: DiscShape | None = None, gain: float | None = None,
                  search_px: float = SEARCH_PX,
                  radius_sigma_frac: float = RADIUS_SIGMA_FRAC, phase_sigma_rad: float = PHASE_SIGMA_RAD,
-                 limb_sigma_rad: float = LIMB_SIGMA_RAD, saturated_floor_px: float | None = None) -> BodyCentre:
+                 limb_sigma_rad: float = LIMB_SIGMA_RAD, saturated_floor_px: float | None = None,
+                 censored_at: float | None = None) -> BodyCentre:
     """Centre of figure of a body near (``guess_col``, ``guess_row``) in ``image``, with its covariance.
 
     ``image``: one linear plane (rows, cols), e.g. luminance; ``radius_px``: the body's apparent
@@ -143,6 +144,9 @@ def measure_body(image: np.ndarray, guess_col: float, guess_row: float, radius_p
     SATURATED_POINT_FLOOR per px of radius, measured on independent images of true discs; images drawn with this
     model itself, as starnav's renderers draw bodies, need less).  Never raises for an image: a
     failure is a ``rejected`` :class:`BodyCentre` with a note; bad arguments raise ValueError.
+    ``censored_at``: a quantised image's lowest code (0 for a PNG): a clipped body's pixels at or below it are left
+    out of its fit, since their light was anywhere below half a code (taken as a measurement of 0, the faintest wing
+    pixels of Venus at mag -8 all rounded down and its centre ended 0.003 px off, its flux 6% low).
     """
     img = np.asarray(image)
     if img.ndim != 2:
@@ -190,6 +194,8 @@ def measure_body(image: np.ndarray, guess_col: float, guess_row: float, radius_p
     var = (noise if noise.ndim == 0 else noise[r0:r1, c0:c1]) ** 2 * np.ones_like(data)
     clipped = data >= saturation
     valid = np.isfinite(data) & ~clipped
+    if censored_at is not None and clipped.any():  # a quantised image's lowest code: light anywhere below it, not a value
+        valid &= data > censored_at
     own_clipped = int((clipped & _nearest_is_main(main, joint, c0, r0, data.shape)).sum())  # a neighbour's are its own
     if own_clipped:  # the wings alone carry the centre: the model on a finer subgrid, the models' floor added below
         main.grid = body_subgrid(r_main, phase_rad, main.shape, fine=True)

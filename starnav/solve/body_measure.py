@@ -154,7 +154,8 @@ class BodyMeasurer:
                                         phase_rad=p.phase_rad, limb_dir=p.limb_dir, shape=p.shape))
             self._cache[key] = measure_body(self.plane(camera), guess[0], guess[1], main.radius_px, main.phase_rad, main.limb_dir,
                                             psf_sigma, SATURATION_LEVEL, self.noise(camera), others, shape=main.shape,
-                                            saturated_floor_px=saturated_floor(main.radius_px))
+                                            saturated_floor_px=saturated_floor(main.radius_px),
+                                            censored_at=0.0 if self.bits is not None else None)
         return self._cache[key]
 
     @staticmethod
