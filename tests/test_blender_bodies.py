@@ -46,6 +46,7 @@ from starnav.render.psf import stamp_radius
 from starnav.render.reference import ReferenceRenderer
 from starnav.sky.bodies import body_view, heliocentric_positions, sun_in_view
 from starnav.sky.stars import load_sky
+from tests.body_images import numeric_light_offset
 
 EPOCH = "2030-01-01T00:00:00.000000"
 RIG = """name = "narrow"
@@ -121,15 +122,6 @@ def renders(request, tmp_path_factory):
             result[(body, c)] = (pose, read_exr(out / f"{body}_{c}.exr").astype(np.float64), theirs,
                                  read_png(out / f"{body}_{c}.png"))
     return engine, config, ref, result
-
-
-def _own_lambert_offset(phase_rad: float, n: int = 800) -> float:
-    """The centre of light of a Lambert sphere, in radii towards the bright limb, by a midpoint sum over the unit disc."""
-    g = (np.arange(n) + 0.5) / n * 2.0 - 1.0
-    x, y = np.meshgrid(g, g)
-    z = np.sqrt(np.clip(1.0 - x * x - y * y, 0.0, None))
-    b = np.where(x * x + y * y <= 1.0, np.maximum(x * math.sin(phase_rad) + z * math.cos(phase_rad), 0.0), 0.0)
-    return float((x * b).sum() / b.sum())
 
 
 def _sun_side(cam, pose: Pose, view, k: int) -> tuple[float, float]:
@@ -222,7 +214,7 @@ def test_resolved_disc_radius_within_half_a_pixel(renders, camera) -> None:
         k = view.index("moon")
         side = np.array(_sun_side(cam, pose, view, k))
         shift = np.array([c_ref - col, r_ref - row])
-        law = _own_lambert_offset(math.radians(float(view.phase_deg[k]))) * radius
+        law = numeric_light_offset(math.radians(float(view.phase_deg[k]))) * radius
         assert abs(shift @ side - law) < 0.05 * radius and abs(shift @ np.array([-side[1], side[0]])) < 0.05 * radius
     assert abs(radius_mine - radius_ref) <= 0.5, (engine, radius_mine, radius_ref)
     assert offset <= 0.25, (engine, offset)

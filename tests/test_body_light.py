@@ -27,19 +27,11 @@ from starnav.render.bodies import camera_bodies, draw_bodies, ideal_body_floor
 from starnav.render.psf import body_stamp_radius, stamp_radius
 from starnav.sky.bodies import RESOLVED_RADIUS_PX, BodyView, body_view, heliocentric_positions
 from starnav.sky.ephemeris import format_epoch, parse_epoch
+from tests.body_images import numeric_light_offset
 
 SIGMA = 0.8
 _ERFC = np.frompyfunc(math.erfc, 1, 1)
 FLOOR = ideal_body_floor()  # the default 8-bit PNG's
-
-
-def _own_lambert_offset(phase_rad: float, n: int = 1200) -> float:
-    """The centre of light of a Lambert sphere, in radii towards the bright limb, by a midpoint sum over the unit disc."""
-    g = (np.arange(n) + 0.5) / n * 2.0 - 1.0
-    x, y = np.meshgrid(g, g)
-    z = np.sqrt(np.clip(1.0 - x * x - y * y, 0.0, None))
-    b = np.where(x * x + y * y <= 1.0, np.maximum(x * math.sin(phase_rad) + z * math.cos(phase_rad), 0.0), 0.0)
-    return float((x * b).sum() / b.sum())
 
 
 def _pixel_fractions(centre: np.ndarray, n: int, sigma: float) -> np.ndarray:
@@ -225,7 +217,7 @@ def test_a_resolved_disc_is_lit_on_the_suns_side_with_its_centre_of_light_offset
     got = _image(lit, values, cam.width, cam.height)
     assert got.sum() == pytest.approx(float(view.flux[0]), rel=0.01)  # the magnitude holds the phase: the total is the flux
     centre, d = _sun_image_direction(cam, att, unit, across)
-    offset = _own_lambert_offset(a)
+    offset = numeric_light_offset(a)
     expected = centre + offset * radius_px * d
     assert np.linalg.norm(_centroid(got) - expected) <= 0.02 * radius_px
     want = _own_disc(cam, att, unit, across, radius_px, a, float(view.flux[0]))
@@ -246,7 +238,7 @@ def test_an_unresolved_body_is_drawn_at_its_centre_of_light(phase_deg: int):
     assert not drawn.resolved
     got = _image(*draw_bodies(view, cam, att, SIGMA, FLOOR, 45.0), cam.width, cam.height)
     centre, d = _sun_image_direction(cam, att, unit, across)
-    expected = centre + _own_lambert_offset(a) * radius_px * d
+    expected = centre + numeric_light_offset(a) * radius_px * d
     assert np.linalg.norm(_centroid(got) - expected) <= 0.005
 
 
