@@ -134,6 +134,22 @@ class Ephemeris:
             return self.segments[(0, 3)].compute(jd) + self.segments[(3, naif)].compute(jd)
         raise KeyError(naif)
 
+    def barycentric_state(self, body: str, jd_tdb: float) -> tuple[np.ndarray, np.ndarray]:
+        """Barycentric ICRF position (km) and velocity (km/s) of ``body`` at one Julian date (TDB), each (3,)."""
+        naif = NAIF[body]
+        if naif <= 10:
+            chain = [(0, naif)]
+        elif naif in (399, 301):
+            chain = [(0, 3), (3, naif)]
+        else:
+            chain = [(0, naif // 100), (naif // 100, naif)]
+        pos, vel = np.zeros(3), np.zeros(3)
+        for key in chain:
+            p, v = self.segments[key].compute_and_differentiate(float(jd_tdb))
+            pos += np.asarray(p, dtype=np.float64)
+            vel += np.asarray(v, dtype=np.float64) / 86400.0  # jplephem: km per day
+        return pos, vel
+
     def barycentric_km(self, body: str, jd_tdb: float | np.ndarray) -> np.ndarray:
         """Barycentric ICRF position(s) in km of ``body`` (a key of NAIF): (3,) for a scalar date, (n, 3) otherwise."""
         jd = np.atleast_1d(np.asarray(jd_tdb, dtype=np.float64))
