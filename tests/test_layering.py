@@ -31,7 +31,7 @@ STARNAV_LAYERS: tuple[tuple[str, ...], ...] = (
     ("render",),  # PSF primitives, the reference renderer, drawing bodies, engines, synthetic photographs
     ("sensor",),  # the sensor model and its glue to the generator
     ("options", "plan"),  # argv to a validated config; the config resolved into a run plan
-    ("observe",),  # pixel motion and the Cramer-Rao bound
+    ("observe", "observe_arc"),  # pixel motion and the Cramer-Rao bound; the bound along a trajectory
     ("solve",),  # detection, identification, the fit, the star tracker, the dataset solver
     ("generate",),  # the generator's run
     ("cli", "__main__", "__init__"),  # the command line and the package's face
