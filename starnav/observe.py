@@ -296,6 +296,28 @@ def format_table(result: dict[str, Any]) -> str:
     return "\n".join(lines + _general_lines(result))
 
 
+def _trajectory_bound(config, name: str, every: str, span: str, sigma: float, json_path: str | None) -> int:
+    """``observe --trajectory``: the bound along a built-in arc (:mod:`starnav.observe_arc`), printed and written to JSON."""
+    from starnav.geometry.rigs import load_rig
+    from starnav.observe_arc import arc_bound, format_bound, parse_duration_days
+    from starnav.sky.trajectories import builtin
+
+    every_days, span_days = parse_duration_days(every, "--every"), parse_duration_days(span, "--span")
+    focal = max(max(cam.fx, cam.fy) for cam in load_rig(config.rig, config.resolution, config.fov_deg).cameras)
+    bound = arc_bound(builtin(name), every_days, span_days, sigma, focal, config.sun_exclusion_deg)
+    print(format_bound(name, bound, sigma, focal))
+    if json_path:
+        out = {"trajectory": name, "every_days": every_days, "span_days": span_days, "sigma_px": sigma, "focal_px": focal,
+               "final_position_rss_km": bound.final_position_rss_km, "final_velocity_rss_ms": bound.final_velocity_rss_ms,
+               "jd_tdb": bound.jd_tdb.tolist(), "position_sigma_km": bound.position_sigma_km.tolist(),
+               "velocity_sigma_kms": bound.velocity_sigma_kms.tolist(), "sightings": bound.sightings.tolist()}
+        try:
+            Path(json_path).write_text(json.dumps(out, indent=1) + "\n")
+        except OSError as exc:
+            raise ConfigError(f"--json {json_path}: cannot write ({exc.strerror})") from exc
+    return 0
+
+
 def main(argv: Sequence[str] | None = None, prog: str = "starnav observe") -> int:
     """Command line: the generator's options plus --sigma, --poses, --json."""
     from catalogs import CatalogError
@@ -307,14 +329,22 @@ def main(argv: Sequence[str] | None = None, prog: str = "starnav observe") -> in
     parser.add_argument("--sigma", type=float, default=0.05, help="centroid noise per coordinate in px (default 0.05)")
     parser.add_argument("--poses", type=int, default=200, help="poses to average over (default 200)")
     parser.add_argument("--json", dest="json_path", default=None, help="also write the figures to this JSON file")
+    parser.add_argument("--trajectory", default=None, help="the covariance bound along an arc instead: a built-in trajectory "
+                        "(earth-mars-2026, cruise-1au, jupiter-cruise); frames every --every for --span, seeing the Moon "
+                        "and planets clear of --sun-exclusion as lines of sight of --sigma px at the rig's focal length")
+    parser.add_argument("--every", default="6h", help="with --trajectory: time between frames (default 6h)")
+    parser.add_argument("--span", default="30d", help="with --trajectory: the arc's length (default 30d)")
     try:
         args = vars(parser.parse_args(list(sys.argv[1:] if argv is None else argv)))
         sigma, poses, json_path = args.pop("sigma"), args.pop("poses"), args.pop("json_path")
+        trajectory, every, span = args.pop("trajectory"), args.pop("every"), args.pop("span")
         if not (math.isfinite(sigma) and sigma > 0):
             raise ConfigError(f"--sigma must be a positive number of px, got {sigma}")
         if poses <= 0:
             raise ConfigError(f"--poses must be positive, got {poses}")
         config = resolve(args)
+        if trajectory is not None:
+            return _trajectory_bound(config, trajectory, every, span, sigma, json_path)
         from starnav.sensor.render import star_sigma_for
 
         sky = load_sky(config)

@@ -27,6 +27,39 @@ BEACONS = ("moon", "mercury", "venus", "earth", "mars", "jupiter", "saturn", "ur
 """The bodies seen as beacons (never the Sun)."""
 
 
+_DURATION_UNITS = {"m": 1.0 / 1440.0, "h": 1.0 / 24.0, "d": 1.0}
+
+
+def parse_duration_days(text: str, option: str) -> float:
+    """Days in a duration such as ``6h``, ``30d`` or ``90m`` (ConfigError naming ``option`` otherwise)."""
+    from starnav.errors import ConfigError
+
+    t = str(text).strip().lower()
+    unit = t[-1:] if t[-1:] in _DURATION_UNITS else ""
+    try:
+        value = float(t[:-1] if unit else t)
+    except ValueError:
+        value = math.nan
+    if not unit or not math.isfinite(value) or value <= 0.0:
+        raise ConfigError(f"{option}: {text!r} is not a positive duration such as 6h, 30d or 90m")
+    return value * _DURATION_UNITS[unit]
+
+
+def format_bound(name: str, bound: "ArcBound", sigma_px: float, focal_px: float, rows: int = 6) -> str:
+    """The bound as a short table: a few epochs along the arc and the last one."""
+    from starnav.sky.ephemeris import format_epoch
+
+    lines = [f"trajectory {name}: {len(bound.jd_tdb)} frames, {bound.jd_tdb[-1] - bound.jd_tdb[0]:g} days, "
+             f"{sigma_px:g} px at a focal length of {focal_px:.1f} px ({sigma_px / focal_px * 206264.806:.3g} arcsec per axis)",
+             "  epoch (TDB)           bodies  position 1-sigma RSS km  velocity 1-sigma RSS m/s"]
+    picks = sorted(set(np.linspace(0, len(bound.jd_tdb) - 1, rows).round().astype(int)))
+    for k in picks:
+        lines.append(f"  {format_epoch(float(bound.jd_tdb[k]))[:19]}  {int(bound.sightings[k]):6d}  "
+                     f"{float(np.sqrt(np.sum(bound.position_sigma_km[k] ** 2))):23.4g}  "
+                     f"{float(np.sqrt(np.sum(bound.velocity_sigma_kms[k] ** 2))) * 1000.0:24.4g}")
+    return "\n".join(lines)
+
+
 @dataclass(frozen=True)
 class ArcBound:
     """The bound along an arc: epochs, per-epoch 1-sigma of position (km) and velocity (km/s) per ICRF axis, sightings."""

@@ -81,3 +81,23 @@ def test_impossible_arcs_are_one_line(eph, earth_mars):
         arc_bound(earth_mars, 0.0, 30.0, 0.01, FOCAL_512, eph=eph)
     with pytest.raises(ConfigError, match="--trajectory: .* outside the valid range"):
         arc_bound(earth_mars, 30.0, 365.25 * 40, 0.01, FOCAL_512, eph=eph)
+
+
+def test_observe_trajectory_prints_the_bound_and_writes_json(tmp_path, capsys):
+    import json
+
+    from starnav.observe import main
+
+    out = tmp_path / "arc.json"
+    assert main(["--trajectory", "earth-mars-2026", "--preset", "solar", "--resolution", "512", "--sigma", "0.01",
+                 "--sun-exclusion", "0", "--every", "12h", "--span", "10d", "--json", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "trajectory earth-mars-2026: 21 frames, 10 days" in text and "443.4 px" in text
+    got = json.loads(out.read_text())
+    assert got["every_days"] == 0.5 and len(got["jd_tdb"]) == 21 and got["sightings"] == [9] * 21
+    assert got["final_position_rss_km"] == pytest.approx(math.sqrt(sum(s * s for s in got["position_sigma_km"][-1])))
+    for argv, word in ((["--trajectory", "mars-direct"], "--trajectory"), (["--trajectory", "cruise-1au", "--every", "0h"], "--every"),
+                       (["--trajectory", "cruise-1au", "--span", "forever"], "--span")):
+        assert main(argv) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and word in err[0], err

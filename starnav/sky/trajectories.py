@@ -133,7 +133,7 @@ def builtin(name: str, eph=None) -> Trajectory:
     from starnav.sky.ephemeris import load_ephemeris, parse_epoch
 
     if name not in BUILTIN:
-        raise ConfigError(f"--trajectory: {name!r} is not a built-in trajectory ({', '.join(BUILTIN)}) or a file")
+        raise ConfigError(f"--trajectory: {name!r} is not a built-in trajectory ({', '.join(BUILTIN)})")
     eph = load_ephemeris() if eph is None else eph
     if name == "earth-mars-2026":
         jd_dep, jd_arr = parse_epoch(EARTH_MARS_DEPARTURE), parse_epoch(EARTH_MARS_ARRIVAL)
