@@ -203,19 +203,18 @@ def calibrate_centres(config, solver, samples) -> None:
     from collections import Counter
 
     from starnav.sky.bodies import body_view
-    from starnav.solve.body_measure import BodyMeasurer, PredictedBody, centre_sigma
+    from starnav.solve.body_measure import BodyMeasurer, PredictedBody, centre_sigma, image_bits
     from starnav.solve.fit import Beacons
     from starnav.solve.solver import load_linear
 
     rows = []
-    c = config
     for smp in samples:
         pose = _pose(smp)
         view = body_view(config, pose, solver.body_names, aberration=False)
         solver.model.beacons = Beacons(view.unit * view.distance[:, None], pose.position.copy())
         theta = np.r_[smp.x, smp.z, smp.y, smp.yaw_deg, smp.velocity]
         images = {cam.name: load_linear(smp.image_paths[cam.name]) for cam in solver.rig.cameras}
-        measurer = BodyMeasurer(images, None if (c.exr or c.sensor != "ideal") else 16 if c.png16 else 8)
+        measurer = BodyMeasurer(images, image_bits(config))
         attitude = solver.model.attitude(theta)
         for cam in solver.rig.cameras:
             col, row, inside = solver.model.pixels(theta, cam.name, np.arange(len(view.names)), bodies=True)

@@ -267,3 +267,15 @@ def test_the_numpy_erfc_has_relative_precision_against_math_erfc():
     want = np.array([math.erfc(v) for v in x])
     assert np.max(np.abs(erfc(x) - want) / want) < 1e-12
     assert erfc(np.zeros((2, 3))).shape == (2, 3)
+
+
+@pytest.mark.parametrize("level", [0.002, 0.02, 0.3, 0.8])  # 0.002: code 6.6, linear sRGB below code 10
+def test_the_rounding_noise_is_the_scatter_of_real_rounding(level):
+    """io.imaging.rounding_sigma (the floors' and the body fit's noise): the RMS error of encoding, rounding to 8 bits and
+    decoding values spread over a few codes around ``level`` (the linear scale of one code there, over sqrt 12)."""
+    from starnav.io.imaging import linear_from_png_pixels, quantise, rounding_sigma, srgb_decode, srgb_encode
+
+    rng = np.random.default_rng(5)
+    x = srgb_decode(float(srgb_encode(np.array(level))) + rng.uniform(-3.0, 3.0, 200000) / 255.0)  # six codes around it
+    got = linear_from_png_pixels(quantise(srgb_encode(x), 8).reshape(-1, 1, 1).repeat(3, axis=2))[:, 0, 0]
+    assert np.sqrt(np.mean((got - x) ** 2)) == pytest.approx(float(np.median(rounding_sigma(x, 8))), rel=0.05)

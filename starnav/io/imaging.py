@@ -27,6 +27,17 @@ def srgb_decode(encoded: np.ndarray) -> np.ndarray:
     return np.where(v <= 0.04045, v / 12.92, np.power((v + 0.055) / 1.055, 2.4))
 
 
+def rounding_sigma(linear: np.ndarray | float, bits: int) -> np.ndarray:
+    """Per-pixel 1-sigma, in linear light, of rounding the sRGB encoding of ``linear`` to ``bits`` bits.
+
+    A uniform rounding error of one code has sigma ``1 / sqrt(12)`` code; in linear light it scales by the sRGB
+    decoding's slope at the value (``1 / 12.92`` at black).
+    """
+    s = srgb_encode(np.clip(np.asarray(linear, dtype=np.float64), 0.0, 1.0))
+    slope = np.where(s <= 0.04045, 1.0 / 12.92, 2.4 / 1.055 * ((s + 0.055) / 1.055) ** 1.4)
+    return slope / (((1 << bits) - 1) * np.sqrt(12.0))
+
+
 def quantise(encoded: np.ndarray, bits: int) -> np.ndarray:
     """Round encoded [0, 1] values to unsigned integers of 8 or 16 bits."""
     top = (1 << bits) - 1

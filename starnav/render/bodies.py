@@ -149,8 +149,10 @@ def ideal_body_floor(png16: bool = False, exr: bool = False) -> float:
     precision, so its step is taken at full scale, ``2^-24`` (float32's spacing just below 1.0, the
     largest value it holds).  Noise of a uniform step: step / sqrt(12).
     """
-    step = 2.0 ** -24 if exr else 1.0 / (12.92 * ((1 << (16 if png16 else 8)) - 1))
-    return BODY_FLOOR_FRACTION * step / math.sqrt(12.0)
+    from starnav.io.imaging import rounding_sigma
+
+    noise = 2.0 ** -24 / math.sqrt(12.0) if exr else float(rounding_sigma(0.0, 16 if png16 else 8))
+    return BODY_FLOOR_FRACTION * noise
 
 
 def render_bodies(renderer: Any, pose: Any, camera: str, floor: float | None = None) -> tuple[np.ndarray, np.ndarray]:

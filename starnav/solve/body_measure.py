@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from starnav.geometry.frames import CameraModel
-from starnav.io.imaging import LUMA, srgb_encode
+from starnav.io.imaging import LUMA, rounding_sigma
 from starnav.solve.body_centre import BodyCentre, Neighbour, measure_body
 from starnav.solve.body_geometry import ProjectedBody, project_body
 
@@ -45,16 +45,16 @@ NOISE_SUBSAMPLE = 4
 
 
 def quantisation_sigma(linear: np.ndarray, bits: int | None) -> np.ndarray:
-    """Per-pixel 1-sigma (linear) of rounding an sRGB-encoded value to ``bits`` bits (None: float, no rounding).
-
-    A uniform rounding error of one code has sigma ``1 / sqrt(12)`` code; in linear light it scales by
-    the sRGB decoding's slope at the pixel's value.
-    """
+    """Per-pixel 1-sigma (linear) of an image's rounding: :func:`~starnav.io.imaging.rounding_sigma` for an sRGB PNG of
+    ``bits`` bits, NOISE_FLOOR for float images (None)."""
     if bits is None:
         return np.full(np.shape(linear), NOISE_FLOOR)
-    s = srgb_encode(np.clip(linear, 0.0, 1.0))
-    slope = np.where(s <= 0.04045, 1.0 / 12.92, 2.4 / 1.055 * ((s + 0.055) / 1.055) ** 1.4)
-    return slope / ((2**bits - 1) * math.sqrt(12.0))
+    return rounding_sigma(linear, bits)
+
+
+def image_bits(config) -> int | None:
+    """The bits of the images a dataset's solver reads: its PNGs' 8 or 16 (``--png16``), None for EXR or sensor frames."""
+    return None if (config.exr or config.sensor != "ideal") else 16 if config.png16 else 8
 
 
 def background_sigma(plane: np.ndarray) -> float:

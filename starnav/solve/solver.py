@@ -200,10 +200,9 @@ class PoseSolver:
         t0 = time.perf_counter()
         self._measurer = None
         if self.use_bodies and self.measure_bodies:
-            from starnav.solve.body_measure import BodyMeasurer
+            from starnav.solve.body_measure import BodyMeasurer, image_bits
 
-            c = self.config
-            self._measurer = BodyMeasurer(images, None if (c.exr or c.sensor != "ideal") else 16 if c.png16 else 8)
+            self._measurer = BodyMeasurer(images, image_bits(self.config))
         try:
             result = self._solve(images, None if prior is None else np.asarray(prior, dtype=np.float64), epoch_tdb, prior_sigma)
         finally:
